@@ -1,0 +1,47 @@
+"""Cameras and their exposure settings for each lighting."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from .base import Section
+
+
+class SimCameraConfig(Section):
+    """Physics of the simulated camera; defaults match the benchmark rig."""
+
+    #: A new exposure applies from this many frames after the one in progress.
+    exposure_delay_frames: int = Field(default=2, ge=1, le=10)
+    #: Frames the driver queues before it drops new ones, as V4L2 does.
+    buffer_frames: int = Field(default=4, ge=1, le=32)
+    #: Sensor noise, standard deviation in 8-bit levels at gain 1.
+    noise: float = Field(default=2.0, ge=0, le=50)
+    #: Light that leaks in from the room while every lamp is off (fraction of white).
+    ambient: float = Field(default=0.02, ge=0, le=1)
+    task: Literal["towel", "cables", "needles", "mixed"] = "mixed"
+    seed: int = 0
+    #: Paint the scene (False gives the unpainted variants used for test sets).
+    painted: bool = True
+    #: Chance that the scene moves while a capture is in progress.
+    motion_during_capture: float = Field(default=0.0, ge=0, le=1)
+
+
+class CameraConfig(Section):
+    """One camera. Exposure units are the driver's own."""
+
+    driver: Literal["sim", "opencv"]
+    #: opencv: a device index ("0"), a V4L2 path, a video file or an image
+    #: sequence pattern ("frames/%04d.png"). Unused by the sim driver.
+    device: str = ""
+    width: int = Field(default=640, ge=16, le=8192)
+    height: int = Field(default=360, ge=16, le=8192)
+    fps: float = Field(default=30.0, gt=0, le=240)
+    std_exposure: float = Field(default=100.0, gt=0)
+    std_gain: float = Field(default=20.0, ge=0)
+    uv_exposures: list[float] = Field(default_factory=lambda: [100.0, 80.0, 60.0, 40.0, 20.0], min_length=1, max_length=16)
+    uv_gain: float = Field(default=20.0, ge=0)
+    #: Fixed white balance in kelvin; None leaves the camera's setting alone.
+    white_balance_k: int | None = Field(default=4600, ge=1000, le=15000)
+    sim: SimCameraConfig = Field(default_factory=SimCameraConfig)

@@ -1,0 +1,51 @@
+"""How a capture cycle runs, is verified and is scheduled."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from .base import Section
+
+
+class VerifyConfig(Section):
+    """Thresholds that decide whether a pair may be published.
+
+    Brightness is compared per unit of exposure x gain against what the
+    start-up calibration measured, so the thresholds are ratios, not levels.
+    """
+
+    #: A std frame must be at least this fraction of calibrated white brightness.
+    white_min_ratio: float = Field(default=0.5, gt=0, le=1)
+    #: A UV frame must be at most this fraction of calibrated white brightness ...
+    uv_max_white_ratio: float = Field(default=0.45, gt=0, le=1)
+    #: ... and at least this multiple of the calibrated dark level.
+    uv_min_dark_ratio: float = Field(default=1.8, ge=1)
+    #: Two frames of one lighting count as "settled" within this relative change.
+    settle_tolerance: float = Field(default=0.06, gt=0, le=0.5)
+    #: Mean absolute difference (8-bit levels, after exposure normalisation)
+    #: above which the scene is said to have moved.
+    motion_threshold: float = Field(default=6.0, gt=0)
+
+
+class CaptureConfig(Section):
+    """Capture cycle, UV safety and the request queue."""
+
+    #: Hard bound on continuous UV-on time, enforced by the daemon and, where
+    #: the plug allows, by a countdown rule on the plug itself.
+    max_uv_s: float = Field(default=5.0, gt=0, le=600)
+    #: Upper bound on closed-loop settling for one lighting or exposure.
+    settle_timeout_s: float = Field(default=1.0, gt=0, le=30)
+    #: ``alternate`` keeps UV on for a queued follow-up request and captures it
+    #: UV-first, saving one toggle per pair.
+    ordering: Literal["alternate", "white_first"] = "alternate"
+    #: Attempts per request when verification fails, within its deadline.
+    max_attempts: int = Field(default=3, ge=1, le=10)
+    #: Requests arriving within this window share one light cycle.
+    coalesce_window_ms: float = Field(default=20.0, ge=0, le=2000)
+    queue_limit: int = Field(default=32, ge=1, le=10000)
+    per_robot_limit: int = Field(default=8, ge=1, le=10000)
+    default_deadline_ms: int = Field(default=10000, ge=1, le=3_600_000)
+    max_deadline_ms: int = Field(default=120000, ge=1, le=3_600_000)
+    verify: VerifyConfig = Field(default_factory=VerifyConfig)

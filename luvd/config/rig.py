@@ -1,0 +1,49 @@
+"""The whole rig file."""
+
+from __future__ import annotations
+
+from pydantic import Field, model_validator
+
+from .base import Name, Section, invalid
+from .bus import ZenohConfig
+from .cameras import CameraConfig
+from .capture import CaptureConfig
+from .lights import LightConfig
+from .publish import PublishConfig
+from .sim import SimConfig
+
+
+class RigConfig(Section):
+    """One workspace under one set of lights, shared by several robots."""
+
+    rig: Name
+    zenoh: ZenohConfig = Field(default_factory=ZenohConfig)
+    lights: dict[Name, LightConfig]
+    cameras: dict[Name, CameraConfig]
+    capture: CaptureConfig = Field(default_factory=CaptureConfig)
+    publish: PublishConfig = Field(default_factory=PublishConfig)
+    sim: SimConfig = Field(default_factory=SimConfig)
+
+    @model_validator(mode="after")
+    def _rig_is_complete(self) -> "RigConfig":
+        roles = {light.role for light in self.lights.values()}
+        missing = {"uv", "white"} - roles
+        if missing:
+            raise invalid(
+                "lights",
+                f"needs at least one plug with role {' and '.join(repr(r) for r in sorted(missing))}",
+            )
+        if not self.cameras:
+            raise invalid("cameras", "needs at least one camera, e.g. [cameras.cam0] with driver = \"sim\"")
+        seen: dict[tuple[str, int], str] = {}
+        for name, light in self.lights.items():
+            where = (light.host, light.port)
+            if where in seen:
+                raise invalid(f"lights.{name}.port", f"{light.host}:{light.port} is already used by light {seen[where]!r}")
+            seen[where] = name
+        if self.capture.default_deadline_ms > self.capture.max_deadline_ms:
+            raise invalid("capture.default_deadline_ms", "must not exceed capture.max_deadline_ms")
+        return self
+
+    def lights_with_role(self, role: str) -> dict[str, LightConfig]:
+        return {name: light for name, light in self.lights.items() if light.role == role}
