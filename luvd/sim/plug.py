@@ -1,0 +1,713 @@
+"""A Kasa smart plug on loopback, speaking the legacy IOT protocol.
+
+luvd's UV safety rests on what a real plug does, not on what python-kasa
+promises: the relay answers at once but its contacts close tens of
+milliseconds later, a countdown rule turns the UV off even after the daemon
+that armed it has died, and a plug on a lab network sometimes refuses, hangs,
+babbles or lies. This simulator reproduces exactly those behaviours so the
+daemon can be tested against them over real TCP with the real client
+library.
+
+The lamp behind the relay is published through :mod:`luvd.sim.world`, so a
+simulated camera in another process sees the light whatever state the plug's
+network stack is in.
+
+Wire format (what python-kasa's ``XorTransport`` speaks): each message is a
+4-byte big-endian length, then that many bytes of JSON encrypted with the XOR
+autokey cipher whose first key is 171.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import functools
+import hashlib
+import json
+import logging
+import math
+import random
+import socket
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal, TypeAlias
+
+from .world import LampWriter, default_world_dir, lamp_file
+
+log = logging.getLogger(__name__)
+
+#: The port real IOT plugs listen on.
+DEFAULT_PORT = 9999
+
+FaultMode: TypeAlias = Literal["refuse", "freeze", "garbage", "drop", "ignore"] | None
+FAULT_MODES: frozenset[FaultMode] = frozenset({None, "refuse", "freeze", "garbage", "drop", "ignore"})
+
+#: Error codes as IOT firmware reports them.
+ERR_MODULE = -1  # "module not support"
+ERR_METHOD = -2  # "member not support"
+ERR_ARG = -3  # "invalid argument"
+ERR_TABLE_FULL = -10  # a plug keeps one countdown rule
+ERR_NO_ENTRY = -14  # no rule with that id
+
+#: Real plugs choke on requests of a few KiB; anything far larger is not a
+#: Kasa client, and reading it whole would let one peer pin our memory.
+MAX_REQUEST_BYTES = 64 * 1024
+
+_HEADER = struct.Struct(">I")
+_FIRST_KEY = 171
+#: IOT firmware timezone index 38 is "UCT": the simulator reports UTC
+#: because it has no timezone setting and UTC is never ambiguous.
+_TZ_INDEX_UTC = 38
+
+
+def xor_encrypt(plain: bytes) -> bytes:
+    """Autokey XOR: each ciphertext byte is the key for the next one."""
+    out = bytearray(len(plain))
+    key = _FIRST_KEY
+    for i, byte in enumerate(plain):
+        key ^= byte
+        out[i] = key
+    return bytes(out)
+
+
+def xor_decrypt(cipher: bytes) -> bytes:
+    """Inverse of :func:`xor_encrypt`."""
+    out = bytearray(len(cipher))
+    key = _FIRST_KEY
+    for i, byte in enumerate(cipher):
+        out[i] = key ^ byte
+        key = byte
+    return bytes(out)
+
+
+def encode_frame(message: dict[str, Any]) -> bytes:
+    """One message as it travels on the wire, length prefix included."""
+    payload = json.dumps(message, separators=(",", ":")).encode()
+    return _HEADER.pack(len(payload)) + xor_encrypt(payload)
+
+
+@dataclass(frozen=True)
+class CountdownRule:
+    """A countdown rule as the plug holds it; ``remain_s`` is 0 unless armed."""
+
+    id: str
+    name: str
+    enabled: bool
+    delay_s: float
+    turn_on: bool
+    remain_s: float
+
+
+@dataclass
+class _Rule:
+    id: str
+    name: str
+    enable: int
+    delay: float
+    act: int
+    deadline: float | None = None
+    timer: asyncio.TimerHandle | None = None
+
+    def remain(self, now: float) -> float:
+        if self.deadline is None:
+            return 0
+        left = max(0.0, self.deadline - now)
+        # Firmware counts whole seconds; keep fractions only for fractional delays.
+        return math.ceil(left) if isinstance(self.delay, int) else round(left, 3)
+
+    def wire(self, now: float) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "name": self.name,
+            "enable": self.enable,
+            "delay": self.delay,
+            "act": self.act,
+            "remain": self.remain(now),
+        }
+
+    def disarm(self) -> None:
+        if self.timer is not None:
+            self.timer.cancel()
+        self.timer = None
+        self.deadline = None
+
+
+class _DeviceError(Exception):
+    """A method failed the way firmware reports it: an err_code in the reply."""
+
+    def __init__(self, code: int, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message
+
+
+class _Malformed(Exception):
+    """Input no Kasa client would send; the plug hangs up on it."""
+
+
+Handler: TypeAlias = Callable[[dict[str, Any]], dict[str, Any]]
+
+#: Methods that change the plug; a plug in "ignore" mode acknowledges them
+#: without acting, the failure a client only notices by reading state back.
+_WRITES = frozenset(
+    {
+        ("system", "set_relay_state"),
+        ("system", "set_led_off"),
+        ("system", "set_dev_alias"),
+        ("count_down", "add_rule"),
+        ("count_down", "edit_rule"),
+        ("count_down", "delete_rule"),
+        ("count_down", "delete_all_rules"),
+    }
+)
+
+
+class SimPlug:
+    """One simulated plug: relay, countdown rules, lamp, faults.
+
+    Rules and the lamp belong to the plug, not to a connection, so they keep
+    going while clients come and go, and while the network side is faulty.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        alias: str = "luvd-sim",
+        world_dir: Path | None = None,
+        relay_latency_s: tuple[float, float] = (0.040, 0.080),
+        led_ramp_s: float = 0.010,
+        rng_seed: int | None = None,
+    ) -> None:
+        lo, hi = relay_latency_s
+        if not 0 <= lo <= hi:
+            raise ValueError(f"relay_latency_s must be 0 <= low <= high, got {relay_latency_s!r}")
+        if led_ramp_s < 0:
+            raise ValueError(f"led_ramp_s must be >= 0, got {led_ramp_s!r}")
+        self.host = host
+        self.alias = alias
+        self._port = port
+        self._world_dir = world_dir
+        self._latency = (float(lo), float(hi))
+        self._ramp_s = led_ramp_s
+        self._rng = random.Random(rng_seed)
+
+        self._relay_on = False
+        self._on_since: float | None = None
+        self._led_off = 0
+        self._rules: dict[str, _Rule] = {}
+        self._fault: FaultMode = None
+        self._lamp: LampWriter | None = None
+        self._identity: dict[str, str] = {}
+
+        self._started = False
+        self._server: asyncio.Server | None = None
+        self._starting: set[asyncio.Task[None]] = set()
+        #: Bumped whenever the listener goes away, so a connection accepted
+        #: just before that hangs up instead of outliving it.
+        self._generation = 0
+        self._connections: dict[asyncio.Task[Any], asyncio.StreamWriter] = {}
+
+        self._modules: dict[str, dict[str, Handler]] = {
+            "system": {
+                "get_sysinfo": self._get_sysinfo,
+                "set_relay_state": self._set_relay_state,
+                "set_led_off": self._set_led_off,
+                "set_dev_alias": self._set_dev_alias,
+            },
+            "time": {
+                "get_time": self._get_time,
+                "get_timezone": self._get_timezone,
+            },
+            "count_down": {
+                "get_rules": self._get_rules,
+                "add_rule": self._add_rule,
+                "edit_rule": self._edit_rule,
+                "delete_rule": self._delete_rule,
+                "delete_all_rules": self._delete_all_rules,
+            },
+        }
+
+    # -- public state -------------------------------------------------------
+
+    @property
+    def port(self) -> int:
+        """The TCP port; with ``port=0`` known only once started."""
+        if self._port == 0:
+            raise RuntimeError("SimPlug was asked for a free port and has not started yet")
+        return self._port
+
+    @property
+    def relay_on(self) -> bool:
+        """The commanded relay state, as sysinfo reports it."""
+        return self._relay_on
+
+    @property
+    def fault(self) -> FaultMode:
+        """The current fault mode; None when the plug behaves."""
+        return self._fault
+
+    @property
+    def lamp_path(self) -> Path:
+        """The world file this plug's lamp is published in."""
+        return lamp_file(self._world_dir_resolved(), self.host, self.port)
+
+    @property
+    def countdown_rules(self) -> tuple[CountdownRule, ...]:
+        """A snapshot of the rules, fired (disabled) ones included."""
+        now = time.monotonic()
+        return tuple(
+            CountdownRule(r.id, r.name, bool(r.enable), float(r.delay), r.act == 1, float(r.remain(now)))
+            for r in self._rules.values()
+        )
+
+    @property
+    def connection_count(self) -> int:
+        """Open client connections; lets tests see that a hang-up happened."""
+        return len(self._connections)
+
+    # -- lifecycle ----------------------------------------------------------
+
+    async def start(self) -> None:
+        if self._started:
+            raise RuntimeError("SimPlug already started")
+        self._listen()  # binds now, so a free port is known from here on
+        try:
+            # Before the first await: no request may find the plug half-built.
+            self._identity = _identity(self.host, self.port)
+            self._lamp = LampWriter(self.lamp_path, self._ramp_s)
+            self._lamp.record(time.monotonic(), False)
+            await self._await_starting()
+        except BaseException:
+            self._unlisten()
+            await self._close_connections()
+            raise
+        self._started = True
+        if self._fault == "refuse":
+            self._unlisten()
+
+    async def stop(self) -> None:
+        """Unplug it: the network goes, rules are gone and the lamp goes dark.
+
+        A stopped simulator must not leave a lamp lit in the world files, or
+        a camera would see UV that nothing can switch off any more.
+        """
+        if not self._started:
+            return
+        self._started = False
+        self._unlisten()
+        await self._close_connections()
+        self._power_cut()
+
+    async def restart(self) -> None:
+        """A power cycle: connections drop, rules vanish, the relay comes back off.
+
+        The fault mode is the test's knob, not the plug's state, so it
+        survives; a plug set to "refuse" stays refusing.
+        """
+        if not self._started:
+            raise RuntimeError("SimPlug is not started")
+        self._unlisten()
+        await self._close_connections()
+        self._power_cut()
+        if self._fault != "refuse":
+            self._listen()
+            await self._await_starting()
+
+    def set_fault(self, mode: FaultMode) -> None:
+        """Change how the network side misbehaves, effective immediately.
+
+        Synchronous on purpose: from the moment it returns a "refuse" port
+        refuses and a cleared port accepts (into the kernel backlog, served
+        as soon as the loop runs), so tests need no settling time.
+        """
+        if mode not in FAULT_MODES:
+            raise ValueError(f"unknown fault mode {mode!r}; expected one of {sorted(map(str, FAULT_MODES))}")
+        previous = self._fault
+        if self._started and mode == "refuse" and previous != "refuse":
+            self._unlisten()
+            self._hang_up_all()
+        elif self._started and previous == "refuse" and mode != "refuse":
+            self._listen()  # may raise if someone took the port; the fault stays then
+        self._fault = mode
+        if previous != mode:
+            log.info("sim plug %s: fault %s -> %s", self.alias, previous, mode)
+
+    async def __aenter__(self) -> SimPlug:
+        await self.start()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.stop()
+
+    # -- listening ----------------------------------------------------------
+
+    def _listen(self) -> None:
+        """Bind and listen synchronously; asyncio starts accepting in a moment."""
+        sock = _bind(self.host, self._port)
+        self._port = sock.getsockname()[1]
+        task = asyncio.get_running_loop().create_task(self._serve(sock, self._generation))
+        self._starting.add(task)
+        task.add_done_callback(self._starting.discard)
+
+    async def _serve(self, sock: socket.socket, generation: int) -> None:
+        try:
+            server = await asyncio.start_server(functools.partial(self._on_client, generation), sock=sock)
+        except BaseException:
+            sock.close()
+            raise
+        if generation != self._generation:  # refused or stopped while starting
+            server.close()
+            return
+        self._server = server
+
+    def _unlisten(self) -> None:
+        self._generation += 1
+        if self._server is not None:
+            self._server.close()  # closes the listening socket right away
+            self._server = None
+
+    async def _await_starting(self) -> None:
+        while self._starting:
+            await asyncio.gather(*self._starting)
+
+    async def _close_connections(self) -> None:
+        # Never cancel a starting server: it could be left listening unseen.
+        # It notices the bumped generation and closes itself.
+        await self._await_starting()
+        self._hang_up_all()
+        while self._connections:
+            await asyncio.gather(*self._connections, return_exceptions=True)
+
+    def _hang_up_all(self) -> None:
+        """Abort every connection; each handler then ends on its own.
+
+        Abort, not close: close waits for unsent data a stuck client may never
+        read. And no ``Task.cancel()``: on Python 3.11 asyncio's stream server
+        logs a cancelled connection handler as an error.
+        """
+        for writer in list(self._connections.values()):
+            writer.transport.abort()
+
+    # -- one connection -----------------------------------------------------
+
+    async def _on_client(self, generation: int, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        if generation != self._generation or self._fault == "refuse":
+            writer.close()
+            return
+        task = asyncio.current_task()
+        assert task is not None
+        self._connections[task] = writer
+        try:
+            await self._converse(reader, writer)
+        except (asyncio.IncompleteReadError, ConnectionError):
+            pass  # the client went away, mid-message or between messages
+        except _Malformed as exc:
+            log.debug("sim plug %s: hanging up on malformed input: %s", self.alias, exc)
+        except Exception:
+            # A bug here must cost one connection, never the plug.
+            log.exception("sim plug %s: connection handler failed", self.alias)
+        finally:
+            self._connections.pop(task, None)
+            writer.close()
+
+    async def _converse(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        """Answer requests one after another on one persistent connection."""
+        while True:
+            (length,) = _HEADER.unpack(await reader.readexactly(_HEADER.size))
+            if length > MAX_REQUEST_BYTES:
+                raise _Malformed(f"request of {length} bytes")
+            body = await reader.readexactly(length)
+            fault = self._fault
+            if fault in ("drop", "refuse"):
+                return
+            if fault == "freeze":
+                continue  # swallowed: the relay never hears of it
+            if fault == "garbage":
+                writer.write(self._garbage())
+            else:
+                reply = self.handle(_decode(body), ignore=fault == "ignore")
+                writer.write(encode_frame(reply))
+            await writer.drain()
+
+    def _garbage(self) -> bytes:
+        """A well-framed reply whose payload is never valid UTF-8, hence never JSON."""
+        plain = b"\xff" + self._rng.randbytes(self._rng.randrange(8, 64))
+        return _HEADER.pack(len(plain)) + xor_encrypt(plain)
+
+    # -- requests -----------------------------------------------------------
+
+    def handle(self, request: dict[str, Any], *, ignore: bool = False) -> dict[str, Any]:
+        """Answer every module and method of one request, in request order.
+
+        Order matters: ``delete_all_rules`` then ``add_rule`` in one request
+        is how a client replaces the single countdown rule.
+        """
+        reply: dict[str, Any] = {}
+        for module, methods in request.items():
+            if module == "context":
+                continue  # child addressing; a single plug has no children
+            handlers = self._modules.get(module)
+            if handlers is None:
+                reply[module] = _error(ERR_MODULE, "module not support")
+                continue
+            if not isinstance(methods, dict):
+                reply[module] = _error(ERR_ARG, "invalid argument")
+                continue
+            answers: dict[str, Any] = {}
+            for method, args in methods.items():
+                answers[method] = self._call(module, method, handlers.get(method), args, ignore)
+            reply[module] = answers
+        return reply
+
+    def _call(self, module: str, method: str, handler: Handler | None, args: Any, ignore: bool) -> dict[str, Any]:
+        if handler is None:
+            return _error(ERR_METHOD, "member not support")
+        if args is None:
+            args = {}
+        if not isinstance(args, dict):
+            return _error(ERR_ARG, "invalid argument")
+        if ignore and (module, method) in _WRITES:
+            fake = {"id": self._new_rule_id()} if method == "add_rule" else {}
+            return {**fake, "err_code": 0}
+        try:
+            return {**handler(args), "err_code": 0}
+        except _DeviceError as exc:
+            return _error(exc.code, exc.message)
+
+    # system
+
+    def _get_sysinfo(self, args: dict[str, Any]) -> dict[str, Any]:
+        now = time.monotonic()
+        on_time = int(now - self._on_since) if self._relay_on and self._on_since is not None else 0
+        active = any(r.deadline is not None for r in self._rules.values())
+        return {
+            "sw_ver": "1.0.5 Build 240101 Rel.000000",
+            "hw_ver": "5.0",
+            "model": "HS103(US)",
+            "type": "IOT.SMARTPLUGSWITCH",
+            # Must not contain "light" or "Dimmer": python-kasa would take it
+            # for a wall switch or a dimmer.
+            "dev_name": "Smart Wi-Fi Plug Mini (luvd sim)",
+            "alias": self.alias,
+            **self._identity,
+            "icon_hash": "",
+            "rssi": -40,
+            "feature": "TIM",  # no "ENE": no energy meter
+            "updating": 0,
+            "led_off": self._led_off,
+            "relay_state": int(self._relay_on),
+            "on_time": on_time,
+            "active_mode": "count_down" if active else "none",
+            "next_action": {"type": -1},
+        }
+
+    def _set_relay_state(self, args: dict[str, Any]) -> dict[str, Any]:
+        self._switch(_flag(args, "state"))
+        return {}
+
+    def _set_led_off(self, args: dict[str, Any]) -> dict[str, Any]:
+        self._led_off = int(_flag(args, "off"))
+        return {}
+
+    def _set_dev_alias(self, args: dict[str, Any]) -> dict[str, Any]:
+        alias = args.get("alias")
+        if not isinstance(alias, str):
+            raise _DeviceError(ERR_ARG, "invalid argument")
+        self.alias = alias
+        return {}
+
+    # time
+
+    def _get_time(self, args: dict[str, Any]) -> dict[str, Any]:
+        now = datetime.now(UTC)
+        return {"year": now.year, "month": now.month, "mday": now.day, "hour": now.hour, "min": now.minute, "sec": now.second}
+
+    def _get_timezone(self, args: dict[str, Any]) -> dict[str, Any]:
+        return {"index": _TZ_INDEX_UTC}
+
+    # count_down
+
+    def _get_rules(self, args: dict[str, Any]) -> dict[str, Any]:
+        now = time.monotonic()
+        return {"rule_list": [rule.wire(now) for rule in self._rules.values()]}
+
+    def _add_rule(self, args: dict[str, Any]) -> dict[str, Any]:
+        if self._rules:
+            # Real plugs hold one countdown, fired or not: replace it with
+            # delete_all_rules + add_rule, or edit_rule.
+            raise _DeviceError(ERR_TABLE_FULL, "table is full")
+        rule = _Rule(
+            id=self._new_rule_id(),
+            name=_name(args.get("name", "")),
+            enable=int(_flag(args, "enable")) if "enable" in args else 1,
+            delay=_delay(args),
+            act=int(_flag(args, "act")),
+        )
+        self._rules[rule.id] = rule
+        self._arm(rule)
+        return {"id": rule.id}
+
+    def _edit_rule(self, args: dict[str, Any]) -> dict[str, Any]:
+        rule = self._rule(args)
+        # Validate everything before changing anything.
+        name = _name(args["name"]) if "name" in args else rule.name
+        enable = int(_flag(args, "enable")) if "enable" in args else rule.enable
+        delay = _delay(args) if "delay" in args else rule.delay
+        act = int(_flag(args, "act")) if "act" in args else rule.act
+        rule.name, rule.enable, rule.delay, rule.act = name, enable, delay, act
+        self._arm(rule)
+        return {}
+
+    def _delete_rule(self, args: dict[str, Any]) -> dict[str, Any]:
+        rule = self._rule(args)
+        rule.disarm()
+        del self._rules[rule.id]
+        return {}
+
+    def _delete_all_rules(self, args: dict[str, Any]) -> dict[str, Any]:
+        self._clear_rules()
+        return {}
+
+    def _rule(self, args: dict[str, Any]) -> _Rule:
+        rule_id = args.get("id")
+        rule = self._rules.get(rule_id) if isinstance(rule_id, str) else None
+        if rule is None:
+            raise _DeviceError(ERR_NO_ENTRY, "entry not exist")
+        return rule
+
+    def _new_rule_id(self) -> str:
+        return f"{self._rng.getrandbits(128):032X}"
+
+    # -- the physical side --------------------------------------------------
+
+    def _arm(self, rule: _Rule) -> None:
+        """(Re)start a rule's timer from now; a timer, not a task, so nothing to leak."""
+        rule.disarm()
+        if rule.enable:
+            loop = asyncio.get_running_loop()
+            rule.deadline = time.monotonic() + rule.delay
+            rule.timer = loop.call_later(rule.delay, self._fire, rule.id)
+
+    def _fire(self, rule_id: str) -> None:
+        rule = self._rules.get(rule_id)
+        if rule is None:
+            return
+        # Like firmware: the rule stays, disabled, until someone deletes it.
+        rule.disarm()
+        rule.enable = 0
+        log.info("sim plug %s: countdown %r fired, relay %s", self.alias, rule.name, "on" if rule.act else "off")
+        self._switch(rule.act == 1)
+
+    def _clear_rules(self) -> None:
+        for rule in self._rules.values():
+            rule.disarm()
+        self._rules.clear()
+
+    def _switch(self, on: bool) -> None:
+        """The relay reports the new state at once; the contacts follow later."""
+        now = time.monotonic()
+        if on and not self._relay_on:
+            self._on_since = now
+        self._relay_on = on
+        assert self._lamp is not None
+        self._lamp.record(now + self._rng.uniform(*self._latency), on)
+
+    def _power_cut(self) -> None:
+        """Power goes: no relay latency, the lamp is dark from now on."""
+        self._clear_rules()
+        self._relay_on = False
+        self._on_since = None
+        if self._lamp is not None:
+            self._lamp.record(time.monotonic(), False)
+
+    def _world_dir_resolved(self) -> Path:
+        return self._world_dir if self._world_dir is not None else default_world_dir()
+
+
+async def run_plug(
+    host: str,
+    port: int,
+    *,
+    alias: str,
+    world_dir: Path | None,
+    relay_latency_s: tuple[float, float],
+    led_ramp_s: float,
+) -> None:
+    """Serve one plug until cancelled, for ``luvd sim-plug``."""
+    async with SimPlug(
+        host, port, alias=alias, world_dir=world_dir, relay_latency_s=relay_latency_s, led_ramp_s=led_ramp_s
+    ) as plug:
+        log.info("sim plug %s listening on %s:%d", alias, host, plug.port)
+        await asyncio.get_running_loop().create_future()
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    """A listening socket; SO_REUSEADDR so a restart gets the same port back."""
+    family, type_, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)[0]
+    sock = socket.socket(family, type_, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(addr)
+        sock.listen(16)
+        sock.setblocking(False)
+    except BaseException:
+        sock.close()
+        raise
+    return sock
+
+
+def _identity(host: str, port: int) -> dict[str, str]:
+    """Stable ids per host:port, so a restarted plug is recognisably the same plug.
+
+    The MAC is locally administered (02:...), so it can never clash with a
+    real TP-Link plug on the same network.
+    """
+    digest = hashlib.sha256(f"luvd-sim-plug:{host}:{port}".encode()).hexdigest().upper()
+    mac = ":".join(["02", *(digest[i : i + 2] for i in range(0, 10, 2))])
+    return {"mac": mac, "deviceId": digest[:40], "hwId": digest[40:56] * 2, "oemId": digest[56:64] * 4}
+
+
+def _decode(body: bytes) -> dict[str, Any]:
+    try:
+        request = json.loads(xor_decrypt(body).decode("utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise _Malformed(f"not JSON: {exc}") from None
+    if not isinstance(request, dict):
+        raise _Malformed(f"JSON {type(request).__name__}, not an object")
+    return request
+
+
+def _error(code: int, message: str) -> dict[str, Any]:
+    return {"err_code": code, "err_msg": message}
+
+
+def _flag(args: dict[str, Any], key: str) -> bool:
+    value = args.get(key)
+    if isinstance(value, bool) or value not in (0, 1):
+        raise _DeviceError(ERR_ARG, "invalid argument")
+    return value == 1
+
+
+def _delay(args: dict[str, Any]) -> float:
+    """Seconds; firmware takes whole seconds, fractions are for fast tests."""
+    value = args.get("delay")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+        raise _DeviceError(ERR_ARG, "invalid argument")
+    return value
+
+
+def _name(value: Any) -> str:
+    if not isinstance(value, str):
+        raise _DeviceError(ERR_ARG, "invalid argument")
+    return value
