@@ -26,7 +26,13 @@ class VerifyConfig(Section):
     settle_tolerance: float = Field(default=0.06, gt=0, le=0.5)
     #: Mean absolute difference (8-bit levels, after exposure normalisation)
     #: above which the scene is said to have moved.
-    motion_threshold: float = Field(default=6.0, gt=0)
+    motion_threshold: float = Field(default=8.0, gt=0)
+    #: Fraction of the image that may exceed ``motion_threshold`` before the
+    #: scene counts as moved (sensor noise and flicker stay below it).
+    motion_fraction: float = Field(default=0.004, gt=0, le=1)
+    #: A UV frame at each exposure must match the calibrated exposure ratio
+    #: within this relative error, or it is taken to be stale.
+    exposure_tolerance: float = Field(default=0.12, gt=0, le=1)
 
 
 class CaptureConfig(Section):
@@ -42,7 +48,9 @@ class CaptureConfig(Section):
     ordering: Literal["alternate", "white_first"] = "alternate"
     #: Attempts per request when verification fails, within its deadline.
     max_attempts: int = Field(default=3, ge=1, le=10)
-    #: Requests arriving within this window share one light cycle.
+    #: Requests from different robots that arrive within the coalescing
+    #: window share one light cycle.
+    coalesce: bool = True
     coalesce_window_ms: float = Field(default=20.0, ge=0, le=2000)
     queue_limit: int = Field(default=32, ge=1, le=10000)
     per_robot_limit: int = Field(default=8, ge=1, le=10000)

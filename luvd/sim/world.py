@@ -162,3 +162,55 @@ class LampReader:
             )
             self._stamp = stamp
         return self._state
+
+
+@dataclass(frozen=True)
+class SceneState:
+    """Which scene is on the table, and since when (monotonic seconds)."""
+
+    seed: int
+    t: float
+    task: str | None = None
+    painted: bool | None = None
+
+
+def scene_file(world_dir: Path) -> Path:
+    return world_dir / "scene.json"
+
+
+def camera_fault_file(world_dir: Path, camera: str) -> Path:
+    """While this file exists the simulated camera ``camera`` is dead (unplugged)."""
+    return world_dir / f"fault-camera-{camera}"
+
+
+def move_scene(world_dir: Path, seed: int, *, t: float, task: str | None = None, painted: bool | None = None) -> None:
+    """A robot moved the objects: from ``t`` on, cameras see scene ``seed``."""
+    world_dir.mkdir(parents=True, exist_ok=True)
+    path = scene_file(world_dir)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({"seed": seed, "t": t, "task": task, "painted": painted}))
+    os.replace(tmp, path)
+
+
+class SceneReader:
+    """The camera side of :func:`move_scene`, cached by file identity."""
+
+    def __init__(self, world_dir: Path) -> None:
+        self.path = scene_file(world_dir)
+        self._stamp: tuple[int, int] | None = None
+        self._state: SceneState | None = None
+
+    def state(self) -> SceneState | None:
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            return None
+        stamp = (st.st_mtime_ns, st.st_ino)
+        if stamp != self._stamp:
+            try:
+                body = json.loads(self.path.read_text())
+                self._state = SceneState(int(body["seed"]), float(body["t"]), body.get("task"), body.get("painted"))
+            except (OSError, ValueError, KeyError, TypeError):
+                return self._state
+            self._stamp = stamp
+        return self._state

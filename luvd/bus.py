@@ -1,0 +1,255 @@
+"""Zenoh sessions and the bridges between Zenoh threads and asyncio.
+
+zenoh-python is synchronous and runs callbacks on its own threads. Every
+bridge here hands samples to the event loop with ``call_soon_threadsafe``
+into a *bounded* queue, because a default Python-callback subscriber queues
+without limit and a slow consumer would grow memory until the OOM killer
+takes the daemon. Two policies exist: ``ring`` keeps the newest items (live
+viewers, inference) and ``block`` makes the Zenoh thread wait (storage: no
+sample may be lost, so back-pressure reaches the publisher instead).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+from collections import deque
+from collections.abc import AsyncIterator, Callable
+from types import TracebackType
+from typing import Any, Generic, Literal, Self, TypeVar
+
+import zenoh
+
+from .config import ZenohConfig
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+Policy = Literal["ring", "block"]
+
+
+def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
+    """Translate our typed settings into a Zenoh config, scouting off by default."""
+    z = zenoh.Config()
+
+    def put(key: str, value: Any) -> None:
+        z.insert_json5(key, json.dumps(value))
+
+    put("mode", cfg.mode)
+    put("scouting/multicast/enabled", cfg.multicast_scouting)
+    put("listen/endpoints", cfg.listen)
+    put("connect/endpoints", cfg.connect)
+    put("transport/shared_memory/enabled", cfg.shared_memory)
+    put("transport/link/tx/lease", cfg.lease_ms)
+    if cfg.mode != "router":
+        put("connect/timeout_ms", cfg.connect_timeout_ms)
+    if cfg.tls is not None:
+        tls = cfg.tls
+        put("transport/link/tls/root_ca_certificate", tls.root_ca)
+        if tls.certificate:
+            put("transport/link/tls/listen_certificate", tls.certificate)
+            put("transport/link/tls/connect_certificate", tls.certificate)
+        if tls.private_key:
+            put("transport/link/tls/listen_private_key", tls.private_key)
+            put("transport/link/tls/connect_private_key", tls.private_key)
+        put("transport/link/tls/enable_mtls", tls.mtls)
+    return z
+
+
+def client_config(daemon: ZenohConfig) -> ZenohConfig:
+    """Settings for a client on the daemon's host: connect to where the daemon listens.
+
+    A rig file describes the daemon's side; clients that are handed the same
+    file (``luvd capture --config rig.toml``) should reach the daemon without
+    a second file, and must not listen on the daemon's port themselves.
+    """
+    if daemon.connect and not daemon.listen:
+        return daemon
+    return daemon.model_copy(update={"mode": "peer", "listen": [], "connect": list(daemon.listen) or list(daemon.connect)})
+
+
+class Inbox(Generic[T]):
+    """A bounded queue fed from Zenoh threads and drained by the event loop."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, capacity: int, policy: Policy) -> None:
+        self._loop = loop
+        self._items: deque[T] = deque()
+        self._capacity = capacity
+        self._policy = policy
+        self._waiter: asyncio.Future[None] | None = None
+        self._space = asyncio.Semaphore(capacity) if policy == "block" else None
+        self.dropped = 0
+        self.closed = False
+
+    # -- Zenoh thread side -------------------------------------------------
+    def feed(self, item: T) -> None:
+        if self.closed:
+            return
+        if self._space is not None:
+            # Wait for room on the Zenoh thread: back-pressure, never loss.
+            fut = asyncio.run_coroutine_threadsafe(self._space.acquire(), self._loop)
+            try:
+                fut.result()
+            except RuntimeError:  # loop closed while we waited
+                return
+        try:
+            self._loop.call_soon_threadsafe(self._push, item)
+        except RuntimeError:
+            pass  # the loop is gone: the process is shutting down
+
+    # -- event loop side ---------------------------------------------------
+    def _push(self, item: T) -> None:
+        if self.closed:
+            return
+        if self._space is None and len(self._items) >= self._capacity:
+            self._items.popleft()
+            self.dropped += 1
+        self._items.append(item)
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_result(None)
+
+    def close(self) -> None:
+        self.closed = True
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_result(None)
+
+    async def get(self) -> T:
+        while not self._items:
+            if self.closed:
+                raise StopAsyncIteration
+            self._waiter = self._loop.create_future()
+            await self._waiter
+        item = self._items.popleft()
+        if self._space is not None:
+            self._space.release()
+        return item
+
+    def get_nowait(self) -> T | None:
+        if not self._items:
+            return None
+        item = self._items.popleft()
+        if self._space is not None:
+            self._space.release()
+        return item
+
+    def __aiter__(self) -> AsyncIterator[T]:
+        return self
+
+    async def __anext__(self) -> T:
+        return await self.get()
+
+
+class Bus:
+    """One Zenoh session, opened and closed as an async context manager.
+
+    A session with Python-callback subscribers that is never closed hangs the
+    interpreter at exit, so everything declared through a Bus is undeclared
+    and the session closed on the way out, error or not.
+    """
+
+    def __init__(self, cfg: ZenohConfig) -> None:
+        self.cfg = cfg
+        self._session: zenoh.Session | None = None
+        self._declared: list[Any] = []
+        self._inboxes: list[Inbox[Any]] = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError("the bus is not open")
+        return self._session
+
+    async def __aenter__(self) -> Self:
+        self._loop = asyncio.get_running_loop()
+        self._session = await asyncio.to_thread(zenoh.open, zenoh_config(self.cfg))
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        for inbox in self._inboxes:
+            inbox.close()
+        declared, self._declared = self._declared, []
+        session, self._session = self._session, None
+        if session is None:
+            return
+
+        def shutdown() -> None:
+            for entity in reversed(declared):
+                try:
+                    entity.undeclare()
+                except zenoh.ZError:
+                    pass
+            session.close()
+
+        await asyncio.to_thread(shutdown)
+
+    def _inbox(self, capacity: int, policy: Policy) -> Inbox[Any]:
+        assert self._loop is not None
+        inbox: Inbox[Any] = Inbox(self._loop, capacity, policy)
+        self._inboxes.append(inbox)
+        return inbox
+
+    def subscribe(self, key: str, *, capacity: int = 8, policy: Policy = "ring") -> Inbox[zenoh.Sample]:
+        inbox = self._inbox(capacity, policy)
+        self._declared.append(self.session.declare_subscriber(key, inbox.feed))
+        return inbox
+
+    def queryable(self, key: str, *, capacity: int = 1024) -> Inbox[zenoh.Query]:
+        # Queries are tiny and every one must be answered, so the inbox is
+        # generous and overflow is handled by the scheduler (QUEUE_FULL), not here.
+        inbox = self._inbox(capacity, "ring")
+        self._declared.append(self.session.declare_queryable(key, inbox.feed))
+        return inbox
+
+    def liveliness_token(self, key: str) -> zenoh.LivelinessToken:
+        token = self.session.liveliness().declare_token(key)
+        self._declared.append(token)
+        return token
+
+    def publisher(
+        self,
+        key: str,
+        *,
+        priority: zenoh.Priority = zenoh.Priority.DATA,
+        express: bool = False,
+        congestion: zenoh.CongestionControl = zenoh.CongestionControl.DROP,
+    ) -> zenoh.Publisher:
+        pub = self.session.declare_publisher(key, priority=priority, express=express, congestion_control=congestion)
+        self._declared.append(pub)
+        return pub
+
+    async def put(self, key: str, payload: bytes, **qos: Any) -> None:
+        """Publish off the event loop: a large frame on a slow link can block."""
+        session = self.session
+        await asyncio.to_thread(session.put, key, payload, **qos)
+
+    async def get(self, selector: str, payload: bytes | None = None, *, timeout: float) -> list[zenoh.Reply]:
+        """A query, answered by every matching queryable within ``timeout``."""
+        session = self.session
+
+        def run() -> list[zenoh.Reply]:
+            replies = session.get(selector, payload=payload, timeout=timeout)
+            return list(replies)
+
+        return await asyncio.to_thread(run)
+
+
+def make_callback(loop: asyncio.AbstractEventLoop, fn: Callable[[T], None]) -> Callable[[T], None]:
+    """Run ``fn`` on the event loop for each item a Zenoh thread delivers."""
+
+    def deliver(item: T) -> None:
+        try:
+            loop.call_soon_threadsafe(fn, item)
+        except RuntimeError:
+            pass
+
+    return deliver

@@ -1,0 +1,179 @@
+"""The ``luvd`` command line: one program, a subcommand per job."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from .config import load_rig
+from .errors import CaptureError, ConfigError, LuvdError
+
+log = logging.getLogger("luvd")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=getattr(logging, args.log_level.upper()),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    if not hasattr(args, "run"):
+        parser.print_help()
+        return 2
+    try:
+        return int(asyncio.run(args.run(args)) or 0)
+    except ConfigError as exc:
+        print(f"luvd: configuration error\n{exc}", file=sys.stderr)
+        return 2
+    except CaptureError as exc:
+        print(f"luvd: {exc.code}: {exc}", file=sys.stderr)
+        return 1
+    except LuvdError as exc:
+        print(f"luvd: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="luvd", description="Capture daemon for LUV (Labels from UltraViolet).")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    sub = p.add_subparsers(metavar="COMMAND")
+
+    s = sub.add_parser("serve", help="run the daemon for one rig")
+    s.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
+    s.set_defaults(run=_serve)
+
+    s = sub.add_parser("capture", help="ask a running daemon for one verified pair")
+    s.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
+    s.add_argument("--robot", required=True, help="this robot's name, [A-Za-z0-9_-]{1,64}")
+    s.add_argument("--camera", action="append", dest="cameras", help="camera to capture (repeatable; default all)")
+    s.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE", help="metadata copied into the pair")
+    s.add_argument("--timeout", type=float, default=10.0, help="seconds before DEADLINE_EXCEEDED (default 10)")
+    s.add_argument("--json", action="store_true", help="print the reply as JSON")
+    s.set_defaults(run=_capture)
+
+    s = sub.add_parser("status", help="print a running daemon's status once")
+    s.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
+    s.add_argument("--timeout", type=float, default=5.0)
+    s.set_defaults(run=_status)
+
+    s = sub.add_parser("sim-plug", help="run one simulated Kasa plug on loopback")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, required=True)
+    s.add_argument("--alias", default=None)
+    s.add_argument("--world", type=Path, default=None, help="world directory shared with simulated cameras")
+    s.add_argument("--latency-ms", type=float, nargs=2, default=(40.0, 80.0), metavar=("LOW", "HIGH"))
+    s.add_argument("--ramp-ms", type=float, default=10.0)
+    s.set_defaults(run=_sim_plug)
+
+    s = sub.add_parser("demo", help="a complete simulated rig with robots capturing pairs")
+    s.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
+    s.add_argument("--robots", type=int, default=2, help="simulated robots (default 2)")
+    s.add_argument("--pairs", type=int, default=10, help="pairs per robot (default 10)")
+    s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    s.set_defaults(run=_demo)
+
+    s = sub.add_parser("bench", help="benchmarks on the simulated rig")
+    bench = s.add_subparsers(metavar="BENCH")
+    b = bench.add_parser("cycle", help="cycle time against the physical floor and the original code")
+    b.add_argument("--pairs", type=int, default=30, help="captures per measurement (default 30)")
+    b.add_argument("--json", action="store_true", help="print the results as JSON")
+    b.add_argument("--out", type=Path, default=Path("bench-cycle.json"), help="where to write the JSON")
+    b.set_defaults(run=_bench_cycle)
+    return p
+
+
+async def _serve(args: argparse.Namespace) -> int:
+    from .daemon import Daemon
+
+    cfg = load_rig(args.config)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    await Daemon(cfg).run(stop)
+    return 0
+
+
+def _parse_meta(items: list[str]) -> dict[str, Any]:
+    meta: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise LuvdError(f"--meta {item!r}: expected KEY=VALUE")
+        try:
+            meta[key] = json.loads(value)
+        except ValueError:
+            meta[key] = value
+    return meta
+
+
+async def _capture(args: argparse.Namespace) -> int:
+    from clients.robot import RigClient
+
+    from .bus import client_config
+
+    cfg = load_rig(args.config)
+    async with RigClient(cfg.rig, client_config(cfg.zenoh)) as rig:
+        await rig.wait_for_daemon(timeout=min(args.timeout, 10.0))
+        result = await rig.capture(args.robot, meta=_parse_meta(args.meta), cameras=args.cameras, timeout=args.timeout)
+    reply = result.reply
+    if args.json:
+        print(json.dumps({**reply.to_map(), "round_trip_ms": result.round_trip_ms}))
+    else:
+        t = reply.timings
+        print(
+            f"pair {reply.seq} at {reply.key}: cycle {t['cycle_ms']:.0f} ms, "
+            f"round trip {result.round_trip_ms:.0f} ms, {reply.attempts} attempt(s)"
+        )
+    return 0
+
+
+async def _status(args: argparse.Namespace) -> int:
+    from . import protocol
+    from .bus import Bus, client_config
+
+    cfg = load_rig(args.config)
+    async with Bus(client_config(cfg.zenoh)) as bus:
+        inbox = bus.subscribe(protocol.status_key(cfg.rig), capacity=1)
+        try:
+            sample = await asyncio.wait_for(inbox.get(), args.timeout)
+        except TimeoutError:
+            raise LuvdError(f"no status from rig {cfg.rig!r} within {args.timeout:.0f} s; is the daemon running?") from None
+        status = protocol.Status.decode(sample.payload.to_bytes())
+    print(json.dumps(status.to_map(), indent=2, default=str))
+    return 0
+
+
+async def _sim_plug(args: argparse.Namespace) -> int:
+    from .sim.plug import run_plug
+
+    await run_plug(
+        args.host,
+        args.port,
+        alias=args.alias or f"luvd-sim-{args.port}",
+        world_dir=args.world,
+        relay_latency_s=(args.latency_ms[0] / 1000.0, args.latency_ms[1] / 1000.0),
+        led_ramp_s=args.ramp_ms / 1000.0,
+    )
+    return 0
+
+
+async def _demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    return await run_demo(load_rig(args.config), robots=args.robots, pairs=args.pairs, as_json=args.json)
+
+
+async def _bench_cycle(args: argparse.Namespace) -> int:
+    from .bench import run_cycle_bench
+
+    return await run_cycle_bench(pairs=args.pairs, as_json=args.json, out=args.out)

@@ -1,0 +1,186 @@
+"""The queue of capture requests in front of the one set of lights.
+
+The lights are shared, so cycles are strictly serial, and what the queue
+decides is who goes next and who goes together:
+
+- robots are served round-robin, so a chatty robot cannot starve a quiet one;
+- every robot's oldest waiting request that arrived within the coalescing
+  window of the batch's first joins the same light cycle (each robot is
+  waiting, so every scene is still; one cycle serves them all);
+- a request that cannot be served by its deadline is answered
+  ``DEADLINE_EXCEEDED`` at the deadline, not when its turn comes;
+- when the queue is full the answer is ``QUEUE_FULL`` at once: a fast "no"
+  lets a robot do something useful instead of waiting to time out.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections import OrderedDict, deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from .config import CaptureConfig
+from .errors import CaptureError, DeadlineExceeded, QueueFull, ShuttingDown
+from .protocol import CaptureRequest
+
+#: A robot that asked within this many seconds is expected to ask again soon,
+#: so a batch waits (up to the coalescing window) for it to join.
+ACTIVE_S = 2.0
+
+
+@dataclass(eq=False)
+class Ticket:
+    """One request on its way through the daemon."""
+
+    request: CaptureRequest
+    t_arrival: float
+    deadline: float
+    future: asyncio.Future[Any] = field(repr=False)
+    t_dequeued: float | None = None
+    _timer: asyncio.TimerHandle | None = field(default=None, repr=False)
+
+    @property
+    def robot(self) -> str:
+        return self.request.robot
+
+    @property
+    def done(self) -> bool:
+        return self.future.done()
+
+    def resolve(self, result: Any) -> None:
+        if not self.future.done():
+            self.future.set_result(result)
+        self._cancel_timer()
+
+    def fail(self, exc: CaptureError) -> None:
+        if not self.future.done():
+            self.future.set_exception(exc)
+        self._cancel_timer()
+
+    def _cancel_timer(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+
+class Scheduler:
+    def __init__(self, cfg: CaptureConfig) -> None:
+        self.cfg = cfg
+        self._queues: OrderedDict[str, deque[Ticket]] = OrderedDict()
+        self._size = 0
+        self._wakeup = asyncio.Event()
+        self._closed: CaptureError | None = None
+        self.coalesce = cfg.coalesce
+        self._last_seen: dict[str, float] = {}
+
+    def __len__(self) -> int:
+        return self._size
+
+    def per_robot(self) -> dict[str, int]:
+        return {robot: len(q) for robot, q in self._queues.items() if q}
+
+    def pending(self) -> bool:
+        return self._size > 0
+
+    def submit(self, request: CaptureRequest, *, t_arrival: float | None = None) -> Ticket:
+        """Queue a request, or raise the error its robot should get now."""
+        if self._closed is not None:
+            raise ShuttingDown("the daemon is shutting down")
+        now = time.monotonic() if t_arrival is None else t_arrival
+        queue = self._queues.get(request.robot)
+        if self._size >= self.cfg.queue_limit:
+            raise QueueFull(f"{self._size} requests are waiting (capture.queue_limit = {self.cfg.queue_limit})")
+        if queue is not None and len(queue) >= self.cfg.per_robot_limit:
+            raise QueueFull(
+                f"robot {request.robot!r} already has {len(queue)} requests waiting "
+                f"(capture.per_robot_limit = {self.cfg.per_robot_limit})"
+            )
+        deadline_ms = request.deadline_ms if request.deadline_ms is not None else self.cfg.default_deadline_ms
+        loop = asyncio.get_running_loop()
+        ticket = Ticket(request, now, now + deadline_ms / 1000.0, loop.create_future())
+        ticket._timer = loop.call_at(loop.time() + (ticket.deadline - time.monotonic()), self._expire, ticket)
+        if queue is None:
+            queue = self._queues[request.robot] = deque()
+        queue.append(ticket)
+        self._size += 1
+        self._last_seen[request.robot] = now
+        self._wakeup.set()
+        return ticket
+
+    def _expire(self, ticket: Ticket) -> None:
+        ticket._timer = None
+        queue = self._queues.get(ticket.robot)
+        if queue is not None and ticket in queue:
+            queue.remove(ticket)
+            self._size -= 1
+            ticket.fail(DeadlineExceeded("the deadline passed while the request was queued"))
+        else:
+            ticket.fail(DeadlineExceeded("the deadline passed before the capture finished"))
+
+    async def next_batch(self, timeout: float | None = None) -> list[Ticket]:
+        """Wait for work and return the tickets that share the next cycle.
+
+        Returns an empty list after ``timeout`` seconds without work, so the
+        capture loop can still prove it is alive to systemd's watchdog.
+        """
+        while True:
+            if self._size == 0:
+                if self._closed is not None:
+                    return []
+                self._wakeup.clear()
+                try:
+                    await asyncio.wait_for(self._wakeup.wait(), timeout)
+                except TimeoutError:
+                    return []
+                continue
+            first_robot, first = self._oldest_head()
+            batch = [first]
+            if self.coalesce:
+                window_end = first.t_arrival + self.cfg.coalesce_window_ms / 1000.0
+                # Wait for the window to close unless every robot that has been
+                # active lately is already waiting: a lone robot never waits,
+                # and a queue that built up during the last cycle goes at once.
+                while (delay := window_end - time.monotonic()) > 0 and not self._everyone_waiting():
+                    self._wakeup.clear()
+                    try:
+                        await asyncio.wait_for(self._wakeup.wait(), delay)
+                    except TimeoutError:
+                        break
+                if first.done:
+                    continue  # it expired while we waited
+                batch += [
+                    q[0]
+                    for robot, q in self._queues.items()
+                    if robot != first_robot and q and q[0].t_arrival <= window_end
+                ]
+            now = time.monotonic()
+            for ticket in batch:
+                self._queues[ticket.robot].remove(ticket)
+                self._size -= 1
+                ticket.t_dequeued = now
+                # Round-robin: a robot that was just served goes to the back.
+                self._queues.move_to_end(ticket.robot)
+            return batch
+
+    def _everyone_waiting(self) -> bool:
+        horizon = time.monotonic() - ACTIVE_S
+        return all(q for robot, q in self._queues.items() if self._last_seen.get(robot, 0.0) >= horizon)
+
+    def _oldest_head(self) -> tuple[str, Ticket]:
+        # Round-robin order is the OrderedDict order; the first robot with
+        # work goes next.
+        for robot, queue in self._queues.items():
+            if queue:
+                return robot, queue[0]
+        raise AssertionError("next_batch called with an empty queue")
+
+    def close(self) -> None:
+        """Answer everything still queued with SHUTTING_DOWN."""
+        self._closed = ShuttingDown("the daemon is shutting down")
+        for queue in self._queues.values():
+            while queue:
+                queue.popleft().fail(ShuttingDown("the daemon is shutting down"))
+        self._size = 0
+        self._wakeup.set()

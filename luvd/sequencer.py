@@ -1,0 +1,483 @@
+"""One light cycle: a standard frame under white light and one UV frame per
+exposure, verified, from every camera involved.
+
+Nothing here sleeps to let things settle. Each step sends its command and
+then reads frames until their statistics and timestamps show the command
+took effect, bounded by ``settle_timeout_s``:
+
+- a frame is used only if its exposure *started* after the command that it
+  depends on (buffered frames are skipped by timestamp);
+- light has settled when two consecutive frames agree in brightness;
+- an exposure has taken effect when the frame's brightness relative to the
+  settled UV frame matches the ratio measured at start-up.
+
+Speed comes from pipelining exposures: once UV has settled, the next
+exposure is sent while the current one is still being exposed, so each UV
+image costs one frame instead of the two or three a set-then-wait loop needs.
+If a frame does not match what the pipeline predicted, the cycle falls back
+to setting and confirming one exposure at a time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from .cameras.feed import CameraFeed
+from .config import CameraConfig, CaptureConfig
+from .errors import CameraUnavailable, LightingNotVerified, SceneMoved
+from .lighting import LightController
+from .photometry import Look, motion, ratio
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """What one camera sees under each lighting, measured at start-up.
+
+    Levels are thumbnail means at the std settings. Gains are brightness
+    ratios to those settings, per UV exposure; they describe the sensor, not
+    the scene, so they hold when the robots change what is on the table.
+    """
+
+    white: float
+    dark: float
+    uv: float
+    white_gain: tuple[float, ...]  # under white: level at uv exposure i / level at std
+    uv_gain: tuple[float, ...]  # under UV: level at uv exposure i / level at uv exposure 0
+    uv_std_gain: float  # under UV: level at std settings / level at uv exposure 0
+    delay_frames: int
+
+
+@dataclass
+class CameraShot:
+    """One camera's part of a pair."""
+
+    camera: str
+    std: Look
+    uv: list[Look]
+    exposures: list[tuple[float, float]]  # (exposure, gain) of each uv frame
+    std_settings: tuple[float, float]
+    white_ratio: float
+    uv_ratio: float
+    motion: float
+
+
+@dataclass
+class Cycle:
+    """The outcome of one light cycle."""
+
+    shots: dict[str, CameraShot]
+    order: str
+    t_request: float
+    t_start: float
+    t_std: float  # when every std frame was in hand
+    t_uv: float  # when every UV frame was in hand
+    t_end: float
+    toggles: int
+    pipelined: bool = True
+    notes: list[str] = field(default_factory=list)
+
+
+class Sequencer:
+    """Runs light cycles on a rig's lights and camera feeds."""
+
+    def __init__(
+        self,
+        lights: LightController,
+        feeds: dict[str, CameraFeed],
+        cameras: dict[str, CameraConfig],
+        capture: CaptureConfig,
+    ) -> None:
+        self.lights = lights
+        self.feeds = feeds
+        self.cameras = cameras
+        self.cfg = capture
+        self.verify = capture.verify
+        self.calibration: dict[str, Calibration] = {}
+
+    # ------------------------------------------------------------------ idle
+    async def to_idle(self) -> None:
+        """White on, UV off, std exposure: the state the live stream shows."""
+        await self.lights.to_white()
+        await asyncio.gather(*(self._set_std(name) for name in self.feeds if self.feeds[name].ok))
+
+    async def _set_std(self, name: str) -> None:
+        cam = self.cameras[name]
+        feed = self.feeds[name]
+        if feed.settings != (cam.std_exposure, cam.std_gain):
+            await feed.set_exposure(cam.std_exposure, cam.std_gain)
+
+    def is_white_frame(self, name: str, item: Look) -> bool:
+        """Whether a frame may go out on the live stream: white-lit, std settings, settled."""
+        cal = self.calibration.get(name)
+        if cal is None or self.lights.state != "white":
+            return False
+        if item.t_start < self.lights.since:
+            return False
+        return item.level >= self.verify.white_min_ratio * cal.white
+
+    # ----------------------------------------------------------- calibration
+    async def calibrate(self) -> None:
+        """Measure white, dark and UV levels and exposure ratios for every camera.
+
+        UV is on for a few hundred milliseconds here, within ``max_uv_s``.
+        """
+        names = [n for n, f in self.feeds.items() if f.ok]
+        if not names:
+            raise CameraUnavailable("no camera is available to calibrate")
+        timeout = self.cfg.settle_timeout_s
+        try:
+            t = await self.lights.to_white()
+            std_looks = await asyncio.gather(*(self._settle_at(n, self._std(n), t, timeout) for n in names))
+            white_gain: dict[str, list[float]] = {n: [] for n in names}
+            delay: dict[str, int] = {}
+            for i in range(self._max_exposures(names)):
+                looks = await asyncio.gather(
+                    *(self._settle_at(n, self._uv_setting(n, i), t, timeout, learn=delay) for n in names if i < len(self._uv_settings(n)))
+                )
+                for n, lk in zip([n for n in names if i < len(self._uv_settings(n))], looks):
+                    white_gain[n].append(ratio(std_looks[names.index(n)], lk))
+            t = await self.lights.to_off()
+            dark = await asyncio.gather(*(self._settle_at(n, self._std(n), t, timeout) for n in names))
+            t = await self.lights.to_uv()
+            uv0 = await asyncio.gather(*(self._settle_at(n, self._uv_setting(n, 0), t, timeout) for n in names))
+            uv_gain: dict[str, list[float]] = {n: [1.0] for n in names}
+            for i in range(1, self._max_exposures(names)):
+                has = [n for n in names if i < len(self._uv_settings(n))]
+                looks = await asyncio.gather(*(self._settle_at(n, self._uv_setting(n, i), t, timeout) for n in has))
+                for n, lk in zip(has, looks):
+                    uv_gain[n].append(ratio(uv0[names.index(n)], lk))
+            uv_std = await asyncio.gather(*(self._settle_at(n, self._std(n), t, timeout) for n in names))
+        finally:
+            await self.lights.safe()
+        await self.to_idle()
+        for k, n in enumerate(names):
+            cal = Calibration(
+                white=std_looks[k].level,
+                dark=dark[k].level,
+                uv=uv0[k].level,
+                white_gain=tuple(white_gain[n]),
+                uv_gain=tuple(uv_gain[n]),
+                uv_std_gain=ratio(uv0[k], uv_std[k]),
+                delay_frames=delay.get(n, self.feeds[n].delay_frames),
+            )
+            self.calibration[n] = cal
+            self.feeds[n].delay_frames = cal.delay_frames
+            log.info(
+                "camera %r calibrated: white %.1f, UV %.1f, dark %.1f, exposure delay %d frames",
+                n, cal.white, cal.uv, cal.dark, cal.delay_frames,
+            )
+            if cal.uv >= self.verify.uv_max_white_ratio * cal.white * cal.white_gain[0]:
+                log.warning("camera %r: UV frames are nearly as bright as white ones; check the white plug", n)
+            if cal.uv < self.verify.uv_min_dark_ratio * cal.dark * cal.white_gain[0]:
+                log.warning("camera %r: UV frames are barely brighter than darkness; check the UV plug", n)
+
+    def _max_exposures(self, names: Sequence[str]) -> int:
+        return max(len(self._uv_settings(n)) for n in names)
+
+    def _std(self, name: str) -> tuple[float, float]:
+        cam = self.cameras[name]
+        return (cam.std_exposure, cam.std_gain)
+
+    def _uv_settings(self, name: str) -> list[tuple[float, float]]:
+        cam = self.cameras[name]
+        return [(e, cam.uv_gain) for e in cam.uv_exposures]
+
+    def _uv_setting(self, name: str, i: int) -> tuple[float, float]:
+        return self._uv_settings(name)[i]
+
+    async def _settle_at(
+        self,
+        name: str,
+        setting: tuple[float, float],
+        t_light: float,
+        timeout: float,
+        *,
+        learn: dict[str, int] | None = None,
+    ) -> Look:
+        """Set ``setting`` if needed and return the first frame confirmed stable."""
+        feed = self.feeds[name]
+        after = t_light
+        if feed.settings != setting:
+            before = feed.latest
+            change = await feed.set_exposure(*setting)
+            after = max(after, change.t_effect - feed.period / 2)
+            if learn is not None and name not in learn and before is not None:
+                learn[name] = await self._learn_delay(feed, before, change.t_sent, timeout)
+        return await self._settled(feed, after, timeout)
+
+    async def _learn_delay(self, feed: CameraFeed, before: Look, t_sent: float, timeout: float) -> int:
+        """Frames between a setting and the first frame that shows it."""
+        ref = before
+        start = feed.frame_start_at(t_sent)
+        item = await feed.next(after=start - feed.period / 2, timeout=timeout)
+        deadline = time.monotonic() + timeout
+        while abs(ratio(ref, item) - 1.0) <= self.verify.settle_tolerance:
+            if time.monotonic() > deadline:
+                return feed.delay_frames
+            item = await feed.next(after=item.t_start + feed.period / 2, timeout=timeout)
+        return max(1, round((item.t_start - start) / feed.period))
+
+    async def _settled(self, feed: CameraFeed, after: float, timeout: float) -> Look:
+        """The earliest frame at or after ``after`` that its successor confirms."""
+        deadline = time.monotonic() + timeout
+        tol = self.verify.settle_tolerance
+        prev = await feed.next(after=after, timeout=timeout)
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LightingNotVerified(f"camera {feed.name!r}: light or exposure did not settle within {timeout:.2f} s")
+            cur = await feed.next(after=prev.t_start + feed.period / 2, timeout=remaining)
+            if abs(ratio(prev, cur) - 1.0) <= tol:
+                return prev
+            prev = cur
+
+    # --------------------------------------------------------------- capture
+    async def capture(self, cameras: Sequence[str], *, t_request: float, deadline: float) -> Cycle:
+        """Run one verified cycle. Leaves UV on after a white-first cycle.
+
+        The caller decides whether to keep UV on for a queued follow-up (the
+        next cycle then runs UV-first) or to return to idle; either way it
+        must not leave UV on without a cycle in progress.
+        """
+        missing = [c for c in cameras if not self.feeds[c].ok or c not in self.calibration]
+        if missing:
+            raise CameraUnavailable(f"camera(s) {', '.join(map(repr, missing))} unavailable")
+        toggles0 = self.lights.toggles
+        t_start = time.monotonic()
+        uv_first = self.lights.state == "uv" and all(
+            self.feeds[c].settings == self._uv_setting(c, 0) for c in cameras
+        )
+        try:
+            async with asyncio.timeout_at(_loop_time(deadline)):
+                if uv_first:
+                    shots, t_std, t_uv = await self._uv_then_white(cameras, t_request)
+                else:
+                    shots, t_std, t_uv = await self._white_then_uv(cameras, t_request)
+        except BaseException:
+            await self.lights.safe()
+            raise
+        return Cycle(
+            shots=shots,
+            order="uv_first" if uv_first else "white_first",
+            t_request=t_request,
+            t_start=t_start,
+            t_std=t_std,
+            t_uv=t_uv,
+            t_end=time.monotonic(),
+            toggles=self.lights.toggles - toggles0,
+        )
+
+    async def _white_then_uv(self, cameras: Sequence[str], t_request: float) -> tuple[dict[str, CameraShot], float, float]:
+        timeout = self.cfg.settle_timeout_s
+        t_white = await self.lights.to_white()
+        await asyncio.gather(*(self._set_std(c) for c in cameras))
+        stds = await asyncio.gather(
+            *(self._settled_std(c, max(t_request, t_white), timeout) for c in cameras)
+        )
+        t_std = time.monotonic()
+        # Toggle and move to the first UV exposure together: the relay's
+        # latency hides the exposure's.
+        t_uv_cmd, changes = await asyncio.gather(
+            self.lights.to_uv(),
+            asyncio.gather(*(self.feeds[c].set_exposure(*self._uv_setting(c, 0)) for c in cameras)),
+        )
+        readback = asyncio.create_task(self.lights.verify())
+        try:
+            series = await asyncio.gather(
+                *(self._uv_series(c, t_uv_cmd, changes[i].t_effect, std=stds[i]) for i, c in enumerate(cameras))
+            )
+        finally:
+            if not readback.done():
+                readback.cancel()
+        await readback
+        t_uv = time.monotonic()
+        shots = {c: self._shot(c, stds[i], *series[i]) for i, c in enumerate(cameras)}
+        return shots, t_std, t_uv
+
+    async def _uv_then_white(self, cameras: Sequence[str], t_request: float) -> tuple[dict[str, CameraShot], float, float]:
+        timeout = self.cfg.settle_timeout_s
+        # UV is on and every camera sits at the first UV exposure, settled.
+        series = await asyncio.gather(
+            *(self._uv_series(c, t_request, t_request, std=None) for c in cameras)
+        )
+        t_uv = time.monotonic()
+        t_white, _ = await asyncio.gather(
+            self.lights.to_white(),
+            asyncio.gather(*(self.feeds[c].set_exposure(*self._std(c)) for c in cameras)),
+        )
+        readback = asyncio.create_task(self.lights.verify())
+        try:
+            stds = await asyncio.gather(*(self._settled_std(c, t_white, timeout) for c in cameras))
+        finally:
+            if not readback.done():
+                readback.cancel()
+        await readback
+        t_std = time.monotonic()
+        shots = {c: self._shot(c, stds[i], *series[i]) for i, c in enumerate(cameras)}
+        return shots, t_std, t_uv
+
+    async def _settled_std(self, name: str, after: float, timeout: float) -> Look:
+        """A white-lit std frame that started after ``after``, confirmed stable.
+
+        When the camera has been idling under white, the frame before
+        ``after`` confirms the first one after it, so this costs one frame.
+        """
+        feed = self.feeds[name]
+        cal = self.calibration[name]
+        tol = self.verify.settle_tolerance
+        floor = self.verify.white_min_ratio * cal.white
+        deadline = time.monotonic() + timeout
+        usable_from = max(self.lights.since, feed.effective_since)
+        after = max(after, usable_from)
+        prev = feed.before(after)
+        if prev is not None and (prev.t_start < usable_from or feed.settings != self._std(name)):
+            prev = None
+        cur = await feed.next(after=after, timeout=timeout)
+        while True:
+            if prev is not None and prev.level >= floor and abs(ratio(prev, cur) - 1.0) <= tol:
+                return cur if prev.t_start < after else prev
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LightingNotVerified(
+                    f"camera {name!r}: no stable white-lit frame within {timeout:.2f} s "
+                    f"(last level {cur.level:.1f}, calibrated white {cal.white:.1f})"
+                )
+            prev, cur = cur, await feed.next(after=cur.t_start + feed.period / 2, timeout=remaining)
+
+    async def _uv_series(
+        self, name: str, t_cmd: float, t_effect: float, *, std: Look | None
+    ) -> tuple[list[Look], float, bool]:
+        """Every UV exposure for one camera, pipelined; then the first again.
+
+        Returns the UV frames in configured order, the motion score, and
+        whether the pipeline held (False: it fell back to one at a time).
+        """
+        feed = self.feeds[name]
+        cal = self.calibration[name]
+        settings = self._uv_settings(name)
+        timeout = self.cfg.settle_timeout_s
+        tol = self.verify.settle_tolerance
+        half = feed.period / 2
+        deadline = time.monotonic() + timeout
+
+        # 1. The first frame that is UV-lit at the first exposure.
+        item = await feed.next(after=max(t_cmd, t_effect - half), timeout=timeout)
+        bridge: list[Look] = []
+        while not self._uv_lit(name, item, 0, std):
+            if std is not None and item.t_start < t_effect - half:
+                bridge.append(item)
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LightingNotVerified(
+                    f"camera {name!r}: no UV-lit frame within {timeout:.2f} s of switching UV on "
+                    f"(level {item.level:.1f}; calibrated UV {cal.uv:.1f}, dark {cal.dark:.1f})"
+                )
+            item = await feed.next(after=item.t_start + half, timeout=remaining)
+        first = item
+
+        # 2. Pipeline: each later exposure is sent one frame after the last,
+        # and the first exposure again at the end as a motion check.
+        plan = list(range(1, len(settings))) + [0]
+        changes = []
+        frames: list[Look] = [first]
+        cursor = first
+        for idx in plan:
+            changes.append(await feed.set_exposure(*settings[idx]))
+            cursor = await feed.next(after=cursor.t_start + half, timeout=timeout)
+            frames.append(cursor)
+        # The frame after the first confirms it. If they differ, the first was
+        # still ramping up and its successor is the settled one; the ratio
+        # checks below then confirm that choice, or send us down the slow path.
+        settled_uv0 = first if abs(ratio(first, frames[1]) - 1.0) <= tol else frames[1]
+        results: dict[int, Look] = {0: settled_uv0}
+        pipelined = True
+        last_uv0: Look | None = None
+        for ch, idx in zip(changes, plan):
+            got = await feed.next(after=ch.t_effect - half, timeout=timeout)
+            want = cal.uv_gain[idx]
+            if abs(ratio(settled_uv0, got) / want - 1.0) <= self.verify.exposure_tolerance:
+                if idx == 0:
+                    last_uv0 = got
+                else:
+                    results[idx] = got
+            else:
+                pipelined = False
+                break
+        if not pipelined:
+            results, last_uv0 = await self._serial(name, settled_uv0, results, deadline)
+        # 3. Verify lighting and stillness.
+        for idx, lk in results.items():
+            if not self._uv_lit(name, lk, idx, std):
+                raise LightingNotVerified(f"camera {name!r}: UV frame {idx} is not UV-lit (level {lk.level:.1f})")
+        score = 0.0
+        if last_uv0 is not None:
+            score = motion(settled_uv0, last_uv0, gain=1.0, threshold=self.verify.motion_threshold)
+        if std is not None:
+            for b in bridge:
+                if b.level >= self.verify.white_min_ratio * cal.white * min(cal.white_gain[0], 1.0):
+                    gain = ratio(std, b)
+                    if abs(gain - 1.0) <= tol or abs(gain - cal.white_gain[0]) <= self.verify.exposure_tolerance:
+                        score = max(score, motion(std, b, gain=gain, threshold=self.verify.motion_threshold))
+        if score > self.verify.motion_fraction:
+            raise SceneMoved(f"camera {name!r}: {score:.1%} of the image changed during the capture")
+        return [results[i] for i in range(len(settings))], score, pipelined
+
+    async def _serial(
+        self, name: str, uv0: Look, results: dict[int, Look], deadline: float
+    ) -> tuple[dict[int, Look], Look]:
+        """Slow path: set each missing exposure and wait until a frame shows it."""
+        feed = self.feeds[name]
+        cal = self.calibration[name]
+        settings = self._uv_settings(name)
+        half = feed.period / 2
+        log.info("camera %r: exposure pipeline slipped; finishing one exposure at a time", name)
+        for idx in [*[i for i in range(1, len(settings)) if i not in results], 0]:
+            ch = await feed.set_exposure(*settings[idx])
+            item = await feed.next(after=ch.t_effect - half, timeout=max(0.0, deadline - time.monotonic()))
+            while abs(ratio(uv0, item) / cal.uv_gain[idx] - 1.0) > self.verify.exposure_tolerance:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise LightingNotVerified(
+                        f"camera {name!r}: UV exposure {settings[idx][0]} never matched its calibrated brightness"
+                    )
+                item = await feed.next(after=item.t_start + half, timeout=remaining)
+            if idx == 0:
+                return results, item
+            results[idx] = item
+        raise AssertionError("unreachable")
+
+    def _uv_lit(self, name: str, item: Look, idx: int, std: Look | None) -> bool:
+        cal = self.calibration[name]
+        white_ref = (std.level if std is not None else cal.white) * cal.white_gain[idx]
+        dark_ref = cal.dark * cal.white_gain[idx]
+        return item.level <= self.verify.uv_max_white_ratio * white_ref and item.level >= self.verify.uv_min_dark_ratio * dark_ref
+
+    def _shot(self, name: str, std: Look, uv: list[Look], score: float, pipelined: bool) -> CameraShot:
+        cal = self.calibration[name]
+        for idx, lk in enumerate(uv):
+            if not self._uv_lit(name, lk, idx, std):
+                raise LightingNotVerified(
+                    f"camera {name!r}: UV frame {idx} is too bright next to the std frame (white light on?)"
+                )
+        return CameraShot(
+            camera=name,
+            std=std,
+            uv=uv,
+            exposures=self._uv_settings(name),
+            std_settings=self._std(name),
+            white_ratio=std.level / cal.white,
+            uv_ratio=uv[0].level / (std.level * cal.white_gain[0]),
+            motion=score,
+        )
+
+
+def _loop_time(deadline: float) -> float:
+    """Convert a ``time.monotonic()`` deadline to the event loop's clock."""
+    loop = asyncio.get_running_loop()
+    return loop.time() + (deadline - time.monotonic())

@@ -1,0 +1,228 @@
+"""A whole simulated rig on loopback: plugs, world, daemon, ready to use.
+
+The demo, the benchmarks and the integration tests all need the same thing:
+start simulated plugs on free ports, point a rig file at them, start the
+daemon on it and wait until it really serves (its liveliness token is up and
+its status says idle), then take it all down again. The daemon runs either as
+a child process (the real deployment shape; killable) or as a task in this
+process (quicker to start, for tests that do not kill it).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal, Self
+
+import tomli_w
+
+from .. import protocol
+from ..bus import Bus, client_config
+from ..config import RigConfig, load_rig, validate
+from ..errors import LuvdError
+from .plug import SimPlug
+
+DaemonMode = Literal["process", "task", "none"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def sim_rig_config(base: RigConfig | None = None, *, world_dir: Path, **overrides: Any) -> RigConfig:
+    """The embedded sim rig (or ``base``) moved to free ports and ``world_dir``.
+
+    ``overrides`` are merged into the config's dict form, section by section
+    (e.g. ``capture={"coalesce": False}``).
+    """
+    data = (base or load_rig()).model_dump(mode="json", exclude_none=True)
+    data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
+    data["zenoh"]["connect"] = []
+    for light in data["lights"].values():
+        light["host"] = "127.0.0.1"
+        light["port"] = free_port()
+    data["sim"]["world_dir"] = str(world_dir)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(data.get(key), dict):
+            _merge(data[key], value)
+        else:
+            data[key] = value
+    return validate(RigConfig, data, "<sim rig>")
+
+
+def _merge(into: dict[str, Any], update: dict[str, Any]) -> None:
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(into.get(key), dict):
+            _merge(into[key], value)
+        else:
+            into[key] = value
+
+
+def write_rig(cfg: RigConfig, path: Path) -> Path:
+    path.write_text(tomli_w.dumps(cfg.model_dump(mode="json", exclude_none=True)))
+    return path
+
+
+class SimRig:
+    """Plugs, world and (optionally) a daemon for one simulated rig."""
+
+    def __init__(
+        self,
+        base: RigConfig | None = None,
+        *,
+        daemon: DaemonMode = "process",
+        world_dir: Path | None = None,
+        ready_timeout: float = 30.0,
+        **overrides: Any,
+    ) -> None:
+        self._own_world = world_dir is None
+        self.world_dir = world_dir or Path(tempfile.mkdtemp(prefix="luvd-sim-"))
+        self.cfg = sim_rig_config(base, world_dir=self.world_dir, **overrides)
+        self.mode = daemon
+        self.ready_timeout = ready_timeout
+        self.config_path = write_rig(self.cfg, self.world_dir / "rig.toml")
+        self.log_path = self.world_dir / "daemon.log"
+        self.plugs: dict[str, SimPlug] = {}
+        self.process: asyncio.subprocess.Process | None = None
+        self.daemon_obj: Any = None
+        self._task: asyncio.Task[None] | None = None
+        self._stop = asyncio.Event()
+        self._log: Any = None
+
+    async def __aenter__(self) -> Self:
+        try:
+            await self.start_plugs()
+            if self.mode != "none":
+                await self.start_daemon()
+        except BaseException:
+            await self.close()
+            raise
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()
+
+    async def start_plugs(self) -> None:
+        sim = self.cfg.sim
+        latency = (sim.relay_latency_ms[0] / 1000.0, sim.relay_latency_ms[1] / 1000.0)
+        for name, light in self.cfg.lights.items():
+            plug = SimPlug(
+                light.host,
+                light.port,
+                alias=name,
+                world_dir=self.world_dir,
+                relay_latency_s=latency,
+                led_ramp_s=sim.led_ramp_ms / 1000.0,
+            )
+            await plug.start()
+            self.plugs[name] = plug
+
+    def plug(self, role: str) -> SimPlug:
+        """The (first) plug with a role."""
+        for name, light in self.cfg.lights.items():
+            if light.role == role:
+                return self.plugs[name]
+        raise KeyError(role)
+
+    async def start_daemon(self) -> None:
+        if self.mode == "process":
+            self._log = open(self.log_path, "ab")
+            self.process = await asyncio.create_subprocess_exec(
+                sys.executable,
+                "-m",
+                "luvd",
+                "serve",
+                "--config",
+                str(self.config_path),
+                stdout=self._log,
+                stderr=asyncio.subprocess.STDOUT,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+        else:
+            from ..daemon import Daemon
+
+            self._stop = asyncio.Event()
+            self.daemon_obj = Daemon(self.cfg)
+            self._task = asyncio.create_task(self.daemon_obj.run(self._stop), name="daemon")
+        await self.wait_ready()
+
+    async def wait_ready(self, state: str = "idle") -> protocol.Status:
+        """Wait until the daemon publishes a status with ``state``."""
+        deadline = time.monotonic() + self.ready_timeout
+        async with Bus(client_config(self.cfg.zenoh)) as bus:
+            inbox = bus.subscribe(protocol.status_key(self.cfg.rig), capacity=4)
+            while True:
+                self._check_alive()
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise LuvdError(f"the simulated rig's daemon did not become {state!r}; log:\n{self.log_tail()}")
+                try:
+                    sample = await asyncio.wait_for(inbox.get(), min(remaining, 0.5))
+                except TimeoutError:
+                    continue
+                status = protocol.Status.decode(sample.payload.to_bytes())
+                if status.state == state:
+                    return status
+
+    def _check_alive(self) -> None:
+        if self.process is not None and self.process.returncode is not None:
+            raise LuvdError(f"the daemon exited with code {self.process.returncode}; log:\n{self.log_tail()}")
+        if self._task is not None and self._task.done():
+            exc = self._task.exception() if not self._task.cancelled() else None
+            raise LuvdError(f"the daemon task ended: {exc!r}")
+
+    def log_tail(self, lines: int = 40) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return "(no log)"
+
+    async def stop_daemon(self, sig: int = signal.SIGTERM, timeout: float = 15.0) -> int | None:
+        """Stop the daemon with ``sig`` (process mode) and return its exit code."""
+        if self.process is not None:
+            proc, self.process = self.process, None
+            if proc.returncode is None:
+                proc.send_signal(sig)
+                try:
+                    await asyncio.wait_for(proc.wait(), timeout)
+                except TimeoutError:
+                    proc.kill()
+                    await proc.wait()
+            if self._log is not None:
+                self._log.close()
+                self._log = None
+            return proc.returncode
+        if self._task is not None:
+            task, self._task = self._task, None
+            self._stop.set()
+            try:
+                await asyncio.wait_for(task, timeout)
+            finally:
+                self.daemon_obj = None
+        return None
+
+    async def close(self) -> None:
+        with contextlib.suppress(Exception):
+            await self.stop_daemon()
+        for plug in self.plugs.values():
+            with contextlib.suppress(Exception):
+                await plug.stop()
+        self.plugs.clear()
+        if self._own_world and not os.environ.get("LUVD_KEEP_WORLD"):
+            shutil.rmtree(self.world_dir, ignore_errors=True)
