@@ -1,0 +1,852 @@
+"""Wire protocol v1: names, keys, strict request decoding, message round trips."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from luvd import errors
+from luvd.errors import ERROR_CLASSES, WIRE_CODES, CaptureError, InvalidRequest, LuvdError
+from luvd.protocol import (
+    MAX_REQUEST_BYTES,
+    PROTOCOL_VERSION,
+    CameraShot,
+    CameraStatus,
+    CaptureReply,
+    CaptureRequest,
+    ErrorReply,
+    LightStatus,
+    LiveFrame,
+    PairMessage,
+    ProtocolError,
+    QueueStatus,
+    Status,
+    capture_key,
+    daemon_token_key,
+    decode_capture_request,
+    decode_image,
+    decode_reply,
+    encode_image,
+    label_key,
+    live_key,
+    live_selector,
+    pair_key,
+    pairs_selector,
+    pred_key,
+    status_key,
+    validate_name,
+    worker_token_key,
+)
+
+LIMITS = {"max_meta_bytes": 4096, "max_deadline_ms": 120_000}
+
+BAD_NAMES = ["a/b", "*", "**", "$*", "a$*", "", "x" * 65, "robot$", "a b", " a", "rôbot", "ロボ", "a\n", "a.b", "a:b", "@daemon"]
+
+
+def pack(obj: object) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def valid_map(**changes: Any) -> dict[str, Any]:
+    m: dict[str, Any] = {
+        "v": 1,
+        "robot": "arm-1",
+        "request_id": "arm-1:000123",
+        "cameras": ["cam0", "cam1"],
+        "meta": {"task": "towel", "pose": [0.1, 0.2, 0.3], "episode": 17},
+        "deadline_ms": 5000,
+    }
+    m.update(changes)
+    return m
+
+
+def without(key: str) -> dict[str, Any]:
+    m = valid_map()
+    del m[key]
+    return m
+
+
+def reject(data: bytes, *fragments: str) -> str:
+    with pytest.raises(InvalidRequest) as info:
+        decode_capture_request(data, **LIMITS)
+    reason = str(info.value)
+    for fragment in fragments:
+        assert fragment in reason, f"{fragment!r} not in reason {reason!r}"
+    assert info.value.code == "INVALID_REQUEST"
+    return reason
+
+
+# ---------------------------------------------------------------- names, keys
+
+
+@pytest.mark.parametrize("name", ["a", "A", "0", "-", "_", "arm-1", "cam_0", "x" * 64, "Robot-7_b"])
+def test_valid_names_pass(name: str) -> None:
+    assert validate_name("robot", name) == name
+
+
+@pytest.mark.parametrize("name", BAD_NAMES)
+def test_bad_names_raise_with_kind_and_value(name: str) -> None:
+    with pytest.raises(InvalidRequest) as info:
+        validate_name("camera", name)
+    reason = str(info.value)
+    assert "camera" in reason
+    assert repr(name)[:20] in reason
+
+
+@pytest.mark.parametrize("value", [None, 5, True, b"arm", ["arm"], 1.5])
+def test_non_str_names_raise(value: object) -> None:
+    with pytest.raises(InvalidRequest, match="rig name must be a str"):
+        validate_name("rig", value)
+
+
+def test_long_bad_name_is_truncated_in_reason() -> None:
+    with pytest.raises(InvalidRequest) as info:
+        validate_name("robot", "/" * 10_000)
+    assert len(str(info.value)) < 300
+
+
+def test_keys() -> None:
+    assert capture_key("lab") == "luv/lab/capture"
+    assert pair_key("lab", "arm-1", 42) == "luv/lab/pair/arm-1/42"
+    assert pairs_selector("lab") == "luv/lab/pair/*/*"
+    assert pairs_selector("lab", "arm-1") == "luv/lab/pair/arm-1/*"
+    assert live_key("lab", "cam0") == "luv/lab/live/cam0"
+    assert live_selector("lab") == "luv/lab/live/*"
+    assert status_key("lab") == "luv/lab/status"
+    assert daemon_token_key("lab") == "luv/lab/@daemon"
+    assert label_key("lab", "arm-1", 7) == "luv/lab/label/arm-1/7"
+    assert pred_key("lab", "cam0") == "luv/lab/pred/cam0"
+    assert worker_token_key("lab", "labeller", "w1") == "luv/lab/@worker/labeller/w1"
+
+
+# Every key builder, with a marker where each name goes.
+KEY_BUILDERS = [
+    (capture_key, ("R",)),
+    (pair_key, ("R", "arm", 1)),
+    (pair_key, ("lab", "R", 1)),
+    (pairs_selector, ("R",)),
+    (pairs_selector, ("lab", "R")),
+    (live_key, ("R", "cam0")),
+    (live_key, ("lab", "R")),
+    (live_selector, ("R",)),
+    (status_key, ("R",)),
+    (daemon_token_key, ("R",)),
+    (label_key, ("R", "arm", 1)),
+    (label_key, ("lab", "R", 1)),
+    (pred_key, ("R", "cam0")),
+    (pred_key, ("lab", "R")),
+    (worker_token_key, ("R", "labeller", "w1")),
+    (worker_token_key, ("lab", "R", "w1")),
+    (worker_token_key, ("lab", "labeller", "R")),
+]
+
+
+@pytest.mark.parametrize("bad", BAD_NAMES)
+@pytest.mark.parametrize(("builder", "args"), KEY_BUILDERS, ids=lambda x: getattr(x, "__name__", str(x)))
+def test_bad_names_never_reach_a_key(builder: Any, args: tuple[Any, ...], bad: str) -> None:
+    good = builder(*["x" if a == "R" else a for a in args])
+    assert good.startswith("luv/x/") or good.startswith("luv/lab/")
+    with pytest.raises(InvalidRequest):
+        builder(*[bad if a == "R" else a for a in args])
+
+
+@pytest.mark.parametrize("seq", [-1, True, 1.0, "1", None])
+@pytest.mark.parametrize("builder", [pair_key, label_key])
+def test_bad_seq_never_reaches_a_key(builder: Any, seq: object) -> None:
+    with pytest.raises(InvalidRequest, match="seq"):
+        builder("lab", "arm", seq)
+
+
+@given(st.text(max_size=80))
+def test_any_text_is_a_valid_name_or_rejected(text: str) -> None:
+    try:
+        key = live_key("lab", text)
+    except InvalidRequest:
+        return
+    assert key == f"luv/lab/live/{text}"
+    assert not set(text) - set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
+    assert 1 <= len(text) <= 64
+
+
+# ---------------------------------------------------------------- capture request
+
+
+def test_request_round_trip_full() -> None:
+    request = CaptureRequest(
+        robot="arm-1",
+        request_id="arm-1:000123",
+        cameras=["cam0", "cam1"],
+        meta={"task": "towel", "pose": [0.1, 0.2], "blob": b"\x00\xff", "nested": {"a": None, "b": True}},
+        deadline_ms=5000,
+    )
+    decoded = decode_capture_request(request.encode(), **LIMITS)
+    assert decoded == request
+    assert CaptureRequest.decode(request.encode()) == request
+
+
+def test_request_round_trip_minimal_leaves_optional_fields_out() -> None:
+    request = CaptureRequest(robot="arm-1", request_id="r1")
+    assert msgpack.unpackb(request.encode()) == {"v": 1, "robot": "arm-1", "request_id": "r1"}
+    decoded = decode_capture_request(request.encode(), **LIMITS)
+    assert decoded == request
+    assert decoded.cameras is None and decoded.meta == {} and decoded.deadline_ms is None
+
+
+def test_request_accepts_nil_for_optional_fields() -> None:
+    decoded = decode_capture_request(pack(valid_map(cameras=None, meta=None, deadline_ms=None)), **LIMITS)
+    assert decoded.cameras is None and decoded.meta == {} and decoded.deadline_ms is None
+
+
+def test_request_accepts_bytearray_and_memoryview() -> None:
+    data = pack(valid_map())
+    assert decode_capture_request(bytearray(data), **LIMITS) == decode_capture_request(memoryview(data), **LIMITS)
+
+
+def test_request_limits_are_inclusive() -> None:
+    meta = {"k": "x" * 100}
+    size = len(pack(meta))
+    ok = decode_capture_request(pack(valid_map(meta=meta, deadline_ms=777)), max_meta_bytes=size, max_deadline_ms=777)
+    assert ok.meta == meta and ok.deadline_ms == 777
+    reject_at = {"max_meta_bytes": size - 1, "max_deadline_ms": 777}
+    with pytest.raises(InvalidRequest, match="meta"):
+        decode_capture_request(pack(valid_map(meta=meta)), **reject_at)
+    with pytest.raises(InvalidRequest, match="deadline_ms"):
+        decode_capture_request(pack(valid_map(deadline_ms=778)), max_meta_bytes=4096, max_deadline_ms=777)
+
+
+STRICT_CASES: list[tuple[str, bytes, tuple[str, ...]]] = [
+    ("garbage", b"\xc1\xc1\xc1", ("msgpack",)),
+    ("empty", b"", ("msgpack",)),
+    ("truncated", pack(valid_map())[:-5], ("msgpack",)),
+    ("trailing-bytes", pack(valid_map()) + b"\x00", ("msgpack",)),
+    ("non-map-array", pack([1, 2, 3]), ("map", "array")),
+    ("non-map-int", pack(7), ("map", "int")),
+    ("non-map-str", pack("robot"), ("map", "str")),
+    ("missing-v", pack(without("v")), ("'v'",)),
+    ("v-2", pack(valid_map(v=2)), ("v=2", "v1")),
+    ("v-0", pack(valid_map(v=0)), ("v=0",)),
+    ("v-str", pack(valid_map(v="1")), ("'v'", "str")),
+    ("v-bool", pack(valid_map(v=True)), ("'v'", "bool")),
+    ("v-float", pack(valid_map(v=1.0)), ("'v'", "float")),
+    ("unknown-field-typo", pack(valid_map(deadline=5000)), ("'deadline'", "deadline_ms")),
+    ("unknown-field", pack(valid_map(priority=1)), ("'priority'",)),
+    ("bin-field-name", pack({**valid_map(), b"robot": "x"}), ("field names must be str",)),
+    ("int-map-key", b"\x81\x01\x01", ("msgpack",)),
+    ("missing-robot", pack(without("robot")), ("'robot'",)),
+    ("missing-request-id", pack(without("request_id")), ("'request_id'",)),
+    ("robot-int", pack(valid_map(robot=5)), ("robot", "int")),
+    ("robot-nil", pack(valid_map(robot=None)), ("robot", "nil")),
+    ("robot-bin", pack(valid_map(robot=b"arm")), ("robot", "bin")),
+    ("request-id-int", pack(valid_map(request_id=12)), ("request_id", "int")),
+    ("request-id-empty", pack(valid_map(request_id="")), ("request_id",)),
+    ("request-id-long", pack(valid_map(request_id="r" * 129)), ("request_id",)),
+    ("request-id-slash", pack(valid_map(request_id="a/b")), ("request_id", "'a/b'")),
+    ("request-id-space", pack(valid_map(request_id="a b")), ("request_id",)),
+    ("cameras-str", pack(valid_map(cameras="cam0")), ("cameras", "str")),
+    ("cameras-map", pack(valid_map(cameras={"cam0": 1})), ("cameras", "map")),
+    ("cameras-empty", pack(valid_map(cameras=[])), ("cameras", "empty")),
+    ("cameras-duplicate", pack(valid_map(cameras=["cam0", "cam1", "cam0"])), ("cameras", "'cam0'", "more than once")),
+    ("camera-bad-name", pack(valid_map(cameras=["cam0", "cam/1"])), ("cameras", "camera", "'cam/1'")),
+    ("camera-wildcard", pack(valid_map(cameras=["**"])), ("cameras", "'**'")),
+    ("camera-int", pack(valid_map(cameras=[0])), ("cameras", "int")),
+    ("too-many-cameras", pack(valid_map(cameras=[f"c{i}" for i in range(65)])), ("cameras", "65")),
+    ("meta-array", pack(valid_map(meta=[1, 2])), ("meta", "array")),
+    ("meta-str", pack(valid_map(meta="x")), ("meta", "str")),
+    ("meta-ext", pack(valid_map(meta={"t": msgpack.ExtType(5, b"x")})), ("meta.t", "ext")),
+    ("meta-timestamp", pack(valid_map(meta={"t": msgpack.Timestamp(1, 0)})), ("meta.t", "ext")),
+    ("meta-nested-bin-key", pack(valid_map(meta={"a": {b"k": 1}})), ("meta.a", "str keys")),
+    ("meta-bin-key", pack(valid_map(meta={b"k": 1})), ("meta", "str keys")),
+    ("meta-too-deep", pack(valid_map(meta={"a": [[[[[[[[1]]]]]]]]})), ("meta", "deeper")),
+    ("meta-oversized", pack(valid_map(meta={"blob": b"x" * 5000})), ("meta", "4096")),
+    ("deadline-zero", pack(valid_map(deadline_ms=0)), ("deadline_ms", "positive")),
+    ("deadline-negative", pack(valid_map(deadline_ms=-5)), ("deadline_ms", "positive")),
+    ("deadline-too-large", pack(valid_map(deadline_ms=120_001)), ("deadline_ms", "120000")),
+    ("deadline-huge", pack(valid_map(deadline_ms=2**64 - 1)), ("deadline_ms",)),
+    ("deadline-bool", pack(valid_map(deadline_ms=True)), ("deadline_ms", "bool")),
+    ("deadline-float", pack(valid_map(deadline_ms=5000.0)), ("deadline_ms", "float")),
+    ("deadline-str", pack(valid_map(deadline_ms="5000")), ("deadline_ms", "str")),
+    ("huge-payload", pack(valid_map(meta={"blob": b"x" * MAX_REQUEST_BYTES})), ("bytes", str(MAX_REQUEST_BYTES))),
+    ("deep-nesting", b"\x91" * 50_000 + b"\x00", ("msgpack",)),
+    ("duplicate-key", b"\x84\xa1v\x01\xa5robot\xa1a\xaarequest_id\xa1r\xa5robot\xa1b", ("duplicate", "'robot'")),
+    ("array-length-bomb", b"\xdd\xff\xff\xff\xff", ("msgpack",)),
+]
+
+
+@pytest.mark.parametrize(("data", "fragments"), [c[1:] for c in STRICT_CASES], ids=[c[0] for c in STRICT_CASES])
+def test_strict_request_decoding(data: bytes, fragments: tuple[str, ...]) -> None:
+    reject(data, *fragments)
+
+
+@pytest.mark.parametrize("name", BAD_NAMES)
+def test_bad_robot_names_are_rejected_by_name(name: str) -> None:
+    reason = reject(pack(valid_map(robot=name)), "robot")
+    assert repr(name)[:20] in reason
+
+
+def test_request_must_be_bytes() -> None:
+    with pytest.raises(InvalidRequest, match="bytes"):
+        decode_capture_request("not bytes", **LIMITS)  # type: ignore[arg-type]
+
+
+def test_requests_built_in_python_are_checked_too() -> None:
+    with pytest.raises(InvalidRequest, match="robot"):
+        CaptureRequest(robot="a/b", request_id="r")
+    with pytest.raises(InvalidRequest, match="deadline_ms"):
+        CaptureRequest(robot="a", request_id="r", deadline_ms=0)
+    with pytest.raises(InvalidRequest, match="cameras"):
+        CaptureRequest(robot="a", request_id="r", cameras=["c", "c"])
+    with pytest.raises(InvalidRequest, match="meta"):
+        CaptureRequest(robot="a", request_id="r", meta={"big": 2**70})
+
+
+# Strategies for msgpack values and for valid requests.
+scalars = (
+    st.none()
+    | st.booleans()
+    | st.integers(min_value=-(2**63), max_value=2**64 - 1)
+    | st.floats(allow_nan=False)
+    | st.text(max_size=20)
+    | st.binary(max_size=20)
+)
+msgpack_values = st.recursive(
+    scalars,
+    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=8) | st.binary(max_size=4), children, max_size=4),
+    max_leaves=12,
+)
+meta_values = st.recursive(
+    scalars,
+    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=8), children, max_size=4),
+    max_leaves=10,
+)
+names = st.from_regex(r"[A-Za-z0-9_-]{1,64}", fullmatch=True)
+request_ids = st.from_regex(r"[A-Za-z0-9_.:-]{1,128}", fullmatch=True)
+requests = st.builds(
+    CaptureRequest,
+    robot=names,
+    request_id=request_ids,
+    cameras=st.none() | st.lists(names, min_size=1, max_size=5, unique=True),
+    meta=st.dictionaries(st.text(max_size=10), meta_values, max_size=5),
+    deadline_ms=st.none() | st.integers(min_value=1, max_value=120_000),
+)
+field_names = st.sampled_from(["v", "robot", "request_id", "cameras", "meta", "deadline_ms", "deadline", "x"])
+near_valid = st.dictionaries(field_names, st.just(1) | st.just("arm") | st.just(["cam0"]) | msgpack_values, max_size=7)
+
+
+def decodes_or_rejects(data: bytes) -> None:
+    try:
+        request = decode_capture_request(data, **LIMITS)
+    except InvalidRequest as exc:
+        assert str(exc)
+    else:
+        assert isinstance(request, CaptureRequest)
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.binary(max_size=300))
+def test_any_bytes_decode_or_raise_invalid_request(data: bytes) -> None:
+    decodes_or_rejects(data)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(msgpack_values)
+def test_any_msgpack_value_decodes_or_raises_invalid_request(value: object) -> None:
+    decodes_or_rejects(pack(value))
+
+
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(near_valid)
+def test_any_near_valid_map_decodes_or_raises_invalid_request(value: dict[str, Any]) -> None:
+    decodes_or_rejects(pack(value))
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(requests)
+def test_any_valid_request_round_trips(request: CaptureRequest) -> None:
+    decoded = decode_capture_request(request.encode(), max_meta_bytes=MAX_REQUEST_BYTES, max_deadline_ms=120_000)
+    assert decoded == request
+
+
+# ---------------------------------------------------------------- replies
+
+
+def make_reply(**changes: Any) -> CaptureReply:
+    fields: dict[str, Any] = {
+        "request_id": "arm-1:000123",
+        "robot": "arm-1",
+        "pair_id": "0123456789abcdef0123456789abcdef",
+        "seq": 42,
+        "key": "luv/lab/pair/arm-1/42",
+        "cameras": ["cam0", "cam1"],
+        "timings": {"queued_ms": 1.5, "std_ms": 120.0, "uv_ms": 300.25, "cycle_ms": 450.0, "total_ms": 452.0},
+        "attempts": 2,
+        "coalesced": 3,
+    }
+    fields.update(changes)
+    return CaptureReply(**fields)
+
+
+def test_capture_reply_round_trip() -> None:
+    reply = make_reply()
+    decoded = decode_reply(reply.encode())
+    assert decoded == reply
+    assert decoded.ok is True
+    assert CaptureReply.decode(reply.encode()) == reply
+    wire = msgpack.unpackb(reply.encode())
+    assert wire["ok"] is True and wire["v"] == PROTOCOL_VERSION
+
+
+@pytest.mark.parametrize("request_id", ["arm-1:000123", None])
+def test_error_reply_round_trip(request_id: str | None) -> None:
+    reply = ErrorReply(request_id=request_id, code="QUEUE_FULL", message="queue is full (32 waiting)")
+    decoded = decode_reply(reply.encode())
+    assert decoded == reply
+    assert decoded.ok is False
+    assert ErrorReply.decode(reply.encode()) == reply
+
+
+@pytest.mark.parametrize("code", sorted(WIRE_CODES))
+def test_every_wire_code_survives_the_wire(code: str) -> None:
+    exc = ERROR_CLASSES[code](f"because {code}")
+    reply = ErrorReply.from_exception(exc, "r1")
+    back = ErrorReply.decode(reply.encode()).to_exception()
+    assert type(back) is type(exc) and back.code == code and str(back) == f"because {code}"
+
+
+def test_from_exception_refuses_codes_not_on_the_wire() -> None:
+    with pytest.raises(ValueError, match="RIG_UNREACHABLE"):
+        ErrorReply.from_exception(errors.RigUnreachable("no daemon"), "r1")
+    with pytest.raises(ValueError):
+        ErrorReply.from_exception(CaptureError("?"), "r1")
+
+
+def test_from_exception_drops_an_invalid_request_id() -> None:
+    reply = ErrorReply.from_exception(InvalidRequest("bad"), "a/b")
+    assert reply.request_id is None and reply.code == "INVALID_REQUEST"
+
+
+def test_reply_decoders_ignore_unknown_fields() -> None:
+    wire = make_reply().to_map() | {"future": {"x": 1}}
+    assert decode_reply(pack(wire)) == make_reply()
+    wire = ErrorReply(request_id="r", code="SCENE_MOVED", message="m").to_map() | {"retry_after_ms": 10}
+    assert decode_reply(pack(wire)) == ErrorReply(request_id="r", code="SCENE_MOVED", message="m")
+
+
+@pytest.mark.parametrize(
+    ("wire", "fragment"),
+    [
+        ({"ok": True}, "'v'"),
+        ({"v": 2, "ok": True}, "v=2"),
+        ({"v": 1}, "ok"),
+        ({"v": 1, "ok": 1}, "ok"),
+        (make_reply().to_map() | {"seq": "42"}, "seq"),
+        (make_reply().to_map() | {"timings": {"queued_ms": 1.0}}, "std_ms"),
+        (make_reply().to_map() | {"pair_id": "xyz"}, "pair_id"),
+        (make_reply().to_map() | {"key": "luv/lab/pair/other/42"}, "key"),
+        ({k: v for k, v in make_reply().to_map().items() if k != "robot"}, "robot"),
+        ({"v": 1, "ok": False, "request_id": None, "code": "NOPE", "message": "m"}, "code"),
+        ({"v": 1, "ok": False, "request_id": None, "code": "QUEUE_FULL"}, "message"),
+    ],
+)
+def test_bad_replies_raise_protocol_error(wire: dict[str, Any], fragment: str) -> None:
+    with pytest.raises(ProtocolError, match=fragment):
+        decode_reply(pack(wire))
+
+
+def test_protocol_error_is_a_luvd_error_with_its_own_code() -> None:
+    assert issubclass(ProtocolError, LuvdError) and not issubclass(ProtocolError, CaptureError)
+    assert ProtocolError.code == "PROTOCOL"
+    with pytest.raises(ProtocolError, match="msgpack"):
+        decode_reply(b"\xc1")
+
+
+def test_success_and_error_decoders_check_ok() -> None:
+    with pytest.raises(ProtocolError):
+        CaptureReply.decode(ErrorReply(request_id=None, code="QUEUE_FULL", message="m").encode())
+    with pytest.raises(ProtocolError):
+        ErrorReply.decode(make_reply().encode())
+
+
+# ---------------------------------------------------------------- images
+
+rng = np.random.default_rng(1)
+
+
+def random_image(shape: tuple[int, ...], dtype: Any = np.uint8) -> np.ndarray:
+    return rng.integers(0, np.iinfo(dtype).max, size=shape, endpoint=True, dtype=dtype)
+
+
+@pytest.mark.parametrize("enc", ["raw", "png"])
+@pytest.mark.parametrize(
+    ("shape", "dtype"),
+    [((36, 64, 3), np.uint8), ((36, 64), np.uint8), ((36, 64, 1), np.uint8), ((36, 64, 4), np.uint8),
+     ((36, 64, 3), np.uint16), ((36, 64), np.uint16)],
+)
+def test_image_round_trip_is_exact(enc: str, shape: tuple[int, ...], dtype: Any) -> None:
+    image = random_image(shape, dtype)
+    wire = encode_image(image, enc)
+    assert wire["enc"] == enc and wire["shape"] == list(shape) and wire["dtype"] == np.dtype(dtype).name
+    assert type(wire["data"]) is bytes
+    back = decode_image(msgpack.unpackb(pack(wire)))
+    assert back.shape == image.shape and back.dtype == image.dtype
+    assert np.array_equal(back, image)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.sampled_from(["raw", "png"]),
+    st.sampled_from([np.uint8, np.uint16]),
+    st.tuples(st.integers(1, 17), st.integers(1, 17), st.sampled_from([None, 1, 3, 4])),
+    st.data(),
+)
+def test_any_image_round_trips_exactly(enc: str, dtype: Any, dims: tuple[int, int, int | None], data: st.DataObject) -> None:
+    shape = dims[:2] if dims[2] is None else dims
+    image = data.draw(arrays(dtype, shape))
+    back = decode_image(msgpack.unpackb(pack(encode_image(image, enc))))
+    assert back.shape == image.shape and back.dtype == image.dtype and np.array_equal(back, image)
+
+
+def test_png_is_a_real_png_and_raw_is_little_endian_c_order() -> None:
+    image = np.zeros((2, 3), dtype=np.uint16)
+    image[0, 1] = 0x0102
+    raw = encode_image(image, "raw")["data"]
+    assert raw[2:4] == b"\x02\x01" and len(raw) == 12
+    assert encode_image(random_image((4, 4, 3)), "png")["data"].startswith(b"\x89PNG\r\n\x1a\n")
+
+
+def test_non_contiguous_arrays_encode() -> None:
+    image = random_image((20, 30, 3))[::2, ::-1]
+    for enc in ("raw", "png"):
+        assert np.array_equal(decode_image(encode_image(image, enc)), image)
+
+
+@pytest.mark.parametrize("enc", ["jpeg", "jpg", "RAW", ""])
+def test_no_lossy_or_unknown_encodings(enc: str) -> None:
+    with pytest.raises(ValueError):
+        encode_image(random_image((4, 4, 3)), enc)
+
+
+@pytest.mark.parametrize(
+    "array",
+    [np.zeros((4, 4), np.float32), np.zeros((4, 4), np.int16), np.zeros((4, 4, 2), np.uint8),
+     np.zeros((4,), np.uint8), np.zeros((0, 4, 3), np.uint8), np.zeros((2, 2, 2, 2), np.uint8)],
+)
+def test_encode_image_rejects_unsupported_arrays(array: np.ndarray) -> None:
+    with pytest.raises(ProtocolError):
+        encode_image(array, "raw")
+
+
+def test_raw_decode_is_a_read_only_view() -> None:
+    back = decode_image(encode_image(random_image((4, 5, 3)), "raw"))
+    assert not back.flags.writeable
+
+
+def image_map(**changes: Any) -> dict[str, Any]:
+    wire = encode_image(random_image((6, 8, 3)), "raw")
+    wire.update(changes)
+    return wire
+
+
+def png_map(image: np.ndarray, **changes: Any) -> dict[str, Any]:
+    wire = encode_image(image, "png")
+    wire.update(changes)
+    return wire
+
+
+@pytest.mark.parametrize(
+    ("wire", "fragment"),
+    [
+        (image_map(shape=[6, 8]), "needs 48"),
+        (image_map(shape=[6, 8, 1]), "needs 48"),
+        (image_map(shape=[6, 8, 4]), "needs 192"),
+        (image_map(dtype="uint16"), "needs 288"),
+        (image_map(data=image_map()["data"][:-1]), "143 bytes"),
+        (image_map(enc="jpeg"), "enc"),
+        (image_map(dtype="float32"), "dtype"),
+        (image_map(dtype="int8"), "dtype"),
+        (image_map(shape=[6, 8, 2]), "shape"),
+        (image_map(shape=[6, 8, 3, 1]), "shape"),
+        (image_map(shape=[0, 8, 3]), "shape"),
+        (image_map(shape=[6]), "shape"),
+        (image_map(shape=[6, True, 3]), "shape"),
+        (image_map(shape="6x8"), "shape"),
+        (image_map(shape=[16384, 16384, 4], dtype="uint16"), "limit"),
+        (image_map(data="not bytes"), "data"),
+        ({"enc": "raw", "shape": [1, 1]}, "dtype"),
+        (png_map(random_image((6, 8, 3)), shape=[8, 6, 3]), "PNG is 6 x 8"),
+        (png_map(random_image((6, 8, 3)), shape=[6, 8]), "PNG decodes"),
+        (png_map(random_image((6, 8, 3)), shape=[6, 8, 3], dtype="uint16"), "PNG decodes"),
+        (png_map(random_image((6, 8), np.uint16), dtype="uint8"), "PNG decodes"),
+        (image_map(enc="png"), "not a PNG"),
+        (png_map(random_image((6, 8, 3)), data=b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x00\x08\x00\x00\x00\x06garbage"), "decoded"),
+    ],
+)
+def test_decode_image_rejects_mismatches(wire: dict[str, Any], fragment: str) -> None:
+    with pytest.raises(ProtocolError, match=fragment):
+        decode_image(wire)
+
+
+# ---------------------------------------------------------------- pair
+
+
+def make_shot(fused: bool = True, n_uv: int = 3) -> CameraShot:
+    return CameraShot(
+        std=random_image((24, 32, 3)),
+        t_std=1_700_000_000.125,
+        std_exposure=100.0,
+        std_gain=20.0,
+        uv=[random_image((24, 32, 3)) for _ in range(n_uv)],
+        uv_exposures=[100.0, 60.0, 20.0][:n_uv],
+        uv_gain=20.0,
+        t_uv=[1_700_000_000.5 + i * 0.1 for i in range(n_uv)],
+        white_balance_k=4600 if fused else None,
+        uv_fused=random_image((24, 32), np.uint16) if fused else None,
+        verify={"white_ratio": 0.97, "uv_ratio": 0.21, "motion": 0.8},
+    )
+
+
+def make_pair() -> PairMessage:
+    return PairMessage(
+        pair_id="0123456789abcdef0123456789abcdef",
+        seq=42,
+        rig="lab",
+        robot="arm-1",
+        request_id="arm-1:000123",
+        meta={"task": "towel", "pose": [0.1, 0.2]},
+        t_request=1_700_000_000.0,
+        t_published=1_700_000_001.0,
+        coalesced_with=["arm-2"],
+        lights={"uv": {"role": "uv"}, "white": {"role": "white"}},
+        cameras={"cam0": make_shot(fused=True), "cam1": make_shot(fused=False, n_uv=1)},
+    )
+
+
+def assert_pairs_equal(a: PairMessage, b: PairMessage) -> None:
+    for name in ("v", "pair_id", "seq", "rig", "robot", "request_id", "meta", "t_request", "t_published",
+                 "coalesced_with", "lights"):
+        assert getattr(a, name) == getattr(b, name), name
+    assert a.cameras.keys() == b.cameras.keys()
+    for cam in a.cameras:
+        x, y = a.cameras[cam], b.cameras[cam]
+        assert np.array_equal(x.std, y.std) and x.std.dtype == y.std.dtype
+        assert len(x.uv) == len(y.uv) and all(np.array_equal(p, q) for p, q in zip(x.uv, y.uv))
+        assert (x.uv_fused is None) == (y.uv_fused is None)
+        if x.uv_fused is not None:
+            assert np.array_equal(x.uv_fused, y.uv_fused) and x.uv_fused.dtype == y.uv_fused.dtype
+        for name in ("t_std", "std_exposure", "std_gain", "uv_exposures", "uv_gain", "t_uv", "white_balance_k", "verify"):
+            assert getattr(x, name) == getattr(y, name), name
+
+
+@pytest.mark.parametrize("enc", ["raw", "png"])
+def test_pair_round_trip(enc: str) -> None:
+    pair = make_pair()
+    data = pair.encode(enc)
+    back = PairMessage.decode(data)
+    assert_pairs_equal(pair, back)
+    assert back.key == "luv/lab/pair/arm-1/42"
+    assert msgpack.unpackb(data)["cameras"]["cam0"]["std"]["enc"] == enc
+
+
+def test_pair_with_a_different_image_does_not_compare_equal() -> None:
+    pair = make_pair()
+    other = PairMessage.decode(pair.encode())
+    other.cameras["cam0"].uv[1] = other.cameras["cam0"].uv[1] + 1
+    with pytest.raises(AssertionError):
+        assert_pairs_equal(pair, other)
+
+
+def test_coalesced_pairs_encode_each_shot_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    import luvd.protocol as protocol
+
+    calls: list[str] = []
+    real = protocol.encode_image
+
+    def counting(array: np.ndarray, enc: str) -> dict[str, Any]:
+        calls.append(enc)
+        return real(array, enc)
+
+    monkeypatch.setattr(protocol, "encode_image", counting)
+    pair = make_pair()
+    twin = PairMessage(**{**{k: getattr(pair, k) for k in ("pair_id", "seq", "rig", "request_id", "t_request",
+                                                         "t_published", "lights", "cameras")}, "robot": "arm-2"})
+    images = sum(1 + len(shot.uv) + (shot.uv_fused is not None) for shot in pair.cameras.values())
+    first = pair.encode("png")
+    twin.encode("png")
+    assert calls == ["png"] * images
+    pair.encode("raw")
+    assert calls.count("raw") == images
+    assert pair.encode("png") == first
+
+
+def test_numpy_scalars_are_encoded_as_floats() -> None:
+    shot = make_shot()
+    shot = CameraShot(**{**{k: getattr(shot, k) for k in ("std", "uv", "t_uv", "uv_fused", "white_balance_k")},
+                         "t_std": np.float64(1.5), "std_exposure": np.float32(100), "std_gain": np.int64(20),
+                         "uv_exposures": [np.float32(100.0), np.float32(60.0), np.float32(20.0)], "uv_gain": np.float32(2),
+                         "verify": {"white_ratio": np.float32(0.5), "uv_ratio": np.float64(0.25), "motion": np.float32(1)}})
+    pair = PairMessage(**{**{k: getattr(make_pair(), k) for k in ("pair_id", "seq", "rig", "robot", "request_id", "lights")},
+                          "t_request": np.float64(1.0), "t_published": np.float32(2.0), "cameras": {"cam0": shot}})
+    back = PairMessage.decode(pair.encode()).cameras["cam0"]
+    assert back.verify == {"white_ratio": 0.5, "uv_ratio": 0.25, "motion": 1.0}
+    assert back.uv_exposures == [100.0, 60.0, 20.0] and back.std_gain == 20.0
+    reply = make_reply(timings={k: np.float32(1.5) for k in ("queued_ms", "std_ms", "uv_ms", "cycle_ms", "total_ms")})
+    assert decode_reply(reply.encode()).timings["uv_ms"] == 1.5
+
+
+def test_messages_with_images_compare_by_identity() -> None:
+    pair = make_pair()
+    assert pair == pair and pair != make_pair()
+    assert pair != dataclasses.replace(pair)  # same fields, another message
+    assert make_shot() != make_shot()
+    assert make_live() != make_live()  # a field-wise == would raise on the arrays
+
+
+def test_pair_decoder_ignores_unknown_fields_but_not_unknown_v() -> None:
+    pair = make_pair()
+    wire = pair.to_map()
+    wire["future"] = [1, 2]
+    wire["cameras"]["cam0"]["exposure_unit"] = "us"
+    wire["cameras"]["cam0"]["verify"]["hue"] = 0.1
+    wire["lights"]["uv"]["watts"] = 30
+    assert_pairs_equal(pair, PairMessage.decode(pack(wire)))
+    wire["v"] = 2
+    with pytest.raises(ProtocolError, match="v=2"):
+        PairMessage.decode(pack(wire))
+
+
+def test_pair_optional_fields_may_be_absent() -> None:
+    wire = make_pair().to_map()
+    del wire["meta"], wire["coalesced_with"], wire["cameras"]["cam0"]["uv_fused"], wire["cameras"]["cam0"]["white_balance_k"]
+    back = PairMessage.decode(pack(wire))
+    assert back.meta == {} and back.coalesced_with == [] and back.cameras["cam0"].uv_fused is None
+
+
+def mutate_pair(change: Any) -> bytes:
+    wire = make_pair().to_map()
+    change(wire)
+    return pack(wire)
+
+
+@pytest.mark.parametrize(
+    ("change", "fragment"),
+    [
+        (lambda w: w.pop("pair_id"), "pair_id"),
+        (lambda w: w.update(seq=-1), "seq"),
+        (lambda w: w.update(rig="a/b"), "rig"),
+        (lambda w: w.update(cameras={}), "cameras"),
+        (lambda w: w["cameras"].update({"c*": w["cameras"]["cam0"]}), "camera"),
+        (lambda w: w["lights"]["uv"].update(role="infrared"), "role"),
+        (lambda w: w["cameras"]["cam0"]["t_uv"].pop(), "t_uv"),
+        (lambda w: w["cameras"]["cam0"]["uv"].clear(), "uv"),
+        (lambda w: w["cameras"]["cam0"]["verify"].pop("motion"), "motion"),
+        (lambda w: w["cameras"]["cam0"].update(t_std="now"), "t_std"),
+        (lambda w: w["cameras"]["cam0"]["std"].update(shape=[1, 1, 3]), "std"),
+        (lambda w: w.update(meta={"t": msgpack.ExtType(1, b"")}), "meta"),
+    ],
+)
+def test_bad_pairs_raise_protocol_error(change: Any, fragment: str) -> None:
+    with pytest.raises(ProtocolError, match=fragment):
+        PairMessage.decode(mutate_pair(change))
+
+
+# ---------------------------------------------------------------- live, status
+
+
+def make_live(**changes: Any) -> LiveFrame:
+    fields: dict[str, Any] = dict(rig="lab", camera="cam0", seq=9, t=1_700_000_000.5, exposure=100.0, gain=20.0,
+                                  image=random_image((24, 32, 3)))
+    fields.update(changes)
+    return LiveFrame(**fields)
+
+
+@pytest.mark.parametrize("enc", ["raw", "png"])
+def test_live_frame_round_trip(enc: str) -> None:
+    frame = make_live()
+    back = LiveFrame.decode(frame.encode(enc))
+    assert (back.rig, back.camera, back.seq, back.t, back.lighting, back.exposure, back.gain) == (
+        "lab", "cam0", 9, 1_700_000_000.5, "white", 100.0, 20.0)
+    assert np.array_equal(back.image, frame.image)
+    assert back.key == "luv/lab/live/cam0"
+
+
+def test_live_frame_is_never_uv() -> None:
+    with pytest.raises(ProtocolError, match="lighting"):
+        make_live(lighting="uv")
+    wire = make_live().to_map() | {"lighting": "uv"}
+    with pytest.raises(ProtocolError, match="lighting"):
+        LiveFrame.decode(pack(wire))
+
+
+def test_live_frame_ignores_unknown_fields_rejects_unknown_v() -> None:
+    wire = make_live().to_map() | {"fps": 10.0}
+    assert LiveFrame.decode(pack(wire)).seq == 9
+    with pytest.raises(ProtocolError, match="v=3"):
+        LiveFrame.decode(pack(wire | {"v": 3}))
+    with pytest.raises(ProtocolError, match="gain"):
+        LiveFrame.decode(pack(wire | {"gain": True}))
+
+
+def make_status(**changes: Any) -> Status:
+    fields: dict[str, Any] = dict(
+        rig="lab",
+        version="0.1.0",
+        state="capturing",
+        t=1_700_000_000.0,
+        uptime_s=12.5,
+        queue=QueueStatus(length=3, per_robot={"arm-1": 2, "arm-2": 1}),
+        lights={
+            "uv": LightStatus(role="uv", on=True, reachable=True, deadman=True),
+            "white": LightStatus(role="white", on=None, reachable=False, deadman=None),
+        },
+        cameras={"cam0": CameraStatus(ok=True, warnings=["white balance is not settable"])},
+        uv_on=True,
+        pairs_published=17,
+        errors={"SCENE_MOVED": 2},
+        last_cycle_ms=450.5,
+    )
+    fields.update(changes)
+    return Status(**fields)
+
+
+@pytest.mark.parametrize("last", [450.5, None])
+def test_status_round_trip(last: float | None) -> None:
+    status = make_status(last_cycle_ms=last)
+    assert Status.decode(status.encode()) == status
+
+
+def test_status_ignores_unknown_fields_rejects_bad_ones() -> None:
+    wire = make_status().to_map()
+    wire["load"] = 0.5
+    wire["lights"]["uv"]["watts"] = 30
+    assert Status.decode(pack(wire)) == make_status()
+    for change, fragment in [
+        ({"state": "sleeping"}, "state"),
+        ({"v": 0}, "v=0"),
+        ({"uv_on": 1}, "uv_on"),
+        ({"queue": {"length": 1}}, "per_robot"),
+        ({"cameras": {"cam0": {"ok": True, "warnings": [1]}}}, "warnings"),
+        ({"lights": {"uv": {"role": "uv", "on": "yes", "reachable": True}}}, "on"),
+        ({"errors": {"SCENE_MOVED": 1.5}}, "errors"),
+    ]:
+        with pytest.raises(ProtocolError, match=fragment):
+            Status.decode(pack(wire | change))
+
+
+DAEMON_DECODERS = [decode_reply, PairMessage.decode, LiveFrame.decode, Status.decode]
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.binary(max_size=200) | msgpack_values.map(pack) | msgpack_values.map(lambda v: pack({"v": 1, "ok": True, "x": v})))
+def test_daemon_message_decoders_raise_only_protocol_error(data: bytes) -> None:
+    for decoder in DAEMON_DECODERS:
+        try:
+            decoder(data)
+        except ProtocolError:
+            pass
+
