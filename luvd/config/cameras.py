@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
-from .base import Section
+from .base import Section, invalid
 
 
 class SimCameraConfig(Section):
@@ -45,3 +45,9 @@ class CameraConfig(Section):
     #: Fixed white balance in kelvin; None leaves the camera's setting alone.
     white_balance_k: int | None = Field(default=4600, ge=1000, le=15000)
     sim: SimCameraConfig = Field(default_factory=SimCameraConfig)
+
+    @model_validator(mode="after")
+    def _opencv_has_device(self) -> "CameraConfig":
+        if self.driver == "opencv" and not self.device.strip():
+            raise invalid("device", 'the opencv driver needs a device, e.g. "/dev/video0", "0" or "frames/%04d.png"')
+        return self

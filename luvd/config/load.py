@@ -10,6 +10,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from ..errors import ConfigError
+from .base import NAME_PATTERN
 from .rig import RigConfig
 
 M = TypeVar("M", bound=BaseModel)
@@ -27,13 +28,15 @@ def load_model(model: type[M], path: Path) -> M:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ConfigError(str(path), "(file)", "no such file; pass --config with a rig TOML file") from None
+        raise ConfigError(str(path), [("(file)", "no such file; pass --config with a rig TOML file")]) from None
     except OSError as exc:
-        raise ConfigError(str(path), "(file)", f"cannot read it: {exc.strerror}") from None
+        raise ConfigError(str(path), [("(file)", f"cannot read it: {exc.strerror}")]) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(path), [("(file)", f"not UTF-8 text (byte {exc.start}); TOML files must be UTF-8")]) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), "(syntax)", f"not valid TOML: {exc}") from None
+        raise ConfigError(str(path), [("(syntax)", f"not valid TOML: {exc}")]) from None
     return validate(model, data, str(path))
 
 
@@ -46,7 +49,12 @@ def validate(model: type[M], data: dict[str, Any], source: str) -> M:
 
 
 def _describe(model: type[BaseModel], err: Any) -> tuple[str, str]:
-    loc = [str(part) for part in err["loc"]]
+    raw_loc = list(err["loc"])
+    # A bad name in a named table ([lights."my lamp"]) is reported by pydantic
+    # at a pseudo-location "[key]" under the name; the name itself is the key.
+    if raw_loc and raw_loc[-1] == "[key]":
+        raw_loc = raw_loc[:-1]
+    loc = [str(part) for part in raw_loc]
     ctx = err.get("ctx") or {}
     if err["type"] == "luvd_config":
         loc = [*loc, ctx["key"]] if loc else [ctx["key"]]
@@ -58,7 +66,18 @@ def _describe(model: type[BaseModel], err: Any) -> tuple[str, str]:
         valid = ", ".join(sorted(parent.model_fields)) if parent else "see the configuration reference"
         return key, f"unknown key; valid keys here are: {valid}"
     if kind == "missing":
+        if raw_loc and isinstance(raw_loc[-1], int):
+            return key, f"too few items (got {err.get('input')!r}); this one, item {raw_loc[-1]} counting from 0, is missing"
         return key, "required key is missing"
+    if kind == "string_pattern_mismatch" and ctx.get("pattern") == NAME_PATTERN:
+        return key, (
+            f"{err.get('input')!r} is not a valid name: use 1 to 64 letters, digits, '_' or '-' "
+            "(no spaces, dots or slashes: names become parts of Zenoh key expressions)"
+        )
+    if kind == "model_type":
+        return key, f"expected a table, i.e. a [{key}] section (got {err.get('input')!r})"
+    if kind == "dict_type":
+        return key, f"expected a table of named entries, i.e. [{key}.NAME] sections (got {err.get('input')!r})"
     return key, f"{err['msg']} (got {err.get('input')!r})"
 
 
