@@ -34,6 +34,10 @@ class LightController:
         #: When the current lighting was commanded (monotonic).
         self.since = 0.0
         self.uv_on_since: float | None = None
+        #: When UV was last told to go off. Under white light a lamp that is
+        #: still glowing hardly changes the picture, so frames are trusted to
+        #: be UV-free only from this time plus the longest relay latency seen.
+        self.uv_off_at: float | None = None
         self.toggles = 0
         self._guard: asyncio.TimerHandle | None = None
         self._guard_task: asyncio.Task[None] | None = None
@@ -50,7 +54,7 @@ class LightController:
         return self.max_uv_s - ((time.monotonic() if now is None else now) - self.uv_on_since)
 
     async def to_white(self) -> float:
-        """UV off, white on. Returns the monotonic time the commands went out."""
+        """UV off, then white on. Returns the monotonic time the last command went out."""
         return await self._switch("white")
 
     async def to_uv(self) -> float:
@@ -67,14 +71,21 @@ class LightController:
                 return self.since
             uv_on = target == "uv"
             white_on = target == "white"
-            t_cmd = time.monotonic()
-            if uv_on:
-                self._start_guard(t_cmd)
+            # Off first, on only once every "off" is confirmed: sent together,
+            # the new lamp can switch on before the old one is off, and a
+            # white plug that cannot be reached must not get UV switched on.
+            going_on = self.uv_lights if uv_on else self.white_lights if white_on else []
+            going_off = [light for light in self.all if light not in going_on]
             try:
-                await asyncio.gather(
-                    *(light.set(uv_on, deadman_s=self.max_uv_s if uv_on else None) for light in self.uv_lights),
-                    *(light.set(white_on) for light in self.white_lights),
-                )
+                t_cmd = time.monotonic()
+                await asyncio.gather(*(light.set(False) for light in going_off))
+                if going_on:
+                    t_cmd = time.monotonic()
+                    if uv_on:
+                        self._start_guard(t_cmd)
+                    await asyncio.gather(
+                        *(light.set(True, deadman_s=self.max_uv_s if uv_on else None) for light in going_on)
+                    )
             except BaseException:
                 self.state = "unknown"
                 await self._uv_off_best_effort()
@@ -82,6 +93,8 @@ class LightController:
             self.toggles += 1
             if not uv_on:
                 self._stop_guard()
+                if self.state in ("uv", "unknown"):
+                    self.uv_off_at = t_cmd
             self.state, self.since = target, t_cmd
             return t_cmd
 
@@ -113,6 +126,7 @@ class LightController:
                 self.state = "unknown"
 
     async def _uv_off_best_effort(self) -> None:
+        self.uv_off_at = time.monotonic()
         results = await asyncio.gather(*(light.set(False) for light in self.uv_lights), return_exceptions=True)
         failed = [light.name for light, r in zip(self.uv_lights, results) if isinstance(r, BaseException)]
         if failed:

@@ -15,6 +15,7 @@ import asyncio
 import json
 import logging
 import math
+import time
 from typing import Any
 
 import kasa
@@ -43,6 +44,9 @@ class KasaLight(Light):
         self._lock = asyncio.Lock()
         self._deadman: bool | None = None
         self._wanted: bool | None = None
+        #: When the dead-man asked for with the wanted "on" runs out (monotonic);
+        #: a restored switch-on must not outlive it.
+        self._deadman_until: float | None = None
         self._healthy = False
         #: Outer bound: the per-attempt timeout for each allowed attempt, plus slack.
         self._budget = config.timeout_s * (_RETRIES + 1) + 0.05
@@ -97,6 +101,7 @@ class KasaLight(Light):
             # Clear the rule so it cannot cut a later, manual switch-on.
             request["count_down"] = {"delete_all_rules": {}}
         self._wanted = on
+        self._deadman_until = time.monotonic() + deadman_s if on and deadman_s is not None else None
         response = await self._query(request)
         _check(response, "system", "set_relay_state", self)
         if arm:
@@ -125,17 +130,34 @@ class KasaLight(Light):
         """Read the relay back and re-send the wanted state if the plug lost it.
 
         A plug that restarts comes back with its relay off; python-kasa only
-        reconnects lazily and would never notice. Returns the relay state.
+        reconnects lazily and would never notice. A switch-on with a dead-man
+        is restored only with the dead-man's remaining time, and not at all
+        once that time is up: then it was the countdown that switched it off.
+        Returns the relay state.
         """
         actual = await self.state()
-        if self._wanted is not None and actual != self._wanted:
-            log.warning(
-                "plug %r at %s is %s but luvd wants it %s (restarted?); sending it again",
-                self.name, self.where, _onoff(actual), _onoff(self._wanted),
-            )
-            await self.set(self._wanted)
-            actual = self._wanted
-        return actual
+        if self._wanted is None or actual == self._wanted:
+            return actual
+        deadman_s: float | None = None
+        if self._wanted and self._deadman_until is not None:
+            # Wanted on with a dead-man: either its countdown fired (the plug
+            # did its job) or the plug restarted and lost the rule. Never undo
+            # the first, and restore the second only with the time that is left.
+            deadman_s = self._deadman_until - time.monotonic()
+            if deadman_s < 1:  # plugs count whole seconds
+                log.warning(
+                    "plug %r at %s is off and its dead-man time is up; leaving it off",
+                    self.name, self.where,
+                )
+                self._wanted = False
+                self._deadman_until = None
+                return actual
+        log.warning(
+            "plug %r at %s is %s but luvd wants it %s (restarted?); sending it again",
+            self.name, self.where, _onoff(actual), _onoff(self._wanted),
+        )
+        await self.set(self._wanted, deadman_s=deadman_s)
+        return self._wanted
 
     def _note_deadman(self, response: dict[str, Any]) -> None:
         result = response.get("count_down", {})
