@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections import OrderedDict, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -39,6 +40,11 @@ class Ticket:
     deadline: float
     future: asyncio.Future[Any] = field(repr=False)
     t_dequeued: float | None = None
+    #: Called at once, in the resolving call, with the finished ticket: the
+    #: daemon answers the robot from here without another trip round the loop.
+    on_done: Callable[["Ticket"], None] | None = field(default=None, repr=False)
+    #: Whatever the capture loop wants to keep with the ticket (the pair).
+    outcome: Any = field(default=None, repr=False)
     _timer: asyncio.TimerHandle | None = field(default=None, repr=False)
 
     @property
@@ -52,12 +58,18 @@ class Ticket:
     def resolve(self, result: Any) -> None:
         if not self.future.done():
             self.future.set_result(result)
+            self._finished()
         self._cancel_timer()
 
     def fail(self, exc: CaptureError) -> None:
         if not self.future.done():
             self.future.set_exception(exc)
+            self._finished()
         self._cancel_timer()
+
+    def _finished(self) -> None:
+        if self.on_done is not None:
+            self.on_done(self)
 
     def _cancel_timer(self) -> None:
         if self._timer is not None:
@@ -75,6 +87,10 @@ class Scheduler:
         self.coalesce = cfg.coalesce
         self._last_seen: dict[str, float] = {}
 
+    @property
+    def closed(self) -> bool:
+        return self._closed is not None
+
     def __len__(self) -> int:
         return self._size
 
@@ -84,7 +100,13 @@ class Scheduler:
     def pending(self) -> bool:
         return self._size > 0
 
-    def submit(self, request: CaptureRequest, *, t_arrival: float | None = None) -> Ticket:
+    def submit(
+        self,
+        request: CaptureRequest,
+        *,
+        t_arrival: float | None = None,
+        on_done: Callable[[Ticket], None] | None = None,
+    ) -> Ticket:
         """Queue a request, or raise the error its robot should get now."""
         if self._closed is not None:
             raise ShuttingDown("the daemon is shutting down")
@@ -99,7 +121,7 @@ class Scheduler:
             )
         deadline_ms = request.deadline_ms if request.deadline_ms is not None else self.cfg.default_deadline_ms
         loop = asyncio.get_running_loop()
-        ticket = Ticket(request, now, now + deadline_ms / 1000.0, loop.create_future())
+        ticket = Ticket(request, now, now + deadline_ms / 1000.0, loop.create_future(), on_done=on_done)
         ticket._timer = loop.call_at(loop.time() + (ticket.deadline - time.monotonic()), self._expire, ticket)
         if queue is None:
             queue = self._queues[request.robot] = deque()
@@ -116,6 +138,8 @@ class Scheduler:
             queue.remove(ticket)
             self._size -= 1
             ticket.fail(DeadlineExceeded("the deadline passed while the request was queued"))
+            # A next_batch waiting out the window for this ticket starts over.
+            self._wakeup.set()
         else:
             ticket.fail(DeadlineExceeded("the deadline passed before the capture finished"))
 
@@ -142,7 +166,13 @@ class Scheduler:
                 # Wait for the window to close unless every robot that has been
                 # active lately is already waiting: a lone robot never waits,
                 # and a queue that built up during the last cycle goes at once.
-                while (delay := window_end - time.monotonic()) > 0 and not self._everyone_waiting():
+                # Stop early when the first is answered meanwhile (it expired,
+                # or close() failed it): waiting on would only delay others.
+                while (
+                    not first.done
+                    and (delay := window_end - time.monotonic()) > 0
+                    and not self._everyone_waiting()
+                ):
                     self._wakeup.clear()
                     try:
                         await asyncio.wait_for(self._wakeup.wait(), delay)
