@@ -83,7 +83,12 @@ def read_replies(rig: str, replies: list[zenoh.Reply], request: protocol.Capture
         if reply.ok is not None:
             answer = protocol.decode_reply(reply.ok.payload.to_bytes())
         else:
-            answer = protocol.decode_reply(reply.err.payload.to_bytes())  # type: ignore[union-attr]
+            try:
+                answer = protocol.decode_reply(reply.err.payload.to_bytes())  # type: ignore[union-attr]
+            except protocol.ProtocolError:
+                # Not from a daemon: Zenoh itself answers b"Timeout" when the
+                # query expires with nobody having replied.
+                continue
         if answer.request_id not in (request.request_id, None):
             continue
         if isinstance(answer, protocol.ErrorReply):
@@ -185,5 +190,13 @@ class SyncRigClient:
             raise RuntimeError("use SyncRigClient as a context manager")
         request, wait = build_request(robot, meta=meta, cameras=cameras, timeout=timeout, request_id=request_id)
         t0 = time.monotonic()
-        replies = list(self._session.get(protocol.capture_key(self.rig), payload=request.encode(), timeout=wait))
+        replies = list(
+            self._session.get(
+                protocol.capture_key(self.rig),
+                payload=request.encode(),
+                timeout=wait,
+                priority=zenoh.Priority.REAL_TIME,
+                express=True,
+            )
+        )
         return read_replies(self.rig, replies, request, t0)

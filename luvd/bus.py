@@ -15,7 +15,7 @@ import asyncio
 import json
 import logging
 from collections import deque
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from types import TracebackType
 from typing import Any, Generic, Literal, Self, TypeVar
 
@@ -81,6 +81,10 @@ class Inbox(Generic[T]):
         self._space = asyncio.Semaphore(capacity) if policy == "block" else None
         self.dropped = 0
         self.closed = False
+
+    @property
+    def blocking(self) -> bool:
+        return self._space is not None
 
     # -- Zenoh thread side -------------------------------------------------
     def feed(self, item: T) -> None:
@@ -200,14 +204,14 @@ class Bus:
 
     def subscribe(self, key: str, *, capacity: int = 8, policy: Policy = "ring") -> Inbox[zenoh.Sample]:
         inbox = self._inbox(capacity, policy)
-        self._declared.append(self.session.declare_subscriber(key, inbox.feed))
+        self._declared.append(self.session.declare_subscriber(key, _handler(inbox)))
         return inbox
 
     def queryable(self, key: str, *, capacity: int = 1024) -> Inbox[zenoh.Query]:
         # Queries are tiny and every one must be answered, so the inbox is
         # generous and overflow is handled by the scheduler (QUEUE_FULL), not here.
         inbox = self._inbox(capacity, "ring")
-        self._declared.append(self.session.declare_queryable(key, inbox.feed))
+        self._declared.append(self.session.declare_queryable(key, _handler(inbox)))
         return inbox
 
     def liveliness_token(self, key: str) -> zenoh.LivelinessToken:
@@ -233,23 +237,46 @@ class Bus:
         await asyncio.to_thread(session.put, key, payload, **qos)
 
     async def get(self, selector: str, payload: bytes | None = None, *, timeout: float) -> list[zenoh.Reply]:
-        """A query, answered by every matching queryable within ``timeout``."""
-        session = self.session
+        """A query, answered by every matching queryable within ``timeout``.
 
-        def run() -> list[zenoh.Reply]:
-            replies = session.get(selector, payload=payload, timeout=timeout)
-            return list(replies)
+        Queries are control traffic: REAL_TIME priority and express, so they
+        skip batching and overtake frames on a busy link (replies inherit
+        the query's QoS).
+        """
+        loop = asyncio.get_running_loop()
+        finished: asyncio.Future[None] = loop.create_future()
+        replies: list[zenoh.Reply] = []
 
-        return await asyncio.to_thread(run)
+        def done() -> None:
+            if not finished.done():
+                finished.set_result(None)
+
+        def on_drop() -> None:
+            try:
+                loop.call_soon_threadsafe(done)
+            except RuntimeError:
+                pass  # the loop has gone away
+
+        # Replies are collected on Zenoh's thread (list.append is atomic) and
+        # the query's end is handed to the loop: no worker thread per query.
+        self.session.get(
+            selector,
+            zenoh.handlers.Callback(replies.append, on_drop, indirect=False),
+            payload=payload,
+            timeout=timeout,
+            priority=zenoh.Priority.REAL_TIME,
+            express=True,
+        )
+        await finished
+        return replies
 
 
-def make_callback(loop: asyncio.AbstractEventLoop, fn: Callable[[T], None]) -> Callable[[T], None]:
-    """Run ``fn`` on the event loop for each item a Zenoh thread delivers."""
+def _handler(inbox: Inbox[Any]) -> zenoh.handlers.Callback[Any]:
+    """Zenoh handler feeding ``inbox``.
 
-    def deliver(item: T) -> None:
-        try:
-            loop.call_soon_threadsafe(fn, item)
-        except RuntimeError:
-            pass
-
-    return deliver
+    A ring inbox only schedules work on the loop, so it runs directly on the
+    Zenoh network thread (zenoh's default would add a Python thread hop per
+    sample, about a millisecond here). A blocking inbox waits for room, which
+    must never stall the network thread, so it keeps zenoh's own thread.
+    """
+    return zenoh.handlers.Callback(inbox.feed, indirect=inbox.blocking)

@@ -28,6 +28,7 @@ from .config import RigConfig
 from .errors import (
     CameraUnavailable,
     CaptureError,
+    DeadlineExceeded,
     InvalidRequest,
     LightingNotVerified,
     LightsUnavailable,
@@ -187,23 +188,24 @@ class Daemon:
                     raise InvalidRequest(
                         f"unknown camera(s) {', '.join(map(repr, unknown))}; this rig has {', '.join(self.cfg.cameras)}"
                     )
-                ticket = self.scheduler.submit(request, t_arrival=t_arrival)
+                ticket = self.scheduler.submit(
+                    request, t_arrival=t_arrival, on_done=lambda t, q=query: self._answer(q, t)
+                )
             except CaptureError as exc:
                 self._reply_error(query, exc, _request_id_of(payload))
                 continue
-            asyncio.create_task(self._answer(query, ticket))
 
-    async def _answer(self, query: zenoh.Query, ticket: Ticket) -> None:
-        try:
-            reply = await ticket.future
-        except CaptureError as exc:
+    def _answer(self, query: zenoh.Query, ticket: Ticket) -> None:
+        """Send the robot its answer the moment its ticket is finished."""
+        exc = ticket.future.exception()
+        if exc is not None:
+            assert isinstance(exc, CaptureError)
             self._reply_error(query, exc, ticket.request.request_id)
             return
-        except asyncio.CancelledError:
-            self._reply_error(query, ShuttingDown("the daemon is shutting down"), ticket.request.request_id)
-            raise
         try:
-            query.reply(protocol.capture_key(self.rig), reply.encode())
+            query.reply(protocol.capture_key(self.rig), ticket.future.result().encode())
+        except zenoh.ZError as err:
+            log.warning("could not answer request %s: %s", ticket.request.request_id, err)
         finally:
             query.drop()
 
@@ -215,7 +217,7 @@ class Daemon:
             log.warning("rejected request %s: %s", request_id, exc)
         try:
             query.reply_err(protocol.ErrorReply.from_exception(exc, request_id).encode())
-        except zenoh.ZError as err:
+        except (zenoh.ZError, ValueError) as err:
             log.warning("could not answer request %s: %s", request_id, err)
         finally:
             query.drop()
@@ -227,6 +229,8 @@ class Daemon:
         while True:
             self.notifier.watchdog()
             batch = await self.scheduler.next_batch(timeout=self.notifier.ping_interval)
+            if self.scheduler.closed:
+                return
             if not batch:
                 if self.state == "degraded":
                     await self._bring_up(once=True)
@@ -235,6 +239,10 @@ class Daemon:
             self.state = "capturing"
             try:
                 await self._serve_batch(batch)
+            except asyncio.CancelledError:
+                for ticket in batch:
+                    ticket.fail(ShuttingDown("the daemon is shutting down"))
+                raise
             finally:
                 self.capturing = False
             keep_uv = (
@@ -300,7 +308,16 @@ class Daemon:
             except TimeoutError:
                 last_exc = None
                 break
-            except RETRYABLE as exc:
+            except (asyncio.CancelledError, KeyboardInterrupt):
+                raise
+            except Exception as exc:
+                if not isinstance(exc, RETRYABLE):
+                    # A bug must cost one pair, not the daemon: nothing was
+                    # published, so "not verified" is the honest answer.
+                    log.exception("capture cycle failed unexpectedly")
+                    last_exc = LightingNotVerified(f"internal error during the cycle ({type(exc).__name__}); nothing was published")
+                    break
+                assert isinstance(exc, CaptureError)
                 last_exc = exc
                 log.info("attempt %d for %s: %s: %s", attempt, [t.robot for t in live], exc.code, exc)
                 if isinstance(exc, (LightsUnavailable, CameraUnavailable)) and attempt > 1:
@@ -313,8 +330,6 @@ class Daemon:
             return
         for ticket in batch:
             if last_exc is None:
-                from .errors import DeadlineExceeded
-
                 ticket.fail(DeadlineExceeded("the capture did not finish before the deadline"))
             else:
                 ticket.fail(last_exc)
@@ -349,7 +364,7 @@ class Daemon:
                 attempts=attempts,
                 coalesced=len(tickets),
             )
-            ticket.pair = (reply, cycle)  # type: ignore[attr-defined]
+            ticket.outcome = reply
             ticket.resolve(reply)
         try:
             self._pairs_out.put_nowait((tickets, cycle, 0))
@@ -364,7 +379,7 @@ class Daemon:
             cameras = await asyncio.to_thread(self._encode_shots, cycle)
             robots = [t.robot for t in tickets]
             for ticket in tickets:
-                reply, _cycle = ticket.pair  # type: ignore[attr-defined]
+                reply = ticket.outcome
                 message = protocol.PairMessage(
                     pair_id=reply.pair_id,
                     seq=reply.seq,
@@ -473,6 +488,7 @@ class Daemon:
             pairs_published=self.counters.pairs,
             errors=dict(self.errors),
             last_cycle_ms=None if self.last_cycle is None else 1e3 * (self.last_cycle.t_end - self.last_cycle.t_start),
+            light_changes=controller.toggles if controller else 0,
         )
 
     async def _watch_lights(self) -> None:

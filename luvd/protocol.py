@@ -1166,6 +1166,7 @@ class Status:
     pairs_published: int
     errors: dict[str, int] = field(default_factory=dict)
     last_cycle_ms: float | None = None
+    light_changes: int = 0
     v: int = PROTOCOL_VERSION
 
     def __post_init__(self) -> None:
@@ -1202,6 +1203,7 @@ class Status:
             "pairs_published": self.pairs_published,
             "errors": self.errors,
             "last_cycle_ms": None if self.last_cycle_ms is None else float(self.last_cycle_ms),
+            "light_changes": self.light_changes,
         }
 
     def encode(self) -> bytes:
@@ -1246,4 +1248,5 @@ class Status:
             pairs_published=f.integer("pairs_published"),
             errors={code: _want_int(n, f"status.errors.{code}") for code, n in errors.items()},
             last_cycle_ms=f.opt_number("last_cycle_ms"),
+            light_changes=f.opt_integer("light_changes") or 0,
         )

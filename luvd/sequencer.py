@@ -34,6 +34,9 @@ from .photometry import Look, motion, ratio
 
 log = logging.getLogger(__name__)
 
+#: Slack on top of the longest relay latency seen, for plug jitter.
+LATENCY_MARGIN_S = 0.010
+
 
 @dataclass(frozen=True)
 class Calibration:
@@ -99,6 +102,12 @@ class Sequencer:
         self.cfg = capture
         self.verify = capture.verify
         self.calibration: dict[str, Calibration] = {}
+        #: Longest time seen from a light command to the first frame fully
+        #: under the new light (relay latency, LED ramp and up to one frame).
+        #: Learned from transitions the camera can see (UV coming on, white
+        #: going off) and used for the one it cannot: UV going off while white
+        #: comes on.
+        self.latency_bound = 0.0
 
     # ------------------------------------------------------------------ idle
     async def to_idle(self) -> None:
@@ -117,7 +126,7 @@ class Sequencer:
         cal = self.calibration.get(name)
         if cal is None or self.lights.state != "white":
             return False
-        if item.t_start < self.lights.since:
+        if item.t_start < max(self.lights.since, self.uv_free_from(), self.feeds[name].effective_since):
             return False
         return item.level >= self.verify.white_min_ratio * cal.white
 
@@ -144,8 +153,10 @@ class Sequencer:
                     white_gain[n].append(ratio(std_looks[names.index(n)], lk))
             t = await self.lights.to_off()
             dark = await asyncio.gather(*(self._settle_at(n, self._std(n), t, timeout) for n in names))
+            self._learn_latency(t, dark)
             t = await self.lights.to_uv()
             uv0 = await asyncio.gather(*(self._settle_at(n, self._uv_setting(n, 0), t, timeout) for n in names))
+            self._learn_latency(t, uv0)
             uv_gain: dict[str, list[float]] = {n: [1.0] for n in names}
             for i in range(1, self._max_exposures(names)):
                 has = [n for n in names if i < len(self._uv_settings(n))]
@@ -176,6 +187,15 @@ class Sequencer:
                 log.warning("camera %r: UV frames are nearly as bright as white ones; check the white plug", n)
             if cal.uv < self.verify.uv_min_dark_ratio * cal.dark * cal.white_gain[0]:
                 log.warning("camera %r: UV frames are barely brighter than darkness; check the UV plug", n)
+
+    def _learn_latency(self, t_cmd: float, looks: Sequence[Look]) -> None:
+        for item in looks:
+            self.latency_bound = max(self.latency_bound, item.t_start - t_cmd)
+
+    def uv_free_from(self) -> float:
+        """Frames starting from this time cannot hold light from UV we switched off."""
+        off = self.lights.uv_off_at
+        return 0.0 if off is None else off + self.latency_bound + LATENCY_MARGIN_S
 
     def _max_exposures(self, names: Sequence[str]) -> int:
         return max(len(self._uv_settings(n)) for n in names)
@@ -208,19 +228,28 @@ class Sequencer:
             change = await feed.set_exposure(*setting)
             after = max(after, change.t_effect - feed.period / 2)
             if learn is not None and name not in learn and before is not None:
-                learn[name] = await self._learn_delay(feed, before, change.t_sent, timeout)
+                measured = await self._learn_delay(feed, before, change.t_sent, timeout)
+                if measured is not None:
+                    learn[name] = measured
         return await self._settled(feed, after, timeout)
 
-    async def _learn_delay(self, feed: CameraFeed, before: Look, t_sent: float, timeout: float) -> int:
-        """Frames between a setting and the first frame that shows it."""
-        ref = before
+    async def _learn_delay(self, feed: CameraFeed, before: Look, t_sent: float, timeout: float) -> int | None:
+        """Frames between a setting and the first frame that shows it.
+
+        ``None`` when a frame went missing on the way (a busy machine can
+        make the driver drop one): then the count would be too high, and the
+        next exposure change measures again.
+        """
         start = feed.frame_start_at(t_sent)
         item = await feed.next(after=start - feed.period / 2, timeout=timeout)
         deadline = time.monotonic() + timeout
-        while abs(ratio(ref, item) - 1.0) <= self.verify.settle_tolerance:
+        while abs(ratio(before, item) - 1.0) <= self.verify.settle_tolerance:
             if time.monotonic() > deadline:
-                return feed.delay_frames
+                return None
+            prev = item
             item = await feed.next(after=item.t_start + feed.period / 2, timeout=timeout)
+            if item.frame.index != prev.frame.index + 1:
+                return None
         return max(1, round((item.t_start - start) / feed.period))
 
     async def _settled(self, feed: CameraFeed, after: float, timeout: float) -> Look:
@@ -304,7 +333,7 @@ class Sequencer:
         timeout = self.cfg.settle_timeout_s
         # UV is on and every camera sits at the first UV exposure, settled.
         series = await asyncio.gather(
-            *(self._uv_series(c, t_request, t_request, std=None) for c in cameras)
+            *(self._uv_series(c, t_request, self.feeds[c].effective_since, std=None) for c in cameras)
         )
         t_uv = time.monotonic()
         t_white, _ = await asyncio.gather(
@@ -333,7 +362,7 @@ class Sequencer:
         tol = self.verify.settle_tolerance
         floor = self.verify.white_min_ratio * cal.white
         deadline = time.monotonic() + timeout
-        usable_from = max(self.lights.since, feed.effective_since)
+        usable_from = max(self.lights.since, feed.effective_since, self.uv_free_from())
         after = max(after, usable_from)
         prev = feed.before(after)
         if prev is not None and (prev.t_start < usable_from or feed.settings != self._std(name)):
@@ -382,35 +411,45 @@ class Sequencer:
         first = item
 
         # 2. Pipeline: each later exposure is sent one frame after the last,
-        # and the first exposure again at the end as a motion check.
+        # and the first exposure again at the end as a motion check. Sends are
+        # paced by the frame in progress, never by frames read from memory:
+        # two sends within one frame would overwrite each other.
         plan = list(range(1, len(settings))) + [0]
         changes = []
         frames: list[Look] = [first]
-        cursor = first
+        in_progress = feed.frame_start_at(time.monotonic())
         for idx in plan:
-            changes.append(await feed.set_exposure(*settings[idx]))
-            cursor = await feed.next(after=cursor.t_start + half, timeout=timeout)
-            frames.append(cursor)
+            if changes and feed.frame_start_at(time.monotonic()) < in_progress + half:
+                await feed.next(after=in_progress - half, timeout=timeout)
+            change = await feed.set_exposure(*settings[idx])
+            changes.append(change)
+            in_progress = feed.frame_start_at(change.t_sent)
+        frames.append(await feed.next(after=first.t_start + half, timeout=timeout))
         # The frame after the first confirms it. If they differ, the first was
         # still ramping up and its successor is the settled one; the ratio
         # checks below then confirm that choice, or send us down the slow path.
         settled_uv0 = first if abs(ratio(first, frames[1]) - 1.0) <= tol else frames[1]
+        if std is not None:
+            self._learn_latency(t_cmd, [settled_uv0])
         results: dict[int, Look] = {0: settled_uv0}
         pipelined = True
         last_uv0: Look | None = None
         for ch, idx in zip(changes, plan):
             got = await feed.next(after=ch.t_effect - half, timeout=timeout)
-            want = cal.uv_gain[idx]
-            if abs(ratio(settled_uv0, got) / want - 1.0) <= self.verify.exposure_tolerance:
+            if abs(ratio(settled_uv0, got) / cal.uv_gain[idx] - 1.0) <= self.verify.exposure_tolerance:
                 if idx == 0:
                     last_uv0 = got
                 else:
                     results[idx] = got
             else:
+                log.info(
+                    "camera %r: frame at %.3f for exposure %s has ratio %.3f, expected %.3f (effect %.3f)",
+                    name, got.t_start, settings[idx][0], ratio(settled_uv0, got), cal.uv_gain[idx], ch.t_effect,
+                )
                 pipelined = False
                 break
         if not pipelined:
-            results, last_uv0 = await self._serial(name, settled_uv0, results, deadline)
+            results, last_uv0 = await self._serial(name, settled_uv0, results)
         # 3. Verify lighting and stillness.
         for idx, lk in results.items():
             if not self._uv_lit(name, lk, idx, std):
@@ -428,29 +467,28 @@ class Sequencer:
             raise SceneMoved(f"camera {name!r}: {score:.1%} of the image changed during the capture")
         return [results[i] for i in range(len(settings))], score, pipelined
 
-    async def _serial(
-        self, name: str, uv0: Look, results: dict[int, Look], deadline: float
-    ) -> tuple[dict[int, Look], Look]:
+    async def _serial(self, name: str, uv0: Look, results: dict[int, Look]) -> tuple[dict[int, Look], Look]:
         """Slow path: set each missing exposure and wait until a frame shows it."""
         feed = self.feeds[name]
         cal = self.calibration[name]
         settings = self._uv_settings(name)
         half = feed.period / 2
+        timeout = self.cfg.settle_timeout_s
         log.info("camera %r: exposure pipeline slipped; finishing one exposure at a time", name)
         for idx in [*[i for i in range(1, len(settings)) if i not in results], 0]:
             ch = await feed.set_exposure(*settings[idx])
-            item = await feed.next(after=ch.t_effect - half, timeout=max(0.0, deadline - time.monotonic()))
+            deadline = time.monotonic() + timeout
+            item = await feed.next(after=ch.t_effect - half, timeout=timeout)
             while abs(ratio(uv0, item) / cal.uv_gain[idx] - 1.0) > self.verify.exposure_tolerance:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
+                if time.monotonic() > deadline:
                     raise LightingNotVerified(
                         f"camera {name!r}: UV exposure {settings[idx][0]} never matched its calibrated brightness"
                     )
-                item = await feed.next(after=item.t_start + half, timeout=remaining)
+                item = await feed.next(after=item.t_start + half, timeout=timeout)
             if idx == 0:
                 return results, item
             results[idx] = item
-        raise AssertionError("unreachable")
+        raise AssertionError("unreachable: the plan always ends with exposure 0")
 
     def _uv_lit(self, name: str, item: Look, idx: int, std: Look | None) -> bool:
         cal = self.calibration[name]

@@ -32,12 +32,32 @@ from ..errors import LuvdError
 from .plug import SimPlug
 
 DaemonMode = Literal["process", "task", "none"]
+PlugMode = Literal["task", "process"]
 
 
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+async def wait_for_port(host: str, port: int, *, timeout: float, procs: list[Any] = ()) -> None:  # type: ignore[assignment]
+    """Wait until something accepts TCP connections on ``host:port``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            _, writer = await asyncio.open_connection(host, port)
+        except OSError:
+            for proc in procs:
+                if proc.returncode is not None:
+                    raise LuvdError(f"a simulated plug exited with code {proc.returncode}") from None
+            if time.monotonic() > deadline:
+                raise LuvdError(f"nothing listens on {host}:{port} after {timeout:.0f} s") from None
+            await asyncio.sleep(0.05)  # polling a port that is not up yet
+            continue
+        writer.close()
+        await writer.wait_closed()
+        return
 
 
 def sim_rig_config(base: RigConfig | None = None, *, world_dir: Path, **overrides: Any) -> RigConfig:
@@ -82,6 +102,7 @@ class SimRig:
         base: RigConfig | None = None,
         *,
         daemon: DaemonMode = "process",
+        plugs: PlugMode = "task",
         world_dir: Path | None = None,
         ready_timeout: float = 30.0,
         **overrides: Any,
@@ -90,6 +111,11 @@ class SimRig:
         self.world_dir = world_dir or Path(tempfile.mkdtemp(prefix="luvd-sim-"))
         self.cfg = sim_rig_config(base, world_dir=self.world_dir, **overrides)
         self.mode = daemon
+        #: ``task``: plugs in this process, for tests that inject faults;
+        #: ``process``: each plug its own ``luvd sim-plug``, as real plugs are
+        #: their own devices (and do not share this process's CPU).
+        self.plug_mode = plugs
+        self.plug_processes: list[asyncio.subprocess.Process] = []
         self.ready_timeout = ready_timeout
         self.config_path = write_rig(self.cfg, self.world_dir / "rig.toml")
         self.log_path = self.world_dir / "daemon.log"
@@ -121,6 +147,9 @@ class SimRig:
     async def start_plugs(self) -> None:
         sim = self.cfg.sim
         latency = (sim.relay_latency_ms[0] / 1000.0, sim.relay_latency_ms[1] / 1000.0)
+        if self.plug_mode == "process":
+            await self._start_plug_processes(latency)
+            return
         for name, light in self.cfg.lights.items():
             plug = SimPlug(
                 light.host,
@@ -132,6 +161,40 @@ class SimRig:
             )
             await plug.start()
             self.plugs[name] = plug
+
+    async def _start_plug_processes(self, latency: tuple[float, float]) -> None:
+        for name, light in self.cfg.lights.items():
+            log = open(self.world_dir / f"plug-{name}.log", "ab")
+            proc = await asyncio.create_subprocess_exec(
+                sys.executable, "-m", "luvd", "sim-plug",
+                "--host", light.host, "--port", str(light.port), "--alias", name,
+                "--world", str(self.world_dir),
+                "--latency-ms", str(latency[0] * 1e3), str(latency[1] * 1e3),
+                "--ramp-ms", str(self.cfg.sim.led_ramp_ms),
+                stdout=log, stderr=asyncio.subprocess.STDOUT,
+            )
+            log.close()
+            self.plug_processes.append(proc)
+        for light in self.cfg.lights.values():
+            await wait_for_port(light.host, light.port, timeout=self.ready_timeout, procs=self.plug_processes)
+
+    def uv_lamp_output(self) -> float:
+        """What the UV lamps emit right now, from their lamp files (0 = dark)."""
+        from .world import LampReader, lamp_file
+
+        now = time.monotonic()
+        lamps = [LampReader(lamp_file(self.world_dir, l.host, l.port)) for l in self.cfg.lights_with_role("uv").values()]
+        return max(lamp.state().output_at(now) for lamp in lamps)
+
+    async def status(self, timeout: float = 5.0) -> protocol.Status:
+        """The daemon's next status message."""
+        async with Bus(client_config(self.cfg.zenoh)) as bus:
+            inbox = bus.subscribe(protocol.status_key(self.cfg.rig), capacity=1)
+            try:
+                sample = await asyncio.wait_for(inbox.get(), timeout)
+            except TimeoutError:
+                raise LuvdError(f"no status from the daemon within {timeout:.0f} s") from None
+            return protocol.Status.decode(sample.payload.to_bytes())
 
     def plug(self, role: str) -> SimPlug:
         """The (first) plug with a role."""
@@ -224,5 +287,14 @@ class SimRig:
             with contextlib.suppress(Exception):
                 await plug.stop()
         self.plugs.clear()
+        for proc in self.plug_processes:
+            if proc.returncode is None:
+                proc.terminate()
+                try:
+                    await asyncio.wait_for(proc.wait(), 5.0)
+                except TimeoutError:
+                    proc.kill()
+                    await proc.wait()
+        self.plug_processes.clear()
         if self._own_world and not os.environ.get("LUVD_KEEP_WORLD"):
             shutil.rmtree(self.world_dir, ignore_errors=True)

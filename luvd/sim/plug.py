@@ -198,6 +198,8 @@ class SimPlug:
         self._rng = random.Random(rng_seed)
 
         self._relay_on = False
+        #: Relay changes commanded so far (a toggle counter for benchmarks).
+        self.flips = 0
         self._on_since: float | None = None
         self._led_off = 0
         self._rules: dict[str, _Rule] = {}
@@ -619,6 +621,8 @@ class SimPlug:
         now = time.monotonic()
         if on and not self._relay_on:
             self._on_since = now
+        if on != self._relay_on:
+            self.flips += 1
         self._relay_on = on
         assert self._lamp is not None
         self._lamp.record(now + self._rng.uniform(*self._latency), on)

@@ -1,0 +1,275 @@
+"""``luvd bench cycle``: how close a light cycle gets to the physics.
+
+All figures come from one run on the simulated rig, so they share the
+machine's load; compare the ratios, not the absolute seconds.
+
+- ``cycle_s``: luvd's cycle time, median over sequential captures.
+- ``floor_s``: the physical floor for the same settings (printed with how it
+  was computed): the relay latency, plus for every exposure the frames it
+  needs to take effect and one frame to expose the image.
+- ``original_s``: the original LUV code's sleep schedule for the same
+  exposures, driven through the same simulated plugs and camera.
+- ``overhead_ms_p50``: what a robot waits beyond the cycle itself.
+- ``coalesced_speedup``: pairs per second for 4 robots with coalescing over
+  the same without it.
+- ``unverified_published``: published pairs whose frames the lamps' real
+  history does not back up, or that no verified reply announced.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import platform
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+
+from .bus import Bus, client_config
+from .config import RigConfig, load_rig
+from .demo import PairWatcher, _pct
+from .lights.kasa import KasaLight
+from .rig import make_camera
+from .sim.harness import SimRig
+
+#: The simulated hardware the bench is defined on (the issue's settings).
+BENCH_SIM = {
+    "fps": 30.0,
+    "exposure_delay_frames": 2,
+    "buffer_frames": 4,
+    "relay_latency_ms": (40.0, 80.0),
+    "led_ramp_ms": 10.0,
+    "std_exposure": 100.0,
+    "std_gain": 20.0,
+    "uv_exposures": [100.0, 80.0, 60.0, 40.0, 20.0],
+    "uv_gain": 20.0,
+}
+
+#: The original code's schedule (FACTS.md): std exposure 100 / gain 20 then
+#: 0.7 s; per UV exposure 0.3 s before and 0.2 s after the grab.
+ORIGINAL_STD_WAIT_S = 0.7
+ORIGINAL_UV_WAIT_S = (0.3, 0.2)
+
+
+def bench_rig() -> RigConfig:
+    """The embedded sim rig pinned to the bench's hardware settings."""
+    base = load_rig()
+    data = base.model_dump(mode="json", exclude_none=True)
+    for cam in data["cameras"].values():
+        cam.update(
+            fps=BENCH_SIM["fps"],
+            std_exposure=BENCH_SIM["std_exposure"],
+            std_gain=BENCH_SIM["std_gain"],
+            uv_exposures=BENCH_SIM["uv_exposures"],
+            uv_gain=BENCH_SIM["uv_gain"],
+        )
+        cam["sim"].update(
+            exposure_delay_frames=BENCH_SIM["exposure_delay_frames"],
+            buffer_frames=BENCH_SIM["buffer_frames"],
+            motion_during_capture=0.0,
+        )
+    data["sim"].update(relay_latency_ms=list(BENCH_SIM["relay_latency_ms"]), led_ramp_ms=BENCH_SIM["led_ramp_ms"])
+    return RigConfig.model_validate(data)
+
+
+def floor_s(cfg: RigConfig) -> tuple[float, str]:
+    """The physical floor of one white -> UV cycle, and how it was computed."""
+    cam = next(iter(cfg.cameras.values()))
+    period = 1.0 / cam.fps
+    lo, hi = cfg.sim.relay_latency_ms
+    relay = (lo + hi) / 2000.0
+    exposures = 1 + len(cam.uv_exposures)
+    take_effect = cam.sim.exposure_delay_frames - 1
+    frames = exposures * (take_effect + 1)
+    total = relay + frames * period
+    how = (
+        f"relay latency {relay * 1e3:.0f} ms (mean of {lo:.0f}-{hi:.0f} ms) + {exposures} exposures "
+        f"(1 std + {len(cam.uv_exposures)} UV) x ({take_effect} frame to take effect + 1 frame per image) "
+        f"x {period * 1e3:.1f} ms = {total * 1e3:.0f} ms"
+    )
+    return total, how
+
+
+#: How long the bench robot takes to rearrange its scene between captures.
+ROBOT_MOVE_S = 0.25
+
+
+async def measure_luvd(cfg: RigConfig, pairs: int) -> dict[str, Any]:
+    """One robot that moves its scene between captures, and one that does not.
+
+    The moving robot finds the rig idle and settled, which is the situation
+    the floor describes, so its cycles are the ones compared with the floor;
+    its round trips give the reply overhead. The back-to-back robot shows
+    what waiting for the lights to come back from UV costs on top.
+    """
+    from clients.robot import RigClient
+
+    async with SimRig(cfg, daemon="process", plugs="process") as rig:
+        async with Bus(client_config(rig.cfg.zenoh)) as bus:
+            watcher = PairWatcher(rig)
+            watch = asyncio.create_task(watcher.run(bus))
+            cycles, overheads, back_to_back, ids = [], [], [], set()
+            async with RigClient(rig.cfg.rig, client_config(rig.cfg.zenoh)) as client:
+                await client.wait_for_daemon()
+                ids.add((await client.capture("bench", timeout=10.0)).pair_id)  # warm-up
+                for _ in range(pairs):
+                    await asyncio.sleep(ROBOT_MOVE_S)  # the robot moving its objects
+                    result = await client.capture("bench", timeout=10.0)
+                    cycles.append(result.timings["cycle_ms"] / 1e3)
+                    overheads.append(result.round_trip_ms - result.timings["cycle_ms"])
+                    ids.add(result.pair_id)
+                for _ in range(pairs):
+                    result = await client.capture("bench", timeout=10.0)
+                    back_to_back.append(result.timings["cycle_ms"] / 1e3)
+                    ids.add(result.pair_id)
+            await _drain(watcher, 2 * pairs + 1)
+            watch.cancel()
+    unverified = sum(1 for p in watcher.pairs.values() if p.robot == "bench" and p.pair_id not in ids)
+    return {
+        "cycle_s": statistics.median(cycles),
+        "cycle_s_p95": _pct(cycles, 95),
+        "cycle_s_back_to_back": statistics.median(back_to_back),
+        "overhead_ms_p50": statistics.median(overheads),
+        "overhead_ms_p95": _pct(overheads, 95),
+        "unverified": unverified + len(watcher.audit_failures),
+        "audited": watcher.audit.checked,
+    }
+
+
+async def measure_original(cfg: RigConfig, cycles: int) -> float:
+    """The original sleep schedule through the same simulated plugs and camera."""
+    async with SimRig(cfg, daemon="none", plugs="process") as rig:
+        name = next(iter(rig.cfg.cameras))
+        cam_cfg = rig.cfg.cameras[name]
+        lights = {n: KasaLight(n, c) for n, c in rig.cfg.lights.items()}
+        uv = [l for l in lights.values() if l.role == "uv"]
+        white = [l for l in lights.values() if l.role == "white"]
+        camera = make_camera(rig.cfg, name)
+        times = []
+        async with camera:
+            for light in lights.values():
+                await light.open()
+            try:
+                await asyncio.gather(*(l.set(True) for l in white))
+                for _ in range(cycles):
+                    t0 = time.monotonic()
+                    await camera.set_exposure(cam_cfg.std_exposure, cam_cfg.std_gain)
+                    await asyncio.sleep(ORIGINAL_STD_WAIT_S)  # the schedule being measured
+                    await camera.next_frame(1.0)
+                    await asyncio.gather(*(l.set(True) for l in uv), *(l.set(False) for l in white))
+                    for exposure in cam_cfg.uv_exposures:
+                        await camera.set_exposure(exposure, cam_cfg.uv_gain)
+                        await asyncio.sleep(ORIGINAL_UV_WAIT_S[0])
+                        await camera.next_frame(1.0)
+                        await asyncio.sleep(ORIGINAL_UV_WAIT_S[1])
+                    await asyncio.gather(*(l.set(False) for l in uv), *(l.set(True) for l in white))
+                    times.append(time.monotonic() - t0)
+            finally:
+                await asyncio.gather(*(l.set(False) for l in uv), return_exceptions=True)
+                for light in lights.values():
+                    await light.close()
+    return statistics.median(times)
+
+
+async def measure_throughput(cfg: RigConfig, *, robots: int, pairs: int, coalesce: bool) -> dict[str, Any]:
+    """Pairs per second for several robots capturing back to back."""
+    from clients.robot import RigClient
+
+    async with SimRig(cfg, daemon="process", plugs="process", capture={"coalesce": coalesce}) as rig:
+        async with Bus(client_config(rig.cfg.zenoh)) as bus:
+            watcher = PairWatcher(rig)
+            watch = asyncio.create_task(watcher.run(bus))
+            ids: set[str] = set()
+            changes0 = (await rig.status()).light_changes
+            clients = [RigClient(rig.cfg.rig, client_config(rig.cfg.zenoh)) for _ in range(robots)]
+            for c in clients:
+                await c.__aenter__()
+            try:
+                await clients[0].wait_for_daemon()
+
+                async def loop(i: int) -> None:
+                    for _ in range(pairs):
+                        result = await clients[i].capture(f"robot{i}", timeout=30.0)
+                        ids.add(result.pair_id)
+
+                t0 = time.monotonic()
+                await asyncio.gather(*(loop(i) for i in range(robots)))
+                elapsed = time.monotonic() - t0
+            finally:
+                for c in clients:
+                    await c.__aexit__(None, None, None)
+            await _drain(watcher, robots * pairs)
+            watch.cancel()
+            changes = (await rig.status()).light_changes - changes0
+    unverified = sum(1 for pid in watcher.pairs if pid not in ids) + len(watcher.audit_failures)
+    return {
+        "pairs_per_s": robots * pairs / elapsed,
+        "elapsed_s": elapsed,
+        "light_changes_per_pair": changes / (robots * pairs),
+        "unverified": unverified,
+    }
+
+
+async def _drain(watcher: PairWatcher, expected: int, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while len(watcher.pairs) < expected and time.monotonic() < deadline:
+        await asyncio.sleep(0.05)  # waiting for the last pairs to arrive, bounded
+
+
+async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
+    console = Console(stderr=True)
+    cfg = bench_rig()
+    floor, how = floor_s(cfg)
+    console.print(f"[bold]floor[/bold]: {how}")
+    console.print(f"luvd: {pairs} sequential captures ...")
+    luvd = await measure_luvd(cfg, pairs)
+    console.print(f"  cycle {luvd['cycle_s'] * 1e3:.0f} ms, overhead p50 {luvd['overhead_ms_p50']:.2f} ms")
+    console.print("original schedule: 3 cycles ...")
+    original = await measure_original(cfg, 3)
+    console.print(f"  {original:.2f} s per pair")
+    robots, each = 4, max(4, pairs // 4)
+    console.print(f"throughput: {robots} robots x {each} pairs, coalescing on and off ...")
+    with_c = await measure_throughput(cfg, robots=robots, pairs=each, coalesce=True)
+    without = await measure_throughput(cfg, robots=robots, pairs=each, coalesce=False)
+    result = {
+        "cycle_s": round(luvd["cycle_s"], 4),
+        "cycle_s_p95": luvd["cycle_s_p95"],
+        "cycle_s_back_to_back": round(luvd["cycle_s_back_to_back"], 4),
+        "floor_s": round(floor, 4),
+        "floor_computation": how,
+        "cycle_over_floor": round(luvd["cycle_s"] / floor, 3),
+        "original_s": round(original, 4),
+        "original_over_cycle": round(original / luvd["cycle_s"], 2),
+        "overhead_ms_p50": round(luvd["overhead_ms_p50"], 3),
+        "overhead_ms_p95": luvd["overhead_ms_p95"],
+        "coalesced_speedup": round(with_c["pairs_per_s"] / without["pairs_per_s"], 2),
+        "pairs_per_s": {"coalesced": round(with_c["pairs_per_s"], 3), "serial": round(without["pairs_per_s"], 3)},
+        "light_changes_per_pair": {
+            "coalesced": round(with_c["light_changes_per_pair"], 2),
+            "serial": round(without["light_changes_per_pair"], 2),
+        },
+        "unverified_published": luvd["unverified"] + with_c["unverified"] + without["unverified"],
+        "pairs_audited": luvd["audited"],
+        "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in BENCH_SIM.items()},
+        "pairs": pairs,
+        "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count()},
+    }
+    result["targets"] = {
+        "cycle_s <= 1.15 x floor_s": result["cycle_s"] <= 1.15 * result["floor_s"],
+        "original_s / cycle_s >= 3": result["original_over_cycle"] >= 3,
+        "overhead_ms_p50 <= 3": result["overhead_ms_p50"] <= 3,
+        "unverified_published == 0": result["unverified_published"] == 0,
+    }
+    out.write_text(json.dumps(result, indent=2))
+    if as_json:
+        print(json.dumps(result, indent=2))
+    else:
+        for key in ("cycle_s", "floor_s", "original_s", "overhead_ms_p50", "coalesced_speedup", "unverified_published"):
+            console.print(f"{key:>22}: {result[key]}")
+        for target, ok in result["targets"].items():
+            console.print(f"  {'PASS' if ok else 'MISS'}  {target}")
+    console.print(f"written to {out}")
+    return 0

@@ -1,0 +1,192 @@
+"""``luvd demo``: a complete simulated rig with robots capturing pairs.
+
+Everything is real except the hardware: simulated Kasa plugs on loopback
+TCP, the daemon as its own process on a rig file, and K robots, each with
+its own Zenoh session, that move the scene and ask for pairs. Every
+published pair is checked against the lamps' real switching history.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import random
+import statistics
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from . import protocol
+from .bus import Bus, client_config
+from .config import RigConfig
+from .errors import CaptureError, LightingNotVerified, SceneMoved
+from .sim.audit import LightingAudit
+from .sim.harness import SimRig
+from .sim.world import move_scene
+
+
+@dataclass
+class RobotStats:
+    name: str
+    pairs: int = 0
+    cycle_s: list[float] = field(default_factory=list)
+    round_trip_s: list[float] = field(default_factory=list)
+    attempts: int = 0
+    verification_failures: int = 0
+    errors: dict[str, int] = field(default_factory=dict)
+    pair_ids: set[str] = field(default_factory=set)
+
+    def summary(self, toggles_per_pair: float) -> dict[str, Any]:
+        return {
+            "pairs": self.pairs,
+            "cycle_s_p50": _pct(self.cycle_s, 50),
+            "cycle_s_p95": _pct(self.cycle_s, 95),
+            "round_trip_s_p50": _pct(self.round_trip_s, 50),
+            "verification_failures": self.verification_failures,
+            "errors": self.errors,
+            "toggles_per_pair": toggles_per_pair,
+        }
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    if not values:
+        return None
+    ordered = sorted(values)
+    k = min(len(ordered) - 1, max(0, round(q / 100 * (len(ordered) - 1))))
+    return round(ordered[k], 4)
+
+
+async def robot_loop(
+    rig: SimRig, name: str, pairs: int, stats: RobotStats, rng: random.Random, stop: asyncio.Event
+) -> None:
+    """One robot: move the scene, ask for a pair, wait for it, repeat."""
+    from clients.robot import RigClient
+
+    async with RigClient(rig.cfg.rig, client_config(rig.cfg.zenoh)) as client:
+        await client.wait_for_daemon()
+        while stats.pairs < pairs and not stop.is_set():
+            # The robot rearranges its objects, then holds still until the reply.
+            move_scene(rig.world_dir, rng.randrange(1 << 30), t=time.monotonic())
+            try:
+                result = await client.capture(name, meta={"robot_step": stats.pairs}, timeout=10.0)
+            except CaptureError as exc:
+                stats.errors[exc.code] = stats.errors.get(exc.code, 0) + 1
+                if isinstance(exc, (LightingNotVerified, SceneMoved)):
+                    stats.verification_failures += 1
+                continue
+            stats.pairs += 1
+            stats.attempts += result.reply.attempts
+            stats.verification_failures += result.reply.attempts - 1
+            stats.cycle_s.append(result.timings["cycle_ms"] / 1000.0)
+            stats.round_trip_s.append(result.round_trip_ms / 1000.0)
+            stats.pair_ids.add(result.pair_id)
+
+
+class PairWatcher:
+    """Subscribes to every pair and audits it against the lamps."""
+
+    def __init__(self, rig: SimRig) -> None:
+        self.rig = rig
+        self.audit = LightingAudit(rig.cfg, rig.world_dir)
+        self.pairs: dict[str, protocol.PairMessage] = {}
+        self.audit_failures: list[str] = []
+
+    async def run(self, bus: Bus) -> None:
+        inbox = bus.subscribe(protocol.pairs_selector(self.rig.cfg.rig), capacity=256, policy="block")
+        async for sample in inbox:
+            pair = protocol.PairMessage.decode(sample.payload.to_bytes())
+            self.pairs[pair.pair_id] = pair
+            result = self.audit.check(pair)
+            if not result.ok:
+                self.audit_failures.append(f"{pair.pair_id}: {'; '.join(result.problems)}")
+
+
+async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool) -> int:
+    if robots < 1 or pairs < 1:
+        raise ValueError("--robots and --pairs must be at least 1")
+    console = Console(stderr=True)
+    names = [f"robot{i}" for i in range(robots)]
+    stats = {n: RobotStats(n) for n in names}
+    t0 = time.monotonic()
+    async with SimRig(base, daemon="process", plugs="process") as rig:
+        async with Bus(client_config(rig.cfg.zenoh)) as bus:
+            watcher = PairWatcher(rig)
+            watch = asyncio.create_task(watcher.run(bus))
+            changes0 = (await rig.status()).light_changes  # calibration's own changes
+            stop = asyncio.Event()
+            rngs = {n: random.Random(i) for i, n in enumerate(names)}
+            loops = [asyncio.create_task(robot_loop(rig, n, pairs, stats[n], rngs[n], stop)) for n in names]
+            with Live(_progress(stats, pairs, t0), console=console, refresh_per_second=4, transient=as_json) as live:
+                while not all(l.done() for l in loops):
+                    await asyncio.wait(loops, timeout=0.25)
+                    live.update(_progress(stats, pairs, t0))
+            for l in loops:
+                l.result()
+            # Let the last pairs arrive before judging.
+            total = sum(s.pairs for s in stats.values())
+            deadline = time.monotonic() + 10.0
+            while len(watcher.pairs) < total and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
+            watch.cancel()
+            status = await rig.status()
+        code = await rig.stop_daemon()
+        uv_off = rig.uv_lamp_output() < 0.01
+    elapsed = time.monotonic() - t0
+    verified = set().union(*(s.pair_ids for s in stats.values()))
+    unverified = [pid for pid in watcher.pairs if pid not in verified] + watcher.audit_failures
+    toggles = status.light_changes - changes0
+    toggles_per_pair = round(toggles / total, 2) if total else None
+    summary = {
+        "pairs_total": total,
+        "pairs_per_robot": {n: s.pairs for n, s in stats.items()},
+        "cycle_s_p50": _pct([c for s in stats.values() for c in s.cycle_s], 50),
+        "cycle_s_p95": _pct([c for s in stats.values() for c in s.cycle_s], 95),
+        "unverified_published": len(unverified),
+        "pairs_received": len(watcher.pairs),
+        "verification_failures": sum(s.verification_failures for s in stats.values()),
+        "toggles_per_pair": toggles_per_pair,
+        "robots": {n: s.summary(toggles_per_pair or 0.0) for n, s in stats.items()},
+        "elapsed_s": round(elapsed, 2),
+        "daemon_exit_code": code,
+        "uv_off_at_exit": uv_off,
+        "daemon_errors": status.errors,
+    }
+    if as_json:
+        print(json.dumps(summary, indent=2))
+    else:
+        _print_summary(console, summary, unverified)
+    return 0 if summary["unverified_published"] == 0 and uv_off and total == robots * pairs else 1
+
+
+def _progress(stats: dict[str, RobotStats], pairs: int, t0: float) -> Table:
+    table = Table(title=f"luvd demo - {time.monotonic() - t0:.1f} s", expand=False)
+    for col in ("robot", "pairs", "cycle p50 (s)", "failures", "errors"):
+        table.add_column(col)
+    for s in stats.values():
+        table.add_row(
+            s.name, f"{s.pairs}/{pairs}", f"{_pct(s.cycle_s, 50) or 0:.3f}", str(s.verification_failures),
+            ", ".join(f"{k} {v}" for k, v in s.errors.items()) or "-",
+        )
+    return table
+
+
+def _print_summary(console: Console, summary: dict[str, Any], unverified: list[str]) -> None:
+    table = Table(title="luvd demo summary")
+    for col in ("robot", "pairs", "cycle p50 (s)", "cycle p95 (s)", "verification failures", "toggles/pair"):
+        table.add_column(col)
+    for name, r in summary["robots"].items():
+        table.add_row(
+            name, str(r["pairs"]), f"{r['cycle_s_p50'] or 0:.3f}", f"{r['cycle_s_p95'] or 0:.3f}",
+            str(r["verification_failures"]), f"{r['toggles_per_pair']}",
+        )
+    console.print(table)
+    console.print(
+        f"{summary['pairs_total']} pairs in {summary['elapsed_s']} s; "
+        f"unverified published: {summary['unverified_published']}; UV off at exit: {summary['uv_off_at_exit']}"
+    )
+    for line in unverified[:10]:
+        console.print(f"[red]unverified:[/red] {line}")
