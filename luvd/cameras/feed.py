@@ -61,10 +61,13 @@ class CameraFeed:
         self._white_balance: int | None = None
         self._listeners: list[Callable[[Look], None]] = []
         self.reopened = 0
+        #: Frames that started before this came from before the last reopen,
+        #: whose frame clock (and settings) the camera may have forgotten.
+        self._clock_since = -math.inf
 
     @property
     def ok(self) -> bool:
-        return self.error is None and self._task is not None
+        return self.error is None and self._task is not None and not self._task.done()
 
     @property
     def period(self) -> float:
@@ -123,24 +126,36 @@ class CameraFeed:
             item = look(frame)
             self._history.append(item)
             for fn in self._listeners:
-                fn(item)
+                try:
+                    fn(item)
+                except Exception:
+                    log.exception("camera %r: a frame listener failed", self.name)
             async with self._cond:
                 self._cond.notify_all()
 
     async def _reopen(self) -> None:
+        t_open = time.monotonic()
         try:
             await self.camera.close()
             await self.camera.open()
+            # Re-apply what the camera may have forgotten; it can die again
+            # meanwhile, which is one more failed attempt, not a dead reader.
+            t_sent = None
+            if self.settings is not None:
+                t_sent = await self.camera.set_exposure(*self.settings)
+            if self._white_balance is not None:
+                await self.camera.set_white_balance(self._white_balance)
         except CameraUnavailable as exc:
             self.error = str(exc)
             return
+        self._clock_since = t_open
+        if t_sent is not None:
+            # The frame clock restarted and no frame shows it yet: assume the
+            # frame in progress started at t_sent, which errs late.
+            self.effective_since = max(self.effective_since, t_sent + self.delay_frames * self.period)
         self.error = None
         self.reopened += 1
         log.info("camera %r reopened", self.name)
-        if self.settings is not None:
-            await self.camera.set_exposure(*self.settings)
-        if self._white_balance is not None:
-            await self.camera.set_white_balance(self._white_balance)
 
     async def set_exposure(self, exposure: float, gain: float) -> ExposureChange:
         t_sent = await self.camera.set_exposure(exposure, gain)
@@ -156,8 +171,8 @@ class CameraFeed:
     def frame_start_at(self, t: float) -> float:
         """Start of the frame being exposed at ``t``, from the frame clock seen so far."""
         last = self.latest
-        if last is None:
-            return t
+        if last is None or last.t_start < self._clock_since:
+            return t  # no clock to go by: err late, so nothing older is taken for newer
         n = math.floor((t - last.t_start) / self.period + 1e-6)
         return last.t_start + n * self.period
 

@@ -19,6 +19,7 @@ arithmetic changes nothing but the CPU bill.
 from __future__ import annotations
 
 import asyncio
+import bisect
 import logging
 import math
 import random
@@ -81,6 +82,9 @@ class SimCamera(Camera):
         self._fault = camera_fault_file(world_dir, name)
         self._cond = threading.Condition()
         self._queue: deque[_Shot] = deque()
+        #: When the reader took frames lately: a late sensor thread needs it
+        #: to tell which buffers were still full when a frame ended.
+        self._pops: deque[float] = deque(maxlen=64)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._dead: str | None = None
@@ -92,6 +96,9 @@ class SimCamera(Camera):
         self._shift = (0, 0)
         self._pending_shift: float | None = None
         self._uv_on_seen: set[float] = set()
+        #: The scene on the table as of the last frame: a move announced for
+        #: later leaves it there until then.
+        self._scene_now = (config.sim.task, config.sim.seed, config.sim.painted)
         self.dropped = 0
         # Generating a scene costs tens of ms; a robot revisits few of them.
         self._scene = lru_cache(maxsize=8)(self._generate)
@@ -99,12 +106,19 @@ class SimCamera(Camera):
     # -- lifecycle -----------------------------------------------------------
     async def open(self) -> None:
         if self._thread is not None:
-            return
+            if self._dead is None:
+                return
+            await self.close()  # a dead device must be released before it can be opened again
         if self._fault.exists():
             raise CameraUnavailable(f"camera {self.name!r}: simulated device is unplugged ({self._fault})")
+        # Closing and reopening keeps the controls (as V4L2 does); a device
+        # that was unplugged powers up with its defaults.
+        if self._dead is not None:
+            self._settings = [(0, 1.0, 1.0)]
         self._stop.clear()
         self._dead = None
         self._queue.clear()
+        self._pops.clear()
         self._t0 = time.monotonic()
         self._settings = [(0, self._settings[-1][1], self._settings[-1][2])]
         self._thread = threading.Thread(target=self._run, name=f"simcam-{self.name}", daemon=True)
@@ -116,6 +130,7 @@ class SimCamera(Camera):
             return
         self._stop.set()
         with self._cond:
+            self._queue.clear()  # the driver's buffers go with the device
             self._cond.notify_all()
         await asyncio.to_thread(thread.join, 2.0)
 
@@ -150,16 +165,19 @@ class SimCamera(Camera):
     def _next_blocking(self, timeout: float) -> Frame:
         deadline = time.monotonic() + timeout
         with self._cond:
-            while not self._queue:
-                if self._dead is not None:
-                    raise CameraUnavailable(f"camera {self.name!r}: {self._dead}")
+            while True:
                 if self._thread is None:
                     raise CameraUnavailable(f"camera {self.name!r} is not open")
+                if self._queue:
+                    break
+                if self._dead is not None:
+                    raise CameraUnavailable(f"camera {self.name!r}: {self._dead}")
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise CameraUnavailable(f"camera {self.name!r}: no frame within {timeout:.2f} s")
                 self._cond.wait(remaining)
             shot = self._queue.popleft()
+            self._pops.append(time.monotonic())
         return Frame(self._render(shot), shot.t_start, shot.t_end, shot.index)
 
     def _render(self, shot: _Shot) -> np.ndarray:
@@ -185,9 +203,7 @@ class SimCamera(Camera):
         period = self.frame_period
         index = max(self._frame_at(time.monotonic()), 0)
         while not self._stop.is_set():
-            t_start = self._t0 + index * period
-            t_end = t_start + period
-            delay = t_end - time.monotonic()
+            delay = self._t0 + (index + 1) * period - time.monotonic()
             if delay > 0 and self._stop.wait(delay):
                 return
             if self._fault.exists():
@@ -195,15 +211,38 @@ class SimCamera(Camera):
                     self._dead = f"simulated device unplugged ({self._fault.name})"
                     self._cond.notify_all()
                 return
-            shot = self._expose(index, t_start, t_end)
-            with self._cond:
-                if len(self._queue) >= self.sim.buffer_frames:
-                    self.dropped += 1  # V4L2: no free buffer, the new frame is lost
-                else:
-                    self._queue.append(shot)
-                    self._cond.notify_all()
-            # Fall behind (a stalled process) without a burst of catch-up frames.
-            index = max(index + 1, self._frame_at(time.monotonic()))
+            # Usually one frame has just ended; more if this thread was held up.
+            index = self._deliver(index, max(self._frame_at(time.monotonic()), index + 1))
+
+    def _deliver(self, first: int, stop: int) -> int:
+        """Queue frames ``first`` to ``stop - 1``, all of which have ended; return ``stop``.
+
+        The sensor keeps its clock even when this thread (or the whole
+        process) is held up, so each frame is judged as V4L2 would have at
+        the moment it ended: it gets a buffer if one was free then (frames
+        the reader has taken since were still queued at that moment), and is
+        lost otherwise. A late thread thus delivers the frames it missed,
+        oldest first, never more than the buffers could hold.
+        """
+        period = self.frame_period
+        with self._cond:
+            queued = len(self._queue)
+            pops = list(self._pops)
+        keep: list[int] = []
+        for i in range(first, stop):
+            t_end = self._t0 + (i + 1) * period
+            taken_later = len(pops) - bisect.bisect_right(pops, t_end)
+            if queued + len(keep) + taken_later < self.sim.buffer_frames:
+                keep.append(i)
+            elif taken_later == 0:
+                break  # no buffer frees up after this: the rest are lost too
+        shots = [self._expose(i, self._t0 + i * period, self._t0 + (i + 1) * period) for i in keep]
+        with self._cond:
+            self._queue.extend(shots)
+            self.dropped += (stop - first) - len(shots)  # V4L2: no free buffer, the frame is lost
+            if shots:
+                self._cond.notify_all()
+        return stop
 
     def _expose(self, index: int, t_start: float, t_end: float) -> _Shot:
         exposure, gain = self._settings_for(index)
@@ -212,11 +251,11 @@ class SimCamera(Camera):
         uv = _mean(self._uv, t_start, t_close)
         self._maybe_move(t_start, t_end)
         state = self._scene_reader.state()
-        seed, task, painted = self.sim.seed, self.sim.task, self.sim.painted
         if state is not None and state.t <= t_start + (t_close - t_start) / 2:
-            seed = state.seed
-            task = state.task or task
-            painted = painted if state.painted is None else state.painted
+            task = state.task or self.sim.task
+            painted = self.sim.painted if state.painted is None else state.painted
+            self._scene_now = (task, state.seed, painted)
+        task, seed, painted = self._scene_now
         scene_key = (task, seed, painted, *self._shift)
         return _Shot(index, t_start, t_end, exposure, gain, white, uv, scene_key)
 
