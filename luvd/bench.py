@@ -135,6 +135,7 @@ async def measure_luvd(cfg: RigConfig, pairs: int) -> dict[str, Any]:
         "overhead_ms_p50": statistics.median(overheads),
         "overhead_ms_p95": _pct(overheads, 95),
         "unverified": unverified + len(watcher.audit_failures),
+        "unverified_details": watcher.audit_failures,
         "audited": watcher.audit.checked,
     }
 
@@ -210,6 +211,7 @@ async def measure_throughput(cfg: RigConfig, *, robots: int, pairs: int, coalesc
         "elapsed_s": elapsed,
         "light_changes_per_pair": changes / (robots * pairs),
         "unverified": unverified,
+        "unverified_details": watcher.audit_failures,
     }
 
 
@@ -252,6 +254,7 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
             "serial": round(without["light_changes_per_pair"], 2),
         },
         "unverified_published": luvd["unverified"] + with_c["unverified"] + without["unverified"],
+        "unverified_details": luvd["unverified_details"] + with_c["unverified_details"] + without["unverified_details"],
         "pairs_audited": luvd["audited"],
         "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in BENCH_SIM.items()},
         "pairs": pairs,

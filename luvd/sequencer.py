@@ -253,7 +253,11 @@ class Sequencer:
         return max(1, round((item.t_start - start) / feed.period))
 
     async def _settled(self, feed: CameraFeed, after: float, timeout: float) -> Look:
-        """The earliest frame at or after ``after`` that its successor confirms."""
+        """The second of the first two agreeing frames at or after ``after``.
+
+        The second, because the first of a pair that agrees within the
+        tolerance may still have caught the last per cent of a lamp's ramp.
+        """
         deadline = time.monotonic() + timeout
         tol = self.verify.settle_tolerance
         prev = await feed.next(after=after, timeout=timeout)
@@ -263,7 +267,7 @@ class Sequencer:
                 raise LightingNotVerified(f"camera {feed.name!r}: light or exposure did not settle within {timeout:.2f} s")
             cur = await feed.next(after=prev.t_start + feed.period / 2, timeout=remaining)
             if abs(ratio(prev, cur) - 1.0) <= tol:
-                return prev
+                return cur
             prev = cur
 
     # --------------------------------------------------------------- capture
@@ -370,7 +374,9 @@ class Sequencer:
         cur = await feed.next(after=after, timeout=timeout)
         while True:
             if prev is not None and prev.level >= floor and abs(ratio(prev, cur) - 1.0) <= tol:
-                return cur if prev.t_start < after else prev
+                # The later of two agreeing frames: the earlier may still
+                # have caught the end of a lamp's ramp.
+                return cur
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise LightingNotVerified(
@@ -425,11 +431,16 @@ class Sequencer:
             changes.append(change)
             in_progress = feed.frame_start_at(change.t_sent)
         frames.append(await feed.next(after=first.t_start + half, timeout=timeout))
-        # The frame after the first confirms it. If they differ, the first was
-        # still ramping up and its successor is the settled one; the ratio
-        # checks below then confirm that choice, or send us down the slow path.
-        settled_uv0 = first if abs(ratio(first, frames[1]) - 1.0) <= tol else frames[1]
+        # The frame after the first UV-lit one is the settled one: a frame
+        # only reads as UV-lit once the LEDs were on for most of it, so the
+        # next frame starts after the ramp. (Two agreeing frames are not
+        # enough: the first may still be a few per cent short.) The ratio
+        # checks below confirm it, or send us down the slow path.
+        settled_uv0 = frames[1]
+        if abs(ratio(first, frames[1]) - 1.0) > 2 * tol and ratio(first, frames[1]) < 1.0:
+            log.debug("camera %r: UV light was still ramping in the first UV frame", name)
         if std is not None:
+            # The relay flipped before the settled frame began.
             self._learn_latency(t_cmd, [settled_uv0])
         results: dict[int, Look] = {0: settled_uv0}
         pipelined = True

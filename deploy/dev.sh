@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Set up a fresh checkout and run one job in it.
+#
+#   bash deploy/dev.sh demo [luvd demo flags]   # the simulated rig, end to end
+#   bash deploy/dev.sh test [pytest flags]      # the test suite
+#   bash deploy/dev.sh bench [luvd bench flags] # e.g. bench cycle --json
+#
+# Everything goes into .venv next to this checkout; running it again only
+# installs what changed. Needs Python 3.11+ and the PyPI registry.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+job="${1:-}"
+[ -n "$job" ] && shift
+python="${PYTHON:-python3}"
+
+if ! "$python" -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then
+  echo "luvd needs Python 3.11 or newer; $python is $("$python" --version 2>&1)" >&2
+  exit 2
+fi
+if [ ! -x .venv/bin/python ]; then
+  "$python" -m venv .venv
+fi
+# torch is only needed by the optional [train] extra; when it is installed,
+# pin the CPU build that lies on this machine's disk first (a bare "torch"
+# would download several GB of CUDA).
+if [ "${LUVD_TRAIN:-0}" = 1 ]; then
+  .venv/bin/pip install --quiet torch==2.13.0
+  extras="dev,train"
+else
+  extras="dev"
+fi
+.venv/bin/pip install --quiet --disable-pip-version-check -e ".[${extras}]"
+
+case "$job" in
+  demo)  exec .venv/bin/luvd demo "$@" ;;
+  test)  exec .venv/bin/python -m pytest "$@" ;;
+  bench) exec .venv/bin/luvd bench "$@" ;;
+  *) echo "usage: bash deploy/dev.sh demo|test|bench [args...]" >&2; exit 2 ;;
+esac

@@ -1,0 +1,26 @@
+"""The bench's fixed definitions: the hardware it runs on and its floor."""
+
+from __future__ import annotations
+
+import pytest
+
+from luvd.bench import BENCH_SIM, bench_rig, floor_s
+
+
+def test_bench_rig_pins_the_issue_settings() -> None:
+    cfg = bench_rig()
+    cam = cfg.cameras["cam0"]
+    assert cam.fps == 30.0
+    assert cam.sim.exposure_delay_frames == 2
+    assert cam.sim.buffer_frames == 4
+    assert cam.sim.motion_during_capture == 0.0
+    assert tuple(cfg.sim.relay_latency_ms) == (40.0, 80.0)
+    assert cfg.sim.led_ramp_ms == 10.0
+    assert cam.uv_exposures == BENCH_SIM["uv_exposures"] and len(cam.uv_exposures) == 5
+
+
+def test_floor_counts_relay_latency_and_two_frames_per_exposure() -> None:
+    total, how = floor_s(bench_rig())
+    # 60 ms mean relay latency + 6 exposures x (1 frame to take effect + 1 to expose) at 30 fps.
+    assert total == pytest.approx(0.060 + 12 / 30.0)
+    assert "6 exposures" in how and "60 ms" in how

@@ -1,0 +1,76 @@
+"""The command line, run as a user would: real processes, real clients."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from luvd.sim.harness import free_port, wait_for_port
+from luvd.sim.world import LampReader, lamp_file
+
+KASA = Path(sys.executable).parent / "kasa"
+
+
+def run_kasa(port: int, *args: str) -> str:
+    # --host and --type keep the kasa CLI from ever broadcasting discovery.
+    out = subprocess.run(
+        [str(KASA), "--host", "127.0.0.1", "--port", str(port), "--type", "plug", *args],
+        capture_output=True, text=True, timeout=60, check=True,
+    )
+    return out.stdout
+
+
+async def test_sim_plug_command_serves_the_kasa_cli(tmp_path: Path) -> None:
+    port = free_port()
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "luvd", "sim-plug", "--port", str(port), "--world", str(tmp_path),
+        "--latency-ms", "1", "2",
+    )
+    try:
+        await wait_for_port("127.0.0.1", port, timeout=20)
+        await asyncio.to_thread(run_kasa, port, "on")
+        state = await asyncio.to_thread(run_kasa, port, "state")
+        assert "Device state: True" in state or "State (state): True" in state, state
+        lamp = LampReader(lamp_file(tmp_path, "127.0.0.1", port)).state()
+        assert lamp.transitions[-1].on is True
+        await asyncio.to_thread(run_kasa, port, "off")
+        lamp = LampReader(lamp_file(tmp_path, "127.0.0.1", port)).state()
+        assert lamp.transitions[-1].on is False
+    finally:
+        proc.terminate()
+        assert await asyncio.wait_for(proc.wait(), 10) in (0, -15)
+
+
+@pytest.mark.slow
+def test_demo_json_summary() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "luvd", "demo", "--robots", "2", "--pairs", "3", "--json"],
+        capture_output=True, text=True, timeout=240,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads(out.stdout)
+    assert summary["pairs_total"] == 6
+    assert summary["pairs_per_robot"] == {"robot0": 3, "robot1": 3}
+    assert summary["unverified_published"] == 0
+    assert summary["pairs_received"] == 6
+    assert summary["uv_off_at_exit"] is True
+    assert summary["daemon_exit_code"] == 0
+    assert 0 < summary["cycle_s_p50"] < 10
+    for robot in summary["robots"].values():
+        assert robot["pairs"] == 3 and robot["cycle_s_p95"] >= robot["cycle_s_p50"]
+
+
+def test_bad_config_is_reported_without_traceback(tmp_path: Path) -> None:
+    bad = tmp_path / "rig.toml"
+    bad.write_text('rig = "x"\n[lights.uv]\nrole = "uvv"\nhost = "127.0.0.1"\n')
+    out = subprocess.run(
+        [sys.executable, "-m", "luvd", "demo", "--config", str(bad)], capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 2
+    assert f"{bad}: lights.uv.role" in out.stderr
+    assert "Traceback" not in out.stderr
