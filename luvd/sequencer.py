@@ -465,6 +465,10 @@ class Sequencer:
         for idx, lk in results.items():
             if not self._uv_lit(name, lk, idx, std):
                 raise LightingNotVerified(f"camera {name!r}: UV frame {idx} is not UV-lit (level {lk.level:.1f})")
+        # Stillness: the first exposure again at the end covers the UV phase,
+        # and the white-lit frames between the std frame and the switch cover
+        # its start. (The first UV-lit frame cannot be compared: it may still
+        # hold fading white light, which no exposure scaling models.)
         score = 0.0
         if last_uv0 is not None:
             score = motion(settled_uv0, last_uv0, gain=1.0, threshold=self.verify.motion_threshold)
