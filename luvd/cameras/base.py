@@ -9,14 +9,13 @@ exposure started, and :meth:`Camera.grab` skips anything older than asked.
 from __future__ import annotations
 
 import time
-from abc import ABC, abstractmethod
+from abc import abstractmethod
 from dataclasses import dataclass, field
-from types import TracebackType
-from typing import Self
 
 import numpy as np
 
 from ..errors import CameraUnavailable
+from ..resource import AsyncResource
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,7 +42,7 @@ class CameraInfo:
     warnings: list[str] = field(default_factory=list)
 
 
-class Camera(ABC):
+class Camera(AsyncResource):
     """An open camera. Use it as an async context manager."""
 
     def __init__(self, name: str, fps: float) -> None:
@@ -54,18 +53,6 @@ class Camera(ABC):
     @property
     def frame_period(self) -> float:
         return 1.0 / self.fps
-
-    async def __aenter__(self) -> Self:
-        await self.open()
-        return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.close()
 
     @abstractmethod
     async def open(self) -> None:

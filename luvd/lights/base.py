@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-from types import TracebackType
-from typing import Literal, Self
+from abc import abstractmethod
+from typing import Literal
+
+from ..resource import AsyncResource
 
 Role = Literal["uv", "white"]
 
 
-class Light(ABC):
+class Light(AsyncResource):
     """A switchable lamp (in practice a smart plug). Use it as an async context manager.
 
     Every method raises :class:`luvd.errors.LightsUnavailable` when the plug
@@ -20,18 +21,6 @@ class Light(ABC):
     def __init__(self, name: str, role: Role) -> None:
         self.name = name
         self.role = role
-
-    async def __aenter__(self) -> Self:
-        await self.open()
-        return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.close()
 
     @abstractmethod
     async def open(self) -> None:
