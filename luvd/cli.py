@@ -119,12 +119,15 @@ def _parse_meta(items: list[str]) -> dict[str, Any]:
 async def _capture(args: argparse.Namespace) -> int:
     from clients.robot import RigClient
 
+    from . import protocol
     from .bus import client_config
 
     cfg = load_rig(args.config)
+    protocol.validate_name("robot", args.robot)  # a bad name is the user's to fix, daemon or not
+    meta = _parse_meta(args.meta)
     async with RigClient(cfg.rig, client_config(cfg.zenoh)) as rig:
         await rig.wait_for_daemon(timeout=min(args.timeout, 10.0))
-        result = await rig.capture(args.robot, meta=_parse_meta(args.meta), cameras=args.cameras, timeout=args.timeout)
+        result = await rig.capture(args.robot, meta=meta, cameras=args.cameras, timeout=args.timeout)
     reply = result.reply
     if args.json:
         print(json.dumps({**reply.to_map(), "round_trip_ms": result.round_trip_ms}))

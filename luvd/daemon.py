@@ -48,6 +48,8 @@ log = logging.getLogger(__name__)
 
 #: Verification failures worth another attempt within the deadline.
 RETRYABLE = (LightingNotVerified, SceneMoved, LightsUnavailable, CameraUnavailable)
+#: How long a stopping daemon waits to publish pairs it has already answered.
+PAIRS_DRAIN_S = 5.0
 
 
 @dataclass
@@ -134,6 +136,7 @@ class Daemon:
             crashed.cancel()
             self.state = "stopping"
             self.notifier.stopping()
+            stack.callback(self.notifier.close)
             self.scheduler.close()
             log.info("stopping: queued requests answered SHUTTING_DOWN, UV off")
             if crashed in done and crashed.exception() is not None:
@@ -150,9 +153,19 @@ class Daemon:
                 raise task.exception()  # type: ignore[misc]
 
     async def _cancel_tasks(self) -> None:
-        for task in self._tasks:
+        # Pairs whose robots already hold a success reply still go out: stop
+        # everything else first, then let the publisher drain its queue.
+        pairs = [t for t in self._tasks if t.get_name() == "pairs"]
+        others = [t for t in self._tasks if t not in pairs]
+        for task in others:
             task.cancel()
-        await asyncio.gather(*self._tasks, return_exceptions=True)
+        await asyncio.gather(*others, return_exceptions=True)
+        if pairs and not pairs[0].done():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._pairs_out.join(), PAIRS_DRAIN_S)
+        for task in pairs:
+            task.cancel()
+        await asyncio.gather(*pairs, return_exceptions=True)
 
     async def _uv_off_on_exit(self) -> None:
         assert self._controller is not None
@@ -398,6 +411,7 @@ class Daemon:
                     reply.key, data, congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA
                 )
                 self.counters.pairs += 1
+            self._pairs_out.task_done()  # a stopping daemon waits for this (see _cancel_tasks)
 
     def _encode_shots(self, cycle: Cycle) -> dict[str, Any]:
         """Images of a cycle in wire form, once for every robot that shares it."""

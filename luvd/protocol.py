@@ -870,7 +870,7 @@ class CameraShot:
     exposure, in the order of ``uv_exposures`` and ``t_uv``. ``verify``
     records what the sequencer measured: ``white_ratio`` and ``uv_ratio``
     (brightness per unit exposure x gain relative to calibration) and
-    ``motion`` (mean absolute difference, 8-bit levels).
+    ``motion`` (the fraction of the image that changed during the capture).
 
     A shot is an immutable snapshot: its wire form is computed once per
     encoding and reused, because the robots of a coalesced cycle get pairs
