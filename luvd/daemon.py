@@ -52,6 +52,10 @@ RETRYABLE = (LightingNotVerified, SceneMoved, LightsUnavailable, CameraUnavailab
 PAIRS_DRAIN_S = 5.0
 
 
+class ServiceTaskDied(LuvdError):
+    """One of the daemon's forever-running tasks ended."""
+
+
 @dataclass
 class Counters:
     pairs: int = 0
@@ -143,14 +147,24 @@ class Daemon:
                 raise crashed.exception()  # type: ignore[misc]
 
     async def _first_crash(self) -> None:
-        """Return (raising) as soon as any service task dies unexpectedly."""
+        """Raise as soon as any service task ends while the daemon should be serving.
+
+        Every service task runs forever, so one that ends at all (an
+        exception, or a stray cancellation) leaves a daemon that answers but
+        no longer captures; better to stop, with UV off, and let systemd
+        restart it.
+        """
         while not self._tasks:
             await asyncio.sleep(0)
-        done, _ = await asyncio.wait(self._tasks, return_when=asyncio.FIRST_EXCEPTION)
-        for task in done:
-            if not task.cancelled() and task.exception() is not None:
-                log.error("task %s failed", task.get_name(), exc_info=task.exception())
-                raise task.exception()  # type: ignore[misc]
+        done, _ = await asyncio.wait(self._tasks, return_when=asyncio.FIRST_COMPLETED)
+        task = done.pop()
+        if task.cancelled():
+            raise ServiceTaskDied(f"service task {task.get_name()!r} was cancelled")
+        exc = task.exception()
+        if exc is not None:
+            log.error("task %s failed", task.get_name(), exc_info=exc)
+            raise exc
+        raise ServiceTaskDied(f"service task {task.get_name()!r} ended")
 
     async def _cancel_tasks(self) -> None:
         # Pairs whose robots already hold a success reply still go out: stop

@@ -56,20 +56,34 @@ def ratio(a: Look, b: Look) -> float:
     return sb / sa if sa > 1e-6 else (0.0 if sb <= 1e-6 else float("inf"))
 
 
-def motion(a: Look, b: Look, *, gain: float, threshold: float) -> float:
+def motion(a: Look, b: Look, *, gain: float, threshold: float, ignore: np.ndarray | None = None) -> float:
     """Fraction of the image that changed between two frames of one lighting.
 
     ``gain`` scales ``a`` into ``b``'s exposure. A pixel counts as changed when
     it differs by more than ``threshold`` levels (in the brighter frame's
     units) or three noise deviations, whichever is larger; the noise is
     estimated from the difference image itself, so the test stays fair when
-    a short exposure is compared.
+    a short exposure is compared. Pixels set in ``ignore`` (a thumbnail-sized
+    mask) are left out.
     """
     scaled = a.thumb * gain
     ok = (scaled < SATURATED) & (b.thumb < SATURATED)
+    if ignore is not None:
+        ok &= ~ignore
     diff = np.abs(b.thumb - scaled)[ok]
     if diff.size == 0:
         return 0.0
     noise = float(np.median(diff)) / 0.6745  # |N(0, s)| has median 0.6745 s
     limit = max(threshold * min(gain, 1.0), 3.0 * noise, 1.0)
     return float(np.count_nonzero(diff > limit)) / diff.size
+
+
+def glowing(uv: Look, *, factor: float = 3.0) -> np.ndarray:
+    """Thumbnail pixels that glow under UV: paint, white cloth, fluorescing stuff.
+
+    A frame caught while UV was coming on carries part of that glow, which
+    is not motion; comparisons across the switch leave these pixels out.
+    The mask is dilated by one pixel so glow edges are left out too.
+    """
+    mask = (uv.thumb > factor * max(float(np.median(uv.thumb)), 1.0)).astype(np.uint8)
+    return cv2.dilate(mask, np.ones((3, 3), np.uint8)).astype(bool)

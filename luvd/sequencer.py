@@ -23,19 +23,26 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Awaitable, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 from .cameras.feed import CameraFeed
 from .config import CameraConfig, CaptureConfig
 from .errors import CameraUnavailable, LightingNotVerified, SceneMoved
 from .lighting import LightController
-from .photometry import Look, motion, ratio
+from .photometry import Look, glowing, motion, ratio
 
 log = logging.getLogger(__name__)
 
+T = TypeVar("T")
+
 #: Slack on top of the longest relay latency seen, for plug jitter.
 LATENCY_MARGIN_S = 0.010
+#: Frames past its deadline that a settling loop still waits for the next
+#: frame: a live camera delivers one by then, so a loop that runs out of time
+#: reports its own reason (LightingNotVerified), not a camera that is fine.
+DEADLINE_FRAMES = 2
 
 
 @dataclass(frozen=True)
@@ -151,11 +158,18 @@ class Sequencer:
                 )
                 for n, lk in zip([n for n in names if i < len(self._uv_settings(n))], looks):
                     white_gain[n].append(ratio(std_looks[names.index(n)], lk))
+            # A relay closes tens of milliseconds after its command, so the
+            # first frames after it can still agree on the old light: each
+            # level must differ from the one before the switch.
             t = await self.lights.to_off()
-            dark = await asyncio.gather(*(self._settle_at(n, self._std(n), t, timeout) for n in names))
+            dark = await asyncio.gather(
+                *(self._settle_at(n, self._std(n), t, timeout, unlike=std_looks[k]) for k, n in enumerate(names))
+            )
             self._learn_latency(t, dark)
             t = await self.lights.to_uv()
-            uv0 = await asyncio.gather(*(self._settle_at(n, self._uv_setting(n, 0), t, timeout) for n in names))
+            uv0 = await asyncio.gather(
+                *(self._settle_at(n, self._uv_setting(n, 0), t, timeout, unlike=dark[k]) for k, n in enumerate(names))
+            )
             self._learn_latency(t, uv0)
             uv_gain: dict[str, list[float]] = {n: [1.0] for n in names}
             for i in range(1, self._max_exposures(names)):
@@ -219,8 +233,13 @@ class Sequencer:
         timeout: float,
         *,
         learn: dict[str, int] | None = None,
+        unlike: Look | None = None,
     ) -> Look:
-        """Set ``setting`` if needed and return the first frame confirmed stable."""
+        """Set ``setting`` if needed and return the first frame confirmed stable.
+
+        With ``unlike``, frames as bright as it (the light before a switch)
+        do not count: the switch has not shown yet.
+        """
         feed = self.feeds[name]
         after = t_light
         if feed.settings != setting:
@@ -231,7 +250,7 @@ class Sequencer:
                 measured = await self._learn_delay(feed, before, change.t_sent, timeout)
                 if measured is not None:
                     learn[name] = measured
-        return await self._settled(feed, after, timeout)
+        return await self._settled(feed, after, timeout, unlike=unlike)
 
     async def _learn_delay(self, feed: CameraFeed, before: Look, t_sent: float, timeout: float) -> int | None:
         """Frames between a setting and the first frame that shows it.
@@ -252,11 +271,12 @@ class Sequencer:
                 return None
         return max(1, round((item.t_start - start) / feed.period))
 
-    async def _settled(self, feed: CameraFeed, after: float, timeout: float) -> Look:
+    async def _settled(self, feed: CameraFeed, after: float, timeout: float, *, unlike: Look | None = None) -> Look:
         """The second of the first two agreeing frames at or after ``after``.
 
         The second, because the first of a pair that agrees within the
         tolerance may still have caught the last per cent of a lamp's ramp.
+        With ``unlike``, a pair that also agrees with it does not count.
         """
         deadline = time.monotonic() + timeout
         tol = self.verify.settle_tolerance
@@ -265,8 +285,10 @@ class Sequencer:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise LightingNotVerified(f"camera {feed.name!r}: light or exposure did not settle within {timeout:.2f} s")
-            cur = await feed.next(after=prev.t_start + feed.period / 2, timeout=remaining)
-            if abs(ratio(prev, cur) - 1.0) <= tol:
+            cur = await feed.next(
+                after=prev.t_start + feed.period / 2, timeout=remaining + DEADLINE_FRAMES * feed.period
+            )
+            if abs(ratio(prev, cur) - 1.0) <= tol and (unlike is None or abs(ratio(unlike, cur) - 1.0) > tol):
                 return cur
             prev = cur
 
@@ -310,8 +332,11 @@ class Sequencer:
         timeout = self.cfg.settle_timeout_s
         t_white = await self.lights.to_white()
         await asyncio.gather(*(self._set_std(c) for c in cameras))
-        stds = await asyncio.gather(
-            *(self._settled_std(c, max(t_request, t_white), timeout) for c in cameras)
+        # Read the relays back while the std frames come in: a UV plug that
+        # acknowledged "off" but kept its relay closed would add only a few
+        # per cent to a white-lit picture, too little for the frames to show.
+        stds = await self._read_back_during(
+            asyncio.gather(*(self._settled_std(c, max(t_request, t_white), timeout) for c in cameras))
         )
         t_std = time.monotonic()
         # Toggle and move to the first UV exposure together: the relay's
@@ -320,15 +345,11 @@ class Sequencer:
             self.lights.to_uv(),
             asyncio.gather(*(self.feeds[c].set_exposure(*self._uv_setting(c, 0)) for c in cameras)),
         )
-        readback = asyncio.create_task(self.lights.verify())
-        try:
-            series = await asyncio.gather(
+        series = await self._read_back_during(
+            asyncio.gather(
                 *(self._uv_series(c, t_uv_cmd, changes[i].t_effect, std=stds[i]) for i, c in enumerate(cameras))
             )
-        finally:
-            if not readback.done():
-                readback.cancel()
-        await readback
+        )
         t_uv = time.monotonic()
         shots = {c: self._shot(c, stds[i], *series[i]) for i, c in enumerate(cameras)}
         return shots, t_std, t_uv
@@ -344,16 +365,31 @@ class Sequencer:
             self.lights.to_white(),
             asyncio.gather(*(self.feeds[c].set_exposure(*self._std(c)) for c in cameras)),
         )
-        readback = asyncio.create_task(self.lights.verify())
-        try:
-            stds = await asyncio.gather(*(self._settled_std(c, t_white, timeout) for c in cameras))
-        finally:
-            if not readback.done():
-                readback.cancel()
-        await readback
+        stds = await self._read_back_during(
+            asyncio.gather(*(self._settled_std(c, t_white, timeout) for c in cameras))
+        )
         t_std = time.monotonic()
         shots = {c: self._shot(c, stds[i], *series[i]) for i, c in enumerate(cameras)}
         return shots, t_std, t_uv
+
+    async def _read_back_during(self, frames: Awaitable[T]) -> T:
+        """Wait for ``frames`` while every relay is read back; both must succeed.
+
+        A plug that says "ok" but leaves its relay alone is caught here. Under
+        white light that matters most: a UV lamp left glowing adds only a few
+        per cent to the picture, too little for the frames to show. If both
+        fail, the plug's word is the better reason.
+        """
+        readback = asyncio.create_task(self.lights.verify())
+        try:
+            result = await frames
+        except BaseException as exc:
+            if isinstance(exc, Exception):
+                _raise_readback_failure(readback, exc)
+            readback.cancel()
+            raise
+        await readback
+        return result
 
     async def _settled_std(self, name: str, after: float, timeout: float) -> Look:
         """A white-lit std frame that started after ``after``, confirmed stable.
@@ -383,7 +419,9 @@ class Sequencer:
                     f"camera {name!r}: no stable white-lit frame within {timeout:.2f} s "
                     f"(last level {cur.level:.1f}, calibrated white {cal.white:.1f})"
                 )
-            prev, cur = cur, await feed.next(after=cur.t_start + feed.period / 2, timeout=remaining)
+            prev, cur = cur, await feed.next(
+                after=cur.t_start + feed.period / 2, timeout=remaining + DEADLINE_FRAMES * feed.period
+            )
 
     async def _uv_series(
         self, name: str, t_cmd: float, t_effect: float, *, std: Look | None
@@ -401,11 +439,14 @@ class Sequencer:
         half = feed.period / 2
         deadline = time.monotonic() + timeout
 
-        # 1. The first frame that is UV-lit at the first exposure.
-        item = await feed.next(after=max(t_cmd, t_effect - half), timeout=timeout)
+        # 1. The first frame that is UV-lit at the first exposure. After a std
+        # frame, every frame in between is kept as a "bridge": those still fully
+        # white-lit show whether the scene held still up to the switch.
+        usable = max(t_cmd, t_effect - half)
+        item = await feed.next(after=usable if std is None else std.t_start + half, timeout=timeout)
         bridge: list[Look] = []
-        while not self._uv_lit(name, item, 0, std):
-            if std is not None and item.t_start < t_effect - half:
+        while item.t_start < usable or not self._uv_lit(name, item, 0, std):
+            if std is not None:
                 bridge.append(item)
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -413,7 +454,7 @@ class Sequencer:
                     f"camera {name!r}: no UV-lit frame within {timeout:.2f} s of switching UV on "
                     f"(level {item.level:.1f}; calibrated UV {cal.uv:.1f}, dark {cal.dark:.1f})"
                 )
-            item = await feed.next(after=item.t_start + half, timeout=remaining)
+            item = await feed.next(after=item.t_start + half, timeout=remaining + DEADLINE_FRAMES * feed.period)
         first = item
 
         # 2. Pipeline: each later exposure is sent one frame after the last,
@@ -467,17 +508,20 @@ class Sequencer:
                 raise LightingNotVerified(f"camera {name!r}: UV frame {idx} is not UV-lit (level {lk.level:.1f})")
         # Stillness: the first exposure again at the end covers the UV phase,
         # and the white-lit frames between the std frame and the switch cover
-        # its start. (The first UV-lit frame cannot be compared: it may still
-        # hold fading white light, which no exposure scaling models.)
+        # its start. Those may already hold some UV, so the pixels that glow
+        # under UV are left out of that comparison. (The first UV-lit frame
+        # is not compared: it may still hold fading white light, which no
+        # exposure scaling models.)
         score = 0.0
         if last_uv0 is not None:
             score = motion(settled_uv0, last_uv0, gain=1.0, threshold=self.verify.motion_threshold)
-        if std is not None:
+        if std is not None and bridge:
+            glow = glowing(settled_uv0)
             for b in bridge:
-                if b.level >= self.verify.white_min_ratio * cal.white * min(cal.white_gain[0], 1.0):
-                    gain = ratio(std, b)
-                    if abs(gain - 1.0) <= tol or abs(gain - cal.white_gain[0]) <= self.verify.exposure_tolerance:
-                        score = max(score, motion(std, b, gain=gain, threshold=self.verify.motion_threshold))
+                gain = ratio(std, b)
+                if abs(gain - 1.0) <= tol or abs(gain - cal.white_gain[0]) <= self.verify.exposure_tolerance:
+                    moved = motion(std, b, gain=gain, threshold=self.verify.motion_threshold, ignore=glow)
+                    score = max(score, moved)
         if score > self.verify.motion_fraction:
             raise SceneMoved(f"camera {name!r}: {score:.1%} of the image changed during the capture")
         return [results[i] for i in range(len(settings))], score, pipelined
@@ -528,6 +572,17 @@ class Sequencer:
             uv_ratio=uv[0].level / (std.level * cal.white_gain[0]),
             motion=score,
         )
+
+
+def _raise_readback_failure(readback: asyncio.Task[None], exc: Exception) -> None:
+    """If the relay read-back has already failed, raise its error instead of ``exc``.
+
+    A plug that says its relay is not where it was told is the better reason
+    than the frames that followed from it, and an error left in a finished
+    task would be logged as never retrieved.
+    """
+    if readback.done() and not readback.cancelled() and (failed := readback.exception()) is not None:
+        raise failed from exc
 
 
 def _loop_time(deadline: float) -> float:

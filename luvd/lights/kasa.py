@@ -48,8 +48,11 @@ class KasaLight(Light):
         #: a restored switch-on must not outlive it.
         self._deadman_until: float | None = None
         self._healthy = False
-        #: Outer bound: the per-attempt timeout for each allowed attempt, plus slack.
-        self._budget = config.timeout_s * (_RETRIES + 1) + 0.05
+        #: Outer bound: one attempt's timeout, plus slack. The retry is for a
+        #: connection the plug closed, which fails at once; after a timeout
+        #: python-kasa sleeps a second before retrying, so a larger budget
+        #: would only be spent asleep.
+        self._budget = config.timeout_s + 0.05
 
     @property
     def supports_deadman(self) -> bool | None:
