@@ -15,7 +15,8 @@ import asyncio
 import json
 import logging
 from collections import deque
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Generic, Literal, Self, TypeVar
 
@@ -69,10 +70,42 @@ def client_config(daemon: ZenohConfig) -> ZenohConfig:
     return daemon.model_copy(update={"mode": "peer", "listen": [], "connect": list(daemon.listen) or list(daemon.connect)})
 
 
+class Payload(bytes):
+    """A sample's bytes, copied out of Zenoh's buffers; ``to_bytes()`` as on ZBytes."""
+
+    def to_bytes(self) -> bytes:
+        return bytes(self)
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """A received sample, detached from Zenoh.
+
+    Large payloads on one host travel through shared memory, and a sample
+    held in a queue can see its buffer reused: the bytes are copied out the
+    moment the sample arrives, so what a consumer decodes is what was sent.
+    """
+
+    key_expr: str
+    payload: Payload
+    kind: zenoh.SampleKind
+
+    @classmethod
+    def of(cls, sample: zenoh.Sample) -> "Message":
+        return cls(str(sample.key_expr), Payload(sample.payload.to_bytes()), sample.kind)
+
+
 class Inbox(Generic[T]):
     """A bounded queue fed from Zenoh threads and drained by the event loop."""
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, capacity: int, policy: Policy) -> None:
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        capacity: int,
+        policy: Policy,
+        convert: Callable[[Any], T] | None = None,
+    ) -> None:
+        self._convert = convert
         self._loop = loop
         self._items: deque[T] = deque()
         self._capacity = capacity
@@ -87,9 +120,11 @@ class Inbox(Generic[T]):
         return self._space is not None
 
     # -- Zenoh thread side -------------------------------------------------
-    def feed(self, item: T) -> None:
+    def feed(self, item: Any) -> None:
         if self.closed:
             return
+        if self._convert is not None:
+            item = self._convert(item)
         if self._space is not None:
             # Wait for room on the Zenoh thread: back-pressure, never loss.
             fut = asyncio.run_coroutine_threadsafe(self._space.acquire(), self._loop)
@@ -196,14 +231,14 @@ class Bus:
 
         await asyncio.to_thread(shutdown)
 
-    def _inbox(self, capacity: int, policy: Policy) -> Inbox[Any]:
+    def _inbox(self, capacity: int, policy: Policy, convert: Callable[[Any], Any] | None = None) -> Inbox[Any]:
         assert self._loop is not None
-        inbox: Inbox[Any] = Inbox(self._loop, capacity, policy)
+        inbox: Inbox[Any] = Inbox(self._loop, capacity, policy, convert)
         self._inboxes.append(inbox)
         return inbox
 
-    def subscribe(self, key: str, *, capacity: int = 8, policy: Policy = "ring") -> Inbox[zenoh.Sample]:
-        inbox = self._inbox(capacity, policy)
+    def subscribe(self, key: str, *, capacity: int = 8, policy: Policy = "ring") -> Inbox[Message]:
+        inbox = self._inbox(capacity, policy, Message.of)
         self._declared.append(self.session.declare_subscriber(key, _handler(inbox)))
         return inbox
 
