@@ -262,10 +262,15 @@ class Daemon:
                 if self.state == "degraded":
                     await self._bring_up(once=True)
                 continue
+            if self.state == "degraded":
+                # Work is waiting: try to recover first, so that a rig that is
+                # fine again serves it instead of refusing it unseen.
+                await self._bring_up(once=True)
+            degraded = self.state == "degraded"
             self.capturing = True
             self.state = "capturing"
             try:
-                await self._serve_batch(batch)
+                await self._serve_batch(batch, degraded=degraded)
             except asyncio.CancelledError:
                 for ticket in batch:
                     ticket.fail(ShuttingDown("the daemon is shutting down"))
@@ -317,7 +322,7 @@ class Daemon:
                 self.notifier.status(f"serving rig {self.rig}")
             return
 
-    async def _serve_batch(self, batch: list[Ticket]) -> None:
+    async def _serve_batch(self, batch: list[Ticket], *, degraded: bool = False) -> None:
         assert self._sequencer is not None
         cameras = sorted({c for t in batch for c in (t.request.cameras or self.cfg.cameras)})
         t_request = max(t.t_arrival for t in batch)
@@ -326,7 +331,7 @@ class Daemon:
             live = [t for t in batch if not t.done]
             if not live:
                 return
-            if self.state == "degraded" or not self._sequencer.calibration:
+            if degraded or not self._sequencer.calibration:
                 last_exc = self._unavailable()
                 break
             deadline = max(t.deadline for t in live)

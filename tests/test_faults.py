@@ -74,6 +74,45 @@ async def sim_rig(**overrides: Any) -> AsyncIterator[Rig]:
         yield Rig(sim, bus, RigClient(sim.cfg.rig, bus=bus))
 
 
+@contextlib.asynccontextmanager
+async def rig_with_plugs(latency_s: dict[str, tuple[float, float]], **overrides: Any) -> AsyncIterator[Rig]:
+    """A rig whose plugs switch after the given relay latencies, per role.
+
+    SimRig gives every plug the same latency range, so the plugs named here
+    are replaced by our own on the same ports (hence the same lamp files).
+    """
+    overrides["publish"] = {"status_period_s": 0.25, **overrides.get("publish", {})}
+    async with SimRig(daemon="none", **overrides) as sim:
+        for name, light in sim.cfg.lights.items():
+            if light.role in latency_s:
+                await sim.plugs[name].stop()
+                plug = SimPlug(
+                    light.host, light.port, alias=name, world_dir=sim.world_dir, relay_latency_s=latency_s[light.role]
+                )
+                await plug.start()
+                sim.plugs[name] = plug  # the rig stops it on the way out
+        sim.mode = "task"
+        await sim.start_daemon()
+        async with Bus(client_config(sim.cfg.zenoh)) as bus:
+            yield Rig(sim, bus, RigClient(sim.cfg.rig, bus=bus))
+
+
+def mixes_scenes(rig: Rig, pair: protocol.PairMessage, t_move: float) -> dict[str, bool]:
+    """For each frame of a pair, whether it shows the scene moved at ``t_move``.
+
+    The simulated camera shows a move in a frame whose exposure midpoint is
+    at or after it; an empty dict means the pair is all one scene.
+    """
+    offset = time.time() - time.monotonic()
+    period = 1.0 / rig.sim.cfg.cameras["cam0"].fps
+    shot = pair.cameras["cam0"]
+    frames = [("std", shot.t_std, shot.std_exposure)] + [
+        (f"uv[{i}]", t, e) for i, (t, e) in enumerate(zip(shot.t_uv, shot.uv_exposures))
+    ]
+    after = {name: t - offset + period * exposure / 100.0 / 2 >= t_move for name, t, exposure in frames}
+    return after if len(set(after.values())) > 1 else {}
+
+
 async def wait_until(predicate: Callable[[], bool], what: str, timeout: float, interval: float = 0.005) -> float:
     """Bounded poll, for state that nothing announces (a relay, a lamp file)."""
     deadline = time.monotonic() + timeout
@@ -173,25 +212,16 @@ async def test_a_uv_lamp_slow_to_light_is_calibrated_at_its_real_level(caplog: p
     # 120 ms from command to light: the first frames after the switch are
     # still dark and agree with each other, which must not pass for UV.
     caplog.set_level(logging.WARNING)
-    async with SimRig(daemon="none", publish={"status_period_s": 0.25}) as sim:
-        cfg = sim.cfg.lights["uv"]
-        await sim.plugs["uv"].stop()
-        slow = SimPlug(cfg.host, cfg.port, alias="uv", world_dir=sim.world_dir, relay_latency_s=(0.12, 0.12))
-        await slow.start()
-        sim.plugs["uv"] = slow  # same port, same lamp file; the rig stops it
-        sim.mode = "task"
-        await sim.start_daemon()
+    async with rig_with_plugs({"uv": (0.12, 0.12)}) as rig:
         warnings = [r.getMessage() for r in caplog.records if r.name == "luvd.sequencer"]
         assert not any("darkness" in w for w in warnings), warnings
-        async with Bus(client_config(sim.cfg.zenoh)) as bus:
-            rig = Rig(sim, bus, RigClient(sim.cfg.rig, bus=bus))
-            pairs = rig.pairs()
-            # Retries are allowed: the slow lamp also makes the odd attempt
-            # fail verification (see the report); none may fail them all.
-            result = await capture_after_recovery(rig, allowed_failures=2)
-            pair = await pair_of(pairs, result)
-            check = LightingAudit(sim.cfg, sim.world_dir).check(pair)
-            assert check.ok, check.problems
+        pairs = rig.pairs()
+        # Retries are allowed: the slow lamp also makes the odd attempt fail
+        # verification (see the report); none may fail them all.
+        result = await capture_after_recovery(rig, allowed_failures=2)
+        pair = await pair_of(pairs, result)
+        check = LightingAudit(rig.sim.cfg, rig.sim.world_dir).check(pair)
+        assert check.ok, check.problems
 
 
 # ------------------------------------------------------------------ camera
@@ -294,8 +324,6 @@ async def test_a_move_between_the_std_frame_and_the_first_uv_frame_is_not_publis
         pairs = rig.pairs()
         uv = rig.sim.plug("uv")
         lamp = LampReader(uv.lamp_path)
-        offset = time.time() - time.monotonic()
-        period = 1.0 / rig.sim.cfg.cameras["cam0"].fps
         for seed in (77, 78, 79):
             await wait_until(lambda: not uv.relay_on, "UV off between captures", 5.0)
             request = asyncio.create_task(rig.robot.capture("r1", timeout=CAPTURE_DEADLINE_S))
@@ -315,13 +343,46 @@ async def test_a_move_between_the_std_frame_and_the_first_uv_frame_is_not_publis
             pair = await pair_of(pairs, result)
             if t_move >= lights_at:
                 continue  # this loop saw the switch too late to move in time
-            shot = pair.cameras["cam0"]
-            # The simulated camera shows the new scene in a frame whose
-            # exposure midpoint is at or after the move.
-            frames = [("std", shot.t_std, shot.std_exposure)] + [
-                (f"uv[{i}]", t, e) for i, (t, e) in enumerate(zip(shot.t_uv, shot.uv_exposures))
-            ]
-            after = {name: t - offset + period * exposure / 100.0 / 2 >= t_move for name, t, exposure in frames}
-            assert len(set(after.values())) == 1, f"a pair mixes scenes (True: frame shows the moved scene): {after}"
+            assert not (mixed := mixes_scenes(rig, pair, t_move)), f"a pair mixes scenes (True: moved): {mixed}"
             return
         pytest.skip("could not place a move between the std frame and the first UV frame")
+
+
+@pytest.mark.xfail(
+    raises=AssertionError,
+    strict=True,
+    reason=(
+        "known gap: a move while both lamps are dark (white off, UV not yet lit) is not detected: "
+        "no frame after the std frame is white-lit, and the UV frames only see the new scene"
+    ),
+)
+async def test_a_move_while_both_lamps_are_dark_is_not_published() -> None:
+    # A UV relay 40 ms slower than the white one: after white goes off there
+    # are ~30 ms in which neither lamp is lit.
+    async with rig_with_plugs({"white": (0.04, 0.04), "uv": (0.08, 0.08)}, capture={"max_attempts": 1}) as rig:
+        pairs = rig.pairs()
+        uv, white = rig.sim.plug("uv"), rig.sim.plug("white")
+        uv_lamp, white_lamp = LampReader(uv.lamp_path), LampReader(white.lamp_path)
+        ramp = rig.sim.cfg.sim.led_ramp_ms / 1000.0
+        for seed in (81, 82, 83):
+            await wait_until(lambda: not uv.relay_on, "UV off between captures", 5.0)
+            request = asyncio.create_task(rig.robot.capture("r1", timeout=CAPTURE_DEADLINE_S))
+            await wait_until(lambda: uv.relay_on, "UV switched on by the capture", 5.0, interval=0.001)
+            white_dark, uv_lit = white_lamp.state().transitions[-1].t + ramp, uv_lamp.state().transitions[-1].t
+            t_move = (white_dark + uv_lit) / 2  # the middle of the dark gap, still ahead
+            assert white_dark < t_move < uv_lit
+            late = time.monotonic() >= t_move
+            if not late:
+                move_scene(rig.sim.world_dir, seed, t=t_move)
+            try:
+                result = await request
+            except SceneMoved:
+                return  # caught: what should happen
+            except LightingNotVerified:
+                continue  # an attempt lost for another reason; try again
+            pair = await pair_of(pairs, result)
+            if late:
+                continue
+            assert not (mixed := mixes_scenes(rig, pair, t_move)), f"a pair mixes scenes (True: moved): {mixed}"
+            return
+        pytest.skip("could not place a move inside the dark gap")
