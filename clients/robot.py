@@ -97,6 +97,11 @@ def read_replies(rig: str, replies: list[zenoh.Reply], request: protocol.Capture
     raise RigUnreachable(f"no luvd daemon answered on {protocol.capture_key(rig)}; is it running and reachable?")
 
 
+def _is_daemon_answer(reply: zenoh.Reply) -> bool:
+    """A reply from a daemon (not Zenoh's own timeout notice): stop waiting."""
+    return reply.ok is not None or (reply.err is not None and reply.err.payload.to_bytes() != b"Timeout")
+
+
 class RigClient:
     """Async client. Opens its own Zenoh session unless handed a :class:`Bus`."""
 
@@ -148,7 +153,9 @@ class RigClient:
         """Ask for one verified pair; raises the typed error for any error code."""
         request, wait = build_request(robot, meta=meta, cameras=cameras, timeout=timeout, request_id=request_id)
         t0 = time.monotonic()
-        replies = await self._bus.get(protocol.capture_key(self.rig), request.encode(), timeout=wait)
+        replies = await self._bus.get(
+            protocol.capture_key(self.rig), request.encode(), timeout=wait, first=_is_daemon_answer
+        )
         return read_replies(self.rig, replies, request, t0)
 
 

@@ -271,9 +271,18 @@ class Bus:
         session = self.session
         await asyncio.to_thread(session.put, key, payload, **qos)
 
-    async def get(self, selector: str, payload: bytes | None = None, *, timeout: float) -> list[zenoh.Reply]:
+    async def get(
+        self,
+        selector: str,
+        payload: bytes | None = None,
+        *,
+        timeout: float,
+        first: Callable[[zenoh.Reply], bool] | None = None,
+    ) -> list[zenoh.Reply]:
         """A query, answered by every matching queryable within ``timeout``.
 
+        With ``first``, return as soon as a reply satisfies it, without
+        waiting for the query to be finalised (one message hop less).
         Queries are control traffic: REAL_TIME priority and express, so they
         skip batching and overtake frames on a busy link (replies inherit
         the query's QoS).
@@ -286,24 +295,27 @@ class Bus:
             if not finished.done():
                 finished.set_result(None)
 
-        def on_drop() -> None:
+        def wake() -> None:
             try:
                 loop.call_soon_threadsafe(done)
             except RuntimeError:
                 pass  # the loop has gone away
 
-        # Replies are collected on Zenoh's thread (list.append is atomic) and
-        # the query's end is handed to the loop: no worker thread per query.
+        def on_reply(reply: zenoh.Reply) -> None:
+            replies.append(reply)  # on Zenoh's thread; list.append is atomic
+            if first is not None and first(reply):
+                wake()
+
         self.session.get(
             selector,
-            zenoh.handlers.Callback(replies.append, on_drop, indirect=False),
+            zenoh.handlers.Callback(on_reply, wake, indirect=False),
             payload=payload,
             timeout=timeout,
             priority=zenoh.Priority.REAL_TIME,
             express=True,
         )
         await finished
-        return replies
+        return list(replies)
 
 
 def _handler(inbox: Inbox[Any]) -> zenoh.handlers.Callback[Any]:
