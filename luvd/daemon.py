@@ -90,7 +90,7 @@ class Daemon:
         self._live_seq: dict[str, int] = {}
         self._live_pending: dict[str, Look] = {}
         self._live_event = asyncio.Event()
-        self._pairs_out: asyncio.Queue[tuple[list[Ticket], Cycle, int]] = asyncio.Queue(maxsize=16)
+        self._pairs_out: asyncio.Queue[tuple[list[Ticket], Cycle]] = asyncio.Queue(maxsize=16)
         self._tasks: list[asyncio.Task[Any]] = []
 
     # ----------------------------------------------------------- lifecycle
@@ -215,9 +215,8 @@ class Daemon:
                     raise InvalidRequest(
                         f"unknown camera(s) {', '.join(map(repr, unknown))}; this rig has {', '.join(self.cfg.cameras)}"
                     )
-                ticket = self.scheduler.submit(
-                    request, t_arrival=t_arrival, on_done=lambda t, q=query: self._answer(q, t)
-                )
+                # The ticket answers the query itself when it finishes.
+                self.scheduler.submit(request, t_arrival=t_arrival, on_done=lambda t, q=query: self._answer(q, t))
             except CaptureError as exc:
                 self._reply_error(query, exc, _request_id_of(payload))
                 continue
@@ -399,15 +398,15 @@ class Daemon:
             ticket.outcome = reply
             ticket.resolve(reply)
         try:
-            self._pairs_out.put_nowait((tickets, cycle, 0))
+            self._pairs_out.put_nowait((tickets, cycle))
         except asyncio.QueueFull:
-            await self._pairs_out.put((tickets, cycle, 0))
+            await self._pairs_out.put((tickets, cycle))
 
     # ---------------------------------------------------------- publishing
     async def _publish_pairs(self) -> None:
         assert self._bus is not None
         while True:
-            tickets, cycle, _ = await self._pairs_out.get()
+            tickets, cycle = await self._pairs_out.get()
             cameras = await asyncio.to_thread(self._encode_shots, cycle)
             robots = [t.robot for t in tickets]
             for ticket in tickets:
