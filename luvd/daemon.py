@@ -350,6 +350,8 @@ class Daemon:
                     break
                 assert isinstance(exc, CaptureError)
                 last_exc = exc
+                for ticket in live:
+                    ticket.last_error = exc
                 log.info("attempt %d for %s: %s: %s", attempt, [t.robot for t in live], exc.code, exc)
                 if isinstance(exc, (LightsUnavailable, CameraUnavailable)) and attempt > 1:
                     break

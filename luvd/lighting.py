@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from collections.abc import Sequence
 from typing import Literal
@@ -30,6 +31,9 @@ class LightController:
         self.uv_lights = list(uv)
         self.white_lights = list(white)
         self.max_uv_s = max_uv_s
+        #: The bound that really applies: plugs count whole seconds (at least
+        #: one), so their countdown can end before a fractional ``max_uv_s``.
+        self.uv_limit_s = min(max_uv_s, max(1.0, math.floor(max_uv_s)))
         self.state: Lighting = "unknown"
         #: When the current lighting was commanded (monotonic).
         self.since = 0.0
@@ -50,8 +54,8 @@ class LightController:
     def uv_budget_left(self, now: float | None = None) -> float:
         """Seconds of UV left before the bound; the full bound while UV is off."""
         if self.uv_on_since is None:
-            return self.max_uv_s
-        return self.max_uv_s - ((time.monotonic() if now is None else now) - self.uv_on_since)
+            return self.uv_limit_s
+        return self.uv_limit_s - ((time.monotonic() if now is None else now) - self.uv_on_since)
 
     async def to_white(self) -> float:
         """UV off, then white on. Returns the monotonic time the last command went out."""

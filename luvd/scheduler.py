@@ -29,6 +29,9 @@ from .protocol import CaptureRequest
 #: A robot that asked within this many seconds is expected to ask again soon,
 #: so a batch waits (up to the coalescing window) for it to join.
 ACTIVE_S = 2.0
+#: Idle robots are forgotten only once more than this many are known, so a
+#: normal rig never loses its round-robin order.
+FORGET_AFTER_ROBOTS = 256
 
 
 @dataclass(eq=False)
@@ -45,6 +48,8 @@ class Ticket:
     on_done: Callable[["Ticket"], None] | None = field(default=None, repr=False)
     #: Whatever the capture loop wants to keep with the ticket (the pair).
     outcome: Any = field(default=None, repr=False)
+    #: The failure of the last attempt, named if the deadline then passes.
+    last_error: CaptureError | None = field(default=None, repr=False)
     _timer: asyncio.TimerHandle | None = field(default=None, repr=False)
 
     @property
@@ -128,8 +133,22 @@ class Scheduler:
         queue.append(ticket)
         self._size += 1
         self._last_seen[request.robot] = now
+        self._forget_idle(now)
         self._wakeup.set()
         return ticket
+
+    def _forget_idle(self, now: float) -> None:
+        """Drop robots with nothing queued that have not asked for a while.
+
+        Robot names come from the wire; remembering every one ever seen
+        would let a misbehaving client grow the daemon without bound.
+        """
+        if len(self._last_seen) <= FORGET_AFTER_ROBOTS:
+            return
+        horizon = now - ACTIVE_S
+        for robot in [r for r, t in self._last_seen.items() if t < horizon and not self._queues.get(r)]:
+            del self._last_seen[robot]
+            self._queues.pop(robot, None)
 
     def _expire(self, ticket: Ticket) -> None:
         ticket._timer = None
@@ -141,7 +160,11 @@ class Scheduler:
             # A next_batch waiting out the window for this ticket starts over.
             self._wakeup.set()
         else:
-            ticket.fail(DeadlineExceeded("the deadline passed before the capture finished"))
+            why = "the deadline passed before the capture finished"
+            if ticket.last_error is not None:
+                # Say what went wrong, not just that time ran out.
+                why += f" (last attempt: {ticket.last_error.code}: {ticket.last_error})"
+            ticket.fail(DeadlineExceeded(why))
 
     async def next_batch(self, timeout: float | None = None) -> list[Ticket]:
         """Wait for work and return the tickets that share the next cycle.

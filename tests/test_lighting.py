@@ -273,3 +273,11 @@ async def test_verify_catches_a_plug_that_ignores_commands(rig: Rig, ctl: LightC
     with pytest.raises(LightingNotVerified, match="uv1") as info:
         await ctl.verify()
     assert "off" in str(info.value) and "told on" in str(info.value)
+
+
+def test_uv_budget_follows_the_plugs_whole_second_countdown() -> None:
+    # A plug counts whole seconds, so with max_uv_s = 2.5 its rule fires at 2 s:
+    # the daemon must not plan UV time the plug will cut short.
+    assert LightController([], [], max_uv_s=2.5).uv_budget_left() == 2.0
+    assert LightController([], [], max_uv_s=0.5).uv_budget_left() == 0.5
+    assert LightController([], [], max_uv_s=5.0).uv_budget_left() == 5.0

@@ -567,3 +567,32 @@ async def test_close_during_coalescing_wait_returns_promptly():
     assert time.monotonic() - t0 < 1.0, "shutdown waited for the coalescing window"
     with pytest.raises(ShuttingDown):
         await asyncio.wait_for(asyncio.shield(a.future), HANG)
+
+
+# ------------------------------------------------------ robots and errors
+async def test_idle_robots_are_forgotten_once_there_are_many():
+    from luvd.scheduler import FORGET_AFTER_ROBOTS
+
+    s = make(coalesce=False, queue_limit=10_000, per_robot_limit=10)
+    old = time.monotonic() - 10 * ACTIVE_S
+    tickets = [s.submit(req(f"bot{i}"), t_arrival=old) for i in range(FORGET_AFTER_ROBOTS + 20)]
+    while len(s):
+        for t in await asyncio.wait_for(s.next_batch(timeout=HANG), HANG):
+            t.resolve(None)
+    assert all(t.done for t in tickets)
+    s.submit(req("newcomer"))
+    # Everything idle and long unseen is dropped; the newcomer stays.
+    assert s.per_robot() == {"newcomer": 1}
+    assert len(s._last_seen) == 1 and list(s._queues) == ["newcomer"]
+
+
+async def test_deadline_after_a_failed_attempt_names_the_failure():
+    from luvd.errors import LightsUnavailable
+
+    s = make(coalesce=False)
+    ticket = s.submit(req("a", deadline_ms=50))
+    [got] = await asyncio.wait_for(s.next_batch(timeout=HANG), HANG)
+    assert got is ticket
+    ticket.last_error = LightsUnavailable("plug 'uv' at 127.0.0.1:1: connection refused")
+    with pytest.raises(DeadlineExceeded, match=r"last attempt: LIGHTS_UNAVAILABLE: plug 'uv'"):
+        await asyncio.wait_for(ticket.future, HANG)
