@@ -36,6 +36,7 @@ from luvd.errors import DeadlineExceeded, QueueFull, ShuttingDown
 from luvd.sim.audit import LIT, LightingAudit
 from luvd.sim.harness import SimRig
 from luvd.sim.world import LampReader, lamp_file
+from tests.support import subscription
 
 pytestmark = pytest.mark.asyncio(loop_scope="module")
 
@@ -54,30 +55,6 @@ async def connect(rig: SimRig) -> AsyncIterator[Bus]:
     async with Bus(client_config(rig.cfg.zenoh)) as bus:
         await RigClient(rig.cfg.rig, bus=bus).wait_for_daemon(timeout=HANG)
         yield bus
-
-
-@contextlib.asynccontextmanager
-async def subscription(bus: Bus, key: str) -> AsyncIterator[asyncio.Queue[tuple[str, bytes]]]:
-    """``(key, payload)`` of every sample on ``key``, copied out on arrival.
-
-    Large payloads arrive in Zenoh shared memory, and with the daemon in this
-    process a sample held for a while can be overwritten by later messages
-    (zenoh 1.10; see the report). Copying in the callback keeps what was
-    received, so the checks judge the daemon and not that.
-    """
-    loop = asyncio.get_running_loop()
-    queue: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
-
-    def on_sample(sample: zenoh.Sample) -> None:
-        item = (str(sample.key_expr), sample.payload.to_bytes())
-        with contextlib.suppress(RuntimeError):  # the loop is gone: the test is over
-            loop.call_soon_threadsafe(queue.put_nowait, item)
-
-    sub = bus.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample))
-    try:
-        yield queue
-    finally:
-        await asyncio.to_thread(sub.undeclare)
 
 
 async def receive(queue: asyncio.Queue[tuple[str, bytes]], what: str, timeout: float = HANG) -> tuple[str, bytes]:

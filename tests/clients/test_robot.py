@@ -44,6 +44,7 @@ from luvd.errors import (
 )
 from luvd.sim.harness import SimRig, free_port
 from luvd.sim.world import camera_fault_file, move_scene
+from tests.support import subscription
 
 pytestmark = pytest.mark.asyncio(loop_scope="module")
 
@@ -79,29 +80,6 @@ async def next_status(inbox: Inbox[zenoh.Sample], predicate: Callable[[protocol.
             last = status
             if predicate(status):
                 return status
-
-
-@contextlib.asynccontextmanager
-async def subscription(bus: Bus, key: str) -> AsyncIterator[asyncio.Queue[tuple[str, bytes]]]:
-    """``(key, payload)`` of every sample on ``key``, copied out on arrival.
-
-    Pairs arrive in Zenoh shared memory, and with the daemon in this process
-    a held sample can be overwritten by later messages (zenoh 1.10), so the
-    bytes are copied in the callback.
-    """
-    loop = asyncio.get_running_loop()
-    queue: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
-
-    def on_sample(sample: zenoh.Sample) -> None:
-        item = (str(sample.key_expr), sample.payload.to_bytes())
-        with contextlib.suppress(RuntimeError):  # the loop is gone: the test is over
-            loop.call_soon_threadsafe(queue.put_nowait, item)
-
-    sub = bus.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample))
-    try:
-        yield queue
-    finally:
-        await asyncio.to_thread(sub.undeclare)
 
 
 @contextlib.asynccontextmanager

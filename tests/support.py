@@ -1,0 +1,36 @@
+"""Helpers shared by the integration tests."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import AsyncIterator
+
+import zenoh
+
+from luvd.bus import Bus
+
+
+@contextlib.asynccontextmanager
+async def subscription(bus: Bus, key: str) -> AsyncIterator[asyncio.Queue[tuple[str, bytes]]]:
+    """``(key, payload)`` of every sample on ``key``, copied out on arrival.
+
+    Large payloads arrive in Zenoh shared memory, and with the daemon in this
+    process a sample held for a while can be overwritten by later messages
+    (zenoh 1.10). Copying in the callback keeps what was received, so the
+    checks judge the daemon and not that. (``Bus.subscribe`` copies too; this
+    keeps the tests independent of the code under test.)
+    """
+    loop = asyncio.get_running_loop()
+    queue: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        item = (str(sample.key_expr), sample.payload.to_bytes())
+        with contextlib.suppress(RuntimeError):  # the loop is gone: the test is over
+            loop.call_soon_threadsafe(queue.put_nowait, item)
+
+    sub = bus.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample))
+    try:
+        yield queue
+    finally:
+        await asyncio.to_thread(sub.undeclare)
