@@ -304,6 +304,13 @@ def _unpack_message(data: object, what: str) -> dict[Any, Any]:
     return obj
 
 
+def _open_message(data: object, what: str, where: str) -> "_Fields":
+    """Unpack a message from the daemon and check its version, for field access."""
+    m = _unpack_message(data, what)
+    _check_version(m, ProtocolError, what)
+    return _Fields(m, where)
+
+
 def _check_version(m: dict[Any, Any], err: type[LuvdError], what: str) -> None:
     if "v" not in m:
         raise err(f"{what} has no field 'v' (the protocol version); this side speaks v{PROTOCOL_VERSION}")
@@ -743,9 +750,7 @@ def decode_reply(data: bytes) -> CaptureReply | ErrorReply:
     Unknown fields are ignored; a missing or wrong-typed known field, or an
     unknown ``v``, raises :class:`ProtocolError`.
     """
-    m = _unpack_message(data, "reply")
-    _check_version(m, ProtocolError, "reply")
-    f = _Fields(m, "reply")
+    f = _open_message(data, "reply", "reply")
     if f.flag("ok"):
         return CaptureReply._from_fields(f)
     return ErrorReply._from_fields(f)
@@ -1021,9 +1026,7 @@ class PairMessage:
 
     @classmethod
     def decode(cls, data: bytes) -> Self:
-        m = _unpack_message(data, "pair")
-        _check_version(m, ProtocolError, "pair")
-        f = _Fields(m, "pair")
+        f = _open_message(data, "pair", "pair")
         lights = f.mapping("lights")
         cameras = f.mapping("cameras")
         _check_names_map(lights, "light", f.path("lights"))
@@ -1100,9 +1103,7 @@ class LiveFrame:
 
     @classmethod
     def decode(cls, data: bytes) -> Self:
-        m = _unpack_message(data, "live frame")
-        _check_version(m, ProtocolError, "live frame")
-        f = _Fields(m, "live")
+        f = _open_message(data, "live frame", "live")
         return cls(
             rig=f.string("rig"),
             camera=f.string("camera"),
@@ -1211,9 +1212,7 @@ class Status:
 
     @classmethod
     def decode(cls, data: bytes) -> Self:
-        m = _unpack_message(data, "status")
-        _check_version(m, ProtocolError, "status")
-        f = _Fields(m, "status")
+        f = _open_message(data, "status", "status")
         queue = f.sub("queue")
         per_robot = queue.mapping("per_robot")
         lights = f.mapping("lights")

@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import AsyncIterator
+import time
+from collections.abc import AsyncIterator, Callable
 
+import pytest
 import zenoh
 
-from luvd.bus import Bus
+from luvd import protocol
+from luvd.bus import Bus, Inbox
+
+#: Bound for waits that should end at once; only there so a broken daemon fails instead of hanging.
+HANG_S = 15.0
 
 
 @contextlib.asynccontextmanager
@@ -34,3 +40,30 @@ async def subscription(bus: Bus, key: str) -> AsyncIterator[asyncio.Queue[tuple[
         yield queue
     finally:
         await asyncio.to_thread(sub.undeclare)
+
+
+async def wait_status(
+    inbox: Inbox[zenoh.Sample],
+    predicate: Callable[[protocol.Status], bool],
+    what: str,
+    *,
+    after: float,
+    timeout: float = HANG_S,
+) -> protocol.Status:
+    """The first status built after unix time ``after`` that satisfies ``predicate``."""
+    deadline = time.monotonic() + timeout
+    last: protocol.Status | None = None
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            pytest.fail(f"no status with {what} within {timeout} s; last: {last}")
+        try:
+            sample = await asyncio.wait_for(inbox.get(), remaining)
+        except TimeoutError:
+            continue
+        status = protocol.Status.decode(sample.payload.to_bytes())
+        if status.t <= after:
+            continue
+        last = status
+        if predicate(status):
+            return status

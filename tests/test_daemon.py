@@ -30,13 +30,13 @@ import zenoh
 
 from clients.robot import CaptureResult, RigClient
 from luvd import protocol
-from luvd.bus import Bus, Inbox, client_config
+from luvd.bus import Bus, client_config
 from luvd.config import RigConfig
 from luvd.errors import DeadlineExceeded, QueueFull, ShuttingDown
 from luvd.sim.audit import LIT, LightingAudit
 from luvd.sim.harness import SimRig
 from luvd.sim.world import LampReader, lamp_file
-from tests.support import subscription
+from tests.support import subscription, wait_status
 
 pytestmark = pytest.mark.asyncio(loop_scope="module")
 
@@ -81,33 +81,6 @@ async def pairs_for(
         pair = protocol.PairMessage.decode(data)
         got[pair.pair_id] = (key, pair)
     return got
-
-
-async def wait_status(
-    inbox: Inbox[zenoh.Sample],
-    predicate: Callable[[protocol.Status], bool],
-    what: str,
-    *,
-    after: float,
-    timeout: float = HANG,
-) -> protocol.Status:
-    """The first status built after unix time ``after`` that satisfies ``predicate``."""
-    deadline = time.monotonic() + timeout
-    last: protocol.Status | None = None
-    while True:
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            pytest.fail(f"no status with {what} within {timeout} s; last: {last}")
-        try:
-            sample = await asyncio.wait_for(inbox.get(), remaining)
-        except TimeoutError:
-            continue
-        status = protocol.Status.decode(sample.payload.to_bytes())
-        if status.t <= after:
-            continue
-        last = status
-        if predicate(status):
-            return status
 
 
 def answer_of(replies: list[zenoh.Reply]) -> protocol.ErrorReply:

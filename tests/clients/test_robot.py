@@ -18,16 +18,15 @@ import json
 import os
 import sys
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
 import pytest_asyncio
-import zenoh
 
 from clients.robot import CaptureResult, RigClient, SyncRigClient
 from luvd import protocol
-from luvd.bus import Bus, Inbox, client_config
+from luvd.bus import Bus, client_config
 from luvd.config import ZenohConfig
 from luvd.errors import (
     ERROR_CLASSES,
@@ -44,7 +43,7 @@ from luvd.errors import (
 )
 from luvd.sim.harness import SimRig, free_port
 from luvd.sim.world import camera_fault_file, move_scene
-from tests.support import subscription
+from tests.support import subscription, wait_status
 
 pytestmark = pytest.mark.asyncio(loop_scope="module")
 
@@ -61,25 +60,6 @@ def assert_code(exc: BaseException, cls: type[CaptureError]) -> None:
     assert type(exc) is cls, f"expected {cls.__name__}, got {type(exc).__name__}: {exc}"
     assert ERROR_CLASSES[cls.code] is cls
     assert str(exc), "an error reply must carry a human message"
-
-
-async def next_status(inbox: Inbox[zenoh.Sample], predicate: Callable[[protocol.Status], bool], what: str,
-                      *, after: float, timeout: float = HANG) -> protocol.Status:
-    deadline = time.monotonic() + timeout
-    last = None
-    while True:
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            pytest.fail(f"no status with {what} within {timeout} s; last: {last}")
-        try:
-            sample = await asyncio.wait_for(inbox.get(), remaining)
-        except TimeoutError:
-            continue
-        status = protocol.Status.decode(sample.payload.to_bytes())
-        if status.t > after:
-            last = status
-            if predicate(status):
-                return status
 
 
 @contextlib.asynccontextmanager
@@ -101,7 +81,7 @@ async def healthy_again(rig: SimRig) -> AsyncIterator[None]:
                 plug.set_fault(None)
             camera_fault_file(rig.world_dir, CAM).unlink(missing_ok=True)
             t = time.time()
-            await next_status(
+            await wait_status(
                 statuses,
                 lambda s: s.state == "idle" and all(c.ok for c in s.cameras.values())
                 and all(light.reachable for light in s.lights.values()),
@@ -281,7 +261,7 @@ async def test_camera_unavailable_when_unplugged(faulty: SimRig) -> None:
     async with healthy_again(faulty), Bus(client_config(faulty.cfg.zenoh)) as bus:
         statuses = bus.subscribe(protocol.status_key(faulty.cfg.rig), capacity=16)
         camera_fault_file(faulty.world_dir, CAM).touch()
-        await next_status(statuses, lambda s: not s.cameras[CAM].ok, "the camera down", after=time.time())
+        await wait_status(statuses, lambda s: not s.cameras[CAM].ok, "the camera down", after=time.time())
         with pytest.raises(CameraUnavailable) as info:
             await RigClient(faulty.cfg.rig, bus=bus).capture("cam-bot")
     assert_code(info.value, CameraUnavailable)
@@ -323,7 +303,7 @@ async def test_shutting_down_both_clients() -> None:
 
             tasks = [asyncio.create_task(client.capture(f"bot{i % 3}", timeout=30.0)) for i in range(6)]
             sync_task = asyncio.create_task(asyncio.to_thread(sync))
-            await next_status(
+            await wait_status(
                 statuses, lambda s: "sync-bot" in s.queue.per_robot, "the sync robot queued", after=time.time()
             )
             queued = sum(not t.done() for t in tasks)
