@@ -13,9 +13,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
+import threading
 import time
 import uuid
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,6 +53,25 @@ log = logging.getLogger(__name__)
 RETRYABLE = (LightingNotVerified, SceneMoved, LightsUnavailable, CameraUnavailable)
 #: How long a stopping daemon waits to publish pairs it has already answered.
 PAIRS_DRAIN_S = 5.0
+#: Nice value for the thread that encodes pairs and live frames.
+BULK_NICE = 10
+
+
+def bulk_executor() -> ThreadPoolExecutor:
+    """One low-priority thread for encoding pairs and live frames.
+
+    Encoding a pair copies megabytes in one go, and it starts the moment the
+    robot's reply goes out. On a small lab PC that copy would take the core
+    the reply (and the robot reading it) needs next; at a lower CPU priority
+    it waits those few hundred microseconds instead. Linux sets nice values
+    per thread; elsewhere the thread keeps the normal priority.
+    """
+
+    def lower_priority() -> None:
+        with contextlib.suppress(OSError, AttributeError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), BULK_NICE)
+
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="luvd-bulk", initializer=lower_priority)
 
 
 class ServiceTaskDied(LuvdError):
@@ -92,6 +114,7 @@ class Daemon:
         self._live_event = asyncio.Event()
         self._pairs_out: asyncio.Queue[tuple[list[Ticket], Cycle]] = asyncio.Queue(maxsize=16)
         self._tasks: list[asyncio.Task[Any]] = []
+        self._bulk: ThreadPoolExecutor | None = None
 
     # ----------------------------------------------------------- lifecycle
     async def run(self, stop: asyncio.Event) -> None:
@@ -120,6 +143,7 @@ class Daemon:
             self._sequencer = Sequencer(controller, self._feeds, self.cfg.cameras, self.cfg.capture)
             self._bus = await stack.enter_async_context(Bus(self.cfg.zenoh))
             stack.callback(self.scheduler.close)
+            self._bulk = stack.enter_context(bulk_executor())
 
             queries = self._bus.queryable(protocol.capture_key(self.rig))
             self._tasks = [
@@ -276,13 +300,7 @@ class Daemon:
                 raise
             finally:
                 self.capturing = False
-            keep_uv = (
-                self.cfg.capture.ordering == "alternate"
-                and self._controller.state == "uv"
-                and self.scheduler.pending()
-                and self._uv_time_for_next()
-            )
-            if not keep_uv:
+            if not (self._controller.state == "uv" and self._follow_up_under_uv()):
                 try:
                     await self._sequencer.to_idle()
                     self.state = "idle"
@@ -290,6 +308,10 @@ class Daemon:
                     log.warning("could not return to idle lighting: %s", exc)
                     await self._controller.safe()
                     self.state = "degraded"
+
+    def _follow_up_under_uv(self) -> bool:
+        """Whether the next cycle should find UV on: alternate ordering, work queued, UV time left."""
+        return self.cfg.capture.ordering == "alternate" and bool(self.scheduler.pending()) and self._uv_time_for_next()
 
     def _uv_time_for_next(self) -> bool:
         """Whether UV may stay on for one more UV-first cycle within max_uv_s."""
@@ -335,7 +357,9 @@ class Daemon:
                 break
             deadline = max(t.deadline for t in live)
             try:
-                cycle = await self._sequencer.capture(cameras, t_request=t_request, deadline=deadline)
+                cycle = await self._sequencer.capture(
+                    cameras, t_request=t_request, deadline=deadline, keep_uv=self._follow_up_under_uv
+                )
             except TimeoutError:
                 last_exc = None
                 break
@@ -409,7 +433,8 @@ class Daemon:
         assert self._bus is not None
         while True:
             tickets, cycle = await self._pairs_out.get()
-            cameras = await asyncio.to_thread(self._encode_shots, cycle)
+            loop = asyncio.get_running_loop()
+            cameras = await loop.run_in_executor(self._bulk, self._encode_shots, cycle)
             robots = [t.robot for t in tickets]
             for ticket in tickets:
                 reply = ticket.outcome
@@ -426,7 +451,7 @@ class Daemon:
                     lights={name: {"role": cfg.role} for name, cfg in self.cfg.lights.items()},
                     cameras=cameras,
                 )
-                data = await asyncio.to_thread(message.encode, self.cfg.publish.encoding)
+                data = await loop.run_in_executor(self._bulk, message.encode, self.cfg.publish.encoding)
                 await self._bus.put(
                     reply.key, data, congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA
                 )
@@ -488,7 +513,7 @@ class Daemon:
                     gain=cam.std_gain,
                     image=item.frame.image,
                 )
-                data = await asyncio.to_thread(frame.encode, enc)
+                data = await asyncio.get_running_loop().run_in_executor(self._bulk, frame.encode, enc)
                 await self._bus.put(protocol.live_key(self.rig, name), data)
 
     async def _publish_status(self) -> None:

@@ -43,14 +43,17 @@ def look(frame: Frame) -> Look:
     return Look(frame, thumb, float(thumb.mean()))
 
 
-def ratio(a: Look, b: Look) -> float:
+def ratio(a: Look, b: Look, *, ignore: np.ndarray | None = None) -> float:
     """Brightness of ``b`` relative to ``a`` over pixels unsaturated in both.
 
     Saturated pixels would make a longer exposure look less bright than it
     is, so they are left out; a frame that is saturated everywhere falls back
-    to the plain means.
+    to the plain means. Pixels set in ``ignore`` (a thumbnail-sized mask) are
+    left out too, unless that would leave none.
     """
     ok = (a.thumb < SATURATED) & (b.thumb < SATURATED)
+    if ignore is not None and (ok & ~ignore).any():
+        ok &= ~ignore
     sa = float(a.thumb[ok].sum()) if ok.any() else a.level * a.thumb.size
     sb = float(b.thumb[ok].sum()) if ok.any() else b.level * b.thumb.size
     return sb / sa if sa > 1e-6 else (0.0 if sb <= 1e-6 else float("inf"))

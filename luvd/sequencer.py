@@ -16,6 +16,15 @@ exposure is sent while the current one is still being exposed, so each UV
 image costs one frame instead of the two or three a set-then-wait loop needs.
 If a frame does not match what the pipeline predicted, the cycle falls back
 to setting and confirming one exposure at a time.
+
+Stillness is checked by bracketing: a white-first cycle ends with the lights
+back on white and one *closing* frame that must show the scene of the std
+frame. That covers every instant between the two, including the moment
+when both lamps are dark during the switch-over, which no frame sees and so
+no comparison of frames inside the cycle could cover. A cycle that keeps UV
+on for a queued follow-up (``ordering = "alternate"``) cannot close that
+way; it compares the first UV exposure again at the end instead, which
+leaves the dark moments of its switch-overs unchecked.
 """
 
 from __future__ import annotations
@@ -23,7 +32,8 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Awaitable, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
+from contextlib import aclosing
 from dataclasses import dataclass, field
 from typing import TypeVar
 
@@ -278,27 +288,33 @@ class Sequencer:
         tolerance may still have caught the last per cent of a lamp's ramp.
         With ``unlike``, a pair that also agrees with it does not count.
         """
-        deadline = time.monotonic() + timeout
         tol = self.verify.settle_tolerance
-        prev = await feed.next(after=after, timeout=timeout)
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise LightingNotVerified(f"camera {feed.name!r}: light or exposure did not settle within {timeout:.2f} s")
-            cur = await feed.next(
-                after=prev.t_start + feed.period / 2, timeout=remaining + DEADLINE_FRAMES * feed.period
-            )
-            if abs(ratio(prev, cur) - 1.0) <= tol and (unlike is None or abs(ratio(unlike, cur) - 1.0) > tol):
-                return cur
-            prev = cur
+        prev: Look | None = None
+        failure = f"camera {feed.name!r}: light or exposure did not settle within {timeout:.2f} s"
+        async with aclosing(_frames(feed, after, timeout, lambda _: failure)) as frames:
+            async for cur in frames:
+                if prev is not None and abs(ratio(prev, cur) - 1.0) <= tol:
+                    if unlike is None or abs(ratio(unlike, cur) - 1.0) > tol:
+                        return cur
+                prev = cur
+        raise AssertionError("unreachable: _frames ends by raising")
 
     # --------------------------------------------------------------- capture
-    async def capture(self, cameras: Sequence[str], *, t_request: float, deadline: float) -> Cycle:
-        """Run one verified cycle. Leaves UV on after a white-first cycle.
+    async def capture(
+        self,
+        cameras: Sequence[str],
+        *,
+        t_request: float,
+        deadline: float,
+        keep_uv: Callable[[], bool] = lambda: False,
+    ) -> Cycle:
+        """Run one verified cycle.
 
-        The caller decides whether to keep UV on for a queued follow-up (the
-        next cycle then runs UV-first) or to return to idle; either way it
-        must not leave UV on without a cycle in progress.
+        A white-first cycle closes back on white (see the module docstring)
+        unless ``keep_uv()``, asked once the std frames are in, says a
+        follow-up should find UV still on; the next cycle then runs UV-first.
+        A caller that gets UV back must return to idle or run that cycle: UV
+        is never left on without a cycle in progress.
         """
         missing = [c for c in cameras if not self.feeds[c].ok or c not in self.calibration]
         if missing:
@@ -313,7 +329,7 @@ class Sequencer:
                 if uv_first:
                     shots, t_std, t_uv = await self._uv_then_white(cameras, t_request)
                 else:
-                    shots, t_std, t_uv = await self._white_then_uv(cameras, t_request)
+                    shots, t_std, t_uv = await self._white_then_uv(cameras, t_request, keep_uv)
         except BaseException:
             await self.lights.safe()
             raise
@@ -328,7 +344,9 @@ class Sequencer:
             toggles=self.lights.toggles - toggles0,
         )
 
-    async def _white_then_uv(self, cameras: Sequence[str], t_request: float) -> tuple[dict[str, CameraShot], float, float]:
+    async def _white_then_uv(
+        self, cameras: Sequence[str], t_request: float, keep_uv: Callable[[], bool]
+    ) -> tuple[dict[str, CameraShot], float, float]:
         timeout = self.cfg.settle_timeout_s
         t_white = await self.lights.to_white()
         await asyncio.gather(*(self._set_std(c) for c in cameras))
@@ -339,6 +357,7 @@ class Sequencer:
             asyncio.gather(*(self._settled_std(c, max(t_request, t_white), timeout) for c in cameras))
         )
         t_std = time.monotonic()
+        close = not keep_uv()
         # Toggle and move to the first UV exposure together: the relay's
         # latency hides the exposure's.
         t_uv_cmd, changes = await asyncio.gather(
@@ -347,10 +366,23 @@ class Sequencer:
         )
         series = await self._read_back_during(
             asyncio.gather(
-                *(self._uv_series(c, t_uv_cmd, changes[i].t_effect, std=stds[i]) for i, c in enumerate(cameras))
+                *(
+                    self._uv_series(c, t_uv_cmd, changes[i].t_effect, std=stds[i], recheck=not close)
+                    for i, c in enumerate(cameras)
+                )
             )
         )
         t_uv = time.monotonic()
+        if close:
+            t_white, _ = await asyncio.gather(
+                self.lights.to_white(), asyncio.gather(*(self._set_std(c) for c in cameras))
+            )
+            closing = await self._read_back_during(
+                asyncio.gather(
+                    *(self._closing(c, stds[i], series[i][0][0], t_white) for i, c in enumerate(cameras))
+                )
+            )
+            series = [(uv, max(score, closing[i]), pipelined) for i, (uv, score, pipelined) in enumerate(series)]
         shots = {c: self._shot(c, stds[i], *series[i]) for i, c in enumerate(cameras)}
         return shots, t_std, t_uv
 
@@ -358,7 +390,7 @@ class Sequencer:
         timeout = self.cfg.settle_timeout_s
         # UV is on and every camera sits at the first UV exposure, settled.
         series = await asyncio.gather(
-            *(self._uv_series(c, t_request, self.feeds[c].effective_since, std=None) for c in cameras)
+            *(self._uv_series(c, t_request, self.feeds[c].effective_since, std=None, recheck=True) for c in cameras)
         )
         t_uv = time.monotonic()
         t_white, _ = await asyncio.gather(
@@ -401,32 +433,31 @@ class Sequencer:
         cal = self.calibration[name]
         tol = self.verify.settle_tolerance
         floor = self.verify.white_min_ratio * cal.white
-        deadline = time.monotonic() + timeout
         usable_from = max(self.lights.since, feed.effective_since, self.uv_free_from())
         after = max(after, usable_from)
         prev = feed.before(after)
         if prev is not None and (prev.t_start < usable_from or feed.settings != self._std(name)):
             prev = None
-        cur = await feed.next(after=after, timeout=timeout)
-        while True:
-            if prev is not None and prev.level >= floor and abs(ratio(prev, cur) - 1.0) <= tol:
-                # The later of two agreeing frames: the earlier may still
-                # have caught the end of a lamp's ramp.
-                return cur
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise LightingNotVerified(
-                    f"camera {name!r}: no stable white-lit frame within {timeout:.2f} s "
-                    f"(last level {cur.level:.1f}, calibrated white {cal.white:.1f})"
-                )
-            prev, cur = cur, await feed.next(
-                after=cur.t_start + feed.period / 2, timeout=remaining + DEADLINE_FRAMES * feed.period
+
+        def failure(cur: Look) -> str:
+            return (
+                f"camera {name!r}: no stable white-lit frame within {timeout:.2f} s "
+                f"(last level {cur.level:.1f}, calibrated white {cal.white:.1f})"
             )
 
+        async with aclosing(_frames(feed, after, timeout, failure)) as frames:
+            async for cur in frames:
+                if prev is not None and prev.level >= floor and abs(ratio(prev, cur) - 1.0) <= tol:
+                    # The later of two agreeing frames: the earlier may still
+                    # have caught the end of a lamp's ramp.
+                    return cur
+                prev = cur
+        raise AssertionError("unreachable: _frames ends by raising")
+
     async def _uv_series(
-        self, name: str, t_cmd: float, t_effect: float, *, std: Look | None
+        self, name: str, t_cmd: float, t_effect: float, *, std: Look | None, recheck: bool
     ) -> tuple[list[Look], float, bool]:
-        """Every UV exposure for one camera, pipelined; then the first again.
+        """Every UV exposure for one camera, pipelined; with ``recheck``, then the first again.
 
         Returns the UV frames in configured order, the motion score, and
         whether the pipeline held (False: it fell back to one at a time).
@@ -437,31 +468,32 @@ class Sequencer:
         timeout = self.cfg.settle_timeout_s
         tol = self.verify.settle_tolerance
         half = feed.period / 2
-        deadline = time.monotonic() + timeout
 
         # 1. The first frame that is UV-lit at the first exposure. After a std
         # frame, every frame in between is kept as a "bridge": those still fully
         # white-lit show whether the scene held still up to the switch.
         usable = max(t_cmd, t_effect - half)
-        item = await feed.next(after=usable if std is None else std.t_start + half, timeout=timeout)
+
+        def failure(item: Look) -> str:
+            return (
+                f"camera {name!r}: no UV-lit frame within {timeout:.2f} s of switching UV on "
+                f"(level {item.level:.1f}; calibrated UV {cal.uv:.1f}, dark {cal.dark:.1f})"
+            )
+
         bridge: list[Look] = []
-        while item.t_start < usable or not self._uv_lit(name, item, 0, std):
-            if std is not None:
-                bridge.append(item)
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise LightingNotVerified(
-                    f"camera {name!r}: no UV-lit frame within {timeout:.2f} s of switching UV on "
-                    f"(level {item.level:.1f}; calibrated UV {cal.uv:.1f}, dark {cal.dark:.1f})"
-                )
-            item = await feed.next(after=item.t_start + half, timeout=remaining + DEADLINE_FRAMES * feed.period)
-        first = item
+        async with aclosing(_frames(feed, usable if std is None else std.t_start + half, timeout, failure)) as frames:
+            async for first in frames:
+                if first.t_start >= usable and self._uv_lit(name, first, 0, std):
+                    break
+                if std is not None:
+                    bridge.append(first)
 
         # 2. Pipeline: each later exposure is sent one frame after the last,
-        # and the first exposure again at the end as a motion check. Sends are
-        # paced by the frame in progress, never by frames read from memory:
-        # two sends within one frame would overwrite each other.
-        plan = list(range(1, len(settings))) + [0]
+        # and (with ``recheck``) the first exposure again at the end as a
+        # motion check. Sends are paced by the frame in progress, never by
+        # frames read from memory: two sends within one frame would overwrite
+        # each other.
+        plan = list(range(1, len(settings))) + ([0] if recheck else [])
         changes = []
         frames: list[Look] = [first]
         in_progress = feed.frame_start_at(time.monotonic())
@@ -501,17 +533,18 @@ class Sequencer:
                 pipelined = False
                 break
         if not pipelined:
-            results, last_uv0 = await self._serial(name, settled_uv0, results)
+            results, last_uv0 = await self._serial(name, settled_uv0, results, recheck=recheck)
         # 3. Verify lighting and stillness.
         for idx, lk in results.items():
             if not self._uv_lit(name, lk, idx, std):
                 raise LightingNotVerified(f"camera {name!r}: UV frame {idx} is not UV-lit (level {lk.level:.1f})")
-        # Stillness: the first exposure again at the end covers the UV phase,
-        # and the white-lit frames between the std frame and the switch cover
-        # its start. Those may already hold some UV, so the pixels that glow
-        # under UV are left out of that comparison. (The first UV-lit frame
-        # is not compared: it may still hold fading white light, which no
-        # exposure scaling models.)
+        # Stillness, as far as this phase can tell (a closing frame, if one
+        # follows, covers the rest): the first exposure again at the end
+        # covers the UV phase, and the white-lit frames between the std frame
+        # and the switch cover its start. Those may already hold some UV, so
+        # the pixels that glow under UV are left out of that comparison. (The
+        # first UV-lit frame is not compared: it may still hold fading white
+        # light, which no exposure scaling models.)
         score = 0.0
         if last_uv0 is not None:
             score = motion(settled_uv0, last_uv0, gain=1.0, threshold=self.verify.motion_threshold)
@@ -526,15 +559,20 @@ class Sequencer:
             raise SceneMoved(f"camera {name!r}: {score:.1%} of the image changed during the capture")
         return [results[i] for i in range(len(settings))], score, pipelined
 
-    async def _serial(self, name: str, uv0: Look, results: dict[int, Look]) -> tuple[dict[int, Look], Look]:
-        """Slow path: set each missing exposure and wait until a frame shows it."""
+    async def _serial(
+        self, name: str, uv0: Look, results: dict[int, Look], *, recheck: bool
+    ) -> tuple[dict[int, Look], Look | None]:
+        """Slow path: set each missing exposure and wait until a frame shows it.
+
+        With ``recheck``, the first exposure again at the end, for the motion check.
+        """
         feed = self.feeds[name]
         cal = self.calibration[name]
         settings = self._uv_settings(name)
         half = feed.period / 2
         timeout = self.cfg.settle_timeout_s
         log.info("camera %r: exposure pipeline slipped; finishing one exposure at a time", name)
-        for idx in [*[i for i in range(1, len(settings)) if i not in results], 0]:
+        for idx in [*[i for i in range(1, len(settings)) if i not in results], *([0] if recheck else [])]:
             ch = await feed.set_exposure(*settings[idx])
             deadline = time.monotonic() + timeout
             item = await feed.next(after=ch.t_effect - half, timeout=timeout)
@@ -547,7 +585,47 @@ class Sequencer:
             if idx == 0:
                 return results, item
             results[idx] = item
-        raise AssertionError("unreachable: the plan always ends with exposure 0")
+        return results, None
+
+    async def _closing(self, name: str, std: Look, uv0: Look, t_white: float) -> float:
+        """The motion score of the closing frame: the first white-lit one after ``t_white``.
+
+        The frame may still hold fading UV (UV goes off just before white comes
+        on), so the pixels that glow under UV are left out, of the brightness
+        ratio as well as of the comparison. A frame counts as white-lit when it
+        matches the std frame's brightness, or, if the scene changed so much
+        that it cannot, when it is bright enough and agrees with the frame
+        before it.
+        """
+        feed = self.feeds[name]
+        cal = self.calibration[name]
+        tol = self.verify.settle_tolerance
+        half = feed.period / 2
+        timeout = self.cfg.settle_timeout_s
+        glow = glowing(uv0)
+        lit_gain = self.verify.white_min_ratio * cal.white / max(std.level, 1e-6)
+
+        def failure(item: Look) -> str:
+            return (
+                f"camera {name!r}: no white-lit closing frame within {timeout:.2f} s of switching white back on "
+                f"(level {item.level:.1f}, std frame {std.level:.1f})"
+            )
+
+        prev: Look | None = None
+        async with aclosing(_frames(feed, max(t_white, feed.effective_since - half), timeout, failure)) as frames:
+            async for item in frames:
+                gain = ratio(std, item, ignore=glow)
+                steady = prev is not None and gain >= lit_gain and abs(ratio(prev, item, ignore=glow) - 1.0) <= tol
+                if abs(gain - 1.0) <= tol or steady:
+                    score = motion(std, item, gain=gain, threshold=self.verify.motion_threshold, ignore=glow)
+                    if score > self.verify.motion_fraction:
+                        raise SceneMoved(
+                            f"camera {name!r}: {score:.1%} of the image changed between the std frame "
+                            "and the closing white frame"
+                        )
+                    return score
+                prev = item
+        raise AssertionError("unreachable: _frames ends by raising")
 
     def _uv_lit(self, name: str, item: Look, idx: int, std: Look | None) -> bool:
         cal = self.calibration[name]
@@ -572,6 +650,26 @@ class Sequencer:
             uv_ratio=uv[0].level / (std.level * cal.white_gain[0]),
             motion=score,
         )
+
+
+async def _frames(
+    feed: CameraFeed, after: float, timeout: float, failure: Callable[[Look], str]
+) -> AsyncIterator[Look]:
+    """Each new frame starting at or after ``after``, until ``timeout`` has passed.
+
+    Then it raises ``LightingNotVerified(failure(last frame))``: every
+    closed-loop wait here ends either with the frame it wanted or with the
+    reason it never came. Past the deadline it still waits a couple of frame
+    periods for a frame, so that a live camera gets its turn to speak.
+    """
+    deadline = time.monotonic() + timeout
+    item = await feed.next(after=after, timeout=timeout)
+    while True:
+        yield item
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise LightingNotVerified(failure(item))
+        item = await feed.next(after=item.t_start + feed.period / 2, timeout=remaining + DEADLINE_FRAMES * feed.period)
 
 
 def _raise_readback_failure(readback: asyncio.Task[None], exc: Exception) -> None:

@@ -348,18 +348,12 @@ async def test_a_move_between_the_std_frame_and_the_first_uv_frame_is_not_publis
         pytest.skip("could not place a move between the std frame and the first UV frame")
 
 
-@pytest.mark.xfail(
-    raises=AssertionError,
-    strict=True,
-    reason=(
-        "known gap: a move while both lamps are dark (white off, UV not yet lit) is not detected: "
-        "no frame after the std frame is white-lit, and the UV frames only see the new scene"
-    ),
-)
 async def test_a_move_while_both_lamps_are_dark_is_not_published() -> None:
     # A UV relay 40 ms slower than the white one: after white goes off there
     # are ~30 ms in which neither lamp is lit.
-    async with rig_with_plugs({"white": (0.04, 0.04), "uv": (0.08, 0.08)}, capture={"max_attempts": 1}) as rig:
+    # Only the closing white frame of a white-first cycle sees it.
+    capture = {"max_attempts": 1, "ordering": "white_first"}
+    async with rig_with_plugs({"white": (0.04, 0.04), "uv": (0.08, 0.08)}, capture=capture) as rig:
         pairs = rig.pairs()
         uv, white = rig.sim.plug("uv"), rig.sim.plug("white")
         uv_lamp, white_lamp = LampReader(uv.lamp_path), LampReader(white.lamp_path)

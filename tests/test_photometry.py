@@ -87,6 +87,18 @@ def test_ratio_leaves_out_pixels_saturated_in_either_frame() -> None:
     assert ratio(grey(a), grey(b)) == pytest.approx(1.2)
 
 
+def test_ratio_leaves_out_ignored_pixels_unless_nothing_would_be_left() -> None:
+    a = np.full((90, THUMB_WIDTH), 100)
+    b = np.full((90, THUMB_WIDTH), 110)
+    b[:30] = 200  # glow caught in b only
+    glow = np.zeros((90, THUMB_WIDTH), bool)
+    glow[:30] = True
+    assert ratio(grey(a), grey(b)) > 1.3
+    assert ratio(grey(a), grey(b), ignore=glow) == pytest.approx(1.1)
+    everything = np.ones((90, THUMB_WIDTH), bool)
+    assert ratio(grey(a), grey(b), ignore=everything) == ratio(grey(a), grey(b))
+
+
 def test_ratio_edge_cases() -> None:
     white = grey(np.full((90, THUMB_WIDTH), 255))
     half = grey(np.full((90, THUMB_WIDTH), 128))

@@ -43,9 +43,12 @@ class CaptureConfig(Section):
     max_uv_s: float = Field(default=5.0, gt=0, le=600)
     #: Upper bound on closed-loop settling for one lighting or exposure.
     settle_timeout_s: float = Field(default=1.0, gt=0, le=30)
+    #: ``white_first`` ends every cycle back on white with a closing frame that
+    #: must match the std frame, so any move in between is caught.
     #: ``alternate`` keeps UV on for a queued follow-up request and captures it
-    #: UV-first, saving one toggle per pair.
-    ordering: Literal["alternate", "white_first"] = "alternate"
+    #: UV-first, saving one toggle per back-to-back pair, but cannot see a move
+    #: while both lamps are dark during a switch-over.
+    ordering: Literal["alternate", "white_first"] = "white_first"
     #: Attempts per request when verification fails, within its deadline.
     max_attempts: int = Field(default=3, ge=1, le=10)
     #: Requests from different robots that arrive within the coalescing
