@@ -45,7 +45,7 @@ from .notify import Notifier
 from .photometry import Look
 from .rig import make_camera, make_lights
 from .scheduler import Scheduler, Ticket
-from .sequencer import Cycle, Sequencer
+from .sequencer import Calibration, Cycle, Sequencer
 
 log = logging.getLogger(__name__)
 
@@ -523,6 +523,11 @@ class Daemon:
             data = self.status().encode()
             await self._bus.put(key, data, priority=zenoh.Priority.REAL_TIME, express=True)
             await asyncio.sleep(self.cfg.publish.status_period_s)  # the publication period
+
+    @property
+    def calibration(self) -> dict[str, Calibration]:
+        """What each camera saw under each lighting at the last start-up calibration."""
+        return dict(self._sequencer.calibration) if self._sequencer is not None else {}
 
     def status(self) -> protocol.Status:
         controller = self._controller

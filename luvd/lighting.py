@@ -102,6 +102,10 @@ class LightController:
             self.state, self.since = target, t_cmd
             return t_cmd
 
+    async def white_is_on(self) -> bool:
+        """Whether any white relay reads back closed (its lamp may still lag it)."""
+        return any(await asyncio.gather(*(light.state() for light in self.white_lights)))
+
     async def verify(self) -> None:
         """Read every relay back; raise if one is not where it was told to be.
 

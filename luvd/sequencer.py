@@ -158,13 +158,30 @@ class Sequencer:
             raise CameraUnavailable("no camera is available to calibrate")
         timeout = self.cfg.settle_timeout_s
         try:
+            # Frames from before a switch agree with each other too, and a
+            # relay may take many frames to act. So when white was off, the
+            # white level must differ from what the camera saw before it,
+            # measured at the same settings.
+            before = await asyncio.gather(*(self._settle_at(n, self._std(n), 0.0, timeout) for n in names))
+            was_white = await self.lights.white_is_on()
             t = await self.lights.to_white()
-            std_looks = await asyncio.gather(*(self._settle_at(n, self._std(n), t, timeout) for n in names))
+            std_looks = await asyncio.gather(
+                *(
+                    self._settle_at(n, self._std(n), t, timeout, unlike=None if was_white else before[k])
+                    for k, n in enumerate(names)
+                )
+            )
             white_gain: dict[str, list[float]] = {n: [] for n in names}
             delay: dict[str, int] = {}
             for i in range(self._max_exposures(names)):
+                # From the std frame on, not from the switch: a setting the
+                # camera already has is "settled" by any two agreeing frames.
                 looks = await asyncio.gather(
-                    *(self._settle_at(n, self._uv_setting(n, i), t, timeout, learn=delay) for n in names if i < len(self._uv_settings(n)))
+                    *(
+                        self._settle_at(n, self._uv_setting(n, i), std_looks[k].t_start, timeout, learn=delay)
+                        for k, n in enumerate(names)
+                        if i < len(self._uv_settings(n))
+                    )
                 )
                 for n, lk in zip([n for n in names if i < len(self._uv_settings(n))], looks):
                     white_gain[n].append(ratio(std_looks[names.index(n)], lk))
@@ -184,10 +201,14 @@ class Sequencer:
             uv_gain: dict[str, list[float]] = {n: [1.0] for n in names}
             for i in range(1, self._max_exposures(names)):
                 has = [n for n in names if i < len(self._uv_settings(n))]
-                looks = await asyncio.gather(*(self._settle_at(n, self._uv_setting(n, i), t, timeout) for n in has))
+                looks = await asyncio.gather(
+                    *(self._settle_at(n, self._uv_setting(n, i), uv0[names.index(n)].t_start, timeout) for n in has)
+                )
                 for n, lk in zip(has, looks):
                     uv_gain[n].append(ratio(uv0[names.index(n)], lk))
-            uv_std = await asyncio.gather(*(self._settle_at(n, self._std(n), t, timeout) for n in names))
+            uv_std = await asyncio.gather(
+                *(self._settle_at(n, self._std(n), uv0[k].t_start, timeout) for k, n in enumerate(names))
+            )
         finally:
             await self.lights.safe()
         await self.to_idle()

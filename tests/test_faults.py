@@ -224,6 +224,22 @@ async def test_a_uv_lamp_slow_to_light_is_calibrated_at_its_real_level(caplog: p
         assert check.ok, check.problems
 
 
+async def test_a_white_lamp_slow_to_light_is_calibrated_at_its_real_level(caplog: pytest.LogCaptureFixture) -> None:
+    # 250 ms from command to light, from a rig that starts with every lamp
+    # off: for eight frames after the first switch to white the frames are
+    # dark and agree with each other, which must not pass for white.
+    caplog.set_level(logging.WARNING)
+    async with rig_with_plugs({"white": (0.25, 0.25)}) as rig:
+        warnings = [r.getMessage() for r in caplog.records if r.name == "luvd.sequencer"]
+        cal = rig.sim.daemon_obj.calibration["cam0"]
+        assert not any("check the" in w for w in warnings), (warnings, cal)
+        assert cal.white > 4 * cal.dark and cal.white > 2 * cal.uv, cal
+        pairs = rig.pairs()
+        result = await capture_after_recovery(rig, allowed_failures=2)
+        check = LightingAudit(rig.sim.cfg, rig.sim.world_dir).check(await pair_of(pairs, result))
+        assert check.ok, check.problems
+
+
 # ------------------------------------------------------------------ camera
 
 
