@@ -88,6 +88,12 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-cycle.json"), help="where to write the JSON")
     b.set_defaults(run=_bench_cycle)
+    b = bench.add_parser("label", help="labelling time per UV image against the bare OpenCV primitives")
+    b.add_argument("--config", type=Path, help="rig TOML file whose [labels] to time (default: the embedded simulated rig)")
+    b.add_argument("--repeats", type=int, default=60, help="timed runs per figure (default 60)")
+    b.add_argument("--json", action="store_true", help="print the results as JSON")
+    b.add_argument("--out", type=Path, default=Path("bench-label.json"), help="where to write the JSON")
+    b.set_defaults(run=_bench_label)
     return p
 
 
@@ -177,6 +183,12 @@ async def _demo(args: argparse.Namespace) -> int:
 
 
 async def _bench_cycle(args: argparse.Namespace) -> int:
-    from .bench import run_cycle_bench
+    from .bench.cycle import run_cycle_bench
 
     return await run_cycle_bench(pairs=args.pairs, as_json=args.json, out=args.out)
+
+
+async def _bench_label(args: argparse.Namespace) -> int:
+    from .bench.label import run_label_bench
+
+    return run_label_bench(config=args.config, repeats=args.repeats, as_json=args.json, out=args.out)

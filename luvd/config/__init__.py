@@ -8,6 +8,7 @@ from .base import NAME_PATTERN, Name
 from .bus import TlsConfig, ZenohConfig
 from .cameras import CameraConfig, SimCameraConfig
 from .capture import CaptureConfig, VerifyConfig
+from .labels import Cleanup, HsvRange, LabelClass, LabelConfig
 from .lights import LightConfig
 from .load import EMBEDDED_SIM, load_model, load_rig, validate
 from .publish import PublishConfig
@@ -19,6 +20,10 @@ __all__ = [
     "NAME_PATTERN",
     "CameraConfig",
     "CaptureConfig",
+    "Cleanup",
+    "HsvRange",
+    "LabelClass",
+    "LabelConfig",
     "LightConfig",
     "Name",
     "PublishConfig",

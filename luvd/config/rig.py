@@ -8,6 +8,7 @@ from .base import Name, Section, invalid
 from .bus import ZenohConfig
 from .cameras import CameraConfig
 from .capture import CaptureConfig
+from .labels import LabelConfig
 from .lights import LightConfig
 from .publish import PublishConfig
 from .sim import SimConfig
@@ -22,6 +23,7 @@ class RigConfig(Section):
     cameras: dict[Name, CameraConfig]
     capture: CaptureConfig = Field(default_factory=CaptureConfig)
     publish: PublishConfig = Field(default_factory=PublishConfig)
+    labels: LabelConfig = Field(default_factory=LabelConfig)
     sim: SimConfig = Field(default_factory=SimConfig)
 
     @model_validator(mode="after")

@@ -23,6 +23,8 @@ from luvd.config import (
     EMBEDDED_SIM,
     NAME_PATTERN,
     CameraConfig,
+    LabelClass,
+    LabelConfig,
     CaptureConfig,
     LightConfig,
     PublishConfig,
@@ -143,7 +145,7 @@ def test_example_real_rig_describes_real_hardware() -> None:
 
 
 #: Sections the example shows; sections that only configure simulation are left out.
-_EXAMPLE_SECTIONS = [ZenohConfig, TlsConfig, LightConfig, CameraConfig, CaptureConfig, VerifyConfig, PublishConfig]
+_EXAMPLE_SECTIONS = [ZenohConfig, TlsConfig, LightConfig, CameraConfig, CaptureConfig, VerifyConfig, PublishConfig, LabelConfig, LabelClass]
 
 
 def test_example_real_rig_shows_and_comments_every_key() -> None:
@@ -298,6 +300,22 @@ def test_bad_literal_in_sections(tmp_path: Path, extra: str, key: str, valid: li
     msg = problem(load_error(write(tmp_path, MINIMAL + extra)), key)
     for word in valid:
         assert word in msg
+
+
+@pytest.mark.parametrize(
+    ("extra", "key", "fix"),
+    [
+        ('[labels.classes.c]\nranges = [{ h = [0, 200] }]\n', "labels.classes.c.ranges.0.h", "0-180"),
+        ('[labels.classes.c]\nranges = [{ h = [0, 20], v = [200, 100] }]\n', "labels.classes.c.ranges.0.v", "lo <= hi"),
+        ('[labels.classes.c]\nranges = []\n', "labels.classes.c.ranges", "at least 1"),
+        ('[labels.classes.c]\nranges = [{ h = [0, 20] }]\nexpected_count = 4\n', "labels.classes.c.expected_count", "keypoints"),
+        ('[labels.classes.c]\nranges = [{ h = [0, 20] }]\nroi = [0, 0, 0, 10]\n', "labels.classes.c.roi", "width"),
+        ('[labels.classes.c]\nranges = [{ h = [0, 20] }]\ncleanup = { open = 3 }\n', "labels.classes.c.cleanup.open", "open_px"),
+        ('[labels]\nhdr = "exposure"\n', "labels.hdr", "'mertens'"),
+    ],
+)
+def test_bad_label_rules_name_the_key(tmp_path: Path, extra: str, key: str, fix: str) -> None:
+    assert fix in problem(load_error(write(tmp_path, MINIMAL + extra)), key)
 
 
 @pytest.mark.parametrize(

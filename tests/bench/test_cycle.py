@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from luvd.bench import BENCH_SIM, bench_rig, floor_s
+from luvd.bench.cycle import BENCH_SIM, bench_rig, floor_s
 
 
 def test_bench_rig_pins_the_issue_settings() -> None:

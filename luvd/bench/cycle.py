@@ -28,12 +28,12 @@ from typing import Any
 
 from rich.console import Console
 
-from .bus import Bus, client_config
-from .config import RigConfig, load_rig
-from .demo import PairWatcher, _pct
-from .lights.kasa import KasaLight
-from .rig import make_camera
-from .sim.harness import SimRig
+from ..bus import Bus, client_config
+from ..config import RigConfig, load_rig
+from ..demo import PairWatcher, _pct
+from ..lights.kasa import KasaLight
+from ..rig import make_camera
+from ..sim.harness import SimRig
 
 #: The simulated hardware the bench is defined on (the issue's settings).
 BENCH_SIM = {

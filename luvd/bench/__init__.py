@@ -1,0 +1,6 @@
+"""``luvd bench ...``: figures measured in one run, printed and written as JSON.
+
+One module per benchmark. Each compares what it measures with a reference
+taken in the same run (a physical floor, the original code, the bare
+OpenCV primitives), because this kind of machine is shared and noisy.
+"""
