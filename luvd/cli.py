@@ -81,6 +81,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(run=_demo)
 
+    from .labelling.evaluate import add_command as add_eval_labels
+
+    add_eval_labels(sub)
+
     s = sub.add_parser("bench", help="benchmarks on the simulated rig")
     bench = s.add_subparsers(metavar="BENCH")
     b = bench.add_parser("cycle", help="cycle time against the physical floor and the original code")

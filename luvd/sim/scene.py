@@ -47,6 +47,7 @@ import numpy as np
 __all__ = [
     "HSV_RANGES",
     "K",
+    "PAINTS",
     "PAINT_GLOW",
     "TASKS",
     "Scene",
@@ -69,6 +70,8 @@ PAINT_GLOW: dict[str, tuple[float, float, float]] = {
     "green": (0.56, 0.88, 0.08),
     "blue": (0.95, 0.20, 0.22),
 }
+#: The paint each class wears.
+PAINTS: dict[str, str] = {"towel_corner": "blue", "cable": "green", "needle": "red"}
 #: The colour dried transparent paint pulls a surface toward under white light.
 PAINT_TINT: dict[str, tuple[float, float, float]] = {
     "red": (0.55, 0.50, 0.95),
@@ -520,19 +523,67 @@ def _place(rng, canvas: _Canvas, draw, tries: int = 20, min_free: float = 0.6):
     return buf
 
 
-def generate_scene(task: str, seed: int, width: int, height: int, *, painted: bool = True) -> Scene:
+def _glow_gains(
+    claims: list[_Claim],
+    white: np.ndarray,
+    glow_range: tuple[float, float],
+    key: tuple[str, int, int, int, str],
+) -> np.ndarray:
+    """One glow factor per painted object of a class, for HDR scenes.
+
+    Factors are log-uniform over ``glow_range`` and stratified (one per
+    equal slice of the log range), so every scene with two
+    or more objects of a class has both weak and strong paint; they are then
+    handed out by the objects' albedo, darkest first, because paint on a dark
+    material glows weakly (the substrate absorbs what would scatter back).
+    They come from their own generator, so the layout does not change.
+    """
+    n = len(claims)
+    lo, hi = (float(x) for x in glow_range)
+    task, seed, w, h, cls = key
+    seq = np.random.SeedSequence([zlib.crc32(b"glow"), zlib.crc32(task.encode()), seed % (1 << 64), w, h,
+                                  zlib.crc32(cls.encode())])
+    rng = np.random.default_rng(seq)
+    u = (np.arange(n) + rng.uniform(0.0, 1.0, n)) / max(n, 1)
+    factors = lo * (hi / lo) ** u
+    albedo = np.array([float(white[c.sl][c.m].mean()) if not c.empty else 0.0 for c in claims])
+    out = np.empty(n)
+    out[np.argsort(albedo, kind="stable")] = factors
+    return out
+
+
+def generate_scene(
+    task: str,
+    seed: int,
+    width: int,
+    height: int,
+    *,
+    painted: bool = True,
+    glow_range: tuple[float, float] | None = None,
+) -> Scene:
     """A deterministic scene for ``(task, seed, width, height)``.
 
     ``painted=False`` gives the same layout with no paint: no tint under
     white light, no paint glow under UV. Masks and keypoints are the same in
     both: they say where the painted parts are (or would be). ~15-25 ms at
     640x360.
+
+    ``glow_range=(lo, hi)`` makes a high-dynamic-range scene for testing
+    exposure fusion: each painted object's glow is scaled by its own factor
+    in ``[lo, hi]`` (see :func:`_glow_gains`), so that paint on dark
+    materials glows too weakly for a short exposure and thick coats on light
+    ones saturate a long one. The layout is the same as without it; the
+    default (``None``) leaves every scene exactly as it always was.
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
     w, h = int(width), int(height)
     if w < 64 or h < 64:
         raise ValueError(f"scene must be at least 64x64 pixels, got {w}x{h}")
+    if glow_range is not None:
+        lo, hi = (float(x) for x in glow_range)
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+            raise ValueError(f"glow_range needs 0 < lo <= hi, got {glow_range!r}")
     seq = np.random.SeedSequence([zlib.crc32(task.encode()), int(seed) % (1 << 64), w, h])
     rng = np.random.default_rng(seq)
     s = min(w, h) / 360.0  # size unit for things that scale with the frame
@@ -563,15 +614,14 @@ def generate_scene(task: str, seed: int, width: int, height: int, *, painted: bo
     want_towel = task in ("towel", "mixed")
     want_cables = task in ("cables", "mixed")
     want_needles = task in ("needles", "mixed")
-    if task == "mixed":
-        hues = {"needle": "red", "cable": "green", "towel_corner": "blue"}
-    else:
-        if want_towel:
-            hues["towel_corner"] = ("green", "blue")[rng.integers(2)]
-        if want_cables:
-            hues["cable"] = ("red", "green")[rng.integers(2)]
-        if want_needles:
-            hues["needle"] = "red"
+    # Each class wears one paint, as in a lab, so one label config fits every
+    # scene. Single-task scenes used to draw theirs; the draws stay so that
+    # every seed keeps its layout.
+    for cls, wanted in (("towel_corner", want_towel), ("cable", want_cables), ("needle", want_needles)):
+        if wanted:
+            hues[cls] = PAINTS[cls]
+            if task != "mixed" and cls != "needle":
+                rng.integers(2)
 
     # ---- plan the towel first: needles (drawn above it) keep off its corners
     towel = None
@@ -746,11 +796,16 @@ def generate_scene(task: str, seed: int, width: int, height: int, *, painted: bo
         glow_only = np.zeros((h, w, 3), _F32)
         for cls in classes:
             tint = np.asarray(PAINT_TINT[hues[cls]], _F32) * TINT_ALPHA
-            for c in paint_claims[cls]:
+            gains = None
+            if glow_range is not None:
+                gains = _glow_gains(paint_claims[cls], cv.white, glow_range, (task, int(seed), w, h, cls))
+            for i, c in enumerate(paint_claims[cls]):
                 if c.empty:
                     continue
                 m = c.m.view(np.uint8)
                 strength = 0.9 + 0.1 * np.clip(_sub(low, c), -1.0, 1.0)  # uneven coats
+                if gains is not None:
+                    strength = strength * _F32(gains[i])
                 glow = _coloured(PAINT_GLOW[hues[cls]], strength, c.m.shape)
                 cv2.copyTo(glow, m, cv.emit[c.sl])
                 cv2.copyTo(glow, m, glow_only[c.sl])
