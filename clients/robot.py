@@ -173,7 +173,14 @@ class SyncRigClient:
         self._lock = threading.Lock()
 
     def __enter__(self) -> Self:
-        self._session = zenoh.open(zenoh_config(self._cfg))
+        try:
+            self._session = zenoh.open(zenoh_config(self._cfg))
+        except zenoh.ZError as exc:
+            if self._cfg.mode != "client":
+                raise
+            raise RigUnreachable(
+                f"nothing answers at {', '.join(self._cfg.connect)}: is the luvd daemon running and reachable? ({exc})"
+            ) from None
         return self
 
     def __exit__(self, *exc: object) -> None:

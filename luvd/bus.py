@@ -12,8 +12,10 @@ sample may be lost, so back-pressure reaches the publisher instead).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
+import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
@@ -23,11 +25,17 @@ from typing import Any, Generic, Literal, Self, TypeVar
 import zenoh
 
 from .config import ZenohConfig
+from .errors import RigUnreachable
 
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 Policy = Literal["ring", "block"]
+
+#: How long a client session waits for the daemon (or router) when the rig
+#: file says "forever" for the daemon's own connections: a robot should get
+#: an error it can act on, not a silent hang.
+CLIENT_CONNECT_TIMEOUT_MS = 1000
 
 
 def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
@@ -59,15 +67,58 @@ def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
 
 
 def client_config(daemon: ZenohConfig) -> ZenohConfig:
-    """Settings for a client on the daemon's host: connect to where the daemon listens.
+    """Settings for a client of the rig: a Zenoh client of wherever the daemon listens.
 
     A rig file describes the daemon's side; clients that are handed the same
     file (``luvd capture --config rig.toml``) should reach the daemon without
     a second file, and must not listen on the daemon's port themselves.
+    They are Zenoh *clients*, not peers: a peer that listens nowhere is only
+    heard by the peer it dialled, because peers do not forward for other
+    peers, so two labellers would never see each other's tokens or labels.
+    The daemon's session (or a router) routes between its clients.
     """
     if daemon.connect and not daemon.listen:
         return daemon
-    return daemon.model_copy(update={"mode": "peer", "listen": [], "connect": list(daemon.listen) or list(daemon.connect)})
+    timeout = daemon.connect_timeout_ms if daemon.connect_timeout_ms >= 0 else CLIENT_CONNECT_TIMEOUT_MS
+    return daemon.model_copy(
+        update={
+            "mode": "client",
+            "listen": [],
+            "connect": list(daemon.listen) or list(daemon.connect),
+            "connect_timeout_ms": timeout,
+        }
+    )
+
+
+@contextlib.asynccontextmanager
+async def reaching(cfg: ZenohConfig, *, timeout: float | None = None, retry_s: float = 0.5) -> AsyncIterator[Bus]:
+    """A Bus opened as soon as the daemon (or router) it dials answers.
+
+    A Zenoh client cannot open a session while nothing listens where it
+    connects, and long-running clients (labellers, storage) may well start
+    before the daemon: systemd ordering is no promise that the daemon is
+    listening yet. So keep trying, saying so once; ``timeout`` (seconds)
+    bounds the wait, ``None`` waits until cancelled. Once open, a client
+    session reconnects by itself when the daemon restarts.
+    """
+    deadline = None if timeout is None else time.monotonic() + timeout
+    warned = False
+    while True:
+        bus = Bus(cfg)
+        try:
+            await bus.__aenter__()
+            break
+        except RigUnreachable as exc:
+            if deadline is not None and time.monotonic() + retry_s > deadline:
+                raise
+            if not warned:
+                log.warning("%s; retrying every %.1f s", exc, retry_s)
+                warned = True
+            await asyncio.sleep(retry_s)  # retry pacing, not synchronisation
+    try:
+        yield bus
+    finally:
+        await bus.close()
 
 
 class Payload(bytes):
@@ -202,7 +253,15 @@ class Bus:
 
     async def __aenter__(self) -> Self:
         self._loop = asyncio.get_running_loop()
-        self._session = await asyncio.to_thread(zenoh.open, zenoh_config(self.cfg))
+        try:
+            self._session = await asyncio.to_thread(zenoh.open, zenoh_config(self.cfg))
+        except zenoh.ZError as exc:
+            if self.cfg.mode == "client":
+                where = ", ".join(self.cfg.connect) or "(no connect endpoints)"
+                raise RigUnreachable(
+                    f"nothing answers at {where}: is the luvd daemon (or the Zenoh router) running and reachable? ({exc})"
+                ) from None
+            raise
         return self
 
     async def __aexit__(

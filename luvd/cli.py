@@ -81,9 +81,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(run=_demo)
 
+    from clients.labeller import add_command as add_label
+
+    from .labelling.calibrate import add_command as add_calibrate
     from .labelling.evaluate import add_command as add_eval_labels
 
+    add_label(sub)
     add_eval_labels(sub)
+    add_calibrate(sub)
 
     s = sub.add_parser("bench", help="benchmarks on the simulated rig")
     bench = s.add_subparsers(metavar="BENCH")

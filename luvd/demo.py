@@ -26,6 +26,7 @@ from .errors import CaptureError, LightingNotVerified, SceneMoved
 from .sim.audit import LightingAudit
 from .sim.harness import SimRig
 from .sim.world import move_scene
+from .demo_labels import LabelWatcher, SceneLog, labeller_process
 
 
 @dataclass
@@ -60,7 +61,7 @@ def _pct(values: list[float], q: float) -> float | None:
 
 
 async def robot_loop(
-    rig: SimRig, name: str, pairs: int, stats: RobotStats, rng: random.Random, stop: asyncio.Event
+    rig: SimRig, name: str, pairs: int, stats: RobotStats, rng: random.Random, stop: asyncio.Event, scenes: SceneLog
 ) -> None:
     """One robot: move the scene, ask for a pair, wait for it, repeat."""
     from clients.robot import RigClient
@@ -69,7 +70,9 @@ async def robot_loop(
         await client.wait_for_daemon()
         while stats.pairs < pairs and not stop.is_set():
             # The robot rearranges its objects, then holds still until the reply.
-            move_scene(rig.world_dir, rng.randrange(1 << 30), t=time.monotonic())
+            seed, t = rng.randrange(1 << 30), time.monotonic()
+            scenes.record(t, seed)
+            move_scene(rig.world_dir, seed, t=t)
             try:
                 result = await client.capture(name, meta={"robot_step": stats.pairs}, timeout=10.0)
             except CaptureError as exc:
@@ -112,13 +115,16 @@ async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool) -
     stats = {n: RobotStats(n) for n in names}
     t0 = time.monotonic()
     async with SimRig(base, daemon="process", plugs="process") as rig:
-        async with Bus(client_config(rig.cfg.zenoh)) as bus:
+        async with Bus(client_config(rig.cfg.zenoh)) as bus, labeller_process(rig, bus):
             watcher = PairWatcher(rig)
             watch = asyncio.create_task(watcher.run(bus))
+            labels = LabelWatcher(rig)
+            watch_labels = asyncio.create_task(labels.run(bus))
+            scenes = SceneLog(initial_seed=next(iter(rig.cfg.cameras.values())).sim.seed)
             changes0 = (await rig.status()).light_changes  # calibration's own changes
             stop = asyncio.Event()
             rngs = {n: random.Random(i) for i, n in enumerate(names)}
-            loops = [asyncio.create_task(robot_loop(rig, n, pairs, stats[n], rngs[n], stop)) for n in names]
+            loops = [asyncio.create_task(robot_loop(rig, n, pairs, stats[n], rngs[n], stop, scenes)) for n in names]
             with Live(_progress(stats, pairs, t0), console=console, refresh_per_second=4, transient=as_json) as live:
                 while not all(l.done() for l in loops):
                     await asyncio.wait(loops, timeout=0.25)
@@ -131,6 +137,9 @@ async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool) -
             while len(watcher.pairs) < total and time.monotonic() < deadline:
                 await asyncio.sleep(0.05)
             watch.cancel()
+            await labels.drain(set(watcher.pairs))
+            watch_labels.cancel()
+            scores = labels.score(watcher.pairs, scenes)
             status = await rig.status()
         code = await rig.stop_daemon()
         uv_off = rig.uv_lamp_output() < 0.01
@@ -153,12 +162,14 @@ async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool) -
         "daemon_exit_code": code,
         "uv_off_at_exit": uv_off,
         "daemon_errors": status.errors,
+        **scores.summary(total),
     }
     if as_json:
         print(json.dumps(summary, indent=2))
     else:
         _print_summary(console, summary, unverified)
-    return 0 if summary["unverified_published"] == 0 and uv_off and total == robots * pairs else 1
+    labelled = summary["labels"] >= len(watcher.pairs)
+    return 0 if summary["unverified_published"] == 0 and uv_off and total == robots * pairs and labelled else 1
 
 
 def _progress(stats: dict[str, RobotStats], pairs: int, t0: float) -> Table:
@@ -186,6 +197,11 @@ def _print_summary(console: Console, summary: dict[str, Any], unverified: list[s
     console.print(
         f"{summary['pairs_total']} pairs in {summary['elapsed_s']} s; "
         f"unverified published: {summary['unverified_published']}; UV off at exit: {summary['uv_off_at_exit']}"
+    )
+    iou = ", ".join(f"{k} {v:.3f}" for k, v in summary["iou"].items()) or "-"
+    console.print(
+        f"labels: {summary['labels']} ({summary['labels_per_pair']} per pair), "
+        f"seconds per label p50 {summary['spl_s_p50']}, IoU against ground truth: {iou}"
     )
     for line in unverified[:10]:
         console.print(f"[red]unverified:[/red] {line}")

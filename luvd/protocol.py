@@ -238,6 +238,64 @@ def worker_token_key(rig: str, kind: str, name: str) -> str:
     return f"luv/{validate_name('rig', rig)}/@worker/{validate_name('worker kind', kind)}/{validate_name('worker', name)}"
 
 
+def labels_selector(rig: str, robot: str | None = None) -> str:
+    """Subscribe to the labels of one robot's pairs, or of every robot's when ``None``."""
+    who = "*" if robot is None else validate_name("robot", robot)
+    return f"luv/{validate_name('rig', rig)}/label/{who}/*"
+
+
+def worker_tokens_selector(rig: str, kind: str) -> str:
+    """Every liveliness token of one kind of worker: who is alive to share the work."""
+    return f"luv/{validate_name('rig', rig)}/@worker/{validate_name('worker kind', kind)}/*"
+
+
+def worker_status_key(rig: str, kind: str, name: str) -> str:
+    """Where one worker publishes its periodic status (a :class:`LabellerStatus` for labellers)."""
+    return f"luv/{validate_name('rig', rig)}/worker/{validate_name('worker kind', kind)}/{validate_name('worker', name)}/status"
+
+
+def worker_status_selector(rig: str, kind: str) -> str:
+    """The status of every worker of one kind."""
+    return f"luv/{validate_name('rig', rig)}/worker/{validate_name('worker kind', kind)}/*/status"
+
+
+_SEQ_CHUNK: Final = r"(0|[1-9][0-9]{0,19})"
+_LABEL_KEY_RE: Final = re.compile(rf"luv/([A-Za-z0-9_-]{{1,64}})/label/([A-Za-z0-9_-]{{1,64}})/{_SEQ_CHUNK}")
+_PAIR_KEY_PARSE_RE: Final = re.compile(rf"luv/([A-Za-z0-9_-]{{1,64}})/pair/([A-Za-z0-9_-]{{1,64}})/{_SEQ_CHUNK}")
+_WORKER_TOKEN_RE: Final = re.compile(r"luv/([A-Za-z0-9_-]{1,64})/@worker/([A-Za-z0-9_-]{1,64})/([A-Za-z0-9_-]{1,64})")
+
+
+def _parse_seq_key(regex: re.Pattern[str], key: object, what: str) -> tuple[str, str, int]:
+    match = regex.fullmatch(key) if type(key) is str else None
+    if match is None or int(match.group(3)) > _UINT64_MAX:
+        raise ProtocolError(f"{_show(key)} is not a {what} key (luv/<rig>/{what}/<robot>/<seq>)")
+    return match.group(1), match.group(2), int(match.group(3))
+
+
+def parse_pair_key(key: str) -> tuple[str, str, int]:
+    """``(rig, robot, seq)`` of a pair key, as :func:`pair_key` builds it.
+
+    Subscribers learn which pair a sample is from its key alone, without
+    unpacking megabytes of images. ``seq`` must be written as
+    :func:`pair_key` writes it (no sign, no leading zeros); anything else is
+    a :class:`ProtocolError`.
+    """
+    return _parse_seq_key(_PAIR_KEY_PARSE_RE, key, "pair")
+
+
+def parse_label_key(key: str) -> tuple[str, str, int]:
+    """``(rig, robot, seq)`` of a label key, as :func:`label_key` builds it."""
+    return _parse_seq_key(_LABEL_KEY_RE, key, "label")
+
+
+def parse_worker_token_key(key: str) -> tuple[str, str, str]:
+    """``(rig, kind, name)`` of a worker's liveliness token key."""
+    match = _WORKER_TOKEN_RE.fullmatch(key) if type(key) is str else None
+    if match is None:
+        raise ProtocolError(f"{_show(key)} is not a worker token key (luv/<rig>/@worker/<kind>/<name>)")
+    return match.group(1), match.group(2), match.group(3)
+
+
 # --------------------------------------------------------------------------
 # msgpack in and out.
 
@@ -861,6 +919,17 @@ def _decode_image(obj: object, where: str) -> np.ndarray:
 # Pair (daemon -> subscribers).
 
 
+def _check_pair_header(m: Any) -> None:
+    """The fields a pair and everything about a pair carry: version, id, seq, rig, robot."""
+    err = ProtocolError
+    if m.v != PROTOCOL_VERSION:
+        raise err(f"unsupported protocol version v={m.v!r}")
+    _check_pair_id(m.pair_id)
+    _check_seq(m.seq, err, "field 'seq'")
+    _check_name("rig", m.rig, err, "field 'rig': ")
+    _check_name("robot", m.robot, err, "field 'robot': ")
+
+
 def _check_pair_id(value: object) -> None:
     if type(value) is not str or _PAIR_ID_RE.fullmatch(value) is None:
         raise ProtocolError(f"field 'pair_id' must be 32 lowercase hex digits, {_got(value)}")
@@ -981,12 +1050,7 @@ class PairMessage:
 
     def __post_init__(self) -> None:
         err = ProtocolError
-        if self.v != PROTOCOL_VERSION:
-            raise err(f"unsupported protocol version v={self.v!r}")
-        _check_pair_id(self.pair_id)
-        _check_seq(self.seq, err, "field 'seq'")
-        _check_name("rig", self.rig, err, "field 'rig': ")
-        _check_name("robot", self.robot, err, "field 'robot': ")
+        _check_pair_header(self)
         _check_request_id(self.request_id, err)
         _check_meta_root(self.meta, err)
         for i, robot in enumerate(self.coalesced_with):
@@ -1248,4 +1312,428 @@ class Status:
             errors={code: _want_int(n, f"status.errors.{code}") for code, n in errors.items()},
             last_cycle_ms=f.opt_number("last_cycle_ms"),
             light_changes=f.opt_integer("light_changes") or 0,
+        )
+
+
+# --------------------------------------------------------------------------
+# Labels (labeller workers -> storage, viewers).
+
+#: What one labelled class is: a segmentation mask, or keypoints at the
+#: centroids of its blobs (with the mask of those blobs).
+LABEL_KINDS: Final = ("mask", "keypoints")
+#: How a pair's UV exposures were fused into the image the thresholds saw.
+HDR_METHODS: Final = ("best", "mertens", "first")
+#: The worker kind of labellers, in their token and status keys.
+LABELLER_KIND: Final = "labeller"
+LABELLER_STATES: Final = ("running", "behind", "stopping")
+#: Why a labeller let a pair go unlabelled; counted in ``dropped``.
+DROP_REASONS: Final = ("behind", "overflow", "stopping")
+
+
+def _check_png_header(data: object, shape: tuple[int, int], err: type[LuvdError], where: str) -> bytes:
+    """A PNG file of ``shape``, judged by its header alone (no decompression).
+
+    Receivers that only route or store labels never pay for inflating masks.
+    """
+    if type(data) is not bytes:
+        raise err(f"{where} must be bin (a PNG file), {_got(data)}")
+    if len(data) < 24 or not data.startswith(_PNG_SIGNATURE) or data[12:16] != b"IHDR":
+        raise err(f"{where} is not a PNG file")
+    width = int.from_bytes(data[16:20], "big")
+    height = int.from_bytes(data[20:24], "big")
+    if (height, width) != shape:
+        raise err(f"{where}: PNG is {height} x {width} but the label is {shape[0]} x {shape[1]}")
+    if data[24] != 8 or data[25] != 0:
+        raise err(f"{where}: a mask is an 8-bit greyscale PNG (bit depth {data[24]}, colour type {data[25]})")
+    return data
+
+
+def _check_shape2(shape: object, err: type[LuvdError], where: str) -> tuple[int, int]:
+    if (
+        type(shape) is not tuple
+        or len(shape) != 2
+        or not all(type(n) is int and 1 <= n <= MAX_IMAGE_SIDE for n in shape)
+    ):
+        raise err(f"{where} must be [h, w] with sides 1 to {MAX_IMAGE_SIDE}, got {_show(shape)}")
+    return shape  # type: ignore[return-value]
+
+
+def _finite(value: object, err: type[LuvdError], where: str, lo: float = 0.0, hi: float = math.inf) -> None:
+    if not isinstance(value, _NUMBER) or isinstance(value, bool) or not math.isfinite(value) or not lo <= value <= hi:
+        bounds = f"between {lo} and {hi}" if math.isfinite(hi) else f"at least {lo}"
+        raise err(f"{where} must be a finite float {bounds}, {_got(value)}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class ClassLabels:
+    """One class's labels on one camera's image.
+
+    ``mask_png`` is the mask as an 8-bit greyscale PNG (0 or 255 per pixel,
+    the image's ``shape``): lossless, and a storage writer can save it as it
+    came. :meth:`mask` decompresses it. ``bbox`` is ``(x, y, w, h)`` of the
+    mask, ``None`` exactly when ``area`` is 0. ``keypoints`` are ``(x, y)``
+    blob centroids in pixels, for ``kind == "keypoints"`` only. ``contrast``
+    is the mean V inside the mask over the mean V outside it (1 means the
+    paint does not stand out); ``saturated`` the fraction of mask pixels with
+    a clipped channel; ``count_ok`` whether the expected number of keypoints
+    was found (``None`` when the class expects no count).
+    """
+
+    kind: str
+    shape: tuple[int, int]
+    mask_png: bytes
+    area: int
+    bbox: tuple[int, int, int, int] | None
+    keypoints: tuple[tuple[float, float], ...] = ()
+    contrast: float = 1.0
+    saturated: float = 0.0
+    count_ok: bool | None = None
+
+    def __post_init__(self) -> None:
+        err = ProtocolError
+        if self.kind not in LABEL_KINDS:
+            raise err(f"field 'kind' must be one of {LABEL_KINDS}, got {_show(self.kind)}")
+        h, w = _check_shape2(self.shape, err, "field 'shape'")
+        _check_png_header(self.mask_png, self.shape, err, "field 'mask'")
+        if type(self.area) is not int or not 0 <= self.area <= h * w:
+            raise err(f"field 'area' must be an int from 0 to {h * w} (pixels), {_got(self.area)}")
+        if self.bbox is None:
+            if self.area:
+                raise err(f"field 'bbox' is nil but 'area' is {self.area}: a non-empty mask has a box")
+        else:
+            box = self.bbox
+            if type(box) is not tuple or len(box) != 4 or not all(type(n) is int for n in box):
+                raise err(f"field 'bbox' must be [x, y, w, h] (4 ints) or nil, {_got(box)}")
+            x, y, bw, bh = box
+            if not (0 <= x and 0 <= y and bw >= 1 and bh >= 1 and x + bw <= w and y + bh <= h):
+                raise err(f"field 'bbox' {list(box)} does not lie within the {w} x {h} image")
+            if not self.area:
+                raise err("field 'bbox' must be nil when 'area' is 0")
+        if type(self.keypoints) is not tuple:
+            raise err(f"field 'keypoints' must be an array of [x, y], {_got(self.keypoints)}")
+        if self.keypoints and self.kind != "keypoints":
+            raise err(f"field 'keypoints' must be empty for a class of kind {self.kind!r}")
+        for i, point in enumerate(self.keypoints):
+            if type(point) is not tuple or len(point) != 2:
+                raise err(f"field 'keypoints'[{i}] must be [x, y], {_got(point)}")
+            _finite(point[0], err, f"field 'keypoints'[{i}] x", 0.0, float(w))
+            _finite(point[1], err, f"field 'keypoints'[{i}] y", 0.0, float(h))
+        _finite(self.contrast, err, "field 'contrast'")
+        _finite(self.saturated, err, "field 'saturated'", 0.0, 1.0)
+        if self.count_ok is not None and type(self.count_ok) is not bool:
+            raise err(f"field 'count_ok' must be a bool or nil, {_got(self.count_ok)}")
+
+    @classmethod
+    def from_mask(cls, mask: np.ndarray, **fields: Any) -> Self:
+        """Build from a 0/255 ``uint8`` mask, PNG-encoding it (OpenCV defaults)."""
+        if not isinstance(mask, np.ndarray) or mask.dtype != np.uint8 or mask.ndim != 2:
+            raise ProtocolError(f"a mask must be a 2-D uint8 array, got {getattr(mask, 'shape', type(mask).__name__)}")
+        ok, buf = cv2.imencode(".png", np.ascontiguousarray(mask))
+        if not ok:
+            raise ProtocolError(f"OpenCV could not PNG-encode a mask of shape {mask.shape}")
+        return cls(shape=(int(mask.shape[0]), int(mask.shape[1])), mask_png=buf.tobytes(), **fields)
+
+    def mask(self) -> np.ndarray:
+        """The mask, decompressed and checked: ``uint8``, ``shape``, only 0 and 255."""
+        image = cv2.imdecode(np.frombuffer(self.mask_png, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        if image is None or image.shape != self.shape or image.dtype != np.uint8:
+            raise ProtocolError(f"the mask PNG does not decode to a {self.shape[0]} x {self.shape[1]} uint8 image")
+        if cv2.countNonZero(image) != cv2.countNonZero(cv2.compare(image, 255, cv2.CMP_EQ)):
+            raise ProtocolError("a mask holds only 0 and 255, this one holds other values")
+        return image
+
+    def to_map(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "mask": {"enc": "png", "shape": list(self.shape), "dtype": "uint8", "data": self.mask_png},
+            "area": self.area,
+            "bbox": None if self.bbox is None else list(self.bbox),
+            "keypoints": [[float(x), float(y)] for x, y in self.keypoints],
+            "contrast": float(self.contrast),
+            "saturated": float(self.saturated),
+            "count_ok": self.count_ok,
+        }
+
+    @classmethod
+    def _from_fields(cls, f: _Fields) -> Self:
+        mask = f.sub("mask")
+        if mask.string("enc") != "png":
+            raise ProtocolError(f"field {mask.path('enc')!r} must be 'png' (masks are always PNG)")
+        if mask.string("dtype") != "uint8":
+            raise ProtocolError(f"field {mask.path('dtype')!r} must be 'uint8'")
+        shape_list = mask.array("shape")
+        shape = tuple(_want_int(n, f"{mask.path('shape')}[{i}]") for i, n in enumerate(shape_list))
+        _check_shape2(shape, ProtocolError, f"field {mask.path('shape')!r}")
+        _check_png_header(mask.get("data"), shape, ProtocolError, f"field {mask.path('data')!r}")  # type: ignore[arg-type]
+        bbox = f.get("bbox", optional=True)
+        keypoints = f.array("keypoints")
+        return cls(
+            kind=f.string("kind"),
+            shape=shape,  # type: ignore[arg-type]
+            mask_png=mask.get("data"),
+            area=f.integer("area"),
+            bbox=None if bbox is None else tuple(_want_int(n, f"{f.path('bbox')}[{i}]") for i, n in enumerate(f.array("bbox"))),  # type: ignore[arg-type]
+            keypoints=tuple(_point(p, f"{f.path('keypoints')}[{i}]") for i, p in enumerate(keypoints)),
+            contrast=f.number("contrast"),
+            saturated=f.number("saturated"),
+            count_ok=f.opt_flag("count_ok"),
+        )
+
+
+def _point(value: object, path: str) -> tuple[float, float]:
+    if type(value) is not list or len(value) != 2:
+        raise ProtocolError(f"field {path!r} must be [x, y], {_got(value)}")
+    return (_want_float(value[0], path), _want_float(value[1], path))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class CameraLabels:
+    """Every class's labels on one camera of a pair.
+
+    ``shape`` is ``(h, w)`` of the labelled image (the camera's); every
+    class's mask has it. ``fuse_ms`` is what fusing the UV exposures took,
+    ``label_ms`` what the thresholds took.
+    """
+
+    shape: tuple[int, int]
+    classes: dict[str, ClassLabels]
+    fuse_ms: float = 0.0
+    label_ms: float = 0.0
+
+    def __post_init__(self) -> None:
+        err = ProtocolError
+        _check_shape2(self.shape, err, "field 'shape'")
+        for name, labels in self.classes.items():
+            _check_name("class", name, err, "field 'classes': ")
+            if labels.shape != self.shape:
+                raise err(f"class {name!r} has a {labels.shape} mask on a {self.shape} image")
+        _finite(self.fuse_ms, err, "field 'fuse_ms'")
+        _finite(self.label_ms, err, "field 'label_ms'")
+
+    def to_map(self) -> dict[str, Any]:
+        return {
+            "shape": list(self.shape),
+            "classes": {name: labels.to_map() for name, labels in self.classes.items()},
+            "fuse_ms": float(self.fuse_ms),
+            "label_ms": float(self.label_ms),
+        }
+
+    @classmethod
+    def _from_fields(cls, f: _Fields) -> Self:
+        shape = tuple(_want_int(n, f"{f.path('shape')}[{i}]") for i, n in enumerate(f.array("shape")))
+        classes = f.mapping("classes")
+        _check_names_map(classes, "class", f.path("classes"))
+        return cls(
+            shape=shape,  # type: ignore[arg-type]
+            classes={name: ClassLabels._from_fields(_Fields(c, f"{f.path('classes')}.{name}")) for name, c in classes.items()},
+            fuse_ms=f.number("fuse_ms"),
+            label_ms=f.number("label_ms"),
+        )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class LabelMessage:
+    """The labels of one pair, every camera in one message.
+
+    Published at :func:`label_key` ``(rig, robot, seq)`` by the labeller
+    ``worker``. ``labeller_version`` and ``threshold_hash`` say which code
+    and which colour rules made the masks, so a dataset can tell labels made
+    with other rules apart. ``hdr`` is the fusion actually applied.
+    ``label_ms`` is the whole job, fusion, thresholds and PNG encoding for
+    every camera. Decoding checks every mask's PNG header against its shape
+    but leaves the pixels compressed until :meth:`ClassLabels.mask`.
+    """
+
+    pair_id: str
+    seq: int
+    rig: str
+    robot: str
+    worker: str
+    labeller_version: str
+    threshold_hash: str
+    hdr: str
+    t_labelled: float
+    label_ms: float
+    cameras: dict[str, CameraLabels]
+    v: int = PROTOCOL_VERSION
+
+    def __post_init__(self) -> None:
+        err = ProtocolError
+        _check_pair_header(self)
+        _check_name("worker", self.worker, err, "field 'worker': ")
+        for key in ("labeller_version", "threshold_hash"):
+            value = getattr(self, key)
+            if type(value) is not str or not value:
+                raise err(f"field {key!r} must be a non-empty str, {_got(value)}")
+        if self.hdr not in HDR_METHODS:
+            raise err(f"field 'hdr' must be one of {HDR_METHODS}, got {_show(self.hdr)}")
+        _finite(self.t_labelled, err, "field 't_labelled'")
+        _finite(self.label_ms, err, "field 'label_ms'")
+        if not self.cameras:
+            raise err("field 'cameras' must hold at least one camera")
+        for name in self.cameras:
+            _check_name("camera", name, err, "field 'cameras': ")
+
+    @property
+    def key(self) -> str:
+        return label_key(self.rig, self.robot, self.seq)
+
+    def to_map(self) -> dict[str, Any]:
+        return {
+            "v": self.v,
+            "pair_id": self.pair_id,
+            "seq": self.seq,
+            "rig": self.rig,
+            "robot": self.robot,
+            "worker": self.worker,
+            "labeller_version": self.labeller_version,
+            "threshold_hash": self.threshold_hash,
+            "hdr": self.hdr,
+            "t_labelled": float(self.t_labelled),
+            "label_ms": float(self.label_ms),
+            "cameras": {name: cam.to_map() for name, cam in self.cameras.items()},
+        }
+
+    def encode(self) -> bytes:
+        return _pack(self.to_map())
+
+    @classmethod
+    def decode(cls, data: bytes) -> Self:
+        f = _open_message(data, "label", "label")
+        cameras = f.mapping("cameras")
+        _check_names_map(cameras, "camera", f.path("cameras"))
+        return cls(
+            pair_id=f.string("pair_id"),
+            seq=f.integer("seq"),
+            rig=f.string("rig"),
+            robot=f.string("robot"),
+            worker=f.string("worker"),
+            labeller_version=f.string("labeller_version"),
+            threshold_hash=f.string("threshold_hash"),
+            hdr=f.string("hdr"),
+            t_labelled=f.number("t_labelled"),
+            label_ms=f.number("label_ms"),
+            cameras={name: CameraLabels._from_fields(_Fields(cam, f"label.cameras.{name}")) for name, cam in cameras.items()},
+        )
+
+
+# --------------------------------------------------------------------------
+# Labeller status (labeller workers -> anyone).
+
+
+def _check_count(value: object, err: type[LuvdError], where: str) -> None:
+    if type(value) is not int or value < 0:
+        raise err(f"{where} must be an int >= 0, {_got(value)}")
+
+
+_LABELLER_COUNTERS: Final = ("received", "owned", "taken_over", "labelled", "skipped", "failed", "behind", "expired")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LabellerStatus:
+    """A labeller worker's periodic report, at :func:`worker_status_key`.
+
+    Counters run since the worker started. ``received`` pairs were looked
+    at; ``owned`` became this worker's to label (``taken_over`` of them from
+    a worker that went away); each owned pair ends ``labelled``, ``skipped``
+    (somebody else's label was already there), ``failed`` (it could not be
+    decoded or labelled), dropped (``dropped.behind``, ``dropped.stopping``)
+    or is still ``queued``. ``behind`` counts owned pairs that arrived with
+    the queue full (each pushed the oldest waiting pair out);
+    ``dropped.overflow`` counts pair messages lost in the subscriber's inbox
+    before they could be looked at. ``expired`` counts pairs held for
+    another worker that left the window without a label being seen.
+    ``peers`` are the labellers this one shares the work with, itself
+    included once its own token is visible.
+    """
+
+    rig: str
+    worker: str
+    version: str
+    state: str
+    t: float
+    uptime_s: float
+    peers: list[str]
+    received: int = 0
+    owned: int = 0
+    taken_over: int = 0
+    labelled: int = 0
+    skipped: int = 0
+    failed: int = 0
+    behind: int = 0
+    expired: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    queued: int = 0
+    queue_limit: int = 1
+    window: int = 0
+    last_label_ms: float | None = None
+    v: int = PROTOCOL_VERSION
+
+    def __post_init__(self) -> None:
+        err = ProtocolError
+        if self.v != PROTOCOL_VERSION:
+            raise err(f"unsupported protocol version v={self.v!r}")
+        _check_name("rig", self.rig, err, "field 'rig': ")
+        _check_name("worker", self.worker, err, "field 'worker': ")
+        if self.state not in LABELLER_STATES:
+            raise err(f"field 'state' must be one of {LABELLER_STATES}, got {_show(self.state)}")
+        for i, peer in enumerate(self.peers):
+            _check_name("worker", peer, err, f"field 'peers'[{i}]: ")
+        for key in (*_LABELLER_COUNTERS, "queued", "window"):
+            _check_count(getattr(self, key), err, f"field {key!r}")
+        if type(self.queue_limit) is not int or self.queue_limit < 1:
+            raise err(f"field 'queue_limit' must be an int >= 1, {_got(self.queue_limit)}")
+        for reason, n in self.dropped.items():
+            if type(reason) is not str:
+                raise err(f"field 'dropped' keys must be str, {_got(reason)}")
+            _check_count(n, err, f"field 'dropped.{reason}'")
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+    def to_map(self) -> dict[str, Any]:
+        m: dict[str, Any] = {
+            "v": self.v,
+            "rig": self.rig,
+            "worker": self.worker,
+            "version": self.version,
+            "state": self.state,
+            "t": float(self.t),
+            "uptime_s": float(self.uptime_s),
+            "peers": self.peers,
+        }
+        m.update({key: getattr(self, key) for key in _LABELLER_COUNTERS})
+        m.update({
+            "dropped": self.dropped,
+            "queued": self.queued,
+            "queue_limit": self.queue_limit,
+            "window": self.window,
+            "last_label_ms": None if self.last_label_ms is None else float(self.last_label_ms),
+        })
+        return m
+
+    def encode(self) -> bytes:
+        return _pack(self.to_map())
+
+    @classmethod
+    def decode(cls, data: bytes) -> Self:
+        f = _open_message(data, "labeller status", "labeller_status")
+        dropped = f.mapping("dropped")
+        for key in dropped:
+            _want_str(key, f"{f.path('dropped')} key")
+        return cls(
+            rig=f.string("rig"),
+            worker=f.string("worker"),
+            version=f.string("version"),
+            state=f.string("state"),
+            t=f.number("t"),
+            uptime_s=f.number("uptime_s"),
+            peers=_str_list(f.array("peers"), f.path("peers")),
+            **{key: f.integer(key) for key in _LABELLER_COUNTERS},  # type: ignore[arg-type]
+            dropped={reason: _want_int(n, f"{f.path('dropped')}.{reason}") for reason, n in dropped.items()},
+            queued=f.integer("queued"),
+            queue_limit=f.integer("queue_limit"),
+            window=f.integer("window"),
+            last_label_ms=f.opt_number("last_label_ms"),
         )

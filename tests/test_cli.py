@@ -63,6 +63,11 @@ def test_demo_json_summary() -> None:
     assert 0 < summary["cycle_s_p50"] < 10
     for robot in summary["robots"].values():
         assert robot["pairs"] == 3 and robot["cycle_s_p95"] >= robot["cycle_s_p50"]
+    # A labeller worker labels every pair, scored against the simulated scenes.
+    assert summary["labels"] == 6 and summary["labels_per_pair"] == 1.0
+    assert 0 < summary["spl_s_p50"] < 1.0
+    assert set(summary["iou"]) == {"towel_corner", "cable", "needle"}
+    assert min(summary["iou"].values()) > 0.9
 
 
 def test_bad_config_is_reported_without_traceback(tmp_path: Path) -> None:

@@ -22,7 +22,7 @@ import pytest
 
 from clients.robot import RigClient
 from luvd import protocol
-from luvd.bus import Bus, client_config
+from luvd.bus import client_config, reaching
 from luvd.notify import Notifier
 from luvd.sim.harness import SimRig
 
@@ -188,7 +188,8 @@ async def test_daemon_under_systemd(tmp_path: Path) -> None:
                 cwd=REPO, env=env, stdout=log, stderr=asyncio.subprocess.STDOUT,
             )
         try:
-            async with Bus(client_config(rig.cfg.zenoh)) as bus:
+            # The daemon may not listen yet: dial until it does.
+            async with reaching(client_config(rig.cfg.zenoh), timeout=HANG) as bus:
                 statuses = bus.subscribe(protocol.status_key(rig.cfg.rig), capacity=64)
                 t_ready = await listener.until("READY=1")
                 unix_ready = time.time()

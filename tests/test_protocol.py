@@ -850,3 +850,276 @@ def test_daemon_message_decoders_raise_only_protocol_error(data: bytes) -> None:
         except ProtocolError:
             pass
 
+
+
+# ---------------------------------------------------------------- labels, labeller status
+
+from luvd.protocol import (  # the label section keeps its own imports
+    CameraLabels,
+    ClassLabels,
+    LabellerStatus,
+    LabelMessage,
+    labels_selector,
+    parse_label_key,
+    parse_pair_key,
+    parse_worker_token_key,
+    worker_status_key,
+    worker_status_selector,
+    worker_tokens_selector,
+)
+
+
+def test_label_and_worker_keys() -> None:
+    assert labels_selector("lab") == "luv/lab/label/*/*"
+    assert labels_selector("lab", "arm-1") == "luv/lab/label/arm-1/*"
+    assert worker_tokens_selector("lab", "labeller") == "luv/lab/@worker/labeller/*"
+    assert worker_status_key("lab", "labeller", "w1") == "luv/lab/worker/labeller/w1/status"
+    assert worker_status_selector("lab", "labeller") == "luv/lab/worker/labeller/*/status"
+
+
+@pytest.mark.parametrize("bad", BAD_NAMES)
+@pytest.mark.parametrize(
+    ("builder", "args"),
+    [
+        (labels_selector, ("R",)),
+        (labels_selector, ("lab", "R")),
+        (worker_tokens_selector, ("R", "labeller")),
+        (worker_tokens_selector, ("lab", "R")),
+        (worker_status_key, ("R", "labeller", "w1")),
+        (worker_status_key, ("lab", "R", "w1")),
+        (worker_status_key, ("lab", "labeller", "R")),
+        (worker_status_selector, ("R", "labeller")),
+        (worker_status_selector, ("lab", "R")),
+    ],
+    ids=lambda x: getattr(x, "__name__", str(x)),
+)
+def test_bad_names_never_reach_a_label_or_worker_key(builder: Any, args: tuple[Any, ...], bad: str) -> None:
+    builder(*["x" if a == "R" else a for a in args])
+    with pytest.raises(InvalidRequest):
+        builder(*[bad if a == "R" else a for a in args])
+
+
+def test_keys_parse_back() -> None:
+    assert parse_pair_key(pair_key("lab", "arm-1", 42)) == ("lab", "arm-1", 42)
+    assert parse_label_key(label_key("lab", "arm-1", 0)) == ("lab", "arm-1", 0)
+    assert parse_pair_key(pair_key("lab", "a", 2**64 - 1)) == ("lab", "a", 2**64 - 1)
+    assert parse_worker_token_key(worker_token_key("lab", "labeller", "w-1")) == ("lab", "labeller", "w-1")
+
+
+@pytest.mark.parametrize(
+    "key",
+    ["luv/lab/pair/arm/007", "luv/lab/pair/arm/-1", "luv/lab/pair/arm/x", "luv/lab/pair/arm/", "luv/lab/pair/arm/1/2",
+     "luv/lab/label/arm/1", "luv/lab/pair/a*/1", f"luv/lab/pair/arm/{2**64}", "luv/lab/pair/arm/1 ", 7],
+)
+def test_malformed_pair_keys_raise_protocol_error(key: Any) -> None:
+    with pytest.raises(ProtocolError, match="not a pair key"):
+        parse_pair_key(key)
+
+
+def test_malformed_token_keys_raise_protocol_error() -> None:
+    for key in ["luv/lab/@worker/labeller", "luv/lab/@daemon", "luv/lab/@worker/labeller/a/b", "luv/lab/worker/labeller/a"]:
+        with pytest.raises(ProtocolError, match="worker token"):
+            parse_worker_token_key(key)
+
+
+def make_mask(shape: tuple[int, int] = (24, 32)) -> np.ndarray:
+    mask = np.zeros(shape, np.uint8)
+    mask[3:9, 4:14] = 255
+    mask[15:20, 20:31] = 255
+    return mask
+
+
+def make_class(kind: str = "mask", empty: bool = False) -> ClassLabels:
+    mask = np.zeros((24, 32), np.uint8) if empty else make_mask()
+    return ClassLabels.from_mask(
+        mask,
+        kind=kind,
+        area=0 if empty else 60 + 55,
+        bbox=None if empty else (4, 3, 27, 17),
+        keypoints=((8.5, 5.5), (25.0, 17.0)) if kind == "keypoints" and not empty else (),
+        contrast=1.0 if empty else 4.25,
+        saturated=0.0 if empty else 0.125,
+        count_ok=None if kind == "mask" else (not empty),
+    )
+
+
+def make_label(**changes: Any) -> LabelMessage:
+    fields: dict[str, Any] = {
+        "pair_id": "0123456789abcdef0123456789abcdef",
+        "seq": 42,
+        "rig": "lab",
+        "robot": "arm-1",
+        "worker": "gpu-box_1",
+        "labeller_version": "0.1.0",
+        "threshold_hash": "e445a034a9ead41e",
+        "hdr": "best",
+        "t_labelled": 1_700_000_002.5,
+        "label_ms": 7.25,
+        "cameras": {
+            "cam0": CameraLabels(shape=(24, 32), classes={"cable": make_class(), "towel_corner": make_class("keypoints")},
+                                 fuse_ms=1.5, label_ms=2.5),
+            "cam1": CameraLabels(shape=(24, 32), classes={"cable": make_class(empty=True)}, fuse_ms=0.0, label_ms=1.0),
+        },
+    }
+    fields.update(changes)
+    return LabelMessage(**fields)
+
+
+def assert_labels_equal(a: LabelMessage, b: LabelMessage) -> None:
+    for name in ("v", "pair_id", "seq", "rig", "robot", "worker", "labeller_version", "threshold_hash", "hdr",
+                 "t_labelled", "label_ms"):
+        assert getattr(a, name) == getattr(b, name), name
+    assert a.cameras.keys() == b.cameras.keys()
+    for cam in a.cameras:
+        x, y = a.cameras[cam], b.cameras[cam]
+        assert (x.shape, x.fuse_ms, x.label_ms) == (y.shape, y.fuse_ms, y.label_ms)
+        assert x.classes.keys() == y.classes.keys()
+        for name in x.classes:
+            p, q = x.classes[name], y.classes[name]
+            for f in ("kind", "shape", "mask_png", "area", "bbox", "keypoints", "contrast", "saturated", "count_ok"):
+                assert getattr(p, f) == getattr(q, f), f"{cam}.{name}.{f}"
+            assert np.array_equal(p.mask(), q.mask())
+
+
+def test_label_round_trip_keeps_masks_exact() -> None:
+    label = make_label()
+    back = LabelMessage.decode(label.encode())
+    assert_labels_equal(label, back)
+    assert back.key == "luv/lab/label/arm-1/42"
+    assert np.array_equal(back.cameras["cam0"].classes["cable"].mask(), make_mask())
+    assert not back.cameras["cam1"].classes["cable"].mask().any()
+    wire = msgpack.unpackb(label.encode())
+    mask = wire["cameras"]["cam0"]["classes"]["cable"]["mask"]
+    assert (mask["enc"], mask["shape"], mask["dtype"]) == ("png", [24, 32], "uint8")
+    assert mask["data"].startswith(b"\x89PNG\r\n\x1a\n")
+    assert wire["cameras"]["cam0"]["classes"]["towel_corner"]["keypoints"] == [[8.5, 5.5], [25.0, 17.0]]
+    assert wire["cameras"]["cam1"]["classes"]["cable"]["bbox"] is None
+
+
+def test_label_decoder_ignores_unknown_fields_but_not_unknown_v() -> None:
+    wire = make_label().to_map()
+    wire["gpu"] = "none"
+    wire["cameras"]["cam0"]["exposures_used"] = [0, 1]
+    wire["cameras"]["cam0"]["classes"]["cable"]["length_px"] = 120.5
+    assert_labels_equal(make_label(), LabelMessage.decode(pack(wire)))
+    with pytest.raises(ProtocolError, match="v=2"):
+        LabelMessage.decode(pack(wire | {"v": 2}))
+
+
+def mutate_label(change: Any) -> bytes:
+    wire = make_label().to_map()
+    change(wire)
+    return pack(wire)
+
+
+def cable(w: dict[str, Any]) -> dict[str, Any]:
+    return w["cameras"]["cam0"]["classes"]["cable"]
+
+
+@pytest.mark.parametrize(
+    ("change", "fragment"),
+    [
+        (lambda w: w.pop("pair_id"), "pair_id"),
+        (lambda w: w.update(seq=True), "seq"),
+        (lambda w: w.update(worker="w/1"), "worker"),
+        (lambda w: w.update(hdr="median"), "hdr"),
+        (lambda w: w.update(threshold_hash=""), "threshold_hash"),
+        (lambda w: w.update(label_ms="fast"), "label_ms"),
+        (lambda w: w.update(cameras={}), "cameras"),
+        (lambda w: w["cameras"].update({"c*": w["cameras"]["cam0"]}), "camera"),
+        (lambda w: w["cameras"]["cam0"]["classes"].update({"a b": cable(w)}), "class"),
+        (lambda w: w["cameras"]["cam0"].update(shape=[24]), "shape"),
+        (lambda w: w["cameras"]["cam0"].update(shape=[12, 32]), "mask on a"),
+        (lambda w: cable(w).update(kind="polygon"), "kind"),
+        (lambda w: cable(w)["mask"].update(enc="raw"), "png"),
+        (lambda w: cable(w)["mask"].update(dtype="uint16"), "uint8"),
+        (lambda w: cable(w)["mask"].update(shape=[24, 31]), "PNG is 24 x 32"),
+        (lambda w: cable(w)["mask"].update(data=b"\x89PNG junk"), "not a PNG"),
+        (lambda w: cable(w)["mask"].update(data="png"), "bin"),
+        (lambda w: cable(w)["mask"].update(data=encode_image(np.zeros((24, 32, 3), np.uint8), "png")["data"]), "greyscale"),
+        (lambda w: cable(w).update(area=-1), "area"),
+        (lambda w: cable(w).update(area=24 * 32 + 1), "area"),
+        (lambda w: cable(w).update(area=1.0), "area"),
+        (lambda w: cable(w).update(bbox=None), "bbox"),
+        (lambda w: cable(w).update(bbox=[4, 3, 27]), "bbox"),
+        (lambda w: cable(w).update(bbox=[30, 3, 27, 17]), "within"),
+        (lambda w: cable(w).update(bbox=[4, 3, 0, 17]), "within"),
+        (lambda w: cable(w).update(keypoints=[[1.0, 2.0]]), "empty for a class of kind 'mask'"),
+        (lambda w: w["cameras"]["cam0"]["classes"]["towel_corner"].update(keypoints=[[1.0]]), "keypoints"),
+        (lambda w: w["cameras"]["cam0"]["classes"]["towel_corner"].update(keypoints=[[99.0, 1.0]]), "keypoints"),
+        (lambda w: cable(w).update(contrast=float("nan")), "contrast"),
+        (lambda w: cable(w).update(saturated=1.5), "saturated"),
+        (lambda w: cable(w).update(count_ok=1), "count_ok"),
+        (lambda w: cable(w).pop("keypoints"), "keypoints"),
+    ],
+)
+def test_bad_labels_raise_protocol_error(change: Any, fragment: str) -> None:
+    with pytest.raises(ProtocolError, match=fragment):
+        LabelMessage.decode(mutate_label(change))
+
+
+def test_label_area_zero_needs_no_box_and_a_box_needs_area() -> None:
+    with pytest.raises(ProtocolError, match="nil when 'area' is 0"):
+        ClassLabels.from_mask(make_mask(), kind="mask", area=0, bbox=(4, 3, 27, 17))
+
+
+def test_a_mask_with_other_values_is_refused_when_decompressed() -> None:
+    grey = make_mask()
+    grey[0, 0] = 128
+    labels = ClassLabels.from_mask(grey, kind="mask", area=116, bbox=(0, 0, 31, 20))
+    back = LabelMessage.decode(make_label(cameras={"cam0": CameraLabels(shape=(24, 32), classes={"c": labels})}).encode())
+    with pytest.raises(ProtocolError, match="only 0 and 255"):
+        back.cameras["cam0"].classes["c"].mask()
+
+
+def test_from_mask_refuses_what_is_not_a_mask() -> None:
+    for bad in [np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.uint16), [[0, 255]]]:
+        with pytest.raises(ProtocolError, match="2-D uint8"):
+            ClassLabels.from_mask(bad, kind="mask", area=0, bbox=None)  # type: ignore[arg-type]
+
+
+def make_worker_status(**changes: Any) -> LabellerStatus:
+    fields: dict[str, Any] = {
+        "rig": "lab", "worker": "w1", "version": "0.1.0", "state": "behind", "t": 1_700_000_000.0, "uptime_s": 3.5,
+        "peers": ["w1", "w2"], "received": 20, "owned": 11, "taken_over": 2, "labelled": 8, "skipped": 1, "failed": 1,
+        "behind": 1, "expired": 0, "dropped": {"behind": 1, "overflow": 3}, "queued": 0, "queue_limit": 4, "window": 9,
+        "last_label_ms": 6.5,
+    }
+    fields.update(changes)
+    return LabellerStatus(**fields)
+
+
+@pytest.mark.parametrize("last", [6.5, None])
+def test_labeller_status_round_trip(last: float | None) -> None:
+    status = make_worker_status(last_label_ms=last)
+    assert LabellerStatus.decode(status.encode()) == status
+    assert status.dropped_total == 4
+
+
+def test_labeller_status_ignores_unknown_fields_rejects_bad_ones() -> None:
+    wire = make_worker_status().to_map()
+    wire["gpu_mem"] = 0
+    assert LabellerStatus.decode(pack(wire)) == make_worker_status()
+    for change, fragment in [
+        ({"state": "idle"}, "state"),
+        ({"v": 9}, "v=9"),
+        ({"labelled": -1}, "labelled"),
+        ({"behind": True}, "behind"),
+        ({"peers": ["w/1"]}, "peers"),
+        ({"dropped": {"behind": 1.0}}, "dropped"),
+        ({"dropped": {1: 1}}, "map key"),
+        ({"queue_limit": 0}, "queue_limit"),
+        ({"worker": "*"}, "worker"),
+    ]:
+        with pytest.raises(ProtocolError, match=fragment):
+            LabellerStatus.decode(pack(wire | change))
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.binary(max_size=200) | msgpack_values.map(pack) | msgpack_values.map(lambda v: pack({"v": 1, "cameras": {"c": v}})))
+def test_label_decoders_raise_only_protocol_error(data: bytes) -> None:
+    for decoder in (LabelMessage.decode, LabellerStatus.decode):
+        try:
+            decoder(data)
+        except ProtocolError:
+            pass

@@ -26,9 +26,9 @@ from typing import Any, Literal, Self
 import tomli_w
 
 from .. import protocol
-from ..bus import Bus, client_config
+from ..bus import Bus, client_config, reaching
 from ..config import RigConfig, load_rig, validate
-from ..errors import LuvdError
+from ..errors import LuvdError, RigUnreachable
 from .plug import SimPlug
 
 DaemonMode = Literal["process", "task", "none"]
@@ -188,7 +188,7 @@ class SimRig:
 
     async def status(self, timeout: float = 5.0) -> protocol.Status:
         """The daemon's next status message."""
-        async with Bus(client_config(self.cfg.zenoh)) as bus:
+        async with reaching(client_config(self.cfg.zenoh), timeout=timeout) as bus:
             inbox = bus.subscribe(protocol.status_key(self.cfg.rig), capacity=1)
             try:
                 sample = await asyncio.wait_for(inbox.get(), timeout)
@@ -228,20 +228,29 @@ class SimRig:
     async def wait_ready(self, state: str = "idle") -> protocol.Status:
         """Wait until the daemon publishes a status with ``state``."""
         deadline = time.monotonic() + self.ready_timeout
-        async with Bus(client_config(self.cfg.zenoh)) as bus:
-            inbox = bus.subscribe(protocol.status_key(self.cfg.rig), capacity=4)
-            while True:
-                self._check_alive()
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise LuvdError(f"the simulated rig's daemon did not become {state!r}; log:\n{self.log_tail()}")
-                try:
-                    sample = await asyncio.wait_for(inbox.get(), min(remaining, 0.5))
-                except TimeoutError:
-                    continue
-                status = protocol.Status.decode(sample.payload.to_bytes())
-                if status.state == state:
-                    return status
+        while True:  # the daemon may not listen yet: keep dialling while it lives
+            self._check_alive()
+            try:
+                async with reaching(client_config(self.cfg.zenoh), timeout=1.0) as bus:
+                    return await self._status_with(bus, state, deadline)
+            except RigUnreachable:
+                if time.monotonic() > deadline:
+                    raise LuvdError(f"the simulated rig's daemon never listened; log:\n{self.log_tail()}") from None
+
+    async def _status_with(self, bus: Bus, state: str, deadline: float) -> protocol.Status:
+        inbox = bus.subscribe(protocol.status_key(self.cfg.rig), capacity=4)
+        while True:
+            self._check_alive()
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise LuvdError(f"the simulated rig's daemon did not become {state!r}; log:\n{self.log_tail()}")
+            try:
+                sample = await asyncio.wait_for(inbox.get(), min(remaining, 0.5))
+            except TimeoutError:
+                continue
+            status = protocol.Status.decode(sample.payload.to_bytes())
+            if status.state == state:
+                return status
 
     def _check_alive(self) -> None:
         if self.process is not None and self.process.returncode is not None:

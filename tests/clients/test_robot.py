@@ -273,18 +273,25 @@ async def test_camera_unavailable_when_unplugged(faulty: SimRig) -> None:
 
 async def test_no_daemon_is_unreachable_not_a_hang() -> None:
     cfg = client_config(ZenohConfig(listen=[f"tcp/127.0.0.1:{free_port()}"]))
-    async with RigClient("nowhere", cfg) as client:
+    with pytest.raises(RigUnreachable, match="is the luvd daemon"):
+        await asyncio.wait_for(RigClient("nowhere", cfg).__aenter__(), HANG)
+
+    def sync() -> None:
+        with SyncRigClient("nowhere", cfg):
+            pass
+
+    with pytest.raises(RigUnreachable, match="is the luvd daemon"):
+        await asyncio.wait_for(asyncio.to_thread(sync), HANG)
+
+
+async def test_a_daemon_that_answers_nothing_is_unreachable_not_a_hang() -> None:
+    # Something listens (a bare Zenoh peer), but no daemon serves the rig.
+    daemon = ZenohConfig(listen=[f"tcp/127.0.0.1:{free_port()}"])
+    async with Bus(daemon), RigClient("nowhere", client_config(daemon)) as client:
         with pytest.raises(RigUnreachable, match="no luvd daemon"):
             await asyncio.wait_for(client.capture("lonely", timeout=0.2), HANG)
         with pytest.raises(RigUnreachable):
             await asyncio.wait_for(client.wait_for_daemon(timeout=0.5), HANG)
-
-    def sync() -> None:
-        with SyncRigClient("nowhere", cfg) as client:
-            client.capture("lonely", timeout=0.2)
-
-    with pytest.raises(RigUnreachable, match="no luvd daemon"):
-        await asyncio.wait_for(asyncio.to_thread(sync), HANG)
 
 
 async def test_shutting_down_both_clients() -> None:

@@ -1,0 +1,160 @@
+"""The demo's labelling: a real labeller worker, and labels scored against ground truth.
+
+The simulated world knows what it rendered, so every label the worker
+publishes can be scored: the scene of a pair is the last one a robot set
+before the pair's std frame, regenerated from its seed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import bisect
+import contextlib
+import statistics
+import sys
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from . import protocol
+from .bus import Bus
+from .errors import LuvdError
+from .sim.harness import SimRig
+from .sim.scene import Scene, generate_scene
+
+#: Seconds the labeller has to come up and later to finish the last pairs.
+LABELLER_START_S = 30.0
+LABELS_DRAIN_S = 15.0
+
+
+@dataclass
+class SceneLog:
+    """Every scene the robots set, in order: ``(monotonic time, seed)``."""
+
+    initial_seed: int
+    moves: list[tuple[float, int]] = field(default_factory=list)
+
+    def record(self, t: float, seed: int) -> None:
+        self.moves.append((t, seed))
+        self.moves.sort()
+
+    def seed_at(self, t: float) -> int:
+        i = bisect.bisect_right([m[0] for m in self.moves], t)
+        return self.initial_seed if i == 0 else self.moves[i - 1][1]
+
+
+@dataclass
+class LabelScores:
+    labels: int = 0
+    spl_s: list[float] = field(default_factory=list)
+    iou: dict[str, list[float]] = field(default_factory=dict)
+    count_ok: list[bool] = field(default_factory=list)
+
+    def summary(self, pairs: int) -> dict[str, Any]:
+        return {
+            "labels": self.labels,
+            "labels_per_pair": round(self.labels / pairs, 3) if pairs else None,
+            "spl_s_p50": round(statistics.median(self.spl_s), 5) if self.spl_s else None,
+            "iou": {k: round(float(np.mean(v)), 4) for k, v in sorted(self.iou.items())},
+            "keypoint_count_ok": round(sum(self.count_ok) / len(self.count_ok), 3) if self.count_ok else None,
+        }
+
+
+@contextlib.asynccontextmanager
+async def labeller_process(rig: SimRig, bus: Bus, name: str = "demo-labeller") -> AsyncIterator[None]:
+    """``luvd label`` as its own process on the rig's file, until it has joined the bus."""
+    log = open(rig.world_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed below
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "luvd", "label", "--config", str(rig.config_path), "--name", name,
+        stdout=log, stderr=asyncio.subprocess.STDOUT,
+    )
+    try:
+        await _wait_for_token(bus, rig.cfg.rig, proc)
+        yield
+    finally:
+        if proc.returncode is None:
+            proc.terminate()
+            try:
+                await asyncio.wait_for(proc.wait(), 10.0)
+            except TimeoutError:
+                proc.kill()
+                await proc.wait()
+        log.close()
+
+
+async def _wait_for_token(bus: Bus, rig: str, proc: asyncio.subprocess.Process) -> None:
+    """The worker declares its token after its subscriptions: once it shows, no pair is missed."""
+    selector = protocol.worker_tokens_selector(rig, "labeller")
+    deadline = time.monotonic() + LABELLER_START_S
+
+    def present() -> bool:
+        return any(r.ok is not None for r in bus.session.liveliness().get(selector, timeout=0.5))
+
+    while not await asyncio.to_thread(present):
+        if proc.returncode is not None:
+            raise LuvdError(f"the labeller exited with code {proc.returncode} before joining the bus")
+        if time.monotonic() > deadline:
+            raise LuvdError(f"the labeller did not join the bus within {LABELLER_START_S:.0f} s")
+
+
+class LabelWatcher:
+    """Collects every label message of the rig."""
+
+    def __init__(self, rig: SimRig) -> None:
+        self.rig = rig
+        self.labels: dict[str, protocol.LabelMessage] = {}
+        self._arrived = asyncio.Event()
+
+    async def run(self, bus: Bus) -> None:
+        inbox = bus.subscribe(protocol.labels_selector(self.rig.cfg.rig), capacity=256, policy="block")
+        async for sample in inbox:
+            label = protocol.LabelMessage.decode(sample.payload.to_bytes())
+            self.labels[label.pair_id] = label
+            self._arrived.set()
+
+    async def drain(self, pair_ids: set[str], timeout: float = LABELS_DRAIN_S) -> None:
+        """Wait until every pair in ``pair_ids`` has its label, or ``timeout`` passes."""
+        deadline = time.monotonic() + timeout
+        while not pair_ids <= self.labels.keys():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            self._arrived.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._arrived.wait(), remaining)
+
+    def score(self, pairs: dict[str, protocol.PairMessage], scenes: SceneLog) -> LabelScores:
+        """Each label against the ground truth of the scene its pair showed."""
+        cams = self.rig.cfg.cameras
+        offset = time.time() - time.monotonic()
+        scores = LabelScores()
+        for pair_id, label in self.labels.items():
+            scores.labels += 1
+            scores.spl_s.append(label.label_ms / 1e3)
+            pair = pairs.get(pair_id)
+            if pair is None:
+                continue
+            for cam_name, cam_labels in label.cameras.items():
+                cam = cams[cam_name]
+                seed = scenes.seed_at(pair.cameras[cam_name].t_std - offset)
+                truth = _scene(cam.sim.task, seed, cam.width, cam.height)
+                for cls, got in cam_labels.classes.items():
+                    if got.count_ok is not None:
+                        scores.count_ok.append(bool(got.count_ok))
+                    want = truth.masks.get(cls)
+                    if want is None:
+                        continue
+                    mask = got.mask() > 0
+                    union = int((mask | want).sum())
+                    if union:
+                        scores.iou.setdefault(cls, []).append(float((mask & want).sum()) / union)
+        return scores
+
+
+@lru_cache(maxsize=64)
+def _scene(task: str, seed: int, width: int, height: int) -> Scene:
+    return generate_scene(task, seed, width, height)

@@ -1,0 +1,76 @@
+"""The bus: sessions built from a rig's settings reach each other over loopback."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+import pytest
+
+from luvd.bus import Bus, client_config, reaching
+from luvd.config import ZenohConfig
+from luvd.errors import RigUnreachable
+from luvd.sim.harness import free_port
+
+HANG = 10.0
+
+
+def daemon_side() -> ZenohConfig:
+    return ZenohConfig(listen=[f"tcp/127.0.0.1:{free_port()}"])
+
+
+def test_clients_dial_the_daemon_and_listen_nowhere() -> None:
+    daemon = daemon_side()
+    cfg = client_config(daemon)
+    assert cfg.mode == "client" and cfg.connect == daemon.listen and cfg.listen == []
+    assert not cfg.multicast_scouting
+    assert 0 < cfg.connect_timeout_ms <= 5000  # the daemon's "wait forever" is no good for a robot
+    # A rig file that already describes a client (or a router to dial) is kept.
+    routed = ZenohConfig(mode="client", connect=["tcp/127.0.0.1:7447"])
+    assert client_config(routed) == routed
+
+
+async def test_two_clients_of_the_daemon_hear_each_other() -> None:
+    # What labellers, the storage writer and viewers rely on: their messages
+    # reach each other through the daemon's session, not only the daemon.
+    daemon = daemon_side()
+    async with Bus(daemon), Bus(client_config(daemon)) as a, Bus(client_config(daemon)) as b:
+        inbox = b.subscribe("luv/test/hello", capacity=4)
+        for _ in range(int(HANG / 0.05)):  # the subscription travels to the daemon, then on to a
+            await a.put("luv/test/hello", b"hi")
+            try:
+                message = await asyncio.wait_for(inbox.get(), 0.05)
+            except TimeoutError:
+                continue
+            assert message.payload.to_bytes() == b"hi"
+            return
+        pytest.fail(f"a client's put never reached the other client within {HANG} s")
+
+
+async def test_reaching_gives_up_after_its_timeout() -> None:
+    cfg = client_config(daemon_side())
+    with pytest.raises(RigUnreachable, match="is the luvd daemon"):
+        async with reaching(cfg, timeout=0.3, retry_s=0.1):
+            pass
+
+
+async def test_reaching_waits_for_a_daemon_that_starts_later(caplog: pytest.LogCaptureFixture) -> None:
+    daemon = daemon_side()
+    caplog.set_level(logging.WARNING, logger="luvd.bus")
+
+    async def client() -> bytes:
+        async with reaching(client_config(daemon), timeout=HANG, retry_s=0.1) as bus:
+            inbox = bus.subscribe("luv/test/late", capacity=4)
+            return (await inbox.get()).payload.to_bytes()
+
+    task = asyncio.create_task(client())
+    deadline = time.monotonic() + HANG
+    while not any("retrying" in r.getMessage() for r in caplog.records):  # it has failed once
+        assert time.monotonic() < deadline and not task.done(), "the client never tried"
+        await asyncio.sleep(0.01)
+    async with Bus(daemon) as server:
+        while not task.done():
+            await server.put("luv/test/late", b"there")
+            await asyncio.wait({task}, timeout=0.05)
+    assert task.result() == b"there"
