@@ -146,13 +146,24 @@ async def test_lighting_white_uv_and_dark(rig: Rig) -> None:
 
 async def test_a_flip_mid_frame_lights_that_frame_partly(rig: Rig) -> None:
     async with rig.camera("flip") as cam:
-        dark_ref = await cam.next_frame(1.0)
-        # Schedule the flip half-way through a frame a few frames from now.
-        ahead = math.ceil((time.monotonic() + 5 * PERIOD - dark_ref.t_start) / PERIOD)
-        t_flip = dark_ref.t_start + (ahead + 0.5) * PERIOD
-        assert rig.white.record(t_flip, True) == t_flip
-        assert time.monotonic() < t_flip  # still in the future once written
-        frames = await frames_until(cam, t_flip + 4 * PERIOD)
+        for _attempt in range(3):
+            dark_ref = await cam.next_frame(1.0)
+            # Schedule the flip half-way through a frame a few frames from now.
+            ahead = math.ceil((time.monotonic() + 5 * PERIOD - dark_ref.t_start) / PERIOD)
+            t_flip = dark_ref.t_start + (ahead + 0.5) * PERIOD
+            assert rig.white.record(t_flip, True) == t_flip
+            assert time.monotonic() < t_flip  # still in the future once written
+            frames = await frames_until(cam, t_flip + 4 * PERIOD)
+            indices = [f.index for f in frames]
+            if dark_ref.index + ahead in indices:
+                break
+            # A loaded machine made the driver drop that very frame (its queue
+            # was full): switch off, let it go dark, and flip again.
+            assert indices != list(range(indices[0], indices[0] + len(indices))), "no frame dropped, none straddles"
+            t_off = rig.white.record(time.monotonic(), False)
+            await frames_until(cam, t_off + 3 * PERIOD)
+        else:
+            pytest.fail("the frame straddling the flip was dropped three times")
 
     lit = level(frames[-1])
     dark = level(dark_ref)

@@ -408,6 +408,11 @@ async def test_workers_share_pairs_and_survive_a_killed_worker(tmp_path: Path) -
         assert sum(statuses.latest[n].taken_over for n in survivors) >= len(orphaned)
 
         # Recovered steady state: every pair once, by its owner among the survivors.
+        # Count from statuses that already include every label seen so far
+        # (a status may have gone out before the last takeovers were done).
+        seen = {n: sum(label.worker == n for ls in labels.by_seq.values() for label in ls) for n in survivors}
+        await statuses.until(lambda s: all(s[n].labelled == seen[n] for n in survivors),
+                             "the survivors' statuses counting every label so far")
         before = {n: statuses.latest[n].labelled for n in survivors}
         await publish(hub, cfg.rig, "arm-1", phase_c, cameras)
         await labels.until(set(phase_c))

@@ -1,118 +1,34 @@
-"""Automatic UV exposure and HSV threshold picking: ``luvd calibrate``.
+"""The analysis: which UV exposure separates paint best, and each paint's HSV thresholds.
 
-The paper picked the UV exposure by sweeping it by hand and the HSV
-thresholds from a sample image, and named doing both automatically as future
-work. This does both from one std frame and UV frames of the same still
-scene at several exposures (a sweep), taken from a running daemon or from
-PNG files, and writes the thresholds into the rig file's ``[labels]``.
-
-What is paint, in three steps that need no threshold from the user:
-
-1. *Fluorescent pixels.* A surface that does not fluoresce shows up in a UV
-   frame only through ambient light and the lamps' violet leak, i.e. as its
-   std frame scaled per channel. The scale is the median UV/std ratio (most
-   pixels do not glow), and pixels far brighter than their scaled std value
-   are fluorescent. Objects that merely *look* like a paint's glow (a red
-   block) are bright in the std frame as well, so they are fully explained
-   and never become candidates.
-2. *Paint level.* Fluorescent is not yet paint: white materials glow a dim
-   blue (optical brighteners) and some dark plastics glow weakly. Paint
-   glows far brighter, so the glow (the UV frame less the reflection) of
-   fluorescent pixels is split by Otsu, again and again on the upper part,
-   while the two sides are well apart; what is left on top is paint. This is
-   judged once for the whole sweep, on the longest exposure that clips
-   almost no glow: clipping squeezes paint down toward the dimmer glows.
-   (A paint glowing less than about half as bright as the brightest paint
-   falls below that level: calibrate it on its own.)
-3. *Hue peaks, then floors.* The hue histogram of saturated paint pixels has
-   one peak per paint. Each peak gets a hue interval from its own spread, and
-   V and S floors in the middle of the widest empty stretch between the paint
-   and everything else in that hue band (the cloth, the paint's halo, the
-   look-alike blocks), so that noise on either side does not cross them.
-
-The exposure picked is the one where paint stands furthest above the
-brightest non-paint pixels, less a penalty for paint clipped at 255 (clipped
-glow loses its hue). Thresholds are then picked on that frame.
-
-OpenCV is kept to one thread by the command (``cv2.setNumThreads(1)``).
+This is the method of the package docstring: fluorescent pixels, the paint
+level, hue peaks and floors, the exposure score. It works on a
+:class:`~.sweep.Sweep` and knows nothing of files, rigs or TOML; what it
+decided comes back as a :class:`Calibration`, with the evidence the report
+draws.
 """
 
 from __future__ import annotations
 
-import argparse
-import asyncio
 import dataclasses
 import math
-import os
-import re
-import sys
-import tempfile
 import time
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
-import tomlkit
-from tomlkit.exceptions import TOMLKitError
-from tomlkit.items import Table
 
-from .. import protocol
-from ..config import HsvRange, LabelClass, LabelConfig, RigConfig, load_rig, validate
-from ..config.base import NAME_PATTERN
-from ..config.load import EMBEDDED_SIM
-from ..errors import LuvdError
-from .hdr import fuse
-from .threshold import Labeller
+from ...config import HsvRange, LabelClass, LabelConfig
+from ..hdr import fuse
+from .errors import CalibrationError, NoGlowError
+from .hues import COLOUR_HUES, HUE_BINS
+from .sweep import Sweep
 
-if TYPE_CHECKING:
-    from ..bus import Inbox, Message
-
-__all__ = [
-    "COLOUR_HUES",
-    "Calibration",
-    "CalibrationError",
-    "ClassPick",
-    "ExposureScore",
-    "HuePeak",
-    "NoGlowError",
-    "Sweep",
-    "add_command",
-    "calibrate",
-    "capture_sweep",
-    "labels_section",
-    "load_sweep",
-    "load_sweep_dir",
-    "parse_hints",
-    "render_report",
-    "save_report",
-    "save_sweep",
-    "update_rig_text",
-    "write_labels",
-]
-
-HUE_BINS = 180  # OpenCV's 8-bit hue: 0-179
+__all__ = ["Calibration", "ClassPick", "ExposureScore", "HuePeak", "Target", "calibrate"]
 
 #: What the thresholds are picked on: what the labeller sees, or the picked exposure alone.
 Target = Literal["labeller", "picked"]
-
-#: Nominal OpenCV hues for ``--class NAME=COLOUR`` hints and for naming
-#: peaks that no class claims.
-COLOUR_HUES: dict[str, int] = {
-    "red": 0,
-    "orange": 12,
-    "yellow": 28,
-    "lime": 45,
-    "green": 70,
-    "cyan": 95,
-    "blue": 118,
-    "violet": 138,
-    "magenta": 152,
-    "pink": 166,
-}
 
 #: Glow this unsaturated has no trustworthy hue; it takes no part in finding peaks.
 S_GLOW = 64
@@ -138,157 +54,6 @@ MATCH_MAX = 30
 SATURATION_PENALTY = 2.0
 
 
-class CalibrationError(LuvdError):
-    """Calibration cannot run on this input: the message says what to change."""
-
-
-class NoGlowError(CalibrationError):
-    """The UV frames show no paint glowing."""
-
-
-# --------------------------------------------------------------------------- input
-
-
-@dataclass(frozen=True, slots=True)
-class Sweep:
-    """A std frame and UV frames of the same still scene, one per exposure.
-
-    ``exposures`` are in the camera driver's units (``uv_exposures`` of the
-    rig file); ``None`` where unknown (a single saved UV frame).
-    """
-
-    std: np.ndarray
-    uv: tuple[np.ndarray, ...]
-    exposures: tuple[float | None, ...]
-    source: str = "sweep"
-
-    def __post_init__(self) -> None:
-        if not self.uv:
-            raise CalibrationError(f"{self.source}: no UV frames; give at least one")
-        if len(self.exposures) != len(self.uv):
-            raise CalibrationError(
-                f"{self.source}: {len(self.uv)} UV frames but {len(self.exposures)} exposures; give one per frame"
-            )
-        if len(self.uv) > 1 and None in self.exposures:
-            raise CalibrationError(f"{self.source}: a sweep of several UV frames needs every frame's exposure")
-        for what, image in (("std frame", self.std), *((f"UV frame {i}", u) for i, u in enumerate(self.uv))):
-            if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-                raise CalibrationError(
-                    f"{self.source}: {what} must be an 8-bit BGR colour image, got shape {image.shape} {image.dtype}"
-                )
-            if image.shape != self.std.shape:
-                raise CalibrationError(
-                    f"{self.source}: {what} is {_size(image)} but the std frame is {_size(self.std)}; "
-                    "every frame must come from the same camera at the same resolution"
-                )
-
-
-def _size(image: np.ndarray) -> str:
-    return f"{image.shape[1]}x{image.shape[0]}"
-
-
-def _read_png(path: Path) -> np.ndarray:
-    """An image file as 8-bit BGR, or a message that says what is wrong with it."""
-    if not path.is_file():
-        raise CalibrationError(f"{path}: no such file")
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot read it: {exc.strerror}") from None
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if image is None:
-        raise CalibrationError(f"{path}: not an image OpenCV can decode (expected a PNG)")
-    return image
-
-
-_EXPOSURE_IN_NAME = re.compile(r"(\d+(?:\.\d+)?)(?!.*\d)")
-
-
-def _exposure_from_name(path: Path) -> float | None:
-    """``uv_80.png`` -> 80: the last number in the file's stem."""
-    m = _EXPOSURE_IN_NAME.search(path.stem)
-    return float(m.group(1)) if m else None
-
-
-def load_sweep(std: Path, uv: Sequence[Path], exposures: Sequence[float] | None = None) -> Sweep:
-    """A sweep from files: ``std`` and one PNG per UV exposure.
-
-    Exposures come from ``exposures`` (one per UV file, in order) or else
-    from the last number in each UV file's name (``uv_80.png``).
-    """
-    if not uv:
-        raise CalibrationError("no UV images: give --uv FILE (once per exposure) or --dir DIR")
-    if exposures:
-        if len(exposures) != len(uv):
-            raise CalibrationError(f"{len(uv)} --uv files but {len(exposures)} --exposure values; give one per file")
-        exp: list[float | None] = [float(e) for e in exposures]
-    else:
-        exp = [_exposure_from_name(p) for p in uv]
-        if len(uv) > 1 and any(e is None for e in exp):
-            missing = ", ".join(str(p) for p, e in zip(uv, exp) if e is None)
-            raise CalibrationError(
-                f"no exposure in the name of {missing}; name UV files uv_<exposure>.png or pass --exposure once per file"
-            )
-    return Sweep(_read_png(std), tuple(_read_png(p) for p in uv), tuple(exp), source=str(std.parent))
-
-
-def load_sweep_dir(directory: Path) -> Sweep:
-    """A sweep saved as ``DIR/std.png`` and ``DIR/uv_<exposure>.png`` (what ``--save`` writes)."""
-    if not directory.is_dir():
-        raise CalibrationError(f"{directory}: no such directory")
-    uv = sorted(directory.glob("uv_*.png"), key=lambda p: -(_exposure_from_name(p) or 0.0))
-    if not uv:
-        raise CalibrationError(f"{directory}: no uv_<exposure>.png files")
-    return load_sweep(directory / "std.png", uv)
-
-
-def save_sweep(sweep: Sweep, directory: Path) -> list[Path]:
-    """Write a sweep as ``std.png`` and ``uv_<exposure>.png``, to calibrate again offline."""
-    directory.mkdir(parents=True, exist_ok=True)
-    out = [directory / "std.png"]
-    _write_png(out[0], sweep.std)
-    for i, (image, e) in enumerate(zip(sweep.uv, sweep.exposures)):
-        path = directory / f"uv_{e:g}.png" if e is not None else directory / f"uv_frame{i}.png"
-        _write_png(path, image)
-        out.append(path)
-    return out
-
-
-def _write_png(path: Path, image: np.ndarray) -> None:
-    ok, data = cv2.imencode(".png", image)
-    if not ok:
-        raise CalibrationError(f"{path}: could not encode the image as PNG")
-    try:
-        path.write_bytes(data.tobytes())
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot write it: {exc.strerror}") from None
-
-
-def parse_hints(items: Sequence[str]) -> dict[str, float]:
-    """``["needle=red", "cable=78"]`` -> class name to OpenCV hue."""
-    hints: dict[str, float] = {}
-    for item in items:
-        name, sep, colour = item.partition("=")
-        name, colour = name.strip(), colour.strip().lower()
-        if not sep or not name or not colour:
-            raise CalibrationError(f"--class {item!r}: expected NAME=COLOUR, e.g. needle=red")
-        if not re.fullmatch(NAME_PATTERN, name):
-            raise CalibrationError(f"--class {item!r}: {name!r} is not a valid class name (1 to 64 of A-Z a-z 0-9 _ -)")
-        if colour in COLOUR_HUES:
-            hints[name] = float(COLOUR_HUES[colour])
-            continue
-        try:
-            hue = float(colour)
-        except ValueError:
-            hue = math.nan
-        if not 0 <= hue <= 180:
-            raise CalibrationError(
-                f"--class {item!r}: colour must be one of {', '.join(COLOUR_HUES)} or an OpenCV hue 0-180"
-            )
-        hints[name] = hue % HUE_BINS
-    return hints
-
-
 # --------------------------------------------------------------------------- analysis
 
 
@@ -307,7 +72,6 @@ class _Frame:
     #: The V this frame would show without any fluorescence.
     leak_v: np.ndarray
     sigma: float
-    paint_level: int
     clipped: np.ndarray  # a channel at 255
     #: The glow alone (UV less the reflection), clipped to 0-255.
     glow_of: np.ndarray
@@ -365,7 +129,7 @@ def _analyse(std: np.ndarray, uv: np.ndarray) -> _Frame:
     paint = fluorescent & (glow_level > level)
     glow = paint & (hsv[..., 1] >= S_GLOW)
     clipped = (uv == 255).any(axis=2)
-    return _Frame(hsv, fluorescent, paint, glow, leak_v, sigma, level, clipped, glow_level)
+    return _Frame(hsv, fluorescent, paint, glow, leak_v, sigma, clipped, glow_level)
 
 
 def _reference(frames: Sequence[_Frame], exposures: Sequence[float | None]) -> int:
@@ -390,7 +154,7 @@ def _reference(frames: Sequence[_Frame], exposures: Sequence[float | None]) -> i
 def _with_paint(frame: _Frame, ref: _Frame) -> _Frame:
     """``frame`` judged by the reference frame's idea of what is paint."""
     glow = ref.paint & (frame.s >= S_GLOW)
-    return dataclasses.replace(frame, paint=ref.paint, glow=glow, paint_level=ref.paint_level, judge=ref)
+    return dataclasses.replace(frame, paint=ref.paint, glow=glow, judge=ref)
 
 
 def _min_mass(n: int) -> int:
@@ -913,336 +677,3 @@ def _exposure_warnings(best: ExposureScore, scores: Sequence[ExposureScore]) -> 
             "a longer exposure or more UV gain would separate it better"
         )
     return out
-
-
-# --------------------------------------------------------------------------- TOML
-
-
-def _range_line(pick: ClassPick) -> str:
-    """``ranges = [{ h = [..], s = [..], v = [..] }]`` in the shipped files' style, with a note."""
-    lo, hi = pick.h
-    hues = ", ".join(str(p.hue) for p in pick.peaks)
-    note = f"luvd calibrate: paint at H {hues}" + (", wraps through red" if lo > hi else "")
-    return f"ranges = [{{ h = [{lo}, {hi}], s = [{pick.s_floor}, 255], v = [{pick.v_floor}, 255] }}]  # {note}"
-
-
-def _range_item(pick: ClassPick) -> Any:
-    return tomlkit.parse(_range_line(pick))["ranges"]
-
-
-def _new_class_table(cfg: LabelClass, pick: ClassPick) -> Table:
-    """A whole class table, for a class the file does not have yet: nothing of it may be lost.
-
-    Written as text and parsed, so it reads like the hand-written tables
-    (inline tables with spaces, a blank line after it).
-    """
-    lines = ["[new]"]
-    for key, value in cfg.model_dump(mode="json", exclude_defaults=True).items():
-        if key == "ranges":
-            lines.append(_range_line(pick))
-        elif isinstance(value, dict):
-            pairs = ", ".join(f"{k} = {tomlkit.item(v).as_string()}" for k, v in value.items())
-            lines.append(f"{key} = {{ {pairs} }}")
-        else:
-            lines.append(f"{key} = {tomlkit.item(value).as_string()}")
-    table: Table = tomlkit.parse("\n".join(lines) + "\n\n")["new"]  # type: ignore[assignment]
-    return table
-
-
-def update_rig_text(text: str, cal: Calibration, source: str = "<rig>") -> str:
-    """``text`` (a rig file) with the calibrated classes' ranges replaced in place.
-
-    Everything else stays as written, comments included: the file is edited
-    with tomlkit, only ``ranges`` (and stale ``min_s``/``min_v``) of the
-    calibrated classes change, and classes the file lacks are appended whole.
-    The result is validated as a whole rig, and its calibrated classes must
-    read back as the calibration made them, before it is returned.
-    """
-    try:
-        doc = tomlkit.parse(text)
-    except TOMLKitError as exc:
-        raise CalibrationError(f"{source}: not valid TOML: {exc}") from None
-    labels = doc.get("labels")
-    if labels is None:
-        labels = tomlkit.table()
-        if not text.endswith("\n\n"):
-            doc.add(tomlkit.nl())
-        doc.add(tomlkit.comment("Colour rules, picked by luvd calibrate (OpenCV HSV: H 0-180, S and V 0-255)."))
-        doc["labels"] = labels
-    classes = labels.get("classes")
-    if classes is None:
-        classes = tomlkit.table(is_super_table=True)
-        labels["classes"] = classes
-    for name, pick in cal.picks.items():
-        table = classes.get(name)
-        if table is None:
-            classes[name] = _new_class_table(cal.labels.classes[name], pick)
-            continue
-        for stale in ("min_s", "min_v"):
-            if stale in table:
-                del table[stale]
-        table["ranges"] = _range_item(pick)
-    new = tomlkit.dumps(doc)
-    rig = validate(RigConfig, tomllib.loads(new), source)
-    for name in cal.picks:
-        if rig.labels.classes[name] != cal.labels.classes[name]:
-            raise CalibrationError(
-                f"{source}: [labels.classes.{name}] differs from the config the calibration started from; "
-                "calibrate with this file as --config"
-            )
-    return new
-
-
-def labels_section(text: str, cal: Calibration) -> str:
-    """The ``[labels]`` section the calibration would write, as TOML."""
-    doc = tomlkit.parse(update_rig_text(text, cal))
-    out = tomlkit.document()
-    out["labels"] = doc["labels"]
-    return tomlkit.dumps(out)
-
-
-def write_labels(path: Path, cal: Calibration) -> Path:
-    """Rewrite the rig file at ``path`` (through symlinks) with the calibrated ranges, atomically."""
-    target = path.resolve()
-    try:
-        text = target.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot read it: {exc.strerror}") from None
-    new = update_rig_text(text, cal, str(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(new)
-        os.replace(tmp, target)
-    except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
-        raise CalibrationError(f"{path}: cannot write it: {exc.strerror}") from None
-    return target
-
-
-# --------------------------------------------------------------------------- report
-
-
-def _hue_bgr(hue: float) -> tuple[int, int, int]:
-    px = cv2.cvtColor(np.array([[[int(hue) % HUE_BINS, 255, 255]]], np.uint8), cv2.COLOR_HSV2BGR)[0, 0]
-    return int(px[0]), int(px[1]), int(px[2])
-
-
-def _histogram_panel(cal: Calibration, w: int, h: int) -> np.ndarray:
-    """The paint hue histogram (log counts), each class's interval under it."""
-    panel = np.full((h, w, 3), 24, np.uint8)
-    n = max(1, len(cal.picks))
-    top, bottom = 24, h - 12 - 7 * n - 16 * n
-    counts, dim = np.log1p(cal.hue_hist), np.log1p(cal.dim_hist)
-    scale = (bottom - top) / max(float(counts.max()), float(dim.max()), 1e-9)
-    bin_w = w / HUE_BINS
-    for i in range(HUE_BINS):
-        x0, x1 = int(i * bin_w), max(int((i + 1) * bin_w) - 1, int(i * bin_w))
-        cv2.rectangle(panel, (x0, bottom - int(dim[i] * scale)), (x1, bottom), (90, 90, 90), -1)
-        if counts[i] > 0:
-            cv2.rectangle(panel, (x0, bottom - int(counts[i] * scale)), (x1, bottom), _hue_bgr(i), -1)
-    cv2.line(panel, (0, bottom), (w, bottom), (160, 160, 160), 1)
-    for k, (name, pick) in enumerate(cal.picks.items()):
-        y = bottom + 4 + 7 * k  # one thin row of interval bars per class, under the axis
-        lo, hi = pick.h
-        spans = [(lo, HUE_BINS - 1), (0, hi)] if lo > hi else [(lo, hi)]
-        for a, b in spans:
-            cv2.rectangle(panel, (int(a * bin_w), y), (int((b + 1) * bin_w) - 1, y + 3), _hue_bgr(pick.peak.hue), -1)
-        text = f"{name}: h [{lo},{hi}] s>={pick.s_floor} v>={pick.v_floor}"
-        _text(panel, text, (4, bottom + 7 * n + 18 + 16 * k), 0.4)
-    title = f"hue of paint (colour) and dimmer glow (grey), log; {cal.uv_described}"
-    _text(panel, title, (4, 16), 0.4)
-    return panel
-
-
-def _text(image: np.ndarray, text: str, at: tuple[int, int], size: float = 0.5) -> None:
-    """White text on a black box: readable on any panel."""
-    (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, size, 1)
-    x, y = at
-    cv2.rectangle(image, (x - 2, y - th - 2), (x + tw + 2, y + base), (0, 0, 0), -1)
-    cv2.putText(image, text, at, cv2.FONT_HERSHEY_SIMPLEX, size, (255, 255, 255), 1, cv2.LINE_AA)
-
-
-def _overlay_panel(cal: Calibration) -> np.ndarray:
-    """The std frame, dimmed, with every class's mask in its paint's colour."""
-    out = (cal.std // 2).astype(np.uint8)
-    labels = Labeller(cal.labels).label(cal.uv)
-    for name, label in labels.classes.items():
-        pick = cal.picks.get(name)
-        colour = _hue_bgr(pick.peak.hue) if pick is not None else (255, 255, 255)
-        out[label.mask > 0] = colour
-        for x, y in label.keypoints:
-            cv2.circle(out, (round(x), round(y)), 6, (255, 255, 255), 1, cv2.LINE_AA)
-    return out
-
-
-def render_report(cal: Calibration) -> np.ndarray:
-    """A 2x2 picture: std, the picked UV frame, the hue histogram, the masks on std."""
-    h, w = cal.std.shape[:2]
-    scale = min(1.0, 640 / w)
-    size = (max(1, round(w * scale)), max(1, round(h * scale)))
-
-    def fit(image: np.ndarray) -> np.ndarray:
-        return cv2.resize(image, size, interpolation=cv2.INTER_AREA) if scale < 1.0 else image.copy()
-
-    def caption(image: np.ndarray, text: str) -> np.ndarray:
-        _text(image, text, (6, 18))
-        return image
-
-    std = caption(fit(cal.std), "std")
-    uv = caption(fit(cal.uv), f"UV: {cal.uv_described}")
-    hist = _histogram_panel(cal, size[0], size[1])
-    masks = caption(fit(_overlay_panel(cal)), "labels on std")
-    return cv2.vconcat([cv2.hconcat([std, uv]), cv2.hconcat([hist, masks])])
-
-
-def save_report(cal: Calibration, path: Path) -> Path:
-    _write_png(path, render_report(cal))
-    return path
-
-
-# --------------------------------------------------------------------------- live rig
-
-
-async def capture_sweep(
-    cfg: RigConfig, *, camera: str | None = None, robot: str = "calibrate", timeout: float = 10.0, pairs: int = 1
-) -> Sweep:
-    """A sweep from a running daemon: its UV exposures are the sweep.
-
-    With ``pairs`` > 1 the pairs are stacked, so statistics pool over them
-    (move the scene between them, if a robot can, to see more paint).
-    """
-    from clients.robot import RigClient
-
-    from ..bus import Bus, client_config
-
-    protocol.validate_name("robot", robot)
-    cam = camera or next(iter(cfg.cameras))
-    if cam not in cfg.cameras:
-        raise CalibrationError(f"no camera {cam!r} in rig {cfg.rig!r}; it has {', '.join(cfg.cameras)}")
-    got: list[protocol.CameraShot] = []
-    async with Bus(client_config(cfg.zenoh)) as bus:
-        client = RigClient(cfg.rig, bus=bus)
-        await client.wait_for_daemon(timeout=min(timeout, 10.0))
-        # Subscribed before asking: a pair published before its reply is read would be missed.
-        inbox = bus.subscribe(protocol.pairs_selector(cfg.rig, robot), capacity=4)
-        for n in range(pairs):
-            result = await client.capture(robot, meta={"purpose": "calibrate", "n": n}, cameras=[cam], timeout=timeout)
-            got.append(await _pair_shot(inbox, result.pair_id, cam, timeout))
-    return _stack([s.std for s in got], [s.uv for s in got], [s.uv_exposures for s in got], f"rig {cfg.rig!r} camera {cam!r}")
-
-
-async def _pair_shot(inbox: Inbox[Message], pair_id: str, camera: str, timeout: float) -> protocol.CameraShot:
-    """The camera's shot from the pair ``pair_id``, skipping any other pair of this robot."""
-    deadline = time.monotonic() + timeout
-    while True:
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            raise CalibrationError(f"pair {pair_id} was captured but never arrived within {timeout:.0f} s")
-        try:
-            msg = await asyncio.wait_for(inbox.get(), remaining)
-        except TimeoutError:
-            continue
-        pair = protocol.PairMessage.decode(msg.payload.to_bytes())
-        if pair.pair_id == pair_id:
-            return pair.cameras[camera]
-
-
-def _stack(stds: list[np.ndarray], uvs: list[list[np.ndarray]], exposures: list[list[float]], source: str) -> Sweep:
-    if any(list(e) != list(exposures[0]) for e in exposures):
-        raise CalibrationError(f"{source}: the pairs have different UV exposures; calibrate them separately")
-    std = cv2.vconcat(stds) if len(stds) > 1 else stds[0]
-    uv = tuple(cv2.vconcat([u[i] for u in uvs]) if len(uvs) > 1 else uvs[0][i] for i in range(len(uvs[0])))
-    return Sweep(std, uv, tuple(float(e) for e in exposures[0]), source=source)
-
-
-# --------------------------------------------------------------------------- command
-
-
-def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    """Register ``luvd calibrate`` on the CLI's subparsers."""
-    s = sub.add_parser(
-        "calibrate",
-        help="pick the UV exposure and each paint's HSV thresholds automatically",
-        description=(
-            "Without --std/--dir, ask the running daemon of --config for a pair (its UV exposures are the sweep). "
-            "With --std and --uv (once per exposure; exposures from --exposure or from file names like uv_80.png), "
-            "or --dir DIR holding std.png and uv_<exposure>.png, calibrate from files. Prints the [labels] TOML, "
-            "or rewrites the rig file in place with --write."
-        ),
-    )
-    s.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
-    s.add_argument("--camera", help="camera to calibrate (default: the rig's first)")
-    s.add_argument("--robot", default="calibrate", help="robot name for the capture request (default calibrate)")
-    s.add_argument("--pairs", type=int, default=1, help="pairs to capture and pool (default 1)")
-    s.add_argument("--timeout", type=float, default=10.0, help="seconds per capture (default 10)")
-    s.add_argument("--std", type=Path, help="saved std frame (PNG)")
-    s.add_argument("--uv", type=Path, action="append", default=[], help="saved UV frame (PNG), once per exposure")
-    s.add_argument("--exposure", type=float, action="append", default=[], help="exposure of each --uv, in order")
-    s.add_argument("--dir", type=Path, help="directory with std.png and uv_<exposure>.png")
-    s.add_argument("--class", dest="hints", action="append", default=[], metavar="NAME=COLOUR",
-                   help=f"class NAME wears COLOUR paint ({', '.join(COLOUR_HUES)} or an OpenCV hue); repeatable")
-    s.add_argument("--on", choices=["labeller", "picked"], default="labeller",
-                   help="pick thresholds on what the labeller sees under [labels] hdr (default), "
-                   "or on the picked exposure alone (a rig that will capture only that one)")
-    s.add_argument("--write", action="store_true", help="rewrite --config's [labels] in place, comments kept")
-    s.add_argument("--report", type=Path, metavar="PATH.png", help="save a report image")
-    s.add_argument("--save", type=Path, metavar="DIR", help="save the sweep used, to calibrate again offline")
-    s.set_defaults(run=run)
-
-
-async def run(args: argparse.Namespace) -> int:
-    """``luvd calibrate``: see :func:`add_command` for the flags."""
-    cv2.setNumThreads(1)
-    if args.write and args.config is None:
-        raise CalibrationError("--write needs --config FILE: the embedded simulated rig is not yours to rewrite")
-    if args.pairs < 1:
-        raise CalibrationError(f"--pairs must be at least 1, got {args.pairs}")
-    hints = parse_hints(args.hints)
-    cfg = load_rig(args.config)
-    sweep = await _sweep_from_args(args, cfg)
-    if args.save is not None:
-        save_sweep(sweep, args.save)
-    cal = await asyncio.to_thread(lambda: calibrate(sweep, cfg.labels, hints, on=args.on))
-    for line in cal.warnings:
-        print(f"luvd calibrate: warning: {line}", file=sys.stderr)
-    if args.report is not None:
-        save_report(cal, args.report)
-    summary = "\n".join(f"# {line}" for line in cal.summary())
-    if args.write:
-        path = write_labels(args.config, cal)
-        print(f"{summary}\n# wrote [labels] of {path}")
-    else:
-        text = (args.config or EMBEDDED_SIM).read_text(encoding="utf-8")
-        print(f"{summary}\n{labels_section(text, cal)}", end="")
-    return 0
-
-
-async def _sweep_from_args(args: argparse.Namespace, cfg: RigConfig) -> Sweep:
-    if args.dir is not None:
-        if args.std is not None or args.uv:
-            raise CalibrationError("give either --dir or --std/--uv, not both")
-        return load_sweep_dir(args.dir)
-    if args.std is not None or args.uv:
-        if args.std is None:
-            raise CalibrationError("--uv needs --std: the std frame tells reflection from glow")
-        return load_sweep(args.std, args.uv, args.exposure)
-    if args.exposure:
-        raise CalibrationError("--exposure only applies to --uv files; a live rig reports its own exposures")
-    return await capture_sweep(cfg, camera=args.camera, robot=args.robot, timeout=args.timeout, pairs=args.pairs)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m luvd.labelling.calibrate``: the command on its own, errors as messages."""
-    parser = argparse.ArgumentParser(prog="luvd")
-    add_command(parser.add_subparsers())
-    args = parser.parse_args(["calibrate", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return int(asyncio.run(args.run(args)) or 0)
-    except LuvdError as exc:
-        print(f"luvd: {exc}", file=sys.stderr)
-        return 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())
