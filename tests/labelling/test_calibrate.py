@@ -408,7 +408,7 @@ def test_errors_reach_the_user_as_one_line_not_a_traceback(tmp_path: Path) -> No
     junk = tmp_path / "std.png"
     junk.write_bytes(b"\x89PNG garbage")
     proc = subprocess.run(
-        [sys.executable, "-m", "luvd.labelling.calibrate", "--std", str(junk), "--uv", str(junk)],
+        [sys.executable, "-m", "luvd", "calibrate", "--std", str(junk), "--uv", str(junk)],
         check=False, capture_output=True, text=True, timeout=60, cwd=REPO,
     )
     assert proc.returncode == 1

@@ -1,7 +1,6 @@
 """``luvd calibrate``: the flags, and the run from a sweep to printed or written ``[labels]``.
 
 OpenCV is kept to one thread by the command (``cv2.setNumThreads(1)``).
-``python -m luvd.labelling.calibrate`` runs it on its own (:func:`main`).
 """
 
 from __future__ import annotations
@@ -9,14 +8,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import sys
-from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
 
 from ...config import RigConfig, load_rig
 from ...config.load import EMBEDDED_SIM
-from ...errors import LuvdError
 from .errors import CalibrationError
 from .hues import COLOUR_HUES, parse_hints
 from .live import capture_sweep
@@ -25,7 +22,7 @@ from .rigfile import labels_section, write_labels
 from .sweep import Sweep, load_sweep, load_sweep_dir, save_sweep
 from .thresholds import calibrate
 
-__all__ = ["add_command", "main", "run"]
+__all__ = ["add_command", "run"]
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -99,15 +96,3 @@ async def _sweep_from_args(args: argparse.Namespace, cfg: RigConfig) -> Sweep:
     if args.exposure:
         raise CalibrationError("--exposure only applies to --uv files; a live rig reports its own exposures")
     return await capture_sweep(cfg, camera=args.camera, robot=args.robot, timeout=args.timeout, pairs=args.pairs)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m luvd.labelling.calibrate``: the command on its own, errors as messages."""
-    parser = argparse.ArgumentParser(prog="luvd")
-    add_command(parser.add_subparsers())
-    args = parser.parse_args(["calibrate", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return int(asyncio.run(args.run(args)) or 0)
-    except LuvdError as exc:
-        print(f"luvd: {exc}", file=sys.stderr)
-        return 1
