@@ -54,7 +54,6 @@ from collections import OrderedDict, deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import cv2
 import zenoh
@@ -322,7 +321,10 @@ class LabellerWorker:
         self.peers: set[str] = set()
         self.state = "running"
         self._labeller = Labeller(cfg.labels)
-        self._fuser, self.hdr = _fuser(cfg.labels.hdr)
+        # One Fuser per worker: it reuses its buffers from pair to pair (one
+        # pair at a time, so no two threads share it).
+        self._fuser = hdr_fusion.Fuser(cfg.labels.hdr)
+        self.hdr = cfg.labels.hdr
         self._window = Window(settings.window, settings.window_bytes, settings.window_s)
         self._done = Done(4 * settings.window + 4 * settings.inbox)
         self._backlog = Backlog(settings.inbox)
@@ -552,7 +554,7 @@ class LabellerWorker:
 
     def _label_camera(self, shot: protocol.CameraShot) -> protocol.CameraLabels:
         t0 = time.perf_counter()
-        uv = self._fuser(shot.uv, shot.uv_exposures)
+        uv = self._fuser.fuse(shot.uv, shot.uv_exposures)
         fuse_ms = (time.perf_counter() - t0) * 1e3
         result = self._labeller.label(uv)
         return protocol.CameraLabels(
@@ -638,16 +640,6 @@ async def _cancel(tasks: list[asyncio.Task[None]]) -> None:
     for task in tasks:
         task.cancel()
     await asyncio.gather(*tasks, return_exceptions=True)
-
-
-def _fuser(method: str) -> tuple[Any, str]:
-    """The fusion function for ``labels.hdr``, and the method it really applies.
-
-    One :class:`~luvd.labelling.hdr.Fuser` per worker: it reuses its buffers
-    from pair to pair (one pair at a time, so no two threads share it).
-    """
-    fuser = hdr_fusion.Fuser(method)
-    return fuser.fuse, method
 
 
 def class_labels(label: ClassLabel) -> protocol.ClassLabels:
