@@ -83,12 +83,16 @@ def _parser() -> argparse.ArgumentParser:
 
     from clients.labeller import add_command as add_label
 
+    from .dataset.info import add_command as add_dataset
+    from .export import add_command as add_export
     from .labelling.calibrate import add_command as add_calibrate
     from .labelling.evaluate import add_command as add_eval_labels
 
     add_label(sub)
     add_eval_labels(sub)
     add_calibrate(sub)
+    add_dataset(sub)
+    add_export(sub)
 
     s = sub.add_parser("bench", help="benchmarks on the simulated rig")
     bench = s.add_subparsers(metavar="BENCH")

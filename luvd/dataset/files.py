@@ -1,0 +1,167 @@
+"""Crash-safe file operations: what "committed" means on disk.
+
+A file is committed by writing it under a temporary name in its final
+directory, fsyncing it, renaming it over its final name (atomic on POSIX)
+and fsyncing the directory, so that after a power cut either the whole new
+file is there under its name or nothing is. Every failure removes what this
+call created before raising, and is turned into a
+:class:`~luvd.dataset.errors.DatasetWriteError` naming the path, so a full
+disk never leaves a truncated file behind and the caller can simply retry.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+from collections.abc import Mapping
+from pathlib import Path
+
+from .errors import write_error
+from .layout import TEMP_PREFIX
+
+_FILE_MODE = 0o644
+
+
+def fsync_dir(path: Path) -> None:
+    """Make the directory's entries (new names, renames) durable."""
+    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def ensure_dirs(root: Path, relative: str) -> None:
+    """Create ``root/relative`` and the directories above it, durably.
+
+    Each directory created is fsynced into its parent: a new pair directory
+    that vanished in a power cut would take committed files with it.
+    """
+    current = root
+    for part in Path(relative).parts:
+        current = current / part
+        if current.is_dir():
+            continue
+        try:
+            current.mkdir()
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise write_error(current, exc) from None
+        _sync_dir(current.parent)
+
+
+def _sync_dir(path: Path) -> None:
+    try:
+        fsync_dir(path)
+    except OSError as exc:
+        raise write_error(path, exc) from None
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    """``os.write`` until done: a write may be short, for instance near a full disk."""
+    view = memoryview(data)
+    while view:
+        written = os.write(fd, view)
+        view = view[written:]
+
+
+def _write_temp(directory: Path, name: str, data: bytes) -> tuple[Path, int]:
+    """Write ``data`` under a fresh temporary name; returns the path and the open fd.
+
+    The caller fsyncs every file of a record after writing them all (on
+    ext4 the first fsync then flushes them together) and renames them.
+    """
+    temp = directory / f"{TEMP_PREFIX}{name}.{secrets.token_hex(4)}"
+    fd = os.open(temp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, _FILE_MODE)
+    try:
+        _write_all(fd, data)
+    except BaseException:
+        os.close(fd)
+        _remove(temp)
+        raise
+    return temp, fd
+
+
+def _remove(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        path.unlink()
+
+
+def commit_files(directory: Path, files: Mapping[str, bytes]) -> None:
+    """Commit every ``name -> bytes`` of ``files`` into ``directory`` (which exists).
+
+    All files are written, then fsynced, then renamed, then the directory
+    is fsynced once. On any failure, the temporary files and the
+    files this call already renamed are removed (they belong to a record
+    that is not committed yet), and a ``DatasetWriteError`` is raised.
+    """
+    temps: dict[str, Path] = {}
+    fds: list[int] = []
+    placed: list[Path] = []
+    current = directory
+    try:
+        try:
+            for name, data in files.items():
+                current = directory / name
+                temps[name], fd = _write_temp(directory, name, data)
+                fds.append(fd)
+            for (name, temp), fd in zip(temps.items(), fds):
+                current = directory / name
+                os.fsync(fd)
+        finally:
+            for fd in fds:
+                os.close(fd)
+        for name, temp in temps.items():
+            current = directory / name
+            os.rename(temp, current)
+            placed.append(current)
+        current = directory
+        fsync_dir(directory)
+    except OSError as exc:
+        for path in (*temps.values(), *placed):
+            _remove(path)
+        raise write_error(current, exc) from None
+    except BaseException:
+        for path in (*temps.values(), *placed):
+            _remove(path)
+        raise
+
+
+def remove_files(paths: list[Path]) -> None:
+    """Best-effort removal, for undoing files of a record that did not commit."""
+    for path in paths:
+        _remove(path)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Commit one file (the dataset marker, for instance)."""
+    commit_files(path.parent, {path.name: data})
+
+
+def append_durably(path: Path, line: bytes) -> None:
+    """Append one line to ``path`` and fsync it; on failure leave the file as it was.
+
+    The file is opened for each append and closed again: a writer that holds
+    no file open for writing between records lets an administrator remount
+    the filesystem read-only, and is not confused if the file is replaced.
+    A short write (a full disk) is truncated away, so the index never holds
+    half a line that a later append would glue to.
+    """
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, _FILE_MODE)
+    except OSError as exc:
+        raise write_error(path, exc) from None
+    try:
+        size = os.fstat(fd).st_size
+        try:
+            _write_all(fd, line)
+            os.fsync(fd)
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, size)
+                os.fsync(fd)
+            raise write_error(path, exc) from None
+    finally:
+        os.close(fd)

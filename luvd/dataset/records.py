@@ -1,0 +1,197 @@
+"""What one pair and one set of labels become on disk: file names and bytes.
+
+This is the only module that knows both the wire messages and the files, so
+the sidecar JSON schemas (docs/dataset.md) are defined here. Images are
+lossless PNG only: a PNG the message already carries is written as it came
+(labels' masks always, a pair's images when it was PNG-encoded in this
+process), anything else is encoded once with OpenCV's default, fastest
+settings, as the wire does.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+from dataclasses import dataclass
+from typing import Any, Final
+
+import cv2
+import numpy as np
+
+from .. import protocol
+from . import layout
+
+SIDECAR_VERSION: Final = 1
+
+
+@dataclass(frozen=True, slots=True)
+class Draft:
+    """A record before it is committed: where it goes and every file's bytes.
+
+    The JSON sidecar is last in ``files`` so that it is the last to be
+    renamed into place.
+    """
+
+    kind: str
+    pair_id: str
+    seq: int
+    robot: str
+    rig: str
+    t: float
+    dir: str
+    files: dict[str, bytes]
+
+
+def pair_draft(pair: protocol.PairMessage) -> Draft:
+    """The files of a pair: per camera its std PNG and one PNG per UV exposure, then pair.json."""
+    directory = layout.pair_dir(pair.robot, pair.seq, pair.pair_id)
+    files: dict[str, bytes] = {}
+    images: dict[str, Any] = {}
+    for camera, shot in pair.cameras.items():
+        std_png, uv_pngs = _shot_pngs(shot)
+        files[layout.std_name(camera)] = std_png
+        uv_names = [layout.uv_name(camera, i) for i in range(len(uv_pngs))]
+        files.update(zip(uv_names, uv_pngs))
+        images[camera] = {
+            "std": _image_entry(layout.std_name(camera), shot.std),
+            "uv": [_image_entry(name, image) for name, image in zip(uv_names, shot.uv)],
+        }
+    files[layout.PAIR_JSON] = _dump(_pair_sidecar(pair, images))
+    return Draft(layout.KIND_PAIR, pair.pair_id, pair.seq, pair.robot, pair.rig, float(pair.t_published), directory, files)
+
+
+def labels_draft(labels: protocol.LabelMessage) -> Draft:
+    """The files of a pair's labels: every mask PNG as it came, then labels.json."""
+    directory = layout.pair_dir(labels.robot, labels.seq, labels.pair_id)
+    files: dict[str, bytes] = {}
+    cameras: dict[str, Any] = {}
+    for camera, cam in labels.cameras.items():
+        classes: dict[str, Any] = {}
+        for cls, lab in cam.classes.items():
+            name = layout.mask_name(camera, cls)
+            files[name] = lab.mask_png
+            classes[cls] = _class_entry(name, lab)
+        cameras[camera] = {
+            "shape": list(cam.shape),
+            "fuse_ms": float(cam.fuse_ms),
+            "label_ms": float(cam.label_ms),
+            "classes": classes,
+        }
+    files[layout.LABELS_JSON] = _dump(_labels_sidecar(labels, cameras))
+    return Draft(
+        layout.KIND_LABELS, labels.pair_id, labels.seq, labels.robot, labels.rig, float(labels.t_labelled), directory, files
+    )
+
+
+def _shot_pngs(shot: protocol.CameraShot) -> tuple[bytes, list[bytes]]:
+    """The PNG files of one shot, reusing the wire's PNG bytes when the shot has them.
+
+    ``CameraShot`` caches its wire form per encoding; a shot that was already
+    PNG-encoded for publishing (a writer in the daemon's process) then costs
+    no second compression. A shot decoded from a message holds arrays only.
+    """
+    wire = getattr(shot, "_wire", {}).get("png")
+    if wire is not None:
+        return wire["std"]["data"], [image["data"] for image in wire["uv"]]
+    return encode_png(shot.std), [encode_png(image) for image in shot.uv]
+
+
+def encode_png(image: np.ndarray) -> bytes:
+    """Lossless PNG, OpenCV's defaults (colour stays BGR in memory, RGB in the file)."""
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(image))
+    if not ok:
+        raise protocol.ProtocolError(f"OpenCV could not PNG-encode an image of shape {image.shape}")
+    return buf.tobytes()
+
+
+def _image_entry(name: str, image: np.ndarray) -> dict[str, Any]:
+    return {"file": name, "shape": list(image.shape), "dtype": str(image.dtype)}
+
+
+def _pair_sidecar(pair: protocol.PairMessage, images: dict[str, Any]) -> dict[str, Any]:
+    shots = pair.cameras
+    return {
+        "format": "luvd-pair",
+        "v": SIDECAR_VERSION,
+        "pair_id": pair.pair_id,
+        "seq": pair.seq,
+        "rig": pair.rig,
+        "robot": pair.robot,
+        "request_id": pair.request_id,
+        "coalesced_with": list(pair.coalesced_with),
+        "meta": to_json_value(pair.meta),
+        "lights": {name: {"role": light["role"]} for name, light in pair.lights.items()},
+        "cameras": list(shots),
+        "timings": {
+            "t_request": float(pair.t_request),
+            "t_published": float(pair.t_published),
+            "t_std": {cam: float(s.t_std) for cam, s in shots.items()},
+            "t_uv": {cam: [float(t) for t in s.t_uv] for cam, s in shots.items()},
+        },
+        "exposures": {
+            cam: {
+                "std_exposure": float(s.std_exposure),
+                "std_gain": float(s.std_gain),
+                "uv_exposures": [float(x) for x in s.uv_exposures],
+                "uv_gain": float(s.uv_gain),
+                "white_balance_k": s.white_balance_k,
+            }
+            for cam, s in shots.items()
+        },
+        "verify": {cam: {key: float(s.verify[key]) for key in protocol.VERIFY_KEYS} for cam, s in shots.items()},
+        "images": images,
+    }
+
+
+def _class_entry(name: str, lab: protocol.ClassLabels) -> dict[str, Any]:
+    return {
+        "kind": lab.kind,
+        "file": name,
+        "area": lab.area,
+        "bbox": None if lab.bbox is None else list(lab.bbox),
+        "keypoints": [[float(x), float(y)] for x, y in lab.keypoints],
+        "contrast": float(lab.contrast),
+        "saturated": float(lab.saturated),
+        "count_ok": lab.count_ok,
+    }
+
+
+def _labels_sidecar(labels: protocol.LabelMessage, cameras: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "format": "luvd-labels",
+        "v": SIDECAR_VERSION,
+        "pair_id": labels.pair_id,
+        "seq": labels.seq,
+        "rig": labels.rig,
+        "robot": labels.robot,
+        "worker": labels.worker,
+        "labeller_version": labels.labeller_version,
+        "threshold_hash": labels.threshold_hash,
+        "hdr": labels.hdr,
+        "t_labelled": float(labels.t_labelled),
+        "label_ms": float(labels.label_ms),
+        "cameras": cameras,
+    }
+
+
+def to_json_value(value: Any) -> Any:
+    """A request's ``meta`` as strict JSON.
+
+    ``meta`` is msgpack data: it may hold ``bin`` (written as
+    ``{"$base64": "..."}``) and non-finite floats (written as
+    ``{"$float": "nan" | "inf" | "-inf"}``), which JSON cannot carry.
+    """
+    if isinstance(value, dict):
+        return {key: to_json_value(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_json_value(item) for item in value]
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        return {"$base64": base64.b64encode(bytes(value)).decode("ascii")}
+    if isinstance(value, float) and not math.isfinite(value):
+        return {"$float": repr(value)}
+    return value
+
+
+def _dump(obj: dict[str, Any]) -> bytes:
+    return (json.dumps(obj, indent=1, allow_nan=False) + "\n").encode()
