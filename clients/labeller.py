@@ -59,11 +59,12 @@ import cv2
 import zenoh
 
 from luvd import __version__, protocol
-from luvd.bus import Bus, Inbox, Message, client_config, reaching
+from luvd.bus import Bus, Inbox, Message, RetainingPublisher, client_config, reaching
 from luvd.config import RigConfig, ZenohConfig, load_rig
 from luvd.errors import LuvdError
 from luvd.labelling import ClassLabel, Labeller
 from luvd.labelling import hdr as hdr_fusion
+from luvd.tasks import cancel_all, until_stopped
 
 log = logging.getLogger(__name__)
 
@@ -252,6 +253,9 @@ class Backlog:
 DEFAULT_INBOX = 8
 DEFAULT_WINDOW = 32
 DEFAULT_WINDOW_S = 30.0
+#: A backstop on the bytes of retained label messages (``publish.retention_labels``
+#: bounds their number); labels are a few KiB each, so it only matters for huge rigs.
+LABEL_RETENTION_MAX_BYTES = 256 << 20
 
 
 @dataclass(frozen=True, slots=True)
@@ -350,6 +354,11 @@ class LabellerWorker:
         self._t0 = time.monotonic()
         async with contextlib.AsyncExitStack() as stack:
             bus = await stack.enter_async_context(reaching(self.zenoh_cfg))
+            # Labels keep a retention window too, so a storage writer that
+            # restarts gets the labels it missed (docs/protocol.md, retention).
+            labels_out = bus.retaining_publisher(
+                limit=self.cfg.publish.retention_labels, max_bytes=LABEL_RETENTION_MAX_BYTES
+            )
             tokens = await self._watch_tokens(bus, stack)
             labels = bus.subscribe(protocol.labels_selector(self.rig), capacity=1024, policy="ring")
             # A ring, never "block": a slow labeller must not hold up the daemon's publisher.
@@ -365,10 +374,10 @@ class LabellerWorker:
                 asyncio.create_task(self._take_tokens(tokens), name="tokens"),
                 asyncio.create_task(self._report(bus), name="status"),
             ]
-            work = asyncio.create_task(self._work(bus), name="work")
-            stack.push_async_callback(_cancel, [*intake, work])
-            await _until_stopped(stop, [*intake, work])
-            await _cancel(intake)
+            work = asyncio.create_task(self._work(labels_out), name="work")
+            stack.push_async_callback(cancel_all, [*intake, work])
+            await until_stopped(stop, [*intake, work], error=LabellerError, what="labeller")
+            await cancel_all(intake)
             self.state = "stopping"
             await self._drain(work)
             with contextlib.suppress(zenoh.ZError):
@@ -382,7 +391,7 @@ class LabellerWorker:
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self._idle.wait(), self.settings.drain_s)
         in_flight = int(self._busy)  # a pair being labelled now will not be published
-        await _cancel([work])
+        await cancel_all([work])
         left = len(self._backlog.clear()) + in_flight
         if left:
             self.counters.drop("stopping", left)
@@ -501,18 +510,18 @@ class LabellerWorker:
 
     # -- work ----------------------------------------------------------------
 
-    async def _work(self, bus: Bus) -> None:
+    async def _work(self, out: RetainingPublisher) -> None:
         while True:
             job = await self._backlog.get()
             self._busy = True
             try:
-                await self._do(bus, job)
+                await self._do(out, job)
             finally:
                 self._busy = False
                 if not len(self._backlog):
                     self._idle.set()
 
-    async def _do(self, bus: Bus, job: _Job) -> None:
+    async def _do(self, out: RetainingPublisher, job: _Job) -> None:
         try:
             pair = await asyncio.to_thread(protocol.PairMessage.decode, job.payload)
             if (pair.rig, pair.robot, pair.seq) != (self.rig, *job.ref):
@@ -526,7 +535,7 @@ class LabellerWorker:
             self.counters.failed += 1
             log.warning("pair %s/%d could not be labelled: %s", *job.ref, exc)
             return
-        await bus.put(label.key, data, congestion_control=zenoh.CongestionControl.BLOCK)
+        await asyncio.to_thread(out.put, label.key, data, label.seq)
         self._done.add(job.ref, pair.pair_id)
         self.counters.labelled += 1
         self._last_label_ms = label.label_ms
@@ -619,27 +628,6 @@ class LabellerWorker:
             window=len(self._window),
             last_label_ms=self._last_label_ms,
         )
-
-
-async def _until_stopped(stop: asyncio.Event, tasks: list[asyncio.Task[None]]) -> None:
-    """Wait for ``stop``; a task that ends first (they run forever) is a crash, raised."""
-    stopper = asyncio.create_task(stop.wait())
-    try:
-        done, _ = await asyncio.wait({stopper, *tasks}, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        stopper.cancel()
-    for task in done:
-        if task is not stopper:
-            if task.cancelled():
-                raise LabellerError(f"labeller task {task.get_name()!r} was cancelled")
-            exc = task.exception()
-            raise exc if exc is not None else LabellerError(f"labeller task {task.get_name()!r} ended")
-
-
-async def _cancel(tasks: list[asyncio.Task[None]]) -> None:
-    for task in tasks:
-        task.cancel()
-    await asyncio.gather(*tasks, return_exceptions=True)
 
 
 def class_labels(label: ClassLabel) -> protocol.ClassLabels:

@@ -15,6 +15,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import threading
 import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable
@@ -23,6 +24,7 @@ from types import TracebackType
 from typing import Any, Generic, Literal, Self, TypeVar
 
 import zenoh
+import zenoh.ext
 
 from .config import ZenohConfig
 from .errors import RigUnreachable
@@ -308,6 +310,69 @@ class Bus:
         self._declared.append(self.session.declare_queryable(key, _handler(inbox)))
         return inbox
 
+    def advanced_subscriber(
+        self, key: str, callback: Callable[[zenoh.Sample], Any], *, history: bool = True
+    ) -> zenoh.ext.AdvancedSubscriber[None]:
+        """A subscriber that, with ``history``, first asks every advanced publisher's cache.
+
+        ``callback`` runs on the Zenoh network thread (``indirect=False``),
+        for live samples and cached ones alike. That is the only way a slow
+        consumer slows the publisher down: zenoh-python's default thread hop
+        queues without bound in front of Python. So the callback must return
+        within seconds (Zenoh closes a link whose BLOCK sample waits longer
+        than ``wait_before_close``, 5 s): wait a little for room, then let go.
+        """
+        sub = zenoh.ext.declare_advanced_subscriber(
+            self.session,
+            key,
+            zenoh.handlers.Callback(callback, indirect=False),
+            history=zenoh.ext.HistoryConfig() if history else None,
+        )
+        self._declared.append(sub)
+        return sub
+
+    def retaining_publisher(
+        self,
+        *,
+        limit: int,
+        max_bytes: int,
+        congestion: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
+        priority: zenoh.Priority = zenoh.Priority.DATA,
+    ) -> RetainingPublisher:
+        """A :class:`RetainingPublisher` on this session, undeclared when the bus closes."""
+        pub = RetainingPublisher(self.session, limit=limit, max_bytes=max_bytes, congestion=congestion, priority=priority)
+        self._declared.append(pub)
+        return pub
+
+    async def fetch_retained(self, key: str, *, timeout: float) -> list[Message]:
+        """The samples that advanced publishers on ``key`` (wildcards allowed) still cache.
+
+        Their caches answer on ``<key>/@adv/...`` with samples on ``<key>``,
+        which does not match the query's key expression, so the query must
+        accept any reply key. One sample per matching :class:`RetainingPublisher`
+        entry, copied out at once.
+        """
+        loop = asyncio.get_running_loop()
+        finished: asyncio.Future[None] = loop.create_future()
+        found: list[Message] = []
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                found.append(Message.of(reply.ok))  # on Zenoh's thread; list.append is atomic
+
+        def done() -> None:
+            with contextlib.suppress(RuntimeError):  # the loop has gone away
+                loop.call_soon_threadsafe(lambda: finished.done() or finished.set_result(None))
+
+        self.session.get(
+            f"{key}/@adv/**",
+            zenoh.handlers.Callback(on_reply, done, indirect=False),
+            timeout=timeout,
+            accept_replies=zenoh.ReplyKeyExpr.ANY,
+        )
+        await finished
+        return list(found)
+
     def liveliness_token(self, key: str) -> zenoh.LivelinessToken:
         token = self.session.liveliness().declare_token(key)
         self._declared.append(token)
@@ -375,6 +440,137 @@ class Bus:
         )
         await finished
         return list(replies)
+
+
+@dataclass(frozen=True, slots=True)
+class Retained:
+    """What a :class:`RetainingPublisher` holds now, and what it let go since it started."""
+
+    count: int
+    bytes: int
+    limit: int
+    max_bytes: int
+    first_seq: int | None  # the oldest sample still held
+    last_seq: int | None  # the newest sample published
+    evicted: int
+
+
+@dataclass(slots=True)
+class _Kept:
+    publisher: zenoh.ext.AdvancedPublisher
+    size: int
+    seq: int
+
+
+class RetainingPublisher:
+    """Publishes each sample on its own key and keeps the newest ones for late subscribers.
+
+    The protocol gives every pair (and every label) its own key, and a Zenoh
+    advanced publisher is bound to one key, so each sample gets an advanced
+    publisher of its own with a one-sample cache; the newest ``limit``
+    samples (at most ``max_bytes`` of payload) keep theirs. An advanced
+    subscriber declared with history receives all of them first, and any
+    ``get`` on ``<key>/@adv/**`` (with ``accept_replies=ANY``) fetches one.
+    Older publishers are undeclared, and their samples are gone.
+
+    Zenoh's miss detection runs per publisher, so with one sample each it has
+    nothing to detect: the caller's own sequence numbers (the pairs' ``seq``)
+    are what a subscriber checks. It is enabled only because a cache needs
+    sequencing, and Zenoh's sequence numbers, unlike timestamps, need no
+    timestamping session.
+
+    Thread-safe; :meth:`put` blocks (declaration, and BLOCK congestion), so
+    call it off the event loop.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        *,
+        limit: int,
+        max_bytes: int,
+        congestion: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
+        priority: zenoh.Priority = zenoh.Priority.DATA,
+    ) -> None:
+        if limit < 1 or max_bytes < 1:
+            raise ValueError(f"a retention window needs room for a sample (limit {limit}, max_bytes {max_bytes})")
+        self._session = session
+        self._congestion = congestion
+        self._priority = priority
+        self.limit = limit
+        self.max_bytes = max_bytes
+        self._kept: deque[_Kept] = deque()
+        self._bytes = 0
+        self._evicted = 0
+        self._last_seq: int | None = None
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def put(self, key: str, payload: bytes, seq: int) -> None:
+        """Publish ``payload`` on ``key`` and retain it; ``seq`` is the caller's sequence number.
+
+        The lock covers only the bookkeeping: a BLOCK put can wait for a
+        slow subscriber, and :meth:`retained` (the daemon's status) must not
+        wait with it.
+        """
+        if self._closed:
+            raise zenoh.ZError("the retaining publisher is undeclared")
+        pub = zenoh.ext.declare_advanced_publisher(
+            self._session,
+            key,
+            congestion_control=self._congestion,
+            priority=self._priority,
+            cache=zenoh.ext.CacheConfig(1),
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=None),
+        )
+        try:
+            pub.put(payload)
+        except BaseException:
+            pub.undeclare()
+            raise
+        with self._lock:
+            if self._closed:
+                old = [pub]
+            else:
+                self._kept.append(_Kept(pub, len(payload), seq))
+                self._bytes += len(payload)
+                self._last_seq = seq
+                old = self._evict()
+        for gone in old:
+            with contextlib.suppress(zenoh.ZError):
+                gone.undeclare()
+
+    def _evict(self) -> list[zenoh.ext.AdvancedPublisher]:
+        """Publishers pushed out by the bounds (the newest stays, even alone over ``max_bytes``)."""
+        out = []
+        while len(self._kept) > 1 and (len(self._kept) > self.limit or self._bytes > self.max_bytes):
+            old = self._kept.popleft()
+            self._bytes -= old.size
+            self._evicted += 1
+            out.append(old.publisher)
+        return out
+
+    def retained(self) -> Retained:
+        with self._lock:
+            return Retained(
+                count=len(self._kept),
+                bytes=self._bytes,
+                limit=self.limit,
+                max_bytes=self.max_bytes,
+                first_seq=self._kept[0].seq if self._kept else None,
+                last_seq=self._last_seq,
+                evicted=self._evicted,
+            )
+
+    def undeclare(self) -> None:
+        """Undeclare every publisher still held: their samples are no longer retained."""
+        with self._lock:
+            self._closed = True
+            while self._kept:
+                old = self._kept.popleft()
+                with contextlib.suppress(zenoh.ZError):
+                    old.publisher.undeclare()
+            self._bytes = 0
 
 
 def _handler(inbox: Inbox[Any]) -> zenoh.handlers.Callback[Any]:

@@ -82,6 +82,7 @@ def _parser() -> argparse.ArgumentParser:
     s.set_defaults(run=_demo)
 
     from clients.labeller import add_command as add_label
+    from clients.store import add_command as add_store
 
     from .dataset.info import add_command as add_dataset
     from .export import add_command as add_export
@@ -89,6 +90,7 @@ def _parser() -> argparse.ArgumentParser:
     from .labelling.evaluate import add_command as add_eval_labels
 
     add_label(sub)
+    add_store(sub)
     add_eval_labels(sub)
     add_calibrate(sub)
     add_dataset(sub)

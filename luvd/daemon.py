@@ -25,9 +25,9 @@ from typing import Any
 import zenoh
 
 from . import __version__, protocol
-from .bus import Bus
+from .bus import Bus, RetainingPublisher
 from .cameras.feed import CameraFeed
-from .config import RigConfig
+from .config import PublishConfig, RigConfig
 from .errors import (
     CameraUnavailable,
     CaptureError,
@@ -78,6 +78,42 @@ class ServiceTaskDied(LuvdError):
     """One of the daemon's forever-running tasks ended."""
 
 
+class PairOutlet:
+    """Where pairs leave the daemon: each through its own advanced publisher, the newest retained.
+
+    The retention window (``publish.retention_pairs`` pairs, at most
+    ``publish.retention_mib``) is what lets a storage writer that restarts,
+    or lost pairs on the way, still get them: it asks the caches for their
+    history on start and fetches single missing ``seq``s later (see
+    docs/protocol.md, "Retention and recovery"). Pairs go out with
+    congestion control BLOCK, as before. Tests that play the daemon publish
+    through this class too, so that they exercise what the daemon does.
+    """
+
+    def __init__(self, bus: Bus, cfg: PublishConfig, *, seq_start: int) -> None:
+        self.seq_start = seq_start
+        self._pub: RetainingPublisher = bus.retaining_publisher(
+            limit=cfg.retention_pairs, max_bytes=cfg.retention_mib << 20, congestion=zenoh.CongestionControl.BLOCK
+        )
+
+    async def publish(self, pair: protocol.PairMessage, data: bytes) -> None:
+        """Publish ``pair``, already encoded as ``data``, on its key (off the event loop)."""
+        await asyncio.to_thread(self._pub.put, pair.key, data, pair.seq)
+
+    def status(self) -> protocol.RetentionStatus:
+        held = self._pub.retained()
+        return protocol.RetentionStatus(
+            pairs=held.count,
+            bytes=held.bytes,
+            limit_pairs=held.limit,
+            limit_bytes=held.max_bytes,
+            seq_start=self.seq_start,
+            first_seq=held.first_seq,
+            last_seq=held.last_seq,
+            evicted=held.evicted,
+        )
+
+
 @dataclass
 class Counters:
     pairs: int = 0
@@ -104,6 +140,7 @@ class Daemon:
         self._clock_offset = time.time() - time.monotonic()
         self._seq = int(time.time() * 1000)
         self._bus: Bus | None = None
+        self._outlet: PairOutlet | None = None
         self._lights: list[KasaLight] = []
         self._controller: LightController | None = None
         self._feeds: dict[str, CameraFeed] = {}
@@ -142,6 +179,7 @@ class Daemon:
 
             self._sequencer = Sequencer(controller, self._feeds, self.cfg.cameras, self.cfg.capture)
             self._bus = await stack.enter_async_context(Bus(self.cfg.zenoh))
+            self._outlet = PairOutlet(self._bus, self.cfg.publish, seq_start=self._seq + 1)
             stack.callback(self.scheduler.close)
             self._bulk = stack.enter_context(bulk_executor())
 
@@ -430,7 +468,7 @@ class Daemon:
 
     # ---------------------------------------------------------- publishing
     async def _publish_pairs(self) -> None:
-        assert self._bus is not None
+        assert self._outlet is not None
         while True:
             tickets, cycle = await self._pairs_out.get()
             loop = asyncio.get_running_loop()
@@ -452,9 +490,7 @@ class Daemon:
                     cameras=cameras,
                 )
                 data = await loop.run_in_executor(self._bulk, message.encode, self.cfg.publish.encoding)
-                await self._bus.put(
-                    reply.key, data, congestion_control=zenoh.CongestionControl.BLOCK, priority=zenoh.Priority.DATA
-                )
+                await self._outlet.publish(message, data)
                 self.counters.pairs += 1
             self._pairs_out.task_done()  # a stopping daemon waits for this (see _cancel_tasks)
 
@@ -553,6 +589,7 @@ class Daemon:
             errors=dict(self.errors),
             last_cycle_ms=None if self.last_cycle is None else 1e3 * (self.last_cycle.t_end - self.last_cycle.t_start),
             light_changes=controller.toggles if controller else 0,
+            retention=self._outlet.status() if self._outlet is not None else None,
         )
 
     async def _watch_lights(self) -> None:

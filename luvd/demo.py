@@ -164,12 +164,24 @@ async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool) -
         "daemon_errors": status.errors,
         **scores.summary(total),
     }
+    problems = [
+        text
+        for failed, text in (
+            (summary["unverified_published"] > 0, f"{summary['unverified_published']} unverified pair(s) published"),
+            (not uv_off, "UV was not off after the daemon stopped"),
+            (total != robots * pairs, f"{total} of {robots * pairs} pairs captured"),
+            (summary["labels"] < len(watcher.pairs), f"{summary['labels']} of {len(watcher.pairs)} pairs labelled"),
+        )
+        if failed
+    ]
+    summary["problems"] = problems
     if as_json:
         print(json.dumps(summary, indent=2))
     else:
         _print_summary(console, summary, unverified)
-    labelled = summary["labels"] >= len(watcher.pairs)
-    return 0 if summary["unverified_published"] == 0 and uv_off and total == robots * pairs and labelled else 1
+        for text in problems:
+            console.print(f"[red]problem:[/red] {text}")
+    return 1 if problems else 0
 
 
 def _progress(stats: dict[str, RobotStats], pairs: int, t0: float) -> Table:

@@ -1212,11 +1212,59 @@ class CameraStatus:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class RetentionStatus:
+    """The daemon's retention window: the newest pairs it keeps for late subscribers.
+
+    ``pairs`` and ``bytes`` are held now, within ``limit_pairs`` and
+    ``limit_bytes``; ``first_seq`` is the oldest pair held and ``last_seq``
+    the newest published (``None`` before the first). Every pair of this
+    daemon run has ``seq >= seq_start``, so a storage writer can tell which
+    of its pairs belong to this run and which missing ones it can still
+    fetch. ``evicted`` pairs have left the window since start.
+    """
+
+    pairs: int
+    bytes: int
+    limit_pairs: int
+    limit_bytes: int
+    seq_start: int
+    first_seq: int | None = None
+    last_seq: int | None = None
+    evicted: int = 0
+
+    def to_map(self) -> dict[str, Any]:
+        return {
+            "pairs": self.pairs,
+            "bytes": self.bytes,
+            "limit_pairs": self.limit_pairs,
+            "limit_bytes": self.limit_bytes,
+            "seq_start": self.seq_start,
+            "first_seq": self.first_seq,
+            "last_seq": self.last_seq,
+            "evicted": self.evicted,
+        }
+
+    @classmethod
+    def _from_fields(cls, f: _Fields) -> Self:
+        return cls(
+            pairs=f.integer("pairs"),
+            bytes=f.integer("bytes"),
+            limit_pairs=f.integer("limit_pairs"),
+            limit_bytes=f.integer("limit_bytes"),
+            seq_start=f.integer("seq_start"),
+            first_seq=f.opt_integer("first_seq"),
+            last_seq=f.opt_integer("last_seq"),
+            evicted=f.opt_integer("evicted") or 0,
+        )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Status:
     """The daemon's periodic report, published at :func:`status_key`.
 
     ``errors`` counts error replies by code since start; ``last_cycle_ms`` is
-    ``None`` until the first cycle.
+    ``None`` until the first cycle; ``retention`` is ``None`` from daemons
+    that predate it.
     """
 
     rig: str
@@ -1232,6 +1280,7 @@ class Status:
     errors: dict[str, int] = field(default_factory=dict)
     last_cycle_ms: float | None = None
     light_changes: int = 0
+    retention: RetentionStatus | None = None
     v: int = PROTOCOL_VERSION
 
     def __post_init__(self) -> None:
@@ -1269,6 +1318,7 @@ class Status:
             "errors": self.errors,
             "last_cycle_ms": None if self.last_cycle_ms is None else float(self.last_cycle_ms),
             "light_changes": self.light_changes,
+            "retention": None if self.retention is None else self.retention.to_map(),
         }
 
     def encode(self) -> bytes:
@@ -1312,6 +1362,7 @@ class Status:
             errors={code: _want_int(n, f"status.errors.{code}") for code, n in errors.items()},
             last_cycle_ms=f.opt_number("last_cycle_ms"),
             light_changes=f.opt_integer("light_changes") or 0,
+            retention=None if f.get("retention", optional=True) is None else RetentionStatus._from_fields(f.sub("retention")),
         )
 
 
@@ -1736,4 +1787,132 @@ class LabellerStatus:
             queue_limit=f.integer("queue_limit"),
             window=f.integer("window"),
             last_label_ms=f.opt_number("last_label_ms"),
+        )
+
+
+# --------------------------------------------------------------------------
+# Store status (storage writers -> anyone).
+
+#: The worker kind of storage writers, in their token and status keys.
+STORE_KIND: Final = "store"
+STORE_STATES: Final = ("starting", "running", "error", "stopping")
+#: What the dataset's storage can do now: ``full`` (no space or quota),
+#: ``unwritable`` (permissions, read-only), ``error`` (anything else).
+DISK_STATES: Final = ("ok", "full", "unwritable", "error")
+#: At most this many gap ranges travel in a status (the most recent).
+MAX_GAP_RANGES: Final = 16
+
+_STORE_COUNTERS: Final = (
+    "received_pairs", "received_labels", "written_pairs", "written_labels", "duplicates", "failed",
+    "queued", "deferred", "recovered", "gaps", "pairs_stored",
+)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class StoreStatus:
+    """A storage writer's periodic report, at :func:`worker_status_key` with kind ``store``.
+
+    Counters run since the writer started. ``received_*`` messages were
+    looked at (live, from the publishers' caches, or fetched for a gap);
+    each is then ``written_*``, a ``duplicates`` (already in the dataset),
+    ``failed`` (undecodable) or still ``queued``. ``deferred`` counts
+    messages let go on arrival because the queue was full or the disk
+    failing, to be fetched again from the retention window (``recovered``
+    counts those fetched). ``gaps`` counts pair seqs of this daemon run that
+    the dataset lacks and the daemon no longer retains: lost. ``disk`` and
+    ``last_error`` say why writing stalls.
+    """
+
+    rig: str
+    worker: str
+    version: str
+    state: str
+    t: float
+    uptime_s: float
+    out: str
+    disk: str = "ok"
+    last_error: str | None = None
+    received_pairs: int = 0
+    received_labels: int = 0
+    written_pairs: int = 0
+    written_labels: int = 0
+    duplicates: int = 0
+    failed: int = 0
+    queued: int = 0
+    queue_limit: int = 1
+    deferred: int = 0
+    recovered: int = 0
+    gaps: int = 0
+    gap_ranges: list[tuple[int, int]] = field(default_factory=list)
+    pairs_stored: int = 0
+    v: int = PROTOCOL_VERSION
+
+    def __post_init__(self) -> None:
+        err = ProtocolError
+        if self.v != PROTOCOL_VERSION:
+            raise err(f"unsupported protocol version v={self.v!r}")
+        _check_name("rig", self.rig, err, "field 'rig': ")
+        _check_name("worker", self.worker, err, "field 'worker': ")
+        if self.state not in STORE_STATES:
+            raise err(f"field 'state' must be one of {STORE_STATES}, got {_show(self.state)}")
+        if self.disk not in DISK_STATES:
+            raise err(f"field 'disk' must be one of {DISK_STATES}, got {_show(self.disk)}")
+        if type(self.out) is not str or not self.out:
+            raise err(f"field 'out' must be a non-empty str, {_got(self.out)}")
+        if self.last_error is not None and type(self.last_error) is not str:
+            raise err(f"field 'last_error' must be a str or nil, {_got(self.last_error)}")
+        for key in _STORE_COUNTERS:
+            _check_count(getattr(self, key), err, f"field {key!r}")
+        if type(self.queue_limit) is not int or self.queue_limit < 1:
+            raise err(f"field 'queue_limit' must be an int >= 1, {_got(self.queue_limit)}")
+        if len(self.gap_ranges) > MAX_GAP_RANGES:
+            raise err(f"field 'gap_ranges' holds at most {MAX_GAP_RANGES} ranges, got {len(self.gap_ranges)}")
+        for i, span in enumerate(self.gap_ranges):
+            if type(span) is not tuple or len(span) != 2 or not all(type(n) is int and n >= 0 for n in span) or span[0] > span[1]:
+                raise err(f"field 'gap_ranges'[{i}] must be [first, last] with 0 <= first <= last, {_got(span)}")
+
+    def to_map(self) -> dict[str, Any]:
+        m: dict[str, Any] = {
+            "v": self.v,
+            "rig": self.rig,
+            "worker": self.worker,
+            "version": self.version,
+            "state": self.state,
+            "t": float(self.t),
+            "uptime_s": float(self.uptime_s),
+            "out": self.out,
+            "disk": self.disk,
+            "last_error": self.last_error,
+        }
+        m.update({key: getattr(self, key) for key in _STORE_COUNTERS})
+        m["queue_limit"] = self.queue_limit
+        m["gap_ranges"] = [list(span) for span in self.gap_ranges]
+        return m
+
+    def encode(self) -> bytes:
+        return _pack(self.to_map())
+
+    @classmethod
+    def decode(cls, data: bytes) -> Self:
+        f = _open_message(data, "store status", "store_status")
+        ranges = []
+        for i, span in enumerate(f.array("gap_ranges")):
+            where = f"{f.path('gap_ranges')}[{i}]"
+            if type(span) is not list or len(span) != 2:
+                raise ProtocolError(f"field {where!r} must be [first, last], {_got(span)}")
+            ranges.append((_want_int(span[0], where), _want_int(span[1], where)))
+        last_error = f.get("last_error", optional=True)
+        return cls(
+            rig=f.string("rig"),
+            worker=f.string("worker"),
+            version=f.string("version"),
+            state=f.string("state"),
+            t=f.number("t"),
+            uptime_s=f.number("uptime_s"),
+            out=f.string("out"),
+            disk=f.string("disk"),
+            last_error=None if last_error is None else _want_str(last_error, f.path("last_error")),
+            **{key: f.integer(key) for key in _STORE_COUNTERS},  # type: ignore[arg-type]
+            queue_limit=f.integer("queue_limit"),
+            gap_ranges=ranges,
         )

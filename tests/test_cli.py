@@ -52,8 +52,9 @@ def test_demo_json_summary() -> None:
         [sys.executable, "-m", "luvd", "demo", "--robots", "2", "--pairs", "3", "--json"],
         capture_output=True, text=True, timeout=240,
     )
-    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.returncode == 0, (json.loads(out.stdout).get("problems") if out.stdout else None, out.stderr[-3000:])
     summary = json.loads(out.stdout)
+    assert summary["problems"] == []
     assert summary["pairs_total"] == 6
     assert summary["pairs_per_robot"] == {"robot0": 3, "robot1": 3}
     assert summary["unverified_published"] == 0

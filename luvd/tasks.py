@@ -1,0 +1,38 @@
+"""Service tasks of a long-running worker: run until told to stop, and die loudly.
+
+Every worker (labeller, storage writer) runs a few tasks that are meant to
+run forever. One that ends early has crashed, even if quietly; a worker
+that kept going without it would look alive and do nothing, so it stops
+with the task's error instead, and systemd restarts it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Sequence
+
+from .errors import LuvdError
+
+
+async def until_stopped(
+    stop: asyncio.Event, tasks: Sequence[asyncio.Task[None]], *, error: type[LuvdError], what: str
+) -> None:
+    """Wait for ``stop``; if a task ends first, raise its exception (or ``error``)."""
+    stopper = asyncio.create_task(stop.wait())
+    try:
+        done, _ = await asyncio.wait({stopper, *tasks}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        stopper.cancel()
+    for task in done:
+        if task is not stopper:
+            if task.cancelled():
+                raise error(f"{what} task {task.get_name()!r} was cancelled")
+            exc = task.exception()
+            raise exc if exc is not None else error(f"{what} task {task.get_name()!r} ended")
+
+
+async def cancel_all(tasks: Sequence[asyncio.Task[None]]) -> None:
+    """Cancel ``tasks`` and wait until every one has finished."""
+    for task in tasks:
+        task.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)
