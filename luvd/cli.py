@@ -79,6 +79,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--robots", type=int, default=2, help="simulated robots (default 2)")
     s.add_argument("--pairs", type=int, default=10, help="pairs per robot (default 10)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    s.add_argument("--out", type=Path, help="dataset directory to write (default: a new temporary directory)")
     s.set_defaults(run=_demo)
 
     from clients.labeller import add_command as add_label
@@ -194,7 +195,7 @@ async def _sim_plug(args: argparse.Namespace) -> int:
 async def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    return await run_demo(load_rig(args.config), robots=args.robots, pairs=args.pairs, as_json=args.json)
+    return await run_demo(load_rig(args.config), robots=args.robots, pairs=args.pairs, as_json=args.json, out=args.out)
 
 
 async def _bench_cycle(args: argparse.Namespace) -> int:

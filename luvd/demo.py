@@ -11,8 +11,10 @@ from __future__ import annotations
 import asyncio
 import json
 import random
+import tempfile
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from rich.console import Console
@@ -22,11 +24,11 @@ from rich.table import Table
 from . import protocol
 from .bus import Bus, client_config
 from .config import RigConfig
+from .demo_labels import LabelWatcher, SceneLog, stored, worker_process
 from .errors import CaptureError, LightingNotVerified, SceneMoved
 from .sim.audit import LightingAudit
 from .sim.harness import SimRig
 from .sim.world import move_scene
-from .demo_labels import LabelWatcher, SceneLog, labeller_process
 
 
 @dataclass
@@ -107,15 +109,20 @@ class PairWatcher:
                 self.audit_failures.append(f"{pair.pair_id}: {'; '.join(result.problems)}")
 
 
-async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool) -> int:
+async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool, out: Path | None = None) -> int:
     if robots < 1 or pairs < 1:
         raise ValueError("--robots and --pairs must be at least 1")
+    out = out if out is not None else Path(tempfile.mkdtemp(prefix="luvd-demo-"))
     console = Console(stderr=True)
     names = [f"robot{i}" for i in range(robots)]
     stats = {n: RobotStats(n) for n in names}
     t0 = time.monotonic()
     async with SimRig(base, daemon="process", plugs="process") as rig:
-        async with Bus(client_config(rig.cfg.zenoh)) as bus, labeller_process(rig, bus):
+        async with (
+            Bus(client_config(rig.cfg.zenoh)) as bus,
+            worker_process(rig, bus, "label", "demo-labeller"),
+            worker_process(rig, bus, "store", "demo-store", "--out", str(out)),
+        ):
             watcher = PairWatcher(rig)
             watch = asyncio.create_task(watcher.run(bus))
             labels = LabelWatcher(rig)
@@ -140,6 +147,7 @@ async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool) -
             await labels.drain(set(watcher.pairs))
             watch_labels.cancel()
             scores = labels.score(watcher.pairs, scenes)
+            store = await stored(bus, rig.cfg.rig, "demo-store", len(watcher.pairs))
             status = await rig.status()
         code = await rig.stop_daemon()
         uv_off = rig.uv_lamp_output() < 0.01
@@ -163,6 +171,9 @@ async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool) -
         "uv_off_at_exit": uv_off,
         "daemon_errors": status.errors,
         **scores.summary(total),
+        "dataset": str(out),
+        "dataset_pairs": store.written_pairs if store else 0,
+        "dataset_labelled": store.written_labels if store else 0,
     }
     problems = [
         text
@@ -171,6 +182,7 @@ async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool) -
             (not uv_off, "UV was not off after the daemon stopped"),
             (total != robots * pairs, f"{total} of {robots * pairs} pairs captured"),
             (summary["labels"] < len(watcher.pairs), f"{summary['labels']} of {len(watcher.pairs)} pairs labelled"),
+            (summary["dataset_labelled"] < len(watcher.pairs), f"{summary['dataset_labelled']} labelled pairs in the dataset"),
         )
         if failed
     ]
@@ -214,6 +226,10 @@ def _print_summary(console: Console, summary: dict[str, Any], unverified: list[s
     console.print(
         f"labels: {summary['labels']} ({summary['labels_per_pair']} per pair), "
         f"seconds per label p50 {summary['spl_s_p50']}, IoU against ground truth: {iou}"
+    )
+    console.print(
+        f"dataset: {summary['dataset']} ({summary['dataset_pairs']} pairs, {summary['dataset_labelled']} labelled); "
+        f"check it with: luvd dataset info {summary['dataset']}"
     )
     for line in unverified[:10]:
         console.print(f"[red]unverified:[/red] {line}")

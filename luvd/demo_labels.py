@@ -1,4 +1,4 @@
-"""The demo's labelling: a real labeller worker, and labels scored against ground truth.
+"""The demo's workers (a labeller and a storage writer), and labels scored against ground truth.
 
 The simulated world knows what it rendered, so every label the worker
 publishes can be scored: the scene of a pair is the last one a robot set
@@ -26,8 +26,8 @@ from .errors import LuvdError
 from .sim.harness import SimRig
 from .sim.scene import Scene, generate_scene
 
-#: Seconds the labeller has to come up and later to finish the last pairs.
-LABELLER_START_S = 30.0
+#: Seconds a worker has to come up, and later to finish the last pairs.
+WORKER_START_S = 30.0
 LABELS_DRAIN_S = 15.0
 
 
@@ -65,15 +65,20 @@ class LabelScores:
 
 
 @contextlib.asynccontextmanager
-async def labeller_process(rig: SimRig, bus: Bus, name: str = "demo-labeller") -> AsyncIterator[None]:
-    """``luvd label`` as its own process on the rig's file, until it has joined the bus."""
+async def worker_process(rig: SimRig, bus: Bus, kind: str, name: str, *args: str) -> AsyncIterator[None]:
+    """``luvd <kind> --config RIG ...`` as its own process, until it has joined the bus.
+
+    ``kind`` is the command and the worker kind of its liveliness token
+    (``label`` runs a ``labeller``). Workers declare their token after their
+    subscriptions, so once it shows, no pair is missed.
+    """
     log = open(rig.world_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed below
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "luvd", "label", "--config", str(rig.config_path), "--name", name,
+        sys.executable, "-m", "luvd", kind, "--config", str(rig.config_path), "--name", name, *args,
         stdout=log, stderr=asyncio.subprocess.STDOUT,
     )
     try:
-        await _wait_for_token(bus, rig.cfg.rig, proc)
+        await _wait_for_token(bus, rig.cfg.rig, "labeller" if kind == "label" else kind, proc)
         yield
     finally:
         if proc.returncode is None:
@@ -86,19 +91,34 @@ async def labeller_process(rig: SimRig, bus: Bus, name: str = "demo-labeller") -
         log.close()
 
 
-async def _wait_for_token(bus: Bus, rig: str, proc: asyncio.subprocess.Process) -> None:
-    """The worker declares its token after its subscriptions: once it shows, no pair is missed."""
-    selector = protocol.worker_tokens_selector(rig, "labeller")
-    deadline = time.monotonic() + LABELLER_START_S
+async def _wait_for_token(bus: Bus, rig: str, kind: str, proc: asyncio.subprocess.Process) -> None:
+    selector = protocol.worker_tokens_selector(rig, kind)
+    deadline = time.monotonic() + WORKER_START_S
 
     def present() -> bool:
         return any(r.ok is not None for r in bus.session.liveliness().get(selector, timeout=0.5))
 
     while not await asyncio.to_thread(present):
         if proc.returncode is not None:
-            raise LuvdError(f"the labeller exited with code {proc.returncode} before joining the bus")
+            raise LuvdError(f"the {kind} worker exited with code {proc.returncode} before joining the bus")
         if time.monotonic() > deadline:
-            raise LuvdError(f"the labeller did not join the bus within {LABELLER_START_S:.0f} s")
+            raise LuvdError(f"the {kind} worker did not join the bus within {WORKER_START_S:.0f} s")
+
+
+async def stored(bus: Bus, rig: str, name: str, pairs: int, timeout: float = LABELS_DRAIN_S) -> protocol.StoreStatus | None:
+    """The store's first status that counts ``pairs`` pairs and labels written, or its last before ``timeout``."""
+    inbox = bus.subscribe(protocol.worker_status_key(rig, protocol.STORE_KIND, name), capacity=4)
+    deadline = time.monotonic() + timeout
+    last = None
+    while (remaining := deadline - time.monotonic()) > 0:
+        try:
+            sample = await asyncio.wait_for(inbox.get(), remaining)
+        except TimeoutError:
+            break
+        last = protocol.StoreStatus.decode(sample.payload.to_bytes())
+        if last.written_pairs >= pairs and last.written_labels >= pairs:
+            break
+    return last
 
 
 class LabelWatcher:

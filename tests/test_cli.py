@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from luvd.dataset.reader import open_dataset
 from luvd.sim.harness import free_port, wait_for_port
 from luvd.sim.world import LampReader, lamp_file
 
@@ -69,6 +70,11 @@ def test_demo_json_summary() -> None:
     assert 0 < summary["spl_s_p50"] < 1.0
     assert set(summary["iou"]) == {"towel_corner", "cable", "needle"}
     assert min(summary["iou"].values()) > 0.9
+    # ... and a storage writer puts every pair and its labels in a dataset.
+    assert summary["dataset_pairs"] == summary["dataset_labelled"] == 6
+    ds = open_dataset(summary["dataset"])
+    assert len(ds) == 6 and all(item.labelled for item in ds)
+    assert {item.robot for item in ds} == {"robot0", "robot1"}
 
 
 def test_bad_config_is_reported_without_traceback(tmp_path: Path) -> None:
