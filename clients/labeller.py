@@ -47,7 +47,6 @@ import hashlib
 import logging
 import os
 import re
-import signal
 import socket
 import time
 from collections import OrderedDict, deque
@@ -64,7 +63,7 @@ from luvd.config import RigConfig, ZenohConfig, load_rig
 from luvd.errors import LuvdError
 from luvd.labelling import ClassLabel, Labeller
 from luvd.labelling import hdr as hdr_fusion
-from luvd.tasks import cancel_all, until_stopped
+from luvd.tasks import cancel_all, run_until_signalled, until_stopped
 
 log = logging.getLogger(__name__)
 
@@ -689,10 +688,5 @@ def settings_from(args: argparse.Namespace, cfg: RigConfig) -> WorkerSettings:
 async def run(args: argparse.Namespace) -> int:
     """``luvd label``: serve until SIGTERM or SIGINT."""
     cfg = load_rig(args.config)
-    worker = LabellerWorker(cfg, settings_from(args, cfg))
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(sig, stop.set)
-    await worker.run(stop)
+    await run_until_signalled(LabellerWorker(cfg, settings_from(args, cfg)).run)
     return 0

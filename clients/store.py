@@ -47,7 +47,6 @@ import argparse
 import asyncio
 import contextlib
 import logging
-import signal
 import threading
 import time
 from collections import Counter, OrderedDict, deque
@@ -69,7 +68,7 @@ from luvd.dataset import (
     UnwritableError,
 )
 from luvd.errors import LuvdError
-from luvd.tasks import cancel_all, until_stopped
+from luvd.tasks import cancel_all, run_until_signalled, until_stopped
 
 log = logging.getLogger(__name__)
 
@@ -723,10 +722,5 @@ def settings_from(args: argparse.Namespace, cfg: RigConfig) -> StoreSettings:
 async def run(args: argparse.Namespace) -> int:
     """``luvd store``: serve until SIGTERM or SIGINT."""
     cfg = load_rig(args.config)
-    worker = StoreWorker(cfg, settings_from(args, cfg))
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(sig, stop.set)
-    await worker.run(stop)
+    await run_until_signalled(StoreWorker(cfg, settings_from(args, cfg)).run)
     return 0

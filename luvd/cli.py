@@ -6,7 +6,6 @@ import argparse
 import asyncio
 import json
 import logging
-import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -115,13 +114,9 @@ def _parser() -> argparse.ArgumentParser:
 
 async def _serve(args: argparse.Namespace) -> int:
     from .daemon import Daemon
+    from .tasks import run_until_signalled
 
-    cfg = load_rig(args.config)
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(sig, stop.set)
-    await Daemon(cfg).run(stop)
+    await run_until_signalled(Daemon(load_rig(args.config)).run)
     return 0
 
 

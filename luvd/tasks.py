@@ -9,7 +9,8 @@ with the task's error instead, and systemd restarts it.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Sequence
+import signal
+from collections.abc import Awaitable, Callable, Sequence
 
 from .errors import LuvdError
 
@@ -36,3 +37,16 @@ async def cancel_all(tasks: Sequence[asyncio.Task[None]]) -> None:
     for task in tasks:
         task.cancel()
     await asyncio.gather(*tasks, return_exceptions=True)
+
+
+async def run_until_signalled(run: Callable[[asyncio.Event], Awaitable[None]]) -> None:
+    """``run(stop)``, with ``stop`` set by SIGTERM (systemd) or SIGINT (Ctrl-C).
+
+    Every long-running luvd process stops the same way: finish cleanly on a
+    signal (UV off, queues drained) rather than die where it stood.
+    """
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    await run(stop)

@@ -23,11 +23,18 @@ import pytest
 from clients.robot import CaptureResult, RigClient
 from luvd import protocol
 from luvd.bus import Bus, Inbox, client_config
-from luvd.errors import CameraUnavailable, CaptureError, LightingNotVerified, LightsUnavailable, SceneMoved
+from luvd.errors import (
+    CameraUnavailable,
+    CaptureError,
+    LightingNotVerified,
+    LightsUnavailable,
+    SceneMoved,
+)
 from luvd.sim.audit import LightingAudit
 from luvd.sim.harness import SimRig
 from luvd.sim.plug import SimPlug
 from luvd.sim.world import LampReader, camera_fault_file, move_scene
+from tests.support import wait_status
 
 pytestmark = pytest.mark.slow
 
@@ -52,18 +59,7 @@ class Rig:
     async def status(self, pred: Callable[[protocol.Status], bool], what: str, timeout: float = 10.0) -> protocol.Status:
         """The first status message that satisfies ``pred``."""
         inbox = self.bus.subscribe(protocol.status_key(self.sim.cfg.rig), capacity=4)
-        deadline = time.monotonic() + timeout
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                pytest.fail(f"no status within {timeout} s where {what}")
-            try:
-                sample = await asyncio.wait_for(inbox.get(), remaining)
-            except TimeoutError:
-                continue
-            status = protocol.Status.decode(sample.payload.to_bytes())
-            if pred(status):
-                return status
+        return await wait_status(inbox, pred, what, after=0.0, timeout=timeout)
 
 
 @contextlib.asynccontextmanager
