@@ -55,6 +55,10 @@ def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
     put("transport/link/tx/lease", cfg.lease_ms)
     if cfg.mode != "router":
         put("connect/timeout_ms", cfg.connect_timeout_ms)
+    if cfg.mode == "client":
+        # Redial a restarted daemon within a second: Zenoh's default backoff
+        # grows to 4 s, and a robot asking in that gap hears nobody.
+        put("connect/retry", {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2})
     if cfg.tls is not None:
         tls = cfg.tls
         put("transport/link/tls/root_ca_certificate", tls.root_ca)

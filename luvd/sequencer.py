@@ -23,8 +23,11 @@ frame. That covers every instant between the two, including the moment
 when both lamps are dark during the switch-over, which no frame sees and so
 no comparison of frames inside the cycle could cover. A cycle that keeps UV
 on for a queued follow-up (``ordering = "alternate"``) cannot close that
-way; it compares the first UV exposure again at the end instead, which
-leaves the dark moments of its switch-overs unchecked.
+way, which leaves the dark moments of its switch-overs unchecked.
+
+Every UV series takes its first exposure at both ends, and the two frames
+must agree. That proves the UV light was at full strength when the series
+began (and, in passing, that the scene held still under UV).
 """
 
 from __future__ import annotations
@@ -388,7 +391,7 @@ class Sequencer:
         series = await self._read_back_during(
             asyncio.gather(
                 *(
-                    self._uv_series(c, t_uv_cmd, changes[i].t_effect, std=stds[i], recheck=not close)
+                    self._uv_series(c, t_uv_cmd, changes[i].t_effect, std=stds[i])
                     for i, c in enumerate(cameras)
                 )
             )
@@ -411,7 +414,7 @@ class Sequencer:
         timeout = self.cfg.settle_timeout_s
         # UV is on and every camera sits at the first UV exposure, settled.
         series = await asyncio.gather(
-            *(self._uv_series(c, t_request, self.feeds[c].effective_since, std=None, recheck=True) for c in cameras)
+            *(self._uv_series(c, t_request, self.feeds[c].effective_since, std=None) for c in cameras)
         )
         t_uv = time.monotonic()
         t_white, _ = await asyncio.gather(
@@ -476,9 +479,16 @@ class Sequencer:
         raise AssertionError("unreachable: _frames ends by raising")
 
     async def _uv_series(
-        self, name: str, t_cmd: float, t_effect: float, *, std: Look | None, recheck: bool
+        self, name: str, t_cmd: float, t_effect: float, *, std: Look | None
     ) -> tuple[list[Look], float, bool]:
-        """Every UV exposure for one camera, pipelined; with ``recheck``, then the first again.
+        """Every UV exposure for one camera, pipelined, then the first again.
+
+        The first exposure comes twice, once at each end of the series, and
+        both frames must agree: that is the evidence the UV light was at full
+        strength from the first of them on. A frame's brightness alone cannot
+        tell: the frame before it may have caught fading white light rather
+        than rising UV, and a relay that closes late then leaves the next
+        frame only partly UV-lit.
 
         Returns the UV frames in configured order, the motion score, and
         whether the pipeline held (False: it fell back to one at a time).
@@ -510,11 +520,10 @@ class Sequencer:
                     bridge.append(first)
 
         # 2. Pipeline: each later exposure is sent one frame after the last,
-        # and (with ``recheck``) the first exposure again at the end as a
-        # motion check. Sends are paced by the frame in progress, never by
+        # and the first exposure again at the end. Sends are paced by the frame in progress, never by
         # frames read from memory: two sends within one frame would overwrite
         # each other.
-        plan = list(range(1, len(settings))) + ([0] if recheck else [])
+        plan = [*range(1, len(settings)), 0]
         changes = []
         frames: list[Look] = [first]
         in_progress = feed.frame_start_at(time.monotonic())
@@ -525,17 +534,9 @@ class Sequencer:
             changes.append(change)
             in_progress = feed.frame_start_at(change.t_sent)
         frames.append(await feed.next(after=first.t_start + half, timeout=timeout))
-        # The frame after the first UV-lit one is the settled one: a frame
-        # only reads as UV-lit once the LEDs were on for most of it, so the
-        # next frame starts after the ramp. (Two agreeing frames are not
-        # enough: the first may still be a few per cent short.) The ratio
-        # checks below confirm it, or send us down the slow path.
+        # The frame after the first UV-lit one is taken as settled, on
+        # probation: the first exposure again at the end must agree with it.
         settled_uv0 = frames[1]
-        if abs(ratio(first, frames[1]) - 1.0) > 2 * tol and ratio(first, frames[1]) < 1.0:
-            log.debug("camera %r: UV light was still ramping in the first UV frame", name)
-        if std is not None:
-            # The relay flipped before the settled frame began.
-            self._learn_latency(t_cmd, [settled_uv0])
         results: dict[int, Look] = {0: settled_uv0}
         pipelined = True
         last_uv0: Look | None = None
@@ -553,8 +554,21 @@ class Sequencer:
                 )
                 pipelined = False
                 break
-        if not pipelined:
-            results, last_uv0 = await self._serial(name, settled_uv0, results, recheck=recheck)
+        if pipelined and last_uv0 is not None and abs(ratio(settled_uv0, last_uv0) - 1.0) <= tol:
+            if std is not None:
+                # The relay flipped before the settled frame began.
+                self._learn_latency(t_cmd, [settled_uv0])
+        else:
+            # Either a frame came late, or the frame taken as settled was not:
+            # the one before it was lit by fading white, not by UV, and UV came
+            # on late. Start again from a reference that two frames agree on.
+            pipelined = False
+            settled_uv0, results, last_uv0 = await self._serial(name)
+            if abs(ratio(settled_uv0, last_uv0) - 1.0) > tol:
+                raise LightingNotVerified(
+                    f"camera {name!r}: UV light kept changing during the series (first exposure "
+                    f"{settled_uv0.level:.1f}, then {last_uv0.level:.1f})"
+                )
         # 3. Verify lighting and stillness.
         for idx, lk in results.items():
             if not self._uv_lit(name, lk, idx, std):
@@ -566,9 +580,7 @@ class Sequencer:
         # the pixels that glow under UV are left out of that comparison. (The
         # first UV-lit frame is not compared: it may still hold fading white
         # light, which no exposure scaling models.)
-        score = 0.0
-        if last_uv0 is not None:
-            score = motion(settled_uv0, last_uv0, gain=1.0, threshold=self.verify.motion_threshold)
+        score = motion(settled_uv0, last_uv0, gain=1.0, threshold=self.verify.motion_threshold)
         if std is not None and bridge:
             glow = glowing(settled_uv0)
             for b in bridge:
@@ -580,20 +592,22 @@ class Sequencer:
             raise SceneMoved(f"camera {name!r}: {score:.1%} of the image changed during the capture")
         return [results[i] for i in range(len(settings))], score, pipelined
 
-    async def _serial(
-        self, name: str, uv0: Look, results: dict[int, Look], *, recheck: bool
-    ) -> tuple[dict[int, Look], Look | None]:
-        """Slow path: set each missing exposure and wait until a frame shows it.
+    async def _serial(self, name: str) -> tuple[Look, dict[int, Look], Look]:
+        """Slow path: the whole series again, one exposure at a time.
 
-        With ``recheck``, the first exposure again at the end, for the motion check.
+        The first exposure is settled by two agreeing frames, every other one
+        is set and confirmed against it, and then the first comes once more.
+        Returns that reference, the frames by exposure index, and the last one.
         """
         feed = self.feeds[name]
         cal = self.calibration[name]
         settings = self._uv_settings(name)
         half = feed.period / 2
         timeout = self.cfg.settle_timeout_s
-        log.info("camera %r: exposure pipeline slipped; finishing one exposure at a time", name)
-        for idx in [*[i for i in range(1, len(settings)) if i not in results], *([0] if recheck else [])]:
+        log.info("camera %r: exposure pipeline slipped; taking the series one exposure at a time", name)
+        uv0 = await self._settle_at(name, settings[0], time.monotonic(), timeout)
+        results: dict[int, Look] = {0: uv0}
+        for idx in [*range(1, len(settings)), 0]:
             ch = await feed.set_exposure(*settings[idx])
             deadline = time.monotonic() + timeout
             item = await feed.next(after=ch.t_effect - half, timeout=timeout)
@@ -604,9 +618,9 @@ class Sequencer:
                     )
                 item = await feed.next(after=item.t_start + half, timeout=timeout)
             if idx == 0:
-                return results, item
+                return uv0, results, item
             results[idx] = item
-        return results, None
+        raise AssertionError("unreachable: the plan ends with the first exposure")
 
     async def _closing(self, name: str, std: Look, uv0: Look, t_white: float) -> float:
         """The motion score of the closing frame: the first white-lit one after ``t_white``.

@@ -421,6 +421,23 @@ async def test_alternate_ordering_saves_a_uv_switch_per_back_to_back_pair() -> N
     assert await uv_switch_ons("alternate") == 2
 
 
+async def test_a_uv_plug_slower_than_the_white_one_publishes_only_fully_lit_frames() -> None:
+    # White goes dark ~40 ms after its command, UV lights ~35 ms after that:
+    # the frame across the gap holds fading white and darkness, is as dim as a
+    # UV frame, and the frame after it is only partly UV-lit. The series must
+    # not take that one for its first exposure.
+    sim = {"relay_latency_ms": [38.0, 42.0], "uv_relay_latency_ms": [72.0, 80.0]}
+    async with SimRig(daemon="task", sim=sim) as rig:
+        async with connect(rig) as bus, subscription(bus, protocol.pairs_selector(rig.cfg.rig)) as pairs:
+            client = RigClient(rig.cfg.rig, bus=bus)
+            results = [await client.capture("slow-uv", timeout=20.0) for _ in range(6)]
+            got = await pairs_for(pairs, {r.pair_id for r in results})
+        audit = LightingAudit(rig.cfg, rig.world_dir)
+        for _, pair in got.values():
+            audit.check(pair)
+        assert audit.checked == len(results) and not audit.failed, audit.failed
+
+
 async def test_queue_full_answers_the_overflow_at_once() -> None:
     async with SimRig(daemon="task", capture={"queue_limit": 1, "per_robot_limit": 1}) as rig:
         async with connect(rig) as bus:

@@ -199,11 +199,11 @@ async def test_uv_on_time_stays_within_max_uv_s_with_two_robots_back_to_back() -
         await wait_until(lambda: rig.sim.uv_lamp_output() < 0.01, "UV lamp dark", 1.0)
         periods = on_periods(rig.uv, t0)
     pairs = sum(len(r) for r in results)
-    lo, hi = rig.sim.cfg.sim.relay_latency_ms
+    lo, hi = rig.sim.cfg.sim.latency_s("uv")
     # The lamp follows each command after the relay's latency, so a period
     # can outlast the commanded one by the latency's spread.
     longest = max(end - start for start, end in periods)
-    assert longest <= max_uv_s + (hi - lo) / 1000.0, f"UV on for {longest:.3f} s"
+    assert longest <= max_uv_s + (hi - lo), f"UV on for {longest:.3f} s"
     # Back-to-back requests from two robots really kept UV on across cycles.
     assert len(periods) < pairs, f"{len(periods)} UV periods for {pairs} pairs: UV never stayed on"
 
@@ -262,13 +262,12 @@ async def test_a_uv_plug_without_countdown_rules_is_named_in_a_warning_and_still
         # Swap the UV plug for one without countdown rules, on the same port
         # (so on the same lamp file the camera watches).
         await sim.plugs["uv"].stop()
-        lat = sim.cfg.sim.relay_latency_ms
         plug = NoCountdownPlug(
             uv_cfg.host,
             uv_cfg.port,
             alias="uv",
             world_dir=sim.world_dir,
-            relay_latency_s=(lat[0] / 1000.0, lat[1] / 1000.0),
+            relay_latency_s=sim.cfg.sim.latency_s("uv"),
             led_ramp_s=sim.cfg.sim.led_ramp_ms / 1000.0,
         )
         await plug.start()

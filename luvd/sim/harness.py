@@ -146,9 +146,8 @@ class SimRig:
 
     async def start_plugs(self) -> None:
         sim = self.cfg.sim
-        latency = (sim.relay_latency_ms[0] / 1000.0, sim.relay_latency_ms[1] / 1000.0)
         if self.plug_mode == "process":
-            await self._start_plug_processes(latency)
+            await self._start_plug_processes()
             return
         for name, light in self.cfg.lights.items():
             plug = SimPlug(
@@ -156,14 +155,15 @@ class SimRig:
                 light.port,
                 alias=name,
                 world_dir=self.world_dir,
-                relay_latency_s=latency,
+                relay_latency_s=sim.latency_s(light.role),
                 led_ramp_s=sim.led_ramp_ms / 1000.0,
             )
             await plug.start()
             self.plugs[name] = plug
 
-    async def _start_plug_processes(self, latency: tuple[float, float]) -> None:
+    async def _start_plug_processes(self) -> None:
         for name, light in self.cfg.lights.items():
+            latency = self.cfg.sim.latency_s(light.role)
             log = open(self.world_dir / f"plug-{name}.log", "ab")
             proc = await asyncio.create_subprocess_exec(
                 sys.executable, "-m", "luvd", "sim-plug",
