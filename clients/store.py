@@ -53,7 +53,7 @@ from collections import Counter, OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, TypeVar
 
 import zenoh
 
@@ -67,6 +67,7 @@ from luvd.dataset import (
     DiskFullError,
     UnwritableError,
 )
+from luvd.dataset.records import Draft
 from luvd.errors import LuvdError
 from luvd.tasks import cancel_all, run_until_signalled, until_stopped
 
@@ -79,6 +80,8 @@ DEFAULT_WAIT_S = 1.0
 DEFAULT_RETRY_S = 1.0
 #: Fetches of one missing seq that find nothing before it counts as lost.
 FETCH_TRIES = 3
+#: Messages prepared ahead of the commit, and so the most committed at once.
+COMMIT_BATCH = 4
 #: Labels let go on arrival, remembered to fetch later (the oldest are forgotten first).
 MAX_DEFERRED_LABELS = 100_000
 
@@ -254,12 +257,27 @@ class GapTracker:
 # Writing.
 
 Outcome = Literal["written", "duplicate"]
+A = TypeVar("A")
+R = TypeVar("R")
+
+
+@dataclass(frozen=True, slots=True)
+class Prepared:
+    """A message made ready to commit: its kind and seq, and its record (``None``: already stored)."""
+
+    kind: str
+    seq: int
+    draft: Draft | None
 
 
 class Sink:
-    """The dataset, written from worker threads one call at a time.
+    """The dataset, in two steps that run side by side on worker threads.
 
-    Decoding happens here too (megabytes of images, off the event loop). A
+    :meth:`prepare` decodes a message and builds its record: megabytes of
+    images off the event loop, PNG images kept compressed and written as
+    they came, raw ones compressed by the dataset writer's encoder threads,
+    every file's digest. :meth:`commit` writes it. While one message is
+    being committed (disk time) the next is being prepared (CPU time). A
     message whose content does not match its key is refused: the key is
     what the gap check counts.
     """
@@ -268,21 +286,31 @@ class Sink:
         self.rig = rig
         self.dataset = dataset
 
-    def write(self, message: Message) -> tuple[str, int, Outcome]:
-        """``(kind, seq, outcome)``; raises ``ProtocolError`` for a bad message,
-        ``DatasetWriteError`` when the storage refuses (the caller retries)."""
+    def prepare(self, message: Message) -> Prepared:
+        """Raises ``ProtocolError`` for a bad message."""
         key = message.key_expr
         if _kind_of(key) == "pair":
             _, robot, seq = protocol.parse_pair_key(key)
-            pair = protocol.PairMessage.decode(message.payload.to_bytes())
+            # PNG images go to disk as they came: decompressing them only to
+            # compress them again would cost more than everything else here.
+            pair = protocol.PairMessage.decode(message.payload.to_bytes(), pixels=False)
             _check_key("pair", pair, self.rig, robot, seq)
-            done = self.dataset.has_pair(pair.pair_id) or not self.dataset.add_pair(pair)
-            return "pair", seq, "duplicate" if done else "written"
+            if self.dataset.has_pair(pair.pair_id):
+                return Prepared("pair", seq, None)
+            return Prepared("pair", seq, self.dataset.prepare_pair(pair))
         _, robot, seq = protocol.parse_label_key(key)
         labels = protocol.LabelMessage.decode(message.payload.to_bytes())
         _check_key("label", labels, self.rig, robot, seq)
-        done = self.dataset.has_labels(labels.pair_id) or not self.dataset.add_labels(labels)
-        return "label", seq, "duplicate" if done else "written"
+        if self.dataset.has_labels(labels.pair_id):
+            return Prepared("label", seq, None)
+        return Prepared("label", seq, self.dataset.prepare_labels(labels))
+
+    def commit(self, batch: list[Prepared]) -> list[Outcome]:
+        """Commit prepared messages together; raises ``DatasetWriteError`` when the storage
+        refuses (none is committed then, and the caller retries)."""
+        drafts = [p.draft for p in batch if p.draft is not None]
+        fresh = iter(self.dataset.commit_batch(drafts))
+        return ["written" if p.draft is not None and next(fresh) else "duplicate" for p in batch]
 
 
 def _kind_of(key: str) -> str:
@@ -382,8 +410,9 @@ class StoreWorker:
         self._gaps = GapTracker(set(), grace_s=max(1.0, 2 * settings.status_period_s))
         self._labels_deferred: OrderedDict[tuple[str, int], int] = OrderedDict()  # (robot, seq) -> fetch tries
         self._retention: protocol.RetentionStatus | None = None
-        self._idle = asyncio.Event()  # set while nothing is queued or being written
+        self._idle = asyncio.Event()  # set while nothing is queued, being prepared or being written
         self._idle.set()
+        self._in_hand = 0
         self._freed = asyncio.Event()  # set when a slot was freed
         self._t0 = time.monotonic()
 
@@ -452,6 +481,7 @@ class StoreWorker:
     def _accept(self, message: Message) -> None:
         """Loop side: an admitted message joins the queue (and counts as on its way for the gap check)."""
         self._idle.clear()
+        self._in_hand += 1
         self.counters.received[_kind_of(message.key_expr)] += 1
         seq = _pair_seq(message.key_expr)
         if seq is not None:
@@ -473,45 +503,69 @@ class StoreWorker:
     # -- writing -------------------------------------------------------------
 
     async def _write(self, sink: Sink) -> None:
-        assert self._gate is not None
+        """Prepare messages while the ones before them are committed, those ready together."""
+        ready: asyncio.Queue[tuple[Message, Prepared | None]] = asyncio.Queue(maxsize=COMMIT_BATCH)
+        preparing = asyncio.create_task(self._prepare(sink, ready), name="prepare")
+        try:
+            while True:
+                batch = [await ready.get()]
+                while not ready.empty():
+                    batch.append(ready.get_nowait())
+                try:
+                    await self._commit(sink, [prepared for _, prepared in batch if prepared is not None])
+                finally:
+                    for message, _ in batch:
+                        self._done_with(message)
+        finally:
+            await cancel_all([preparing])
+
+    async def _prepare(self, sink: Sink, ready: asyncio.Queue[tuple[Message, Prepared | None]]) -> None:
         while True:
             message = await self._queue.get()
             try:
-                await self._write_one(sink, message)
-            finally:
-                seq = _pair_seq(message.key_expr)
-                if seq is not None:
-                    self._gaps.pending[seq] -= 1
-                    if self._gaps.pending[seq] <= 0:
-                        del self._gaps.pending[seq]
-                self._gate.release()
-                self._freed.set()
-                if self._queue.empty():
-                    self._idle.set()
-
-    async def _write_one(self, sink: Sink, message: Message) -> None:
-        """Write one message, retrying for as long as the storage refuses it."""
-        while True:
-            try:
-                kind, seq, outcome = await _to_thread_to_the_end(sink.write, message)
-                break
-            except DatasetWriteError as exc:
-                self._trouble(exc)
-                await asyncio.sleep(self.settings.retry_s)  # retry pacing while the disk is full
+                prepared: Prepared | None = await _to_thread_to_the_end(sink.prepare, message)
             except (protocol.ProtocolError, DatasetError, ValueError) as exc:
                 self.counters.failed += 1
                 seq = _pair_seq(message.key_expr)
                 if seq is not None:
                     self._gaps.failed.add(seq)
                 log.warning("cannot store %s: %s", message.key_expr, exc)
-                return
+                prepared = None
+            await ready.put((message, prepared))
+
+    def _done_with(self, message: Message) -> None:
+        """A message left the writer's hands (written, refused, or a duplicate): its slot is free."""
+        assert self._gate is not None
+        seq = _pair_seq(message.key_expr)
+        if seq is not None:
+            self._gaps.pending[seq] -= 1
+            if self._gaps.pending[seq] <= 0:
+                del self._gaps.pending[seq]
+        self._gate.release()
+        self._freed.set()
+        self._in_hand -= 1
+        if self._in_hand == 0:
+            self._idle.set()
+
+    async def _commit(self, sink: Sink, batch: list[Prepared]) -> None:
+        """Commit prepared messages, retrying for as long as the storage refuses them."""
+        if not batch:
+            return
+        while True:
+            try:
+                outcomes = await _to_thread_to_the_end(sink.commit, batch)
+                break
+            except DatasetWriteError as exc:
+                self._trouble(exc)
+                await asyncio.sleep(self.settings.retry_s)  # retry pacing while the disk is full
         self._recovered()
-        if outcome == "written":
-            self.counters.written[kind] += 1
-        else:
-            self.counters.duplicates += 1
-        if kind == "pair":
-            self._gaps.present.add(seq)
+        for prepared, outcome in zip(batch, outcomes):
+            if outcome == "written":
+                self.counters.written[prepared.kind] += 1
+            else:
+                self.counters.duplicates += 1
+            if prepared.kind == "pair":
+                self._gaps.present.add(prepared.seq)
 
     def _trouble(self, exc: DatasetError) -> None:
         """The storage refused a write: say so (once per state), and stop holding up the daemon."""
@@ -650,13 +704,13 @@ class StoreWorker:
         )
 
 
-async def _to_thread_to_the_end(fn: Callable[[Message], tuple[str, int, Outcome]], message: Message) -> tuple[str, int, Outcome]:
-    """``fn(message)`` in a thread that, if the caller is cancelled, still ends before we go.
+async def _to_thread_to_the_end(fn: Callable[[A], R], arg: A) -> R:
+    """``fn(arg)`` in a thread that, if the caller is cancelled, still ends before we go.
 
     A cancelled ``to_thread`` leaves its thread running; the dataset must
     not be closed under a write in progress.
     """
-    job = asyncio.ensure_future(asyncio.to_thread(fn, message))
+    job = asyncio.ensure_future(asyncio.to_thread(fn, arg))
     try:
         return await asyncio.shield(job)
     except asyncio.CancelledError:

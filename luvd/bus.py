@@ -128,10 +128,14 @@ async def reaching(cfg: ZenohConfig, *, timeout: float | None = None, retry_s: f
 
 
 class Payload(bytes):
-    """A sample's bytes, copied out of Zenoh's buffers; ``to_bytes()`` as on ZBytes."""
+    """A sample's bytes, copied out of Zenoh's buffers; ``to_bytes()`` as on ZBytes.
+
+    ``to_bytes()`` returns the object itself: it already is bytes, and a
+    second copy of a pair costs milliseconds.
+    """
 
     def to_bytes(self) -> bytes:
-        return bytes(self)
+        return self
 
 
 @dataclass(frozen=True, slots=True)

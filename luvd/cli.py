@@ -109,6 +109,12 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-label.json"), help="where to write the JSON")
     b.set_defaults(run=_bench_label)
+    b = bench.add_parser("store", help="storage writer throughput and memory for 1280x720 pairs with labels")
+    b.add_argument("--pairs", type=int, default=150, help="pairs per run, one run per wire encoding (default 150)")
+    b.add_argument("--dir", type=Path, help="where the bench datasets go, on the disk to measure (default: the temp dir)")
+    b.add_argument("--json", action="store_true", help="print the results as JSON")
+    b.add_argument("--out", type=Path, default=Path("bench-store.json"), help="where to write the JSON")
+    b.set_defaults(run=_bench_store)
     return p
 
 
@@ -197,6 +203,14 @@ async def _bench_cycle(args: argparse.Namespace) -> int:
     from .bench.cycle import run_cycle_bench
 
     return await run_cycle_bench(pairs=args.pairs, as_json=args.json, out=args.out)
+
+
+async def _bench_store(args: argparse.Namespace) -> int:
+    from .bench.store import run_store_bench
+
+    if args.pairs < 1:
+        raise LuvdError(f"--pairs must be at least 1, got {args.pairs}")
+    return await run_store_bench(pairs=args.pairs, as_json=args.json, out=args.out, directory=args.dir)
 
 
 async def _bench_label(args: argparse.Namespace) -> int:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import difflib
 import math
 import re
+import zlib
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Final, Self
 
@@ -818,7 +819,32 @@ def decode_reply(data: bytes) -> CaptureReply | ErrorReply:
 # Images.
 
 
-def _check_array(array: object, err: type[LuvdError], what: str = "image") -> None:
+@dataclass(frozen=True, slots=True)
+class EncodedImage:
+    """A PNG image kept as it came off the wire, its header checked, its pixels not.
+
+    For subscribers that only move images: the storage writer writes the
+    bytes as they are, and decompressing six 720p PNGs would cost it more
+    than writing them. :meth:`PairMessage.decode` yields these only when
+    asked (``pixels=False``); everything else sees arrays.
+    """
+
+    data: bytes
+    shape: tuple[int, ...]
+    dtype: str  # "uint8" or "uint16"
+
+    def decode(self) -> np.ndarray:
+        return _png_pixels(self.data, self.shape, self.dtype, "image")
+
+
+#: An image in a shot: an array, or (decoded with ``pixels=False``) a PNG not yet decompressed.
+Image = np.ndarray | EncodedImage
+
+
+def _check_array(array: object, err: type[LuvdError], what: str = "image", *, encoded: bool = False) -> None:
+    """``encoded``: an :class:`EncodedImage` passes too (its header was checked when it was decoded)."""
+    if encoded and isinstance(array, EncodedImage):
+        return
     if not isinstance(array, np.ndarray):
         raise err(f"{what} must be a numpy array, got {type(array).__name__}")
     if array.dtype.kind != "u" or array.dtype.itemsize not in (1, 2):
@@ -829,7 +855,7 @@ def _check_array(array: object, err: type[LuvdError], what: str = "image") -> No
         raise err(f"{what} sides must be 1 to {MAX_IMAGE_SIDE} pixels, got shape {array.shape}")
 
 
-def encode_image(array: np.ndarray, enc: str) -> dict[str, Any]:
+def encode_image(array: Image, enc: str) -> dict[str, Any]:
     """The wire map of one image: ``{enc, shape, dtype, data}``.
 
     ``raw`` is the C-order samples, little-endian (what shared memory moves
@@ -839,10 +865,15 @@ def encode_image(array: np.ndarray, enc: str) -> dict[str, Any]:
     (OpenCV order) in ``raw``; a PNG file stores them as RGB, as PNG does.
 
     An unknown ``enc`` is a caller's bug (``ValueError``); an array the wire
-    cannot carry (dtype, shape, channels) is a :class:`ProtocolError`.
+    cannot carry (dtype, shape, channels) is a :class:`ProtocolError`. An
+    :class:`EncodedImage` goes out as the PNG it is, or decompressed for ``raw``.
     """
     if enc not in IMAGE_ENCODINGS:
         raise ValueError(f"image encoding must be one of {IMAGE_ENCODINGS}, got {enc!r} (JPEG is never used: it is lossy)")
+    if isinstance(array, EncodedImage):
+        if enc == "png":
+            return {"enc": enc, "shape": list(array.shape), "dtype": array.dtype, "data": array.data}
+        array = array.decode()
     _check_array(array, ProtocolError)
     name = "uint8" if array.dtype.itemsize == 1 else "uint16"
     if enc == "raw":
@@ -862,10 +893,13 @@ def decode_image(obj: dict[str, Any]) -> np.ndarray:
     it before writing to it. A PNG header is checked against ``shape``
     before it is decompressed.
     """
-    return _decode_image(obj, "image")
+    image = _decode_image(obj, "image")
+    assert isinstance(image, np.ndarray)
+    return image
 
 
-def _decode_image(obj: object, where: str) -> np.ndarray:
+def _decode_image(obj: object, where: str, *, pixels: bool = True) -> Image:
+    """One wire image; with ``pixels=False`` a PNG stays an :class:`EncodedImage`."""
     f = _Fields(obj, where)
     enc = f.string("enc")
     if enc not in IMAGE_ENCODINGS:
@@ -903,6 +937,47 @@ def _decode_image(obj: object, where: str) -> np.ndarray:
     height = int.from_bytes(data[20:24], "big")
     if (height, width) != shape[:2]:
         raise ProtocolError(f"{where}: PNG is {height} x {width} but shape says {list(shape)}")
+    if not pixels:
+        _check_png_file(data, shape, dtype_name, where)
+        return EncodedImage(data, shape, dtype_name)
+    return _png_pixels(data, shape, dtype_name, where)
+
+
+#: PNG colour type for each channel count we carry (grey, RGB, RGBA).
+_PNG_COLOUR_TYPES: Final = {1: 0, 3: 2, 4: 6}
+
+
+def _check_png_file(data: bytes, shape: tuple[int, ...], dtype_name: str, where: str) -> None:
+    """Without decompressing: the header matches ``shape`` and ``dtype``, and every chunk's CRC holds.
+
+    That is as much as can be known of a PNG short of inflating it, and it
+    catches what a link or a disk could do to it, at a fraction of a
+    millisecond per megabyte.
+    """
+    depth, colour = data[24], data[25]
+    channels = shape[2] if len(shape) == 3 else 1
+    want_depth = 8 if dtype_name == "uint8" else 16
+    if depth != want_depth or colour != _PNG_COLOUR_TYPES.get(channels):
+        raise ProtocolError(
+            f"{where}: PNG has bit depth {depth} and colour type {colour}, but the message says {list(shape)} {dtype_name}"
+        )
+    view = memoryview(data)
+    at = len(_PNG_SIGNATURE)
+    while at + 12 <= len(data):
+        length = int.from_bytes(view[at : at + 4], "big")
+        end = at + 8 + length
+        if end + 4 > len(data):
+            break
+        if zlib.crc32(view[at + 4 : end]) != int.from_bytes(view[end : end + 4], "big"):
+            raise ProtocolError(f"{where}: PNG chunk {bytes(view[at + 4 : at + 8])!r} at byte {at} fails its CRC")
+        if view[at + 4 : at + 8] == b"IEND":
+            return
+        at = end + 4
+    raise ProtocolError(f"{where}: PNG data is truncated (no IEND chunk)")
+
+
+def _png_pixels(data: bytes, shape: tuple[int, ...], dtype_name: str, where: str) -> np.ndarray:
+    dtype = _DTYPES[dtype_name]
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise ProtocolError(f"{where}: PNG data could not be decoded")
@@ -952,33 +1027,33 @@ class CameraShot:
     Equality is identity (arrays have no single truth value).
     """
 
-    std: np.ndarray
+    std: Image
     t_std: float
     std_exposure: float
     std_gain: float
-    uv: list[np.ndarray]
+    uv: list[Image]
     uv_exposures: list[float]
     uv_gain: float
     t_uv: list[float]
     verify: dict[str, float]
     white_balance_k: int | None = None
-    uv_fused: np.ndarray | None = None
+    uv_fused: Image | None = None
     _wire: dict[str, dict[str, Any]] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         err = ProtocolError
-        _check_array(self.std, err, "std image")
+        _check_array(self.std, err, "std image", encoded=True)
         if type(self.uv) is not list or not self.uv:
             raise err("field 'uv' must be a non-empty list of images")
         for i, image in enumerate(self.uv):
-            _check_array(image, err, f"uv image {i}")
+            _check_array(image, err, f"uv image {i}", encoded=True)
         if len(self.uv_exposures) != len(self.uv) or len(self.t_uv) != len(self.uv):
             raise err(
                 f"fields 'uv', 'uv_exposures' and 't_uv' must have one entry per UV exposure,"
                 f" got {len(self.uv)}, {len(self.uv_exposures)} and {len(self.t_uv)}"
             )
         if self.uv_fused is not None:
-            _check_array(self.uv_fused, err, "fused uv image")
+            _check_array(self.uv_fused, err, "fused uv image", encoded=True)
         for key in VERIFY_KEYS:
             if key not in self.verify:
                 raise err(f"field 'verify' has no {key!r}")
@@ -1007,21 +1082,21 @@ class CameraShot:
         }
 
     @classmethod
-    def _from_fields(cls, f: _Fields) -> Self:
+    def _from_fields(cls, f: _Fields, *, pixels: bool = True) -> Self:
         verify = f.sub("verify")
         fused = f.get("uv_fused", optional=True)
         return cls(
-            std=_decode_image(f.get("std"), f.path("std")),
+            std=_decode_image(f.get("std"), f.path("std"), pixels=pixels),
             t_std=f.number("t_std"),
             std_exposure=f.number("std_exposure"),
             std_gain=f.number("std_gain"),
-            uv=[_decode_image(image, f"{f.path('uv')}[{i}]") for i, image in enumerate(f.array("uv"))],
+            uv=[_decode_image(image, f"{f.path('uv')}[{i}]", pixels=pixels) for i, image in enumerate(f.array("uv"))],
             uv_exposures=_float_list(f.array("uv_exposures"), f.path("uv_exposures")),
             uv_gain=f.number("uv_gain"),
             t_uv=_float_list(f.array("t_uv"), f.path("t_uv")),
             verify={key: verify.number(key) for key in VERIFY_KEYS},
             white_balance_k=f.opt_integer("white_balance_k"),
-            uv_fused=None if fused is None else _decode_image(fused, f.path("uv_fused")),
+            uv_fused=None if fused is None else _decode_image(fused, f.path("uv_fused"), pixels=pixels),
         )
 
 
@@ -1089,7 +1164,8 @@ class PairMessage:
         return _pack(self.to_map(enc))
 
     @classmethod
-    def decode(cls, data: bytes) -> Self:
+    def decode(cls, data: bytes, *, pixels: bool = True) -> Self:
+        """Validate and build a pair; ``pixels=False`` leaves PNG images compressed (see :class:`EncodedImage`)."""
         f = _open_message(data, "pair", "pair")
         lights = f.mapping("lights")
         cameras = f.mapping("cameras")
@@ -1106,7 +1182,10 @@ class PairMessage:
             t_request=f.number("t_request"),
             t_published=f.number("t_published"),
             lights={name: {"role": _Fields(light, f"pair.lights.{name}").string("role")} for name, light in lights.items()},
-            cameras={name: CameraShot._from_fields(_Fields(shot, f"pair.cameras.{name}")) for name, shot in cameras.items()},
+            cameras={
+                name: CameraShot._from_fields(_Fields(shot, f"pair.cameras.{name}"), pixels=pixels)
+                for name, shot in cameras.items()
+            },
             meta={} if meta is None else meta,
             coalesced_with=[] if coalesced is None else _str_list(f.array("coalesced_with"), f.path("coalesced_with")),
         )

@@ -21,6 +21,7 @@ from luvd.protocol import (
     CameraStatus,
     CaptureReply,
     CaptureRequest,
+    EncodedImage,
     ErrorReply,
     LightStatus,
     LiveFrame,
@@ -590,6 +591,72 @@ def png_map(image: np.ndarray, **changes: Any) -> dict[str, Any]:
 def test_decode_image_rejects_mismatches(wire: dict[str, Any], fragment: str) -> None:
     with pytest.raises(ProtocolError, match=fragment):
         decode_image(wire)
+
+
+def png_still_compressed(wire: dict[str, Any]) -> EncodedImage:
+    """What ``pixels=False`` makes of one wire image (through a pair, the public way in)."""
+    pair = make_pair()
+    body = pair.to_map("png")
+    body["cameras"]["cam1"]["std"] = wire
+    image = PairMessage.decode(msgpack.packb(body), pixels=False).cameras["cam1"].std
+    assert isinstance(image, EncodedImage)
+    return image
+
+
+def chunk_offset(data: bytes, kind: bytes) -> int:
+    at = 8
+    while data[at + 4 : at + 8] != kind:
+        at += 12 + int.from_bytes(data[at : at + 4], "big")
+    return at
+
+
+def corrupt_idat(data: bytes) -> bytes:
+    at = chunk_offset(data, b"IDAT") + 8
+    return data[:at] + bytes([data[at] ^ 0xFF]) + data[at + 1 :]
+
+
+@pytest.mark.parametrize(
+    ("shape", "dtype"), [((6, 8, 3), np.uint8), ((6, 8), np.uint8), ((6, 8, 1), np.uint16), ((6, 8, 4), np.uint8)]
+)
+def test_a_png_kept_compressed_is_the_same_file_and_decodes_to_the_same_pixels(shape: tuple[int, ...], dtype: Any) -> None:
+    array = random_image(shape, dtype)
+    wire = encode_image(array, "png")
+    image = png_still_compressed(wire)
+    assert image.data == wire["data"] and image.shape == shape and image.dtype == np.dtype(dtype).name
+    assert np.array_equal(image.decode(), array)
+    # Out again: as the same PNG, or as raw pixels.
+    assert encode_image(image, "png")["data"] == wire["data"]
+    assert decode_image(encode_image(image, "raw")).tobytes() == array.tobytes()
+
+
+@pytest.mark.parametrize(
+    ("wire", "fragment"),
+    [
+        (png_map(random_image((6, 8, 3)), shape=[8, 6, 3]), "PNG is 6 x 8"),
+        (png_map(random_image((6, 8, 3)), shape=[6, 8]), "colour type 2"),
+        (png_map(random_image((6, 8, 3)), dtype="uint16"), "bit depth 8"),
+        (png_map(random_image((6, 8), np.uint16), dtype="uint8"), "bit depth 16"),
+        (image_map(enc="png"), "not a PNG"),
+    ],
+)
+def test_a_png_kept_compressed_is_still_checked_against_its_header(wire: dict[str, Any], fragment: str) -> None:
+    with pytest.raises(ProtocolError, match=fragment):
+        png_still_compressed(wire)
+
+
+def test_a_png_kept_compressed_must_be_whole_and_pass_its_crcs() -> None:
+    data = encode_image(random_image((6, 8, 3)), "png")["data"]
+    with pytest.raises(ProtocolError, match="IDAT.*CRC"):
+        png_still_compressed(png_map(random_image((6, 8, 3)), data=corrupt_idat(data)))
+    with pytest.raises(ProtocolError, match="truncated"):
+        png_still_compressed(png_map(random_image((6, 8, 3)), data=data[: chunk_offset(data, b"IEND")]))
+
+
+def test_pixels_false_leaves_raw_images_as_arrays() -> None:
+    pair = make_pair()
+    back = PairMessage.decode(pair.encode("raw"), pixels=False)
+    assert_pairs_equal(pair, back)
+    assert all(isinstance(shot.std, np.ndarray) for shot in back.cameras.values())
 
 
 # ---------------------------------------------------------------- pair

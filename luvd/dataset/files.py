@@ -14,7 +14,8 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from concurrent.futures import Executor, wait
 from pathlib import Path
 
 from .errors import write_error
@@ -67,21 +68,35 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[written:]
 
 
-def _write_temp(directory: Path, name: str, data: bytes) -> tuple[Path, int]:
-    """Write ``data`` under a fresh temporary name; returns the path and the open fd.
+def _place_temp(directory: Path, name: str, data: bytes) -> Path:
+    """Write and fsync ``data`` under a fresh temporary name in ``directory``.
 
-    The caller fsyncs every file of a record after writing them all (on
-    ext4 the first fsync then flushes them together) and renames them.
+    On any failure the temporary file is gone before the error propagates.
     """
     temp = directory / f"{TEMP_PREFIX}{name}.{secrets.token_hex(4)}"
     fd = os.open(temp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, _FILE_MODE)
     try:
         _write_all(fd, data)
+        os.fsync(fd)
     except BaseException:
         os.close(fd)
         _remove(temp)
         raise
-    return temp, fd
+    # The file is on disk; nothing here reads it again soon (training reads a
+    # dataset later, if ever in this boot), and cached pages of it would push
+    # out other files and make every later write reclaim memory first. On the
+    # 2-core lab machine this more than doubles a long write's rate.
+    with contextlib.suppress(OSError):
+        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+    os.close(fd)
+    return temp
+
+
+def _try_place(directory: Path, name: str, data: bytes) -> Path | OSError:
+    try:
+        return _place_temp(directory, name, data)
+    except OSError as exc:
+        return exc
 
 
 def _remove(path: Path) -> None:
@@ -89,42 +104,50 @@ def _remove(path: Path) -> None:
         path.unlink()
 
 
-def commit_files(directory: Path, files: Mapping[str, bytes]) -> None:
-    """Commit every ``name -> bytes`` of ``files`` into ``directory`` (which exists).
+def commit_files(directory: Path, files: Mapping[str, bytes], *, executor: Executor | None = None) -> None:
+    """Commit every ``name -> bytes`` of ``files`` into ``directory`` (which exists); see :func:`commit_many`."""
+    commit_many([(directory, files)], executor=executor)
 
-    All files are written, then fsynced, then renamed, then the directory
-    is fsynced once. On any failure, the temporary files and the
-    files this call already renamed are removed (they belong to a record
-    that is not committed yet), and a ``DatasetWriteError`` is raised.
+
+def commit_many(batch: Sequence[tuple[Path, Mapping[str, bytes]]], *, executor: Executor | None = None) -> None:
+    """Commit the files of several directories (which exist) at once.
+
+    Every file is written and fsynced under a temporary name, then all are
+    renamed in order, then each directory is fsynced once. With an
+    ``executor`` the files are written and fsynced side by side: the
+    kernel's share of writing megabytes is CPU work that two cores halve,
+    and fsyncs waiting together share the journal's commits. On any
+    failure, the temporary files and the files this call already renamed
+    are removed (they belong to records that are not committed yet), and a
+    ``DatasetWriteError`` naming the first path that failed is raised.
     """
-    temps: dict[str, Path] = {}
-    fds: list[int] = []
+    jobs = [(directory, name, data) for directory, files in batch for name, data in files.items()]
+    if executor is None:
+        results = [_try_place(*job) for job in jobs]
+    else:
+        futures = [executor.submit(_try_place, *job) for job in jobs]
+        wait(futures)
+        results = [future.result() for future in futures]
+    temps = [(directory / name, got) for (directory, name, _), got in zip(jobs, results) if isinstance(got, Path)]
+    failed = [(directory / name, got) for (directory, name, _), got in zip(jobs, results) if isinstance(got, OSError)]
     placed: list[Path] = []
-    current = directory
+    current = failed[0][0] if failed else batch[0][0]
     try:
-        try:
-            for name, data in files.items():
-                current = directory / name
-                temps[name], fd = _write_temp(directory, name, data)
-                fds.append(fd)
-            for (name, temp), fd in zip(temps.items(), fds):
-                current = directory / name
-                os.fsync(fd)
-        finally:
-            for fd in fds:
-                os.close(fd)
-        for name, temp in temps.items():
-            current = directory / name
-            os.rename(temp, current)
-            placed.append(current)
-        current = directory
-        fsync_dir(directory)
+        if failed:
+            raise failed[0][1]
+        for final, temp in temps:
+            current = final
+            os.rename(temp, final)
+            placed.append(final)
+        for directory in dict.fromkeys(directory for directory, _ in batch):
+            current = directory
+            fsync_dir(directory)
     except OSError as exc:
-        for path in (*temps.values(), *placed):
+        for path in (*(temp for _, temp in temps), *placed):
             _remove(path)
         raise write_error(current, exc) from None
     except BaseException:
-        for path in (*temps.values(), *placed):
+        for path in (*(temp for _, temp in temps), *placed):
             _remove(path)
         raise
 

@@ -3,17 +3,19 @@
 This is the only module that knows both the wire messages and the files, so
 the sidecar JSON schemas (docs/dataset.md) are defined here. Images are
 lossless PNG only: a PNG the message already carries is written as it came
-(labels' masks always, a pair's images when it was PNG-encoded in this
-process), anything else is encoded once with OpenCV's default, fastest
-settings, as the wire does.
+(labels' masks always; a pair's images when they came PNG-encoded, or were
+PNG-encoded in this process), anything else is encoded once with OpenCV's
+default, fastest settings, as the wire does.
 """
 
 from __future__ import annotations
 
 import base64
+import hashlib
 import json
 import math
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field, replace
 from typing import Any, Final
 
 import cv2
@@ -23,6 +25,9 @@ from .. import protocol
 from . import layout
 
 SIDECAR_VERSION: Final = 1
+
+#: Applies a function to every item, like the builtin ``map`` or ``Executor.map``.
+Mapper = Callable[[Callable[[protocol.Image], bytes], Iterable[protocol.Image]], Iterator[bytes]]
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,15 +46,32 @@ class Draft:
     t: float
     dir: str
     files: dict[str, bytes]
+    #: SHA-256 of each file, hex; filled by :meth:`hashed`, else computed at commit.
+    digests: dict[str, str] = field(default_factory=dict)
+
+    def hashed(self, mapper: Callable[[Callable[[bytes], str], Iterable[bytes]], Iterator[str]] = map) -> Draft:
+        """This draft with every file's digest, computed before the commit needs it."""
+        digests = dict(zip(self.files, mapper(sha256_hex, self.files.values())))
+        return replace(self, digests=digests)
 
 
-def pair_draft(pair: protocol.PairMessage) -> Draft:
-    """The files of a pair: per camera its std PNG and one PNG per UV exposure, then pair.json."""
+def sha256_hex(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def pair_draft(pair: protocol.PairMessage, *, mapper: Mapper = map) -> Draft:
+    """The files of a pair: per camera its std PNG and one PNG per UV exposure, then pair.json.
+
+    PNG compression is the costly part of storing raw images (about 25 ms
+    per 720p image here), and OpenCV's encoder releases the GIL, so a
+    ``mapper`` such as a thread pool's ``map`` spreads a pair over cores.
+    """
     directory = layout.pair_dir(pair.robot, pair.seq, pair.pair_id)
     files: dict[str, bytes] = {}
     images: dict[str, Any] = {}
+    pngs = _pair_pngs(pair, mapper)
     for camera, shot in pair.cameras.items():
-        std_png, uv_pngs = _shot_pngs(shot)
+        std_png, uv_pngs = pngs[camera]
         files[layout.std_name(camera)] = std_png
         uv_names = [layout.uv_name(camera, i) for i in range(len(uv_pngs))]
         files.update(zip(uv_names, uv_pngs))
@@ -84,17 +106,35 @@ def labels_draft(labels: protocol.LabelMessage) -> Draft:
     )
 
 
-def _shot_pngs(shot: protocol.CameraShot) -> tuple[bytes, list[bytes]]:
-    """The PNG files of one shot, reusing the wire's PNG bytes when the shot has them.
+def _pair_pngs(pair: protocol.PairMessage, mapper: Mapper) -> dict[str, tuple[bytes, list[bytes]]]:
+    """Every camera's std and UV PNG files, reusing PNG bytes wherever the pair has them.
 
-    ``CameraShot`` caches its wire form per encoding; a shot that was already
-    PNG-encoded for publishing (a writer in the daemon's process) then costs
-    no second compression. A shot decoded from a message holds arrays only.
+    ``CameraShot`` caches its wire form per encoding, so a shot that was
+    already PNG-encoded for publishing (a writer in the daemon's process)
+    costs no second compression; a pair decoded with ``pixels=False`` from a
+    PNG-encoded message holds :class:`~luvd.protocol.EncodedImage` instead
+    of arrays. Only raw arrays are compressed, all of the pair's at once.
     """
-    wire = getattr(shot, "_wire", {}).get("png")
-    if wire is not None:
-        return wire["std"]["data"], [image["data"] for image in wire["uv"]]
-    return encode_png(shot.std), [encode_png(image) for image in shot.uv]
+    out: dict[str, tuple[bytes, list[bytes]]] = {}
+    todo: list[tuple[str, list[protocol.Image]]] = []
+    for camera, shot in pair.cameras.items():
+        wire = getattr(shot, "_wire", {}).get("png")
+        if wire is not None:
+            out[camera] = (wire["std"]["data"], [image["data"] for image in wire["uv"]])
+        else:
+            todo.append((camera, [shot.std, *shot.uv]))
+    pngs = iter(list(mapper(png_bytes, [image for _, shot_images in todo for image in shot_images])))
+    for camera, shot_images in todo:
+        files = [next(pngs) for _ in shot_images]
+        out[camera] = (files[0], files[1:])
+    return {camera: out[camera] for camera in pair.cameras}
+
+
+def png_bytes(image: protocol.Image) -> bytes:
+    """The PNG file of one image: as it came, or compressed now."""
+    if isinstance(image, protocol.EncodedImage):
+        return image.data
+    return encode_png(image)
 
 
 def encode_png(image: np.ndarray) -> bytes:
@@ -105,7 +145,7 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def _image_entry(name: str, image: np.ndarray) -> dict[str, Any]:
+def _image_entry(name: str, image: protocol.Image) -> dict[str, Any]:
     return {"file": name, "shape": list(image.shape), "dtype": str(image.dtype)}
 
 

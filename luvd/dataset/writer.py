@@ -17,32 +17,36 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import hashlib
 import json
 import logging
 import os
 import threading
 import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import TracebackType
-from typing import Self
+from typing import Self, TypeVar
 
 from .. import protocol
 from . import layout
 from .errors import DatasetError, DatasetLockedError, NotADatasetError, write_error
 from .files import (
     append_durably,
-    commit_files,
+    commit_many,
     ensure_dirs,
     fsync_dir,
     remove_files,
     write_atomic,
 )
 from .index import FileEntry, IndexScan, Record, read_index
-from .records import Draft, labels_draft, pair_draft
+from .records import Draft, labels_draft, pair_draft, sha256_hex
 from .verify import Problem, check_sizes
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 class DatasetWriter:
@@ -65,8 +69,13 @@ class DatasetWriter:
     by one thread.
     """
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, *, threads: int = 4) -> None:
+        """``threads``: how many compress a pair's raw images, and write a record's files, side by side."""
+        if threads < 1:
+            raise ValueError(f"threads must be at least 1, got {threads}")
         self.root = Path(root)
+        self.threads = threads
+        self._pool: ThreadPoolExecutor | None = None
         self._mutex = threading.Lock()
         self._lock_fd: int | None = None
         self._pairs: dict[str, Record] = {}
@@ -93,11 +102,15 @@ class DatasetWriter:
             except BaseException:
                 self._unlock()
                 raise
+            self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="dataset") if self.threads > 1 else None
         return self
 
     def close(self) -> None:
         """Release the lock. Committed records are already durable."""
         with self._mutex:
+            if self._pool is not None:
+                self._pool.shutdown()
+                self._pool = None
             self._unlock()
 
     def __enter__(self) -> Self:
@@ -132,14 +145,9 @@ class DatasetWriter:
 
     def add_pair(self, pair: protocol.PairMessage) -> bool:
         """Commit one pair; ``False`` if it was already present (nothing written)."""
-        with self._mutex:
-            self._check_open()
-            if pair.pair_id in self._pairs:
-                return False
-            record = self._commit(pair_draft(pair))
-            self._pairs[record.pair_id] = record
-            self._seqs.setdefault(record.robot, set()).add(record.seq)
-            return True
+        if self.has_pair(pair.pair_id):
+            return False
+        return self.commit(self.prepare_pair(pair))
 
     def add_labels(self, labels: protocol.LabelMessage) -> bool:
         """Commit one pair's labels; ``False`` if labels for it were already present.
@@ -149,38 +157,88 @@ class DatasetWriter:
         by pair id once it is committed. The first labels committed for a
         pair are kept; later ones (another worker's) are ignored.
         """
+        if self.has_labels(labels.pair_id):
+            return False
+        return self.commit(self.prepare_labels(labels))
+
+    def prepare_pair(self, pair: protocol.PairMessage) -> Draft:
+        """Everything of a pair's commit but the disk: its files (raw images compressed) and their digests.
+
+        Touches nothing on disk and takes no lock, so one thread can prepare
+        the next record while another commits this one; :meth:`commit` then
+        writes it.
+        """
+        self._check_open()
+        return pair_draft(pair, mapper=self._map).hashed(self._map)
+
+    def prepare_labels(self, labels: protocol.LabelMessage) -> Draft:
+        """As :meth:`prepare_pair`, for a pair's labels."""
+        self._check_open()
+        return labels_draft(labels).hashed(self._map)
+
+    def commit(self, draft: Draft) -> bool:
+        """Commit a prepared record; ``False`` if its pair (or labels) is already present."""
+        return self.commit_batch([draft])[0]
+
+    def commit_batch(self, drafts: Sequence[Draft]) -> list[bool]:
+        """Commit prepared records together: one index append, one fsync per directory.
+
+        A pair and its labels share a directory, and a writer that is behind
+        has several records ready: committing them as one saves the fsyncs
+        that dominate a small record. All of them are committed, or (on an
+        error) none. ``False`` for a record already present, or repeated in
+        the batch.
+        """
         with self._mutex:
             self._check_open()
-            if labels.pair_id in self._labels:
-                return False
-            record = self._commit(labels_draft(labels))
-            self._labels[record.pair_id] = record
-            return True
+            fresh: list[Draft] = []
+            taken: set[tuple[str, str]] = set()
+            for draft in drafts:
+                table = self._pairs if draft.kind == layout.KIND_PAIR else self._labels
+                if draft.pair_id not in table and (draft.kind, draft.pair_id) not in taken:
+                    taken.add((draft.kind, draft.pair_id))
+                    fresh.append(draft)
+            for record in self._commit(fresh):
+                table = self._pairs if record.kind == layout.KIND_PAIR else self._labels
+                table[record.pair_id] = record
+                if record.kind == layout.KIND_PAIR:
+                    self._seqs.setdefault(record.robot, set()).add(record.seq)
+            return [any(d is draft for d in fresh) for draft in drafts]
 
-    def _commit(self, draft: Draft) -> Record:
-        """Files first, index line last: the line is the commit point."""
-        directory = self.root / draft.dir
-        ensure_dirs(self.root, draft.dir)
-        commit_files(directory, draft.files)
-        record = Record(
-            kind=draft.kind,
-            pair_id=draft.pair_id,
-            seq=draft.seq,
-            robot=draft.robot,
-            rig=draft.rig,
-            t=draft.t,
-            dir=draft.dir,
-            files=tuple(
-                FileEntry(layout.join(draft.dir, name), len(data), hashlib.sha256(data).hexdigest())
-                for name, data in draft.files.items()
-            ),
-        )
+    def _map(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
+        """``map`` over the writer's threads (the builtin one without them)."""
+        pool = self._pool
+        return map(fn, items) if pool is None else pool.map(fn, items)
+
+    def _commit(self, drafts: Sequence[Draft]) -> list[Record]:
+        """Files first, index lines last: the lines are the commit point."""
+        if not drafts:
+            return []
+        for draft in drafts:
+            ensure_dirs(self.root, draft.dir)
+        commit_many([(self.root / d.dir, d.files) for d in drafts], executor=self._pool)
+        records = [
+            Record(
+                kind=d.kind,
+                pair_id=d.pair_id,
+                seq=d.seq,
+                robot=d.robot,
+                rig=d.rig,
+                t=d.t,
+                dir=d.dir,
+                files=tuple(
+                    FileEntry(layout.join(d.dir, name), len(data), d.digests.get(name) or sha256_hex(data))
+                    for name, data in d.files.items()
+                ),
+            )
+            for d in drafts
+        ]
         try:
-            append_durably(self.root / layout.INDEX, record.to_line())
+            append_durably(self.root / layout.INDEX, b"".join(record.to_line() for record in records))
         except BaseException:
-            remove_files([directory / name for name in draft.files])
+            remove_files([self.root / d.dir / name for d in drafts for name in d.files])
             raise
-        return record
+        return records
 
     # ------------------------------------------------------------ opening
 

@@ -100,6 +100,32 @@ def test_a_shot_already_png_encoded_is_written_without_recompressing(tmp_path: P
     assert (item.directory / "cam0.uv.1.png").read_bytes() == wire["cameras"]["cam0"]["uv"][1]["data"]
 
 
+def test_a_png_pair_kept_compressed_is_written_as_it_came(tmp_path: Path) -> None:
+    # What the storage writer does: no PNG is decompressed, none compressed again.
+    pair = make_pair()
+    data = pair.encode("png")
+    wire = protocol.PairMessage.decode(data).to_map("png")  # the PNGs as sent
+    received = protocol.PairMessage.decode(data, pixels=False)
+    with DatasetWriter(tmp_path) as writer:
+        writer.add_pair(received)
+    item = open_dataset(tmp_path)[0]
+    for cam in ("cam0", "cam1"):
+        assert (item.directory / f"{cam}.std.png").read_bytes() == wire["cameras"][cam]["std"]["data"]
+        assert np.array_equal(item.std(cam), pair.cameras[cam].std)
+        assert all(np.array_equal(a, b) for a, b in zip(item.uv(cam), pair.cameras[cam].uv, strict=True))
+
+
+def test_writer_threads_write_the_same_files_as_one_thread(tmp_path: Path) -> None:
+    pair = make_pair()
+    for threads in (1, 3):
+        with DatasetWriter(tmp_path / str(threads), threads=threads) as writer:
+            writer.add_pair(protocol.PairMessage.decode(pair.encode("raw")))
+    one, three = (read_index(tmp_path / n).records[0].files for n in ("1", "3"))
+    assert [(f.path, f.sha256) for f in one] == [(f.path, f.sha256) for f in three]
+    with pytest.raises(ValueError, match="threads"):
+        DatasetWriter(tmp_path / "0", threads=0)
+
+
 def test_uint16_and_single_channel_images_keep_shape_and_dtype(tmp_path: Path) -> None:
     shot = make_shot(5)
     deep = protocol.CameraShot(
