@@ -21,16 +21,12 @@ fi
 if [ ! -x .venv/bin/python ]; then
   "$python" -m venv .venv
 fi
-# torch is only needed by the optional [train] extra; when it is installed,
-# pin the CPU build that lies on this machine's disk first (a bare "torch"
-# would download several GB of CUDA).
-if [ "${LUVD_TRAIN:-0}" = 1 ]; then
-  .venv/bin/pip install --quiet torch==2.13.0
-  extras="dev,train"
-else
-  extras="dev"
-fi
-.venv/bin/pip install --quiet --disable-pip-version-check -e ".[${extras}]"
+# torch comes with the optional [train] extra (training, evaluation, live
+# inference; the daemon, labeller and store never import it). Pin the CPU
+# build that lies on this machine's disk first: a bare "torch" would
+# download several GB of CUDA.
+.venv/bin/pip install --quiet --disable-pip-version-check torch==2.13.0
+.venv/bin/pip install --quiet --disable-pip-version-check -e ".[dev,train]"
 
 case "$job" in
   demo)  exec .venv/bin/luvd demo "$@" ;;
