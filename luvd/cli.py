@@ -81,6 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, help="dataset directory to write (default: a new temporary directory)")
     s.set_defaults(run=_demo)
 
+    from clients.infer import add_command as add_infer
     from clients.labeller import add_command as add_label
     from clients.store import add_command as add_store
 
@@ -88,6 +89,8 @@ def _parser() -> argparse.ArgumentParser:
     from .export import add_command as add_export
     from .labelling.calibrate import add_command as add_calibrate
     from .labelling.evaluate import add_command as add_eval_labels
+    from .learn.commands import add_eval, deferred
+    from .learn.testset import add_command as add_testset
 
     add_label(sub)
     add_store(sub)
@@ -95,6 +98,9 @@ def _parser() -> argparse.ArgumentParser:
     add_calibrate(sub)
     add_dataset(sub)
     add_export(sub)
+    add_testset(sub)
+    add_eval(sub)
+    add_infer(sub)
 
     s = sub.add_parser("bench", help="benchmarks on the simulated rig")
     bench = s.add_subparsers(metavar="BENCH")
@@ -115,6 +121,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-store.json"), help="where to write the JSON")
     b.set_defaults(run=_bench_store)
+    b = bench.add_parser("infer", help="live inference fps at 640x360 and frame-to-prediction latency over Zenoh")
+    b.add_argument("--json", action="store_true", help="print the results as JSON")
+    b.add_argument("--out", type=Path, default=Path("bench-infer.json"), help="where to write the JSON")
+    b.set_defaults(run=deferred("luvd.bench.infer", "run_bench"), command="bench infer")
     return p
 
 

@@ -162,6 +162,8 @@ async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool, o
         "cycle_s_p50": _pct([c for s in stats.values() for c in s.cycle_s], 50),
         "cycle_s_p95": _pct([c for s in stats.values() for c in s.cycle_s], 95),
         "unverified_published": len(unverified),
+        # Which, and why (the audit's words, or "no robot got it"): a failure seen once must be explainable.
+        "unverified_details": [u if ":" in u else f"{u}: published, but no robot got it in a reply" for u in unverified][:20],
         "pairs_received": len(watcher.pairs),
         "verification_failures": sum(s.verification_failures for s in stats.values()),
         "toggles_per_pair": toggles_per_pair,

@@ -1995,3 +1995,493 @@ class StoreStatus:
             queue_limit=f.integer("queue_limit"),
             gap_ranges=ranges,
         )
+
+
+# --------------------------------------------------------------------------
+# Live inference (inference workers -> viewers, dashboards, storage).
+
+#: The worker kind of live inference workers, in their token and status keys.
+INFER_KIND: Final = "infer"
+INFER_STATES: Final = ("running", "stopping")
+#: What a model predicts: one mask per class, or one keypoint heatmap per class.
+PRED_TASKS: Final = ("seg", "keypoints")
+#: The most keypoints one class of one prediction may carry: a heatmap of
+#: noise has thousands of peaks, and nobody downstream wants them.
+MAX_PRED_KEYPOINTS: Final = 256
+
+_MODEL_HASH_RE: Final = re.compile(r"[0-9a-f]{16}")
+_MAX_MODEL_ID: Final = 256
+
+
+def pred_selector(rig: str) -> str:
+    """Every camera's predictions (not the quality metrics, which are deeper)."""
+    return f"luv/{validate_name('rig', rig)}/pred/*"
+
+
+def pred_quality_key(rig: str, robot: str, seq: int) -> str:
+    """Where live inference publishes its IoU against the labels of pair ``seq``.
+
+    Under ``pred/quality/``, with the pair's robot and seq, so a dashboard
+    subscribes to ``luv/<rig>/pred/quality/**`` and storage can match each
+    metric to its pair by key alone, as for labels.
+    """
+    return (
+        f"luv/{validate_name('rig', rig)}/pred/quality/{validate_name('robot', robot)}"
+        f"/{_check_seq(seq, InvalidRequest)}"
+    )
+
+
+def pred_quality_selector(rig: str, robot: str | None = None) -> str:
+    """The quality metrics of one robot's pairs, or of every robot's when ``None``."""
+    who = "*" if robot is None else validate_name("robot", robot)
+    return f"luv/{validate_name('rig', rig)}/pred/quality/{who}/*"
+
+
+def _check_model(m: Any, err: type[LuvdError]) -> None:
+    """``model`` names the model for humans; ``model_hash`` tells two models apart."""
+    if type(m.model) is not str or not m.model or len(m.model) > _MAX_MODEL_ID:
+        raise err(f"field 'model' must be a str of 1 to {_MAX_MODEL_ID} characters, {_got(m.model)}")
+    if type(m.model_hash) is not str or _MODEL_HASH_RE.fullmatch(m.model_hash) is None:
+        raise err(f"field 'model_hash' must be 16 lowercase hex digits, {_got(m.model_hash)}")
+
+
+def _check_task(task: object, err: type[LuvdError]) -> None:
+    if task not in PRED_TASKS:
+        raise err(f"field 'task' must be one of {PRED_TASKS}, got {_show(task)}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class PredClass:
+    """One class's prediction on one frame.
+
+    ``mask_png`` is the probability thresholded at the message's
+    ``threshold``: an 8-bit greyscale PNG of 0 and 255 at the frame's
+    ``shape``, as a label's mask is, so a viewer overlays both the same way.
+    ``area`` counts its 255 pixels. ``keypoints`` are ``(x, y)`` heatmap
+    peaks in pixels, strongest first, for keypoint models only (at most
+    :data:`MAX_PRED_KEYPOINTS`). ``score`` is the highest probability of the
+    class anywhere in the frame: a confidence that needs no mask decoding.
+    """
+
+    shape: tuple[int, int]
+    mask_png: bytes
+    area: int
+    score: float
+    keypoints: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        err = ProtocolError
+        h, w = _check_shape2(self.shape, err, "field 'shape'")
+        _check_png_header(self.mask_png, self.shape, err, "field 'mask'")
+        if type(self.area) is not int or not 0 <= self.area <= h * w:
+            raise err(f"field 'area' must be an int from 0 to {h * w} (pixels), {_got(self.area)}")
+        _finite(self.score, err, "field 'score'", 0.0, 1.0)
+        if type(self.keypoints) is not tuple:
+            raise err(f"field 'keypoints' must be an array of [x, y], {_got(self.keypoints)}")
+        if len(self.keypoints) > MAX_PRED_KEYPOINTS:
+            raise err(f"field 'keypoints' holds at most {MAX_PRED_KEYPOINTS} points, got {len(self.keypoints)}")
+        for i, point in enumerate(self.keypoints):
+            if type(point) is not tuple or len(point) != 2:
+                raise err(f"field 'keypoints'[{i}] must be [x, y], {_got(point)}")
+            _finite(point[0], err, f"field 'keypoints'[{i}] x", 0.0, float(w))
+            _finite(point[1], err, f"field 'keypoints'[{i}] y", 0.0, float(h))
+
+    @classmethod
+    def from_mask(cls, mask: np.ndarray, **fields: Any) -> Self:
+        """Build from a 0/255 ``uint8`` mask, PNG-encoding it; ``area`` is counted here."""
+        if not isinstance(mask, np.ndarray) or mask.dtype != np.uint8 or mask.ndim != 2:
+            raise ProtocolError(f"a mask must be a 2-D uint8 array, got {getattr(mask, 'shape', type(mask).__name__)}")
+        ok, buf = cv2.imencode(".png", np.ascontiguousarray(mask))
+        if not ok:
+            raise ProtocolError(f"OpenCV could not PNG-encode a mask of shape {mask.shape}")
+        fields.setdefault("area", int(cv2.countNonZero(mask)))
+        return cls(shape=(int(mask.shape[0]), int(mask.shape[1])), mask_png=buf.tobytes(), **fields)
+
+    def mask(self) -> np.ndarray:
+        """The mask, decompressed and checked: ``uint8``, ``shape``, only 0 and 255."""
+        image = cv2.imdecode(np.frombuffer(self.mask_png, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        if image is None or image.shape != self.shape or image.dtype != np.uint8:
+            raise ProtocolError(f"the mask PNG does not decode to a {self.shape[0]} x {self.shape[1]} uint8 image")
+        if cv2.countNonZero(image) != cv2.countNonZero(cv2.compare(image, 255, cv2.CMP_EQ)):
+            raise ProtocolError("a mask holds only 0 and 255, this one holds other values")
+        return image
+
+    def to_map(self) -> dict[str, Any]:
+        return {
+            "mask": {"enc": "png", "shape": list(self.shape), "dtype": "uint8", "data": self.mask_png},
+            "area": self.area,
+            "score": float(self.score),
+            "keypoints": [[float(x), float(y)] for x, y in self.keypoints],
+        }
+
+    @classmethod
+    def _from_fields(cls, f: _Fields) -> Self:
+        mask = f.sub("mask")
+        if mask.string("enc") != "png":
+            raise ProtocolError(f"field {mask.path('enc')!r} must be 'png' (masks are always PNG)")
+        if mask.string("dtype") != "uint8":
+            raise ProtocolError(f"field {mask.path('dtype')!r} must be 'uint8'")
+        shape = tuple(_want_int(n, f"{mask.path('shape')}[{i}]") for i, n in enumerate(mask.array("shape")))
+        _check_shape2(shape, ProtocolError, f"field {mask.path('shape')!r}")
+        _check_png_header(mask.get("data"), shape, ProtocolError, f"field {mask.path('data')!r}")  # type: ignore[arg-type]
+        keypoints = f.array("keypoints")
+        if len(keypoints) > MAX_PRED_KEYPOINTS:
+            raise ProtocolError(f"field {f.path('keypoints')!r} holds at most {MAX_PRED_KEYPOINTS} points")
+        return cls(
+            shape=shape,  # type: ignore[arg-type]
+            mask_png=mask.get("data"),
+            area=f.integer("area"),
+            score=f.number("score"),
+            keypoints=tuple(_point(p, f"{f.path('keypoints')}[{i}]") for i, p in enumerate(keypoints)),
+        )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class PredMessage:
+    """A model's prediction on one live frame, at :func:`pred_key` ``(rig, camera)``.
+
+    ``seq`` and ``t`` are the source :class:`LiveFrame`'s, so a viewer lays
+    the masks over the very frame they came from, and ``t_pred - t`` is the
+    latency from exposure to prediction. ``skipped`` counts this camera's
+    frames since the previous prediction that were never predicted: the
+    worker always takes the newest frame, and says how many it passed over.
+    ``infer_ms`` is the network alone; ``total_ms`` adds decoding the frame
+    and encoding the masks. Every class of the model has an entry.
+    """
+
+    rig: str
+    camera: str
+    seq: int
+    t: float
+    t_pred: float
+    worker: str
+    model: str
+    model_hash: str
+    task: str
+    threshold: float
+    shape: tuple[int, int]
+    classes: dict[str, PredClass]
+    infer_ms: float
+    total_ms: float
+    skipped: int = 0
+    v: int = PROTOCOL_VERSION
+
+    def __post_init__(self) -> None:
+        err = ProtocolError
+        if self.v != PROTOCOL_VERSION:
+            raise err(f"unsupported protocol version v={self.v!r}")
+        _check_name("rig", self.rig, err, "field 'rig': ")
+        _check_name("camera", self.camera, err, "field 'camera': ")
+        _check_name("worker", self.worker, err, "field 'worker': ")
+        _check_seq(self.seq, err, "field 'seq'")
+        _finite(self.t, err, "field 't'")
+        _finite(self.t_pred, err, "field 't_pred'")
+        _check_model(self, err)
+        _check_task(self.task, err)
+        _finite(self.threshold, err, "field 'threshold'", 0.0, 1.0)
+        _check_shape2(self.shape, err, "field 'shape'")
+        if not self.classes:
+            raise err("field 'classes' must hold at least one class")
+        for name, pred in self.classes.items():
+            _check_name("class", name, err, "field 'classes': ")
+            if not isinstance(pred, PredClass):
+                raise err(f"class {name!r} must be a PredClass, got {type(pred).__name__}")
+            if pred.shape != self.shape:
+                raise err(f"class {name!r} has a {pred.shape} mask on a {self.shape} frame")
+            if pred.keypoints and self.task != "keypoints":
+                raise err(f"class {name!r} has keypoints, but task {self.task!r} predicts none")
+        _finite(self.infer_ms, err, "field 'infer_ms'")
+        _finite(self.total_ms, err, "field 'total_ms'")
+        _check_count(self.skipped, err, "field 'skipped'")
+
+    @property
+    def key(self) -> str:
+        return pred_key(self.rig, self.camera)
+
+    @property
+    def latency_ms(self) -> float:
+        """From the frame's exposure to this prediction (clocks of two hosts, if two)."""
+        return (self.t_pred - self.t) * 1e3
+
+    def to_map(self) -> dict[str, Any]:
+        return {
+            "v": self.v,
+            "rig": self.rig,
+            "camera": self.camera,
+            "seq": self.seq,
+            "t": float(self.t),
+            "t_pred": float(self.t_pred),
+            "worker": self.worker,
+            "model": self.model,
+            "model_hash": self.model_hash,
+            "task": self.task,
+            "threshold": float(self.threshold),
+            "shape": list(self.shape),
+            "classes": {name: pred.to_map() for name, pred in self.classes.items()},
+            "infer_ms": float(self.infer_ms),
+            "total_ms": float(self.total_ms),
+            "skipped": self.skipped,
+        }
+
+    def encode(self) -> bytes:
+        return _pack(self.to_map())
+
+    @classmethod
+    def decode(cls, data: bytes) -> Self:
+        f = _open_message(data, "prediction", "pred")
+        shape = tuple(_want_int(n, f"{f.path('shape')}[{i}]") for i, n in enumerate(f.array("shape")))
+        classes = f.mapping("classes")
+        _check_names_map(classes, "class", f.path("classes"))
+        return cls(
+            rig=f.string("rig"),
+            camera=f.string("camera"),
+            seq=f.integer("seq"),
+            t=f.number("t"),
+            t_pred=f.number("t_pred"),
+            worker=f.string("worker"),
+            model=f.string("model"),
+            model_hash=f.string("model_hash"),
+            task=f.string("task"),
+            threshold=f.number("threshold"),
+            shape=shape,  # type: ignore[arg-type]
+            classes={name: PredClass._from_fields(_Fields(c, f"{f.path('classes')}.{name}")) for name, c in classes.items()},
+            infer_ms=f.number("infer_ms"),
+            total_ms=f.number("total_ms"),
+            skipped=f.opt_integer("skipped") or 0,
+        )
+
+
+def _check_ious(value: object, err: type[LuvdError], where: str) -> None:
+    """A map class -> IoU in [0, 1], or nil where neither mask has a pixel (IoU undefined)."""
+    if type(value) is not dict:
+        raise err(f"{where} must be a map, {_got(value)}")
+    for name, iou in value.items():
+        _check_name("class", name, err, f"{where}: ")
+        if iou is not None:
+            _finite(iou, err, f"{where}.{name}", 0.0, 1.0)
+
+
+def _iou_map(value: object, path: str) -> dict[str, float | None]:
+    if type(value) is not dict:
+        raise ProtocolError(f"field {path!r} must be a map, {_got(value)}")
+    return {
+        _want_str(name, f"{path} key"): None if iou is None else _want_float(iou, f"{path}.{name}")
+        for name, iou in value.items()
+    }
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PredQuality:
+    """How well the deployed model agrees with the fresh UV labels of one pair.
+
+    Published by an inference worker at :func:`pred_quality_key` once it
+    has both a pair and its :class:`LabelMessage` (same ``pair_id``): it
+    predicts on each camera's std image and compares the thresholded masks
+    with the label's. ``cameras`` maps camera -> class -> IoU, for the
+    classes both the model and the labels have; an IoU is ``None`` when
+    neither mask has a pixel (nothing to agree on). ``miou`` is the mean of
+    the defined IoUs, ``None`` if there is none. ``threshold_hash`` is the
+    label's, so a change of colour rules is told from a change of model.
+    """
+
+    pair_id: str
+    seq: int
+    rig: str
+    robot: str
+    worker: str
+    model: str
+    model_hash: str
+    threshold: float
+    threshold_hash: str
+    t: float
+    infer_ms: float
+    cameras: dict[str, dict[str, float | None]]
+    miou: float | None = None
+    v: int = PROTOCOL_VERSION
+
+    def __post_init__(self) -> None:
+        err = ProtocolError
+        _check_pair_header(self)
+        _check_name("worker", self.worker, err, "field 'worker': ")
+        _check_model(self, err)
+        _finite(self.threshold, err, "field 'threshold'", 0.0, 1.0)
+        if type(self.threshold_hash) is not str or not self.threshold_hash:
+            raise err(f"field 'threshold_hash' must be a non-empty str, {_got(self.threshold_hash)}")
+        _finite(self.t, err, "field 't'")
+        _finite(self.infer_ms, err, "field 'infer_ms'")
+        if type(self.cameras) is not dict or not self.cameras:
+            raise err("field 'cameras' must hold at least one camera")
+        for name, ious in self.cameras.items():
+            _check_name("camera", name, err, "field 'cameras': ")
+            _check_ious(ious, err, f"field 'cameras.{name}'")
+        if self.miou is not None:
+            _finite(self.miou, err, "field 'miou'", 0.0, 1.0)
+
+    @property
+    def key(self) -> str:
+        return pred_quality_key(self.rig, self.robot, self.seq)
+
+    def to_map(self) -> dict[str, Any]:
+        return {
+            "v": self.v,
+            "pair_id": self.pair_id,
+            "seq": self.seq,
+            "rig": self.rig,
+            "robot": self.robot,
+            "worker": self.worker,
+            "model": self.model,
+            "model_hash": self.model_hash,
+            "threshold": float(self.threshold),
+            "threshold_hash": self.threshold_hash,
+            "t": float(self.t),
+            "infer_ms": float(self.infer_ms),
+            "cameras": {
+                cam: {name: None if iou is None else float(iou) for name, iou in ious.items()}
+                for cam, ious in self.cameras.items()
+            },
+            "miou": None if self.miou is None else float(self.miou),
+        }
+
+    def encode(self) -> bytes:
+        return _pack(self.to_map())
+
+    @classmethod
+    def decode(cls, data: bytes) -> Self:
+        f = _open_message(data, "prediction quality", "pred_quality")
+        cameras = f.mapping("cameras")
+        _check_names_map(cameras, "camera", f.path("cameras"))
+        return cls(
+            pair_id=f.string("pair_id"),
+            seq=f.integer("seq"),
+            rig=f.string("rig"),
+            robot=f.string("robot"),
+            worker=f.string("worker"),
+            model=f.string("model"),
+            model_hash=f.string("model_hash"),
+            threshold=f.number("threshold"),
+            threshold_hash=f.string("threshold_hash"),
+            t=f.number("t"),
+            infer_ms=f.number("infer_ms"),
+            cameras={cam: _iou_map(ious, f"{f.path('cameras')}.{cam}") for cam, ious in cameras.items()},
+            miou=f.opt_number("miou"),
+        )
+
+
+_INFER_COUNTERS: Final = (
+    "frames_received", "frames_predicted", "frames_skipped", "pairs_received", "labels_received",
+    "quality_published", "unmatched", "malformed", "failed", "quality_n",
+)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class InferStatus:
+    """An inference worker's periodic report, at :func:`worker_status_key` with kind ``infer``.
+
+    Counters run since the worker started. ``frames_received`` live frames
+    reached it; each was predicted (``frames_predicted``), passed over for a
+    newer one (``frames_skipped``: the ring held one frame, and a newer one
+    took its place), ``malformed`` or ``failed``. ``unmatched`` counts pairs
+    and labels that left the worker's small matching window without their
+    partner (no labeller runs, or a label came very late). ``iou`` is the
+    mean IoU per class over the last ``quality_n`` quality measurements (at
+    most ``quality_window``), and ``miou`` their mean: the deployed model's
+    running agreement with the UV labels.
+    """
+
+    rig: str
+    worker: str
+    version: str
+    state: str
+    t: float
+    uptime_s: float
+    camera: str
+    model: str
+    model_hash: str
+    task: str
+    threshold: float
+    frames_received: int = 0
+    frames_predicted: int = 0
+    frames_skipped: int = 0
+    pairs_received: int = 0
+    labels_received: int = 0
+    quality_published: int = 0
+    unmatched: int = 0
+    malformed: int = 0
+    failed: int = 0
+    last_infer_ms: float | None = None
+    iou: dict[str, float | None] = field(default_factory=dict)
+    miou: float | None = None
+    quality_n: int = 0
+    quality_window: int = 1
+    v: int = PROTOCOL_VERSION
+
+    def __post_init__(self) -> None:
+        err = ProtocolError
+        if self.v != PROTOCOL_VERSION:
+            raise err(f"unsupported protocol version v={self.v!r}")
+        _check_name("rig", self.rig, err, "field 'rig': ")
+        _check_name("worker", self.worker, err, "field 'worker': ")
+        _check_name("camera", self.camera, err, "field 'camera': ")
+        if self.state not in INFER_STATES:
+            raise err(f"field 'state' must be one of {INFER_STATES}, got {_show(self.state)}")
+        _check_model(self, err)
+        _check_task(self.task, err)
+        _finite(self.threshold, err, "field 'threshold'", 0.0, 1.0)
+        for key in _INFER_COUNTERS:
+            _check_count(getattr(self, key), err, f"field {key!r}")
+        if type(self.quality_window) is not int or self.quality_window < 1:
+            raise err(f"field 'quality_window' must be an int >= 1, {_got(self.quality_window)}")
+        if self.last_infer_ms is not None:
+            _finite(self.last_infer_ms, err, "field 'last_infer_ms'")
+        _check_ious(self.iou, err, "field 'iou'")
+        if self.miou is not None:
+            _finite(self.miou, err, "field 'miou'", 0.0, 1.0)
+
+    def to_map(self) -> dict[str, Any]:
+        m: dict[str, Any] = {
+            "v": self.v,
+            "rig": self.rig,
+            "worker": self.worker,
+            "version": self.version,
+            "state": self.state,
+            "t": float(self.t),
+            "uptime_s": float(self.uptime_s),
+            "camera": self.camera,
+            "model": self.model,
+            "model_hash": self.model_hash,
+            "task": self.task,
+            "threshold": float(self.threshold),
+        }
+        m.update({key: getattr(self, key) for key in _INFER_COUNTERS})
+        m.update({
+            "last_infer_ms": None if self.last_infer_ms is None else float(self.last_infer_ms),
+            "iou": {name: None if iou is None else float(iou) for name, iou in self.iou.items()},
+            "miou": None if self.miou is None else float(self.miou),
+            "quality_window": self.quality_window,
+        })
+        return m
+
+    def encode(self) -> bytes:
+        return _pack(self.to_map())
+
+    @classmethod
+    def decode(cls, data: bytes) -> Self:
+        f = _open_message(data, "infer status", "infer_status")
+        return cls(
+            rig=f.string("rig"),
+            worker=f.string("worker"),
+            version=f.string("version"),
+            state=f.string("state"),
+            t=f.number("t"),
+            uptime_s=f.number("uptime_s"),
+            camera=f.string("camera"),
+            model=f.string("model"),
+            model_hash=f.string("model_hash"),
+            task=f.string("task"),
+            threshold=f.number("threshold"),
+            **{key: f.integer(key) for key in _INFER_COUNTERS},  # type: ignore[arg-type]
+            last_infer_ms=f.opt_number("last_infer_ms"),
+            iou=_iou_map(f.mapping("iou"), f.path("iou")),
+            miou=f.opt_number("miou"),
+            quality_window=f.integer("quality_window"),
+        )

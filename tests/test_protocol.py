@@ -1190,3 +1190,219 @@ def test_label_decoders_raise_only_protocol_error(data: bytes) -> None:
             decoder(data)
         except ProtocolError:
             pass
+
+
+# ---------------------------------------------------------------- live inference
+
+from luvd.protocol import (  # the inference section keeps its own imports
+    INFER_KIND,
+    InferStatus,
+    PredClass,
+    PredMessage,
+    PredQuality,
+    pred_quality_key,
+    pred_quality_selector,
+    pred_selector,
+)
+
+
+def test_pred_keys() -> None:
+    assert pred_key("lab", "cam0") == "luv/lab/pred/cam0"
+    assert pred_selector("lab") == "luv/lab/pred/*"
+    assert pred_quality_key("lab", "arm-1", 42) == "luv/lab/pred/quality/arm-1/42"
+    assert pred_quality_selector("lab") == "luv/lab/pred/quality/*/*"
+    assert pred_quality_selector("lab", "arm-1") == "luv/lab/pred/quality/arm-1/*"
+    assert worker_status_key("lab", INFER_KIND, "cam0") == "luv/lab/worker/infer/cam0/status"
+    for bad in BAD_NAMES:
+        with pytest.raises(InvalidRequest):
+            pred_quality_key("lab", bad, 1)
+    with pytest.raises(InvalidRequest):
+        pred_quality_key("lab", "arm-1", -1)
+
+
+def make_pred(**changes: Any) -> PredMessage:
+    fields: dict[str, Any] = {
+        "rig": "lab", "camera": "cam0", "seq": 17, "t": 1_700_000_000.25, "t_pred": 1_700_000_000.3, "worker": "cam0",
+        "model": "cable-v3", "model_hash": "0123456789abcdef", "task": "keypoints", "threshold": 0.5, "shape": (24, 32),
+        "classes": {
+            "cable": PredClass.from_mask(make_mask(), score=0.97),
+            "corner": PredClass.from_mask(np.zeros((24, 32), np.uint8), score=0.25, keypoints=((8.5, 5.5), (31.0, 0.0))),
+        },
+        "infer_ms": 34.5, "total_ms": 41.0, "skipped": 3,
+    }
+    fields.update(changes)
+    return PredMessage(**fields)
+
+
+def assert_preds_equal(a: PredMessage, b: PredMessage) -> None:
+    for name in ("v", "rig", "camera", "seq", "t", "t_pred", "worker", "model", "model_hash", "task", "threshold",
+                 "shape", "infer_ms", "total_ms", "skipped"):
+        assert getattr(a, name) == getattr(b, name), name
+    assert a.classes.keys() == b.classes.keys()
+    for name in a.classes:
+        p, q = a.classes[name], b.classes[name]
+        assert (p.shape, p.mask_png, p.area, p.score, p.keypoints) == (q.shape, q.mask_png, q.area, q.score, q.keypoints)
+        assert np.array_equal(p.mask(), q.mask())
+
+
+def test_pred_round_trip_keeps_masks_exact() -> None:
+    pred = make_pred()
+    back = PredMessage.decode(pred.encode())
+    assert_preds_equal(pred, back)
+    assert back.key == "luv/lab/pred/cam0" and back.latency_ms == pytest.approx(50.0)
+    assert back.classes["cable"].area == 115 and np.array_equal(back.classes["cable"].mask(), make_mask())
+    wire = msgpack.unpackb(pred.encode())
+    mask = wire["classes"]["cable"]["mask"]
+    assert (mask["enc"], mask["shape"], mask["dtype"]) == ("png", [24, 32], "uint8")
+    assert wire["classes"]["corner"]["keypoints"] == [[8.5, 5.5], [31.0, 0.0]] and wire["t"] == 1_700_000_000.25
+
+
+def test_pred_decoder_ignores_unknown_fields_but_not_unknown_v() -> None:
+    wire = make_pred().to_map()
+    wire["gpu"] = "none"
+    wire["classes"]["cable"]["logit_mean"] = 1.5
+    del wire["skipped"]  # optional: 0 when absent
+    assert_preds_equal(make_pred(skipped=0), PredMessage.decode(pack(wire)))
+    with pytest.raises(ProtocolError, match="v=2"):
+        PredMessage.decode(pack(wire | {"v": 2}))
+
+
+def mutate_pred(change: Any) -> bytes:
+    wire = make_pred().to_map()
+    change(wire)
+    return pack(wire)
+
+
+def pcable(w: dict[str, Any]) -> dict[str, Any]:
+    return w["classes"]["cable"]
+
+
+@pytest.mark.parametrize(
+    ("change", "fragment"),
+    [
+        (lambda w: w.pop("t"), "'pred.t' is missing"),
+        (lambda w: w.update(seq=-1), "seq"),
+        (lambda w: w.update(seq=1.0), "seq"),
+        (lambda w: w.update(camera="c/0"), "camera"),
+        (lambda w: w.update(worker="*"), "worker"),
+        (lambda w: w.update(model=""), "model"),
+        (lambda w: w.update(model_hash="0123"), "model_hash"),
+        (lambda w: w.update(task="detect"), "task"),
+        (lambda w: w.update(threshold=1.5), "threshold"),
+        (lambda w: w.update(t=float("inf")), "'t'"),
+        (lambda w: w.update(shape=[24]), "shape"),
+        (lambda w: w.update(shape=[12, 32]), "mask on a"),
+        (lambda w: w.update(classes={}), "at least one class"),
+        (lambda w: w["classes"].update({"a b": pcable(w)}), "class"),
+        (lambda w: w.update(infer_ms=-1.0), "infer_ms"),
+        (lambda w: w.update(skipped=-1), "skipped"),
+        (lambda w: w.update(task="seg"), "predicts none"),
+        (lambda w: pcable(w)["mask"].update(enc="raw"), "png"),
+        (lambda w: pcable(w)["mask"].update(dtype="uint16"), "uint8"),
+        (lambda w: pcable(w)["mask"].update(shape=[24, 31]), "PNG is 24 x 32"),
+        (lambda w: pcable(w)["mask"].update(data=b"\x89PNG junk"), "not a PNG"),
+        (lambda w: pcable(w)["mask"].update(data=encode_image(np.zeros((24, 32, 3), np.uint8), "png")["data"]), "greyscale"),
+        (lambda w: pcable(w).update(area=24 * 32 + 1), "area"),
+        (lambda w: pcable(w).update(area=True), "area"),
+        (lambda w: pcable(w).update(score=1.01), "score"),
+        (lambda w: pcable(w).update(score=None), "score"),
+        (lambda w: pcable(w).update(keypoints=[[1.0]]), "keypoints"),
+        (lambda w: pcable(w).update(keypoints=[[99.0, 1.0]]), "keypoints"),
+        (lambda w: pcable(w).update(keypoints=[[1.0, 1.0]] * 257), "at most 256"),
+        (lambda w: pcable(w).pop("keypoints"), "keypoints"),
+    ],
+)
+def test_bad_preds_raise_protocol_error(change: Any, fragment: str) -> None:
+    with pytest.raises(ProtocolError, match=fragment):
+        PredMessage.decode(mutate_pred(change))
+
+
+def make_quality(**changes: Any) -> PredQuality:
+    fields: dict[str, Any] = {
+        "pair_id": "0123456789abcdef0123456789abcdef", "seq": 42, "rig": "lab", "robot": "arm-1", "worker": "cam0",
+        "model": "cable-v3", "model_hash": "0123456789abcdef", "threshold": 0.5, "threshold_hash": "e445a034a9ead41e",
+        "t": 1_700_000_003.0, "infer_ms": 70.5,
+        "cameras": {"cam0": {"cable": 0.8125, "towel": None}, "cam1": {"cable": 0.5}}, "miou": 0.65625,
+    }
+    fields.update(changes)
+    return PredQuality(**fields)
+
+
+@pytest.mark.parametrize("miou", [0.65625, None])
+def test_pred_quality_round_trip(miou: float | None) -> None:
+    quality = make_quality(miou=miou)
+    assert PredQuality.decode(quality.encode()) == quality
+    assert quality.key == "luv/lab/pred/quality/arm-1/42"
+
+
+def test_pred_quality_ignores_unknown_fields_rejects_bad_ones() -> None:
+    wire = make_quality().to_map()
+    wire["dice"] = {"cam0": {}}
+    assert PredQuality.decode(pack(wire)) == make_quality()
+    for change, fragment in [
+        ({"v": 9}, "v=9"),
+        ({"pair_id": "XYZ"}, "pair_id"),
+        ({"seq": True}, "seq"),
+        ({"robot": "a/b"}, "robot"),
+        ({"model_hash": "G" * 16}, "model_hash"),
+        ({"threshold_hash": ""}, "threshold_hash"),
+        ({"cameras": {}}, "cameras"),
+        ({"cameras": {"c*": {}}}, "camera"),
+        ({"cameras": {"cam0": {"cable": 1.5}}}, "cable"),
+        ({"cameras": {"cam0": {"cable": "high"}}}, "cable"),
+        ({"cameras": {"cam0": {"a b": 0.5}}}, "class"),
+        ({"cameras": {"cam0": [0.5]}}, "map"),
+        ({"miou": -0.1}, "miou"),
+    ]:
+        with pytest.raises(ProtocolError, match=fragment):
+            PredQuality.decode(pack(wire | change))
+
+
+def make_infer_status(**changes: Any) -> InferStatus:
+    fields: dict[str, Any] = {
+        "rig": "lab", "worker": "cam0", "version": "0.1.0", "state": "running", "t": 1_700_000_000.0, "uptime_s": 12.5,
+        "camera": "cam0", "model": "cable-v3", "model_hash": "0123456789abcdef", "task": "seg", "threshold": 0.5,
+        "frames_received": 120, "frames_predicted": 100, "frames_skipped": 18, "pairs_received": 4,
+        "labels_received": 4, "quality_published": 3, "unmatched": 1, "malformed": 1, "failed": 1,
+        "last_infer_ms": 35.5, "iou": {"cable": 0.75, "towel": None}, "miou": 0.75, "quality_n": 3,
+        "quality_window": 100,
+    }
+    fields.update(changes)
+    return InferStatus(**fields)
+
+
+@pytest.mark.parametrize(("last", "miou"), [(35.5, 0.75), (None, None)])
+def test_infer_status_round_trip(last: float | None, miou: float | None) -> None:
+    status = make_infer_status(last_infer_ms=last, miou=miou)
+    assert InferStatus.decode(status.encode()) == status
+
+
+def test_infer_status_ignores_unknown_fields_rejects_bad_ones() -> None:
+    wire = make_infer_status().to_map()
+    wire["gpu_mem"] = 0
+    assert InferStatus.decode(pack(wire)) == make_infer_status()
+    for change, fragment in [
+        ({"state": "idle"}, "state"),
+        ({"v": 9}, "v=9"),
+        ({"frames_skipped": -1}, "frames_skipped"),
+        ({"malformed": 1.0}, "malformed"),
+        ({"quality_window": 0}, "quality_window"),
+        ({"camera": "*"}, "camera"),
+        ({"task": "detect"}, "task"),
+        ({"iou": {"cable": 2.0}}, "cable"),
+        ({"iou": [1]}, "iou"),
+        ({"miou": "x"}, "miou"),
+    ]:
+        with pytest.raises(ProtocolError, match=fragment):
+            InferStatus.decode(pack(wire | change))
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.binary(max_size=200) | msgpack_values.map(pack) | msgpack_values.map(lambda v: pack({"v": 1, "classes": {"c": v}}))
+       | msgpack_values.map(lambda v: pack({"v": 1, "cameras": {"c": v}, "iou": v})))
+def test_inference_decoders_raise_only_protocol_error(data: bytes) -> None:
+    for decoder in (PredMessage.decode, PredQuality.decode, InferStatus.decode):
+        try:
+            decoder(data)
+        except ProtocolError:
+            pass
