@@ -89,7 +89,7 @@ def _parser() -> argparse.ArgumentParser:
     from .export import add_command as add_export
     from .labelling.calibrate import add_command as add_calibrate
     from .labelling.evaluate import add_command as add_eval_labels
-    from .learn.commands import add_eval, deferred
+    from .learn.commands import add_eval, add_train, deferred
     from .learn.testset import add_command as add_testset
 
     add_label(sub)
@@ -99,6 +99,7 @@ def _parser() -> argparse.ArgumentParser:
     add_dataset(sub)
     add_export(sub)
     add_testset(sub)
+    add_train(sub)
     add_eval(sub)
     add_infer(sub)
 
@@ -121,6 +122,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-store.json"), help="where to write the JSON")
     b.set_defaults(run=_bench_store)
+    b = bench.add_parser("train", help="U-Net training step time and images per second, bf16 against fp32")
+    b.add_argument("--json", action="store_true", help="print the results as JSON")
+    b.add_argument("--out", type=Path, default=Path("bench-train.json"), help="where to write the JSON")
+    b.set_defaults(run=deferred("luvd.bench.train", "run_bench"), command="bench train")
     b = bench.add_parser("infer", help="live inference fps at 640x360 and frame-to-prediction latency over Zenoh")
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-infer.json"), help="where to write the JSON")

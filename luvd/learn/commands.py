@@ -47,3 +47,28 @@ def add_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--out", type=Path, default=None, help="also write the JSON to this file")
     p.set_defaults(run=deferred("luvd.learn.evaluate"), command="eval")
+
+
+def add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``luvd train``."""
+    p = sub.add_parser("train", help="train a U-Net on a dataset's labels (masks or keypoints), on the CPU")
+    p.add_argument("dataset", type=Path, metavar="DATASET", help="the dataset directory written by luvd store")
+    p.add_argument("--task", required=True, choices=("seg", "keypoints"), help="seg: one mask per class; keypoints: one heatmap per keypoint class")
+    p.add_argument("--out", type=Path, required=True, help="the model file to write (its card goes beside it)")
+    p.add_argument("--epochs", type=int, default=None, help="epochs (default 30, or what fits --minutes)")
+    p.add_argument("--minutes", type=float, default=None, help="time budget: the run is planned to end within it")
+    p.add_argument("--size", type=int, default=256, help="training crop side in pixels, native resolution (default 256)")
+    p.add_argument("--batch", type=int, default=8, help="crops per step (default 8)")
+    p.add_argument("--depth", type=int, default=4, help="U-Net levels (default 4)")
+    p.add_argument("--base", type=int, default=16, help="U-Net channels at full resolution (default 16)")
+    p.add_argument("--lr", type=float, default=3e-3, help="peak AdamW learning rate (default 3e-3)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the split, the initial weights and every draw (default 0)")
+    p.add_argument("--camera", default=None, help="camera whose images to learn (default: the first of the first pair)")
+    p.add_argument("--classes", default=None, help="comma-separated classes to learn (default: all the task can)")
+    p.add_argument("--repeats", type=int, default=1, help="crops of each pair per epoch (default 1)")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (default 0)")
+    p.add_argument("--fp32", action="store_true", help="no bf16 autocast (3-4x slower on CPUs with AVX-512)")
+    p.add_argument("--stop-after", type=int, default=None, metavar="N", help="stop after epoch N (checkpointed; --resume goes on)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT.ckpt with the same settings")
+    p.add_argument("--json", action="store_true", help="print the model card as JSON")
+    p.set_defaults(run=deferred("luvd.learn.train", "run_train"), command="train")
