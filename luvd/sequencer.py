@@ -534,8 +534,12 @@ class Sequencer:
             changes.append(change)
             in_progress = feed.frame_start_at(change.t_sent)
         frames.append(await feed.next(after=first.t_start + half, timeout=timeout))
-        # The frame after the first UV-lit one is taken as settled, on
-        # probation: the first exposure again at the end must agree with it.
+        # The frame after the first UV-lit one is the reference the other
+        # exposures are checked against, on probation: the first exposure
+        # again at the end must agree with it. It is not the frame published:
+        # a frame reads as UV-lit with the UV on for a few per cent of it, so
+        # the next one can start inside the LEDs' ramp. Every later frame
+        # starts a whole frame after the relay closed.
         settled_uv0 = frames[1]
         results: dict[int, Look] = {0: settled_uv0}
         pipelined = True
@@ -569,6 +573,7 @@ class Sequencer:
                     f"camera {name!r}: UV light kept changing during the series (first exposure "
                     f"{settled_uv0.level:.1f}, then {last_uv0.level:.1f})"
                 )
+        results[0] = last_uv0
         # 3. Verify lighting and stillness.
         for idx, lk in results.items():
             if not self._uv_lit(name, lk, idx, std):
@@ -580,7 +585,7 @@ class Sequencer:
         # the pixels that glow under UV are left out of that comparison. (The
         # first UV-lit frame is not compared: it may still hold fading white
         # light, which no exposure scaling models.)
-        score = motion(settled_uv0, last_uv0, gain=1.0, threshold=self.verify.motion_threshold)
+        score = motion(settled_uv0, last_uv0, gain=ratio(settled_uv0, last_uv0), threshold=self.verify.motion_threshold)
         if std is not None and bridge:
             glow = glowing(settled_uv0)
             for b in bridge:

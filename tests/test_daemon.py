@@ -438,6 +438,21 @@ async def test_a_uv_plug_slower_than_the_white_one_publishes_only_fully_lit_fram
         assert audit.checked == len(results) and not audit.failed, audit.failed
 
 
+async def test_leds_that_ramp_for_a_frame_publish_only_fully_lit_frames() -> None:
+    # With a 30 ms ramp, the frame after the first UV-lit one is still short
+    # of full light in most cycles (the first reads as UV-lit with UV on for
+    # only part of it), by less than the checks between frames can tell.
+    async with SimRig(daemon="task", sim={"led_ramp_ms": 30.0}) as rig:
+        async with connect(rig) as bus, subscription(bus, protocol.pairs_selector(rig.cfg.rig)) as pairs:
+            client = RigClient(rig.cfg.rig, bus=bus)
+            audit = LightingAudit(rig.cfg, rig.world_dir)
+            for _ in range(14):
+                result = await client.capture("ramp", timeout=20.0)
+                got = await pairs_for(pairs, {result.pair_id})
+                audit.check(got[result.pair_id][1])
+        assert audit.checked == 14 and not audit.failed, audit.failed
+
+
 async def test_queue_full_answers_the_overflow_at_once() -> None:
     async with SimRig(daemon="task", capture={"queue_limit": 1, "per_robot_limit": 1}) as rig:
         async with connect(rig) as bus:
