@@ -29,6 +29,7 @@ from __future__ import annotations
 import difflib
 import math
 import re
+import struct
 import zlib
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Final, Self
@@ -943,6 +944,8 @@ def _decode_image(obj: object, where: str, *, pixels: bool = True) -> Image:
     return _png_pixels(data, shape, dtype_name, where)
 
 
+#: A PNG chunk's length, and its CRC: big-endian 32-bit.
+_CHUNK_LENGTH: Final = struct.Struct(">I")
 #: PNG colour type for each channel count we carry (grey, RGB, RGBA).
 _PNG_COLOUR_TYPES: Final = {1: 0, 3: 2, 4: 6}
 
@@ -961,16 +964,16 @@ def _check_png_file(data: bytes, shape: tuple[int, ...], dtype_name: str, where:
         raise ProtocolError(
             f"{where}: PNG has bit depth {depth} and colour type {colour}, but the message says {list(shape)} {dtype_name}"
         )
-    view = memoryview(data)
+    # A 720p image is about a thousand 8 KB chunks: keep the loop lean.
+    view, size, crc32, unpack = memoryview(data), len(data), zlib.crc32, _CHUNK_LENGTH.unpack_from
     at = len(_PNG_SIGNATURE)
-    while at + 12 <= len(data):
-        length = int.from_bytes(view[at : at + 4], "big")
-        end = at + 8 + length
-        if end + 4 > len(data):
+    while at + 12 <= size:
+        end = at + 8 + unpack(data, at)[0]
+        if end + 4 > size:
             break
-        if zlib.crc32(view[at + 4 : end]) != int.from_bytes(view[end : end + 4], "big"):
+        if crc32(view[at + 4 : end]) != unpack(data, end)[0]:
             raise ProtocolError(f"{where}: PNG chunk {bytes(view[at + 4 : at + 8])!r} at byte {at} fails its CRC")
-        if view[at + 4 : at + 8] == b"IEND":
+        if data[at + 4 : at + 8] == b"IEND":
             return
         at = end + 4
     raise ProtocolError(f"{where}: PNG data is truncated (no IEND chunk)")

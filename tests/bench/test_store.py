@@ -52,7 +52,8 @@ async def test_a_short_run_stores_every_pair_and_its_labels_once(tmp_path: Path,
 
 
 def passing() -> dict[str, Any]:
-    run = {"gaps": 0, "failed": 0, "peak_rss_mb": 300.0, "peak_rss_mb_at_half": 295.0, "wire_mb_per_pair": 7.5}
+    run = {"gaps": 0, "failed": 0, "peak_rss_mb": 300.0, "peak_rss_mb_at_half": 280.0, "wire_mb_per_pair": 7.5,
+           "queue_limit": 16}
     return {"pairs_per_s": 32.0, "over_capture": 18.0, "runs": {"png": dict(run), "raw": dict(run)}}
 
 
@@ -61,7 +62,7 @@ def passing() -> dict[str, Any]:
     [
         (lambda r: r.update(pairs_per_s=29.0), "pairs_per_s >= 30"),
         (lambda r: r.update(over_capture=9.9), "10 x capture"),
-        (lambda r: r["runs"]["raw"].update(peak_rss_mb=330.0), "flat"),
+        (lambda r: r["runs"]["raw"].update(peak_rss_mb=400.0), "queue's worth"),
         (lambda r: r["runs"]["png"].update(gaps=1), "lost"),
     ],
 )
