@@ -585,12 +585,7 @@ class LabellerWorker:
     async def _publish_status(self, bus: Bus) -> None:
         status = self.status()
         self._behind_reported = status.behind
-        await bus.put(
-            protocol.worker_status_key(self.rig, KIND, self.name),
-            status.encode(),
-            priority=zenoh.Priority.REAL_TIME,
-            express=True,
-        )
+        await bus.put_control(protocol.worker_status_key(self.rig, KIND, self.name), status.encode())
 
     def status(self) -> protocol.LabellerStatus:
         """The worker's report now; ``behind`` as its state while its queue is full,

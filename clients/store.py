@@ -669,12 +669,7 @@ class StoreWorker:
             await asyncio.sleep(self.settings.status_period_s)  # the publication period
 
     async def _publish_status(self, bus: Bus) -> None:
-        await bus.put(
-            protocol.worker_status_key(self.rig, KIND, self.name),
-            self.status().encode(),
-            priority=zenoh.Priority.REAL_TIME,
-            express=True,
-        )
+        await bus.put_control(protocol.worker_status_key(self.rig, KIND, self.name), self.status().encode())
 
     def status(self) -> protocol.StoreStatus:
         c = self.counters

@@ -403,6 +403,11 @@ class Bus:
         session = self.session
         await asyncio.to_thread(session.put, key, payload, **qos)
 
+    async def put_control(self, key: str, payload: bytes) -> None:
+        """Publish a control message (a status): REAL_TIME and express, so it
+        skips batching and passes the pairs queued on the same link."""
+        await self.put(key, payload, priority=zenoh.Priority.REAL_TIME, express=True)
+
     async def get(
         self,
         selector: str,

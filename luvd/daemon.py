@@ -557,7 +557,7 @@ class Daemon:
         key = protocol.status_key(self.rig)
         while True:
             data = self.status().encode()
-            await self._bus.put(key, data, priority=zenoh.Priority.REAL_TIME, express=True)
+            await self._bus.put_control(key, data)
             await asyncio.sleep(self.cfg.publish.status_period_s)  # the publication period
 
     @property

@@ -40,7 +40,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zenoh
 from rich.console import Console
 from rich.progress import Progress
 
@@ -165,8 +164,7 @@ class Publisher:
                 queue=protocol.QueueStatus(length=0), lights={}, cameras={}, uv_on=False,
                 pairs_published=self.published, retention=self.outlet.status(),
             )
-            await self.bus.put(protocol.status_key(self.cfg.rig), status.encode(),
-                               priority=zenoh.Priority.REAL_TIME, express=True)
+            await self.bus.put_control(protocol.status_key(self.cfg.rig), status.encode())
             await asyncio.sleep(self.cfg.publish.status_period_s)  # the publication period
 
 
