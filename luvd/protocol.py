@@ -29,7 +29,6 @@ from __future__ import annotations
 import difflib
 import math
 import re
-import struct
 import zlib
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Final, Self
@@ -944,18 +943,20 @@ def _decode_image(obj: object, where: str, *, pixels: bool = True) -> Image:
     return _png_pixels(data, shape, dtype_name, where)
 
 
-#: A PNG chunk's length, and its CRC: big-endian 32-bit.
-_CHUNK_LENGTH: Final = struct.Struct(">I")
 #: PNG colour type for each channel count we carry (grey, RGB, RGBA).
 _PNG_COLOUR_TYPES: Final = {1: 0, 3: 2, 4: 6}
+#: Every PNG file ends with this chunk: length 0, type IEND, and its (fixed) CRC.
+_PNG_IEND: Final = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
 def _check_png_file(data: bytes, shape: tuple[int, ...], dtype_name: str, where: str) -> None:
-    """Without decompressing: the header matches ``shape`` and ``dtype``, and every chunk's CRC holds.
+    """In constant time: the header is intact and matches ``shape`` and ``dtype``, and the file is whole.
 
-    That is as much as can be known of a PNG short of inflating it, and it
-    catches what a link or a disk could do to it, at a fraction of a
-    millisecond per megabyte.
+    A storage writer takes 200 MB a second of PNG this way when it catches
+    up, so nothing here reads the image data: a message is checked whole
+    by its transport (TCP, TLS or local shared memory), a truncated PNG
+    lacks its end chunk, and what the writer stores gets a digest in the
+    dataset index, against which ``luvd dataset info`` checks it later.
     """
     depth, colour = data[24], data[25]
     channels = shape[2] if len(shape) == 3 else 1
@@ -964,19 +965,10 @@ def _check_png_file(data: bytes, shape: tuple[int, ...], dtype_name: str, where:
         raise ProtocolError(
             f"{where}: PNG has bit depth {depth} and colour type {colour}, but the message says {list(shape)} {dtype_name}"
         )
-    # A 720p image is about a thousand 8 KB chunks: keep the loop lean.
-    view, size, crc32, unpack = memoryview(data), len(data), zlib.crc32, _CHUNK_LENGTH.unpack_from
-    at = len(_PNG_SIGNATURE)
-    while at + 12 <= size:
-        end = at + 8 + unpack(data, at)[0]
-        if end + 4 > size:
-            break
-        if crc32(view[at + 4 : end]) != unpack(data, end)[0]:
-            raise ProtocolError(f"{where}: PNG chunk {bytes(view[at + 4 : at + 8])!r} at byte {at} fails its CRC")
-        if data[at + 4 : at + 8] == b"IEND":
-            return
-        at = end + 4
-    raise ProtocolError(f"{where}: PNG data is truncated (no IEND chunk)")
+    if len(data) < 33 + len(_PNG_IEND) or zlib.crc32(data[12:29]) != int.from_bytes(data[29:33], "big"):
+        raise ProtocolError(f"{where}: PNG header fails its CRC")
+    if not data.endswith(_PNG_IEND):
+        raise ProtocolError(f"{where}: PNG data is truncated (it does not end with an IEND chunk)")
 
 
 def _png_pixels(data: bytes, shape: tuple[int, ...], dtype_name: str, where: str) -> np.ndarray:

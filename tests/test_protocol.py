@@ -610,9 +610,9 @@ def chunk_offset(data: bytes, kind: bytes) -> int:
     return at
 
 
-def corrupt_idat(data: bytes) -> bytes:
-    at = chunk_offset(data, b"IDAT") + 8
-    return data[:at] + bytes([data[at] ^ 0xFF]) + data[at + 1 :]
+def corrupt_header(data: bytes) -> bytes:
+    """The interlace byte flipped: the header still parses, but its CRC no longer holds."""
+    return data[:28] + bytes([data[28] ^ 1]) + data[29:]
 
 
 @pytest.mark.parametrize(
@@ -644,12 +644,13 @@ def test_a_png_kept_compressed_is_still_checked_against_its_header(wire: dict[st
         png_still_compressed(wire)
 
 
-def test_a_png_kept_compressed_must_be_whole_and_pass_its_crcs() -> None:
+def test_a_png_kept_compressed_must_be_whole_and_have_an_intact_header() -> None:
     data = encode_image(random_image((6, 8, 3)), "png")["data"]
-    with pytest.raises(ProtocolError, match="IDAT.*CRC"):
-        png_still_compressed(png_map(random_image((6, 8, 3)), data=corrupt_idat(data)))
-    with pytest.raises(ProtocolError, match="truncated"):
-        png_still_compressed(png_map(random_image((6, 8, 3)), data=data[: chunk_offset(data, b"IEND")]))
+    with pytest.raises(ProtocolError, match="header fails its CRC"):
+        png_still_compressed(png_map(random_image((6, 8, 3)), data=corrupt_header(data)))
+    for cut in (chunk_offset(data, b"IEND"), len(data) - 1):
+        with pytest.raises(ProtocolError, match="truncated"):
+            png_still_compressed(png_map(random_image((6, 8, 3)), data=data[:cut]))
 
 
 def test_pixels_false_leaves_raw_images_as_arrays() -> None:
