@@ -38,6 +38,9 @@ Policy = Literal["ring", "block"]
 #: file says "forever" for the daemon's own connections: a robot should get
 #: an error it can act on, not a silent hang.
 CLIENT_CONNECT_TIMEOUT_MS = 1000
+#: A client's shared-memory pool (Zenoh's default): labels, requests and
+#: predictions fit many times over, and every client process commits its pool.
+CLIENT_SHARED_MEMORY_MIB = 16
 
 
 def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
@@ -52,6 +55,7 @@ def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
     put("listen/endpoints", cfg.listen)
     put("connect/endpoints", cfg.connect)
     put("transport/shared_memory/enabled", cfg.shared_memory)
+    put("transport/shared_memory/transport_optimization/pool_size", cfg.shared_memory_mib << 20)
     put("transport/link/tx/lease", cfg.lease_ms)
     if cfg.mode != "router":
         put("connect/timeout_ms", cfg.connect_timeout_ms)
@@ -84,7 +88,7 @@ def client_config(daemon: ZenohConfig) -> ZenohConfig:
     The daemon's session (or a router) routes between its clients.
     """
     if daemon.connect and not daemon.listen:
-        return daemon
+        return daemon.model_copy(update={"shared_memory_mib": CLIENT_SHARED_MEMORY_MIB})
     timeout = daemon.connect_timeout_ms if daemon.connect_timeout_ms >= 0 else CLIENT_CONNECT_TIMEOUT_MS
     return daemon.model_copy(
         update={
@@ -92,6 +96,7 @@ def client_config(daemon: ZenohConfig) -> ZenohConfig:
             "listen": [],
             "connect": list(daemon.listen) or list(daemon.connect),
             "connect_timeout_ms": timeout,
+            "shared_memory_mib": CLIENT_SHARED_MEMORY_MIB,
         }
     )
 

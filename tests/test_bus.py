@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
+import subprocess
+import sys
 import time
 
 import pytest
 
-from luvd.bus import Bus, client_config, reaching
+from luvd.bus import CLIENT_SHARED_MEMORY_MIB, Bus, client_config, reaching
 from luvd.config import ZenohConfig
 from luvd.errors import RigUnreachable
 from luvd.sim.harness import free_port
@@ -26,9 +29,50 @@ def test_clients_dial_the_daemon_and_listen_nowhere() -> None:
     assert cfg.mode == "client" and cfg.connect == daemon.listen and cfg.listen == []
     assert not cfg.multicast_scouting
     assert 0 < cfg.connect_timeout_ms <= 5000  # the daemon's "wait forever" is no good for a robot
-    # A rig file that already describes a client (or a router to dial) is kept.
+    # A rig file that already describes a client (or a router to dial) is kept,
+    # but for the shared-memory pool: only the daemon publishes pairs.
     routed = ZenohConfig(mode="client", connect=["tcp/127.0.0.1:7447"])
-    assert client_config(routed) == routed
+    assert client_config(routed) == routed.model_copy(update={"shared_memory_mib": CLIENT_SHARED_MEMORY_MIB})
+    assert cfg.shared_memory_mib == CLIENT_SHARED_MEMORY_MIB < daemon.shared_memory_mib
+
+
+@pytest.mark.parametrize(("pool_mib", "shared"), [(ZenohConfig().shared_memory_mib, True), (8, False)])
+def test_the_daemons_pool_size_decides_whether_a_raw_720p_pair_goes_through_shared_memory(
+    pool_mib: int, shared: bool
+) -> None:
+    # A raw 1280x720 pair of six images is 16.6 MB. Zenoh makes its pool on
+    # the first large put (which may itself still go by TCP), one per
+    # process: so each case runs in a process of its own, as the daemon does.
+    child = subprocess.run(
+        [sys.executable, "-c", _SHM_CHILD, str(free_port()), str(pool_mib)],
+        capture_output=True, text=True, timeout=HANG + 20,
+    )
+    assert child.returncode == 0, child.stderr
+    through_shm = json.loads(child.stdout)
+    assert len(through_shm) == 3 and any(through_shm) is shared, through_shm
+
+
+_SHM_CHILD = """
+import contextlib, json, queue, sys
+import zenoh
+from luvd.bus import client_config, zenoh_config
+from luvd.config import ZenohConfig
+
+port, pool_mib = int(sys.argv[1]), int(sys.argv[2])
+daemon = ZenohConfig(listen=[f"tcp/127.0.0.1:{port}"], shared_memory_mib=pool_mib)
+arrived, through_shm = queue.Queue(), []
+with zenoh.open(zenoh_config(daemon)) as pub, zenoh.open(zenoh_config(client_config(daemon))) as sub:
+    subscriber = sub.declare_subscriber("luv/test/pair", lambda s: arrived.put(s.payload.as_shm() is not None))
+    payload = bytes(6 * 1280 * 720 * 3)
+    for _ in range(100):  # until the subscription has reached the publisher, and 3 pairs came
+        pub.put("luv/test/pair", payload)
+        with contextlib.suppress(queue.Empty):
+            through_shm.append(arrived.get(timeout=0.1))
+        if len(through_shm) >= 3:
+            break
+    subscriber.undeclare()
+print(json.dumps(through_shm))
+"""
 
 
 async def test_two_clients_of_the_daemon_hear_each_other() -> None:
