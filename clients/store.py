@@ -503,14 +503,21 @@ class StoreWorker:
     # -- writing -------------------------------------------------------------
 
     async def _write(self, sink: Sink) -> None:
-        """Prepare messages while the ones before them are committed, those ready together."""
+        """Prepare messages while the ones before them are committed, several together.
+
+        A commit costs a few fsyncs whatever its size, and preparing a
+        message takes less time than that: so while more messages are in
+        hand (the writer is behind), the commit waits for up to
+        :data:`COMMIT_BATCH` of them, typically a pair and its labels,
+        which share a directory. A lone message is committed at once.
+        """
         ready: asyncio.Queue[tuple[Message, Prepared | None]] = asyncio.Queue(maxsize=COMMIT_BATCH)
         preparing = asyncio.create_task(self._prepare(sink, ready), name="prepare")
         try:
             while True:
                 batch = [await ready.get()]
-                while not ready.empty():
-                    batch.append(ready.get_nowait())
+                while len(batch) < COMMIT_BATCH and (not ready.empty() or self._in_hand > len(batch) + ready.qsize()):
+                    batch.append(await ready.get())
                 try:
                     await self._commit(sink, [prepared for _, prepared in batch if prepared is not None])
                 finally:

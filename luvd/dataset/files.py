@@ -33,13 +33,16 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def ensure_dirs(root: Path, relative: str) -> None:
-    """Create ``root/relative`` and the directories above it, durably.
+def make_dirs(root: Path, relative: str) -> list[Path]:
+    """Create ``root/relative`` and the directories above it; the parents that gained one.
 
-    Each directory created is fsynced into its parent: a new pair directory
-    that vanished in a power cut would take committed files with it.
+    Each of those must be fsynced before anything in the new directories
+    counts as committed: a new pair directory that vanished in a power cut
+    would take committed files with it. :func:`commit_many` fsyncs them
+    alongside the files.
     """
     current = root
+    parents: list[Path] = []
     for part in Path(relative).parts:
         current = current / part
         if current.is_dir():
@@ -50,14 +53,8 @@ def ensure_dirs(root: Path, relative: str) -> None:
             continue
         except OSError as exc:
             raise write_error(current, exc) from None
-        _sync_dir(current.parent)
-
-
-def _sync_dir(path: Path) -> None:
-    try:
-        fsync_dir(path)
-    except OSError as exc:
-        raise write_error(path, exc) from None
+        parents.append(current.parent)
+    return parents
 
 
 def _write_all(fd: int, data: bytes) -> None:
@@ -99,6 +96,14 @@ def _try_place(directory: Path, name: str, data: bytes) -> Path | OSError:
         return exc
 
 
+def _try_sync_dir(path: Path) -> OSError | None:
+    try:
+        fsync_dir(path)
+    except OSError as exc:
+        return exc
+    return None
+
+
 def _remove(path: Path) -> None:
     with contextlib.suppress(OSError):
         path.unlink()
@@ -109,27 +114,38 @@ def commit_files(directory: Path, files: Mapping[str, bytes], *, executor: Execu
     commit_many([(directory, files)], executor=executor)
 
 
-def commit_many(batch: Sequence[tuple[Path, Mapping[str, bytes]]], *, executor: Executor | None = None) -> None:
+def commit_many(
+    batch: Sequence[tuple[Path, Mapping[str, bytes]]],
+    *,
+    executor: Executor | None = None,
+    new_dirs_in: Sequence[Path] = (),
+) -> None:
     """Commit the files of several directories (which exist) at once.
 
     Every file is written and fsynced under a temporary name, then all are
     renamed in order, then each directory is fsynced once. With an
     ``executor`` the files are written and fsynced side by side: the
     kernel's share of writing megabytes is CPU work that two cores halve,
-    and fsyncs waiting together share the journal's commits. On any
-    failure, the temporary files and the files this call already renamed
-    are removed (they belong to records that are not committed yet), and a
+    and fsyncs waiting together share the journal's commits. The
+    directories ``new_dirs_in`` (parents of directories just made, see
+    :func:`make_dirs`) are fsynced alongside the files. On any failure, the
+    temporary files and the files this call already renamed are removed
+    (they belong to records that are not committed yet), and a
     ``DatasetWriteError`` naming the first path that failed is raised.
     """
     jobs = [(directory, name, data) for directory, files in batch for name, data in files.items()]
     if executor is None:
         results = [_try_place(*job) for job in jobs]
+        synced = [_try_sync_dir(directory) for directory in new_dirs_in]
     else:
         futures = [executor.submit(_try_place, *job) for job in jobs]
-        wait(futures)
+        syncs = [executor.submit(_try_sync_dir, directory) for directory in new_dirs_in]
+        wait([*futures, *syncs])
         results = [future.result() for future in futures]
+        synced = [future.result() for future in syncs]
     temps = [(directory / name, got) for (directory, name, _), got in zip(jobs, results) if isinstance(got, Path)]
     failed = [(directory / name, got) for (directory, name, _), got in zip(jobs, results) if isinstance(got, OSError)]
+    failed += [(directory, got) for directory, got in zip(new_dirs_in, synced) if got is not None]
     placed: list[Path] = []
     current = failed[0][0] if failed else batch[0][0]
     try:

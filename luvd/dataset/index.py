@@ -19,30 +19,32 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
+from .digest import ALGORITHMS, BLAKE3, HEX_LENGTH
 from .layout import INDEX, KINDS, is_safe_relative
 
 INDEX_VERSION: Final = 1
-_SHA256_HEX: Final = 64
 
 
 @dataclass(frozen=True, slots=True)
 class FileEntry:
-    """One committed file: its path relative to the root, its size and SHA-256.
+    """One committed file: its path relative to the root, its size and digest.
 
     On the index line only the file's ``name`` within the record's ``dir`` is
-    written, which keeps lines short.
+    written, which keeps lines short, and the digest under its algorithm's
+    name (``"blake3"``, or ``"sha256"`` in format-1 datasets).
     """
 
     path: str
     size: int
-    sha256: str
+    digest: str
+    algorithm: str = BLAKE3
 
     @property
     def name(self) -> str:
         return self.path.rsplit("/", 1)[-1]
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "size": self.size, "sha256": self.sha256}
+        return {"name": self.name, "size": self.size, self.algorithm: self.digest}
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,7 +177,11 @@ def _parse_file(directory: str, item: object) -> FileEntry:
     if not name or "/" in name or name in (".", ".."):
         raise ValueError(f"file name {name!r} is not a plain file name")
     size = _want(item, "size", int)
-    sha = _want(item, "sha256", str)
-    if size < 0 or len(sha) != _SHA256_HEX:
-        raise ValueError(f"file {name!r} has a bad size or sha256")
-    return FileEntry(path=f"{directory}/{name}", size=size, sha256=sha)
+    algorithms = [key for key in ALGORITHMS if key in item]
+    if len(algorithms) != 1:
+        raise ValueError(f"file {name!r} needs exactly one digest, one of {sorted(ALGORITHMS)}")
+    algorithm = algorithms[0]
+    digest = _want(item, algorithm, str)
+    if size < 0 or len(digest) != HEX_LENGTH:
+        raise ValueError(f"file {name!r} has a bad size or {algorithm}")
+    return FileEntry(path=f"{directory}/{name}", size=size, digest=digest, algorithm=algorithm)

@@ -19,7 +19,9 @@ from pathlib import PurePosixPath
 from typing import Final
 
 FORMAT: Final = "luvd-dataset"
-FORMAT_VERSION: Final = 1
+FORMAT_VERSION: Final = 2
+#: Versions this luvd reads and resumes (1: SHA-256 file digests; 2: BLAKE3).
+READ_VERSIONS: Final = (1, 2)
 
 #: The marker that makes a directory a dataset (format and version).
 MARKER: Final = "dataset.json"

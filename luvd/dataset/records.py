@@ -11,7 +11,6 @@ default, fastest settings, as the wire does.
 from __future__ import annotations
 
 import base64
-import hashlib
 import json
 import math
 from collections.abc import Callable, Iterable, Iterator
@@ -23,11 +22,12 @@ import numpy as np
 
 from .. import protocol
 from . import layout
+from .digest import hex_digest
 
 SIDECAR_VERSION: Final = 1
 
 #: Applies a function to every item, like the builtin ``map`` or ``Executor.map``.
-Mapper = Callable[[Callable[[protocol.Image], bytes], Iterable[protocol.Image]], Iterator[bytes]]
+Mapper = Callable[[Callable[[np.ndarray], bytes], Iterable[np.ndarray]], Iterator[bytes]]
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,17 +46,14 @@ class Draft:
     t: float
     dir: str
     files: dict[str, bytes]
-    #: SHA-256 of each file, hex; filled by :meth:`hashed`, else computed at commit.
+    #: The digest algorithm and each file's digest (hex): filled by :meth:`hashed`, else computed at commit.
+    algorithm: str = ""
     digests: dict[str, str] = field(default_factory=dict)
 
-    def hashed(self, mapper: Callable[[Callable[[bytes], str], Iterable[bytes]], Iterator[str]] = map) -> Draft:
+    def hashed(self, algorithm: str) -> Draft:
         """This draft with every file's digest, computed before the commit needs it."""
-        digests = dict(zip(self.files, mapper(sha256_hex, self.files.values())))
-        return replace(self, digests=digests)
-
-
-def sha256_hex(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
+        digests = {name: hex_digest(algorithm, data) for name, data in self.files.items()}
+        return replace(self, algorithm=algorithm, digests=digests)
 
 
 def pair_draft(pair: protocol.PairMessage, *, mapper: Mapper = map) -> Draft:
@@ -64,7 +61,8 @@ def pair_draft(pair: protocol.PairMessage, *, mapper: Mapper = map) -> Draft:
 
     PNG compression is the costly part of storing raw images (about 25 ms
     per 720p image here), and OpenCV's encoder releases the GIL, so a
-    ``mapper`` such as a thread pool's ``map`` spreads a pair over cores.
+    ``mapper`` such as a thread pool's ``map`` spreads a pair's raw images
+    over cores. Images that came PNG-encoded never go through it.
     """
     directory = layout.pair_dir(pair.robot, pair.seq, pair.pair_id)
     files: dict[str, bytes] = {}
@@ -123,18 +121,12 @@ def _pair_pngs(pair: protocol.PairMessage, mapper: Mapper) -> dict[str, tuple[by
             out[camera] = (wire["std"]["data"], [image["data"] for image in wire["uv"]])
         else:
             todo.append((camera, [shot.std, *shot.uv]))
-    pngs = iter(list(mapper(png_bytes, [image for _, shot_images in todo for image in shot_images])))
-    for camera, shot_images in todo:
-        files = [next(pngs) for _ in shot_images]
+    arrays = [image for _, images in todo for image in images if not isinstance(image, protocol.EncodedImage)]
+    compressed = iter(list(mapper(encode_png, arrays)) if arrays else [])
+    for camera, images in todo:
+        files = [image.data if isinstance(image, protocol.EncodedImage) else next(compressed) for image in images]
         out[camera] = (files[0], files[1:])
     return {camera: out[camera] for camera in pair.cameras}
-
-
-def png_bytes(image: protocol.Image) -> bytes:
-    """The PNG file of one image: as it came, or compressed now."""
-    if isinstance(image, protocol.EncodedImage):
-        return image.data
-    return encode_png(image)
 
 
 def encode_png(image: np.ndarray) -> bytes:

@@ -9,7 +9,6 @@ and decodes every PNG and JSON, which catches bit rot and edits.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from dataclasses import dataclass
@@ -18,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .digest import hex_digest
 from .index import FileEntry, Record
 
 
@@ -73,8 +73,8 @@ def _content_problem(path: Path, entry: FileEntry) -> str | None:
         data = path.read_bytes()
     except OSError as exc:
         return f"cannot read ({exc.strerror})"
-    if hashlib.sha256(data).hexdigest() != entry.sha256:
-        return "sha256 differs from the index (the file changed after it was committed)"
+    if hex_digest(entry.algorithm, data) != entry.digest:
+        return f"{entry.algorithm} differs from the index (the file changed after it was committed)"
     return _decode_problem(path.name, data)
 
 

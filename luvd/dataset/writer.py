@@ -29,18 +29,18 @@ from types import TracebackType
 from typing import Self, TypeVar
 
 from .. import protocol
-from . import layout
+from . import digest, layout
 from .errors import DatasetError, DatasetLockedError, NotADatasetError, write_error
 from .files import (
     append_durably,
     commit_many,
-    ensure_dirs,
+    make_dirs,
     fsync_dir,
     remove_files,
     write_atomic,
 )
 from .index import FileEntry, IndexScan, Record, read_index
-from .records import Draft, labels_draft, pair_draft, sha256_hex
+from .records import Draft, labels_draft, pair_draft
 from .verify import Problem, check_sizes
 
 log = logging.getLogger(__name__)
@@ -65,18 +65,26 @@ class DatasetWriter:
     A record the index names but whose files are missing or short is *bad*:
     it is logged, kept out of ``has_pair``/``has_labels``, and adding the
     pair again writes a new record that supersedes it. The methods are
-    thread-safe (one internal lock), but one writer is meant to be driven
-    by one thread.
+    thread-safe: commits take turns, and queries do not wait for them.
     """
 
-    def __init__(self, root: Path, *, threads: int = 4) -> None:
-        """``threads``: how many compress a pair's raw images, and write a record's files, side by side."""
-        if threads < 1:
-            raise ValueError(f"threads must be at least 1, got {threads}")
+    def __init__(self, root: Path, *, threads: int = 4, writers: int = 16) -> None:
+        """``threads``: how many compress a pair's raw images side by side (CPU work);
+        ``writers``: how many files are written and fsynced side by side (mostly
+        waiting for the disk, so more of them than cores). 1: in the caller's thread."""
+        if threads < 1 or writers < 1:
+            raise ValueError(f"threads and writers must be at least 1, got {threads} and {writers}")
         self.root = Path(root)
         self.threads = threads
-        self._pool: ThreadPoolExecutor | None = None
-        self._mutex = threading.Lock()
+        self.writers = writers
+        # Two pools: a compression queued behind fsyncs (milliseconds of disk
+        # latency each) would wait for the disk while the cores idle.
+        self._encoders: ThreadPoolExecutor | None = None
+        self._writers: ThreadPoolExecutor | None = None
+        #: The file digest this dataset's format version writes (set on open).
+        self.algorithm = digest.BY_FORMAT_VERSION[layout.FORMAT_VERSION]
+        self._mutex = threading.Lock()  # the tables
+        self._committing = threading.Lock()  # one commit at a time
         self._lock_fd: int | None = None
         self._pairs: dict[str, Record] = {}
         self._labels: dict[str, Record] = {}
@@ -102,15 +110,19 @@ class DatasetWriter:
             except BaseException:
                 self._unlock()
                 raise
-            self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="dataset") if self.threads > 1 else None
+            if self.threads > 1:
+                self._encoders = ThreadPoolExecutor(self.threads, thread_name_prefix="dataset-encode")
+            if self.writers > 1:
+                self._writers = ThreadPoolExecutor(self.writers, thread_name_prefix="dataset-write")
         return self
 
     def close(self) -> None:
-        """Release the lock. Committed records are already durable."""
-        with self._mutex:
-            if self._pool is not None:
-                self._pool.shutdown()
-                self._pool = None
+        """Release the lock, after a commit in progress. Committed records are already durable."""
+        with self._committing, self._mutex:
+            for pool in (self._encoders, self._writers):
+                if pool is not None:
+                    pool.shutdown()
+            self._encoders = self._writers = None
             self._unlock()
 
     def __enter__(self) -> Self:
@@ -169,12 +181,12 @@ class DatasetWriter:
         writes it.
         """
         self._check_open()
-        return pair_draft(pair, mapper=self._map).hashed(self._map)
+        return pair_draft(pair, mapper=self._map).hashed(self.algorithm)
 
     def prepare_labels(self, labels: protocol.LabelMessage) -> Draft:
         """As :meth:`prepare_pair`, for a pair's labels."""
         self._check_open()
-        return labels_draft(labels).hashed(self._map)
+        return labels_draft(labels).hashed(self.algorithm)
 
     def commit(self, draft: Draft) -> bool:
         """Commit a prepared record; ``False`` if its pair (or labels) is already present."""
@@ -189,34 +201,40 @@ class DatasetWriter:
         error) none. ``False`` for a record already present, or repeated in
         the batch.
         """
-        with self._mutex:
-            self._check_open()
-            fresh: list[Draft] = []
-            taken: set[tuple[str, str]] = set()
-            for draft in drafts:
-                table = self._pairs if draft.kind == layout.KIND_PAIR else self._labels
-                if draft.pair_id not in table and (draft.kind, draft.pair_id) not in taken:
-                    taken.add((draft.kind, draft.pair_id))
-                    fresh.append(draft)
-            for record in self._commit(fresh):
-                table = self._pairs if record.kind == layout.KIND_PAIR else self._labels
-                table[record.pair_id] = record
-                if record.kind == layout.KIND_PAIR:
-                    self._seqs.setdefault(record.robot, set()).add(record.seq)
+        # Commits take turns; the tables' lock is not held over the disk's
+        # time, so that has_pair() and has_labels() answer at once meanwhile.
+        with self._committing:
+            with self._mutex:
+                self._check_open()
+                fresh: list[Draft] = []
+                taken: set[tuple[str, str]] = set()
+                for draft in drafts:
+                    table = self._pairs if draft.kind == layout.KIND_PAIR else self._labels
+                    if draft.pair_id not in table and (draft.kind, draft.pair_id) not in taken:
+                        taken.add((draft.kind, draft.pair_id))
+                        fresh.append(draft)
+            records = self._commit(fresh)
+            with self._mutex:
+                for record in records:
+                    table = self._pairs if record.kind == layout.KIND_PAIR else self._labels
+                    table[record.pair_id] = record
+                    if record.kind == layout.KIND_PAIR:
+                        self._seqs.setdefault(record.robot, set()).add(record.seq)
             return [any(d is draft for d in fresh) for draft in drafts]
 
     def _map(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
-        """``map`` over the writer's threads (the builtin one without them)."""
-        pool = self._pool
+        """``map`` over the writer's encoder threads (the builtin one without them)."""
+        pool = self._encoders
         return map(fn, items) if pool is None else pool.map(fn, items)
 
     def _commit(self, drafts: Sequence[Draft]) -> list[Record]:
         """Files first, index lines last: the lines are the commit point."""
         if not drafts:
             return []
-        for draft in drafts:
-            ensure_dirs(self.root, draft.dir)
-        commit_many([(self.root / d.dir, d.files) for d in drafts], executor=self._pool)
+        new_dirs_in = [parent for draft in drafts for parent in make_dirs(self.root, draft.dir)]
+        commit_many(
+            [(self.root / d.dir, d.files) for d in drafts], executor=self._writers, new_dirs_in=list(dict.fromkeys(new_dirs_in))
+        )
         records = [
             Record(
                 kind=d.kind,
@@ -227,7 +245,7 @@ class DatasetWriter:
                 t=d.t,
                 dir=d.dir,
                 files=tuple(
-                    FileEntry(layout.join(d.dir, name), len(data), d.digests.get(name) or sha256_hex(data))
+                    FileEntry(layout.join(d.dir, name), len(data), self._digest(d, name, data), self.algorithm)
                     for name, data in d.files.items()
                 ),
             )
@@ -239,6 +257,11 @@ class DatasetWriter:
             remove_files([self.root / d.dir / name for d in drafts for name in d.files])
             raise
         return records
+
+    def _digest(self, draft: Draft, name: str, data: bytes) -> str:
+        if draft.algorithm == self.algorithm and name in draft.digests:
+            return draft.digests[name]
+        return digest.hex_digest(self.algorithm, data)
 
     # ------------------------------------------------------------ opening
 
@@ -288,17 +311,20 @@ class DatasetWriter:
         if not path.exists():
             marker = {"format": layout.FORMAT, "version": layout.FORMAT_VERSION, "created": time.time()}
             write_atomic(path, (json.dumps(marker) + "\n").encode())
+            self.algorithm = digest.BY_FORMAT_VERSION[layout.FORMAT_VERSION]
             return
         try:
             marker = json.loads(path.read_bytes())
             fmt, version = marker["format"], marker["version"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise NotADatasetError(f"{path}: unreadable dataset marker ({exc}); is this a luvd dataset?") from None
-        if fmt != layout.FORMAT or version != layout.FORMAT_VERSION:
+        if fmt != layout.FORMAT or type(version) is not int or version not in layout.READ_VERSIONS:
             raise NotADatasetError(
                 f"{path}: format {fmt!r} version {version!r}; this luvd writes {layout.FORMAT!r}"
-                f" version {layout.FORMAT_VERSION}; write into another directory"
+                f" versions {', '.join(map(str, layout.READ_VERSIONS))}; write into another directory"
             )
+        # Resuming an older dataset: keep its digests, so the luvd that made it still reads it all.
+        self.algorithm = digest.BY_FORMAT_VERSION[version]
 
     def _read_and_repair_index(self) -> IndexScan:
         """Read the index, cutting off a torn last line so the next append starts clean."""

@@ -68,7 +68,7 @@ def test_info_reports_a_corrupted_png_and_a_missing_file_and_fails(tmp_path: Pat
     assert rc == 1 and not s["ok"] and s["bad_records"] == 2
     bad = {b["path"].split("/", 2)[2]: b["problem"] for b in s["bad_files"]}
     assert bad == {
-        f"{first.name}/cam0.uv.1.png": "sha256 differs from the index (the file changed after it was committed)",
+        f"{first.name}/cam0.uv.1.png": "blake3 differs from the index (the file changed after it was committed)",
         f"{second.name}/cam1.std.png": "missing",
     }
     rc, text = run_info(capsys, str(tmp_path))

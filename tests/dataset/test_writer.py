@@ -18,6 +18,7 @@ from luvd.dataset import (
     open_dataset,
 )
 from luvd.dataset.index import read_index
+from luvd.dataset.info import summarize
 from luvd.errors import LuvdError
 from tests.dataset.helpers import H, W, image, make_labels, make_pair, make_shot
 
@@ -118,12 +119,14 @@ def test_a_png_pair_kept_compressed_is_written_as_it_came(tmp_path: Path) -> Non
 def test_writer_threads_write_the_same_files_as_one_thread(tmp_path: Path) -> None:
     pair = make_pair()
     for threads in (1, 3):
-        with DatasetWriter(tmp_path / str(threads), threads=threads) as writer:
+        with DatasetWriter(tmp_path / str(threads), threads=threads, writers=threads) as writer:
             writer.add_pair(protocol.PairMessage.decode(pair.encode("raw")))
     one, three = (read_index(tmp_path / n).records[0].files for n in ("1", "3"))
-    assert [(f.path, f.sha256) for f in one] == [(f.path, f.sha256) for f in three]
+    assert [(f.path, f.digest) for f in one] == [(f.path, f.digest) for f in three]
     with pytest.raises(ValueError, match="threads"):
         DatasetWriter(tmp_path / "0", threads=0)
+    with pytest.raises(ValueError, match="writers"):
+        DatasetWriter(tmp_path / "0", writers=0)
 
 
 def test_uint16_and_single_channel_images_keep_shape_and_dtype(tmp_path: Path) -> None:
@@ -291,6 +294,43 @@ def test_a_directory_of_another_format_is_refused(tmp_path: Path) -> None:
         DatasetWriter(tmp_path).open()
     with pytest.raises(NotADatasetError):
         open_dataset(tmp_path / "nowhere")
+
+
+def test_a_new_dataset_digests_with_blake3_and_a_version_1_dataset_keeps_sha256(tmp_path: Path) -> None:
+    new, old = tmp_path / "new", tmp_path / "old"
+    with DatasetWriter(new) as writer:
+        writer.add_pair(make_pair(seq=1))
+    old.mkdir()
+    (old / "dataset.json").write_text('{"format": "luvd-dataset", "version": 1, "created": 1700000000.0}')
+    with DatasetWriter(old) as writer:  # resumed by this luvd
+        writer.add_pair(make_pair(seq=1))
+        writer.add_labels(make_labels(make_pair(seq=1)))
+    assert json.loads((new / "dataset.json").read_text())["version"] == 2
+    assert json.loads((old / "dataset.json").read_text())["version"] == 1
+    for root, algorithm in ((new, "blake3"), (old, "sha256")):
+        lines = [json.loads(line) for line in (root / "index.jsonl").read_text().splitlines()]
+        assert all(set(f) == {"name", "size", algorithm} for line in lines for f in line["files"]), lines
+        assert all(e.algorithm == algorithm for r in read_index(root).records for e in r.files)
+        summary = summarize(root)
+        assert summary["ok"], summary
+    # A version-1 file that changed is found by its SHA-256.
+    png = next((old / "pairs").rglob("cam0.std.png"))
+    png.write_bytes(png.read_bytes()[:-1] + b"\x00")
+    assert [b["problem"] for b in summarize(old)["bad_files"]] == [
+        "sha256 differs from the index (the file changed after it was committed)"
+    ]
+
+
+def test_an_index_file_entry_needs_exactly_one_digest(tmp_path: Path) -> None:
+    with DatasetWriter(tmp_path) as writer:
+        writer.add_pair(make_pair())
+    line = json.loads((tmp_path / "index.jsonl").read_text())
+    first = line["files"][0]
+    for broken in ({**first, "sha256": first["blake3"]}, {"name": first["name"], "size": first["size"]}):
+        line["files"][0] = broken
+        (tmp_path / "index.jsonl").write_text(json.dumps(line) + "\n")
+        (bad,) = read_index(tmp_path).bad_lines
+        assert "exactly one digest" in str(bad), bad
 
 
 def test_files_are_world_readable_and_the_index_is_one_line_per_record(tmp_path: Path) -> None:
