@@ -117,7 +117,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--out", type=Path, default=Path("bench-label.json"), help="where to write the JSON")
     b.set_defaults(run=_bench_label)
     b = bench.add_parser("store", help="storage writer throughput and memory for 1280x720 pairs with labels")
-    b.add_argument("--pairs", type=int, default=150, help="pairs per run, one run per wire encoding (default 150)")
+    b.add_argument("--pairs", type=int, default=150, help="pairs per run (default 150)")
+    b.add_argument("--runs", type=int, default=3, help="runs with PNG on the wire, the median is the figure (default 3)")
     b.add_argument("--dir", type=Path, help="where the bench datasets go, on the disk to measure (default: the temp dir)")
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-store.json"), help="where to write the JSON")
@@ -225,7 +226,9 @@ async def _bench_store(args: argparse.Namespace) -> int:
 
     if args.pairs < 1:
         raise LuvdError(f"--pairs must be at least 1, got {args.pairs}")
-    return await run_store_bench(pairs=args.pairs, as_json=args.json, out=args.out, directory=args.dir)
+    if args.runs < 1:
+        raise LuvdError(f"--runs must be at least 1, got {args.runs}")
+    return await run_store_bench(pairs=args.pairs, runs=args.runs, as_json=args.json, out=args.out, directory=args.dir)
 
 
 async def _bench_label(args: argparse.Namespace) -> int:

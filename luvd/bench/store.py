@@ -11,11 +11,14 @@ from the real labeller.
 
 Pairs go out as fast as the writer takes them (back-pressure), and the
 figure is pairs committed per second, from the first publish to the last
-index line. Two runs, one per wire encoding:
+index line. Runs for each wire encoding:
 
-- ``png`` (``publish.encoding = "png"``): the writer checks each PNG's
-  header and CRCs and writes it as it came;
-- ``raw``: the writer compresses every image itself, on its encoder threads.
+- ``png`` (``publish.encoding = "png"``), ``--runs`` times (the median is
+  the figure: the machine is shared, and one run can lose a fifth of its
+  rate to a neighbour): the writer checks each PNG's header and end chunk
+  and writes it as it came;
+- ``raw``, once: the writer compresses every image itself, on its encoder
+  threads.
 
 References measured in the same run: the disk's own rate for the same
 files (write, fsync, rename, as the writer commits them, nothing else) and
@@ -221,6 +224,12 @@ class StoreProcess:
             if time.monotonic() > deadline:
                 raise BenchError(f"luvd store did not reach {what} within {timeout:.0f} s (last: {self.latest}); see {self.log}")
 
+    def cpu_s(self) -> float:
+        """User plus system CPU seconds the writer has used so far."""
+        assert self.proc is not None
+        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
     def rss_mb(self, field: str = "VmHWM") -> float:
         assert self.proc is not None
         for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
@@ -229,11 +238,10 @@ class StoreProcess:
         raise BenchError(f"no {field} for the store process")
 
 
-async def measure_store(base: RigConfig, work: Path, enc: str, pairs: int, data: list[Sample],
+async def measure_store(base: RigConfig, run_dir: Path, enc: str, pairs: int, data: list[Sample],
                         progress: Progress) -> dict[str, Any]:
-    """One run: ``pairs`` pairs with labels, on the wire as ``enc``, into a fresh dataset."""
-    run_dir = work / enc
-    run_dir.mkdir()
+    """One run: ``pairs`` pairs with labels, on the wire as ``enc``, into a fresh dataset in ``run_dir``."""
+    run_dir.mkdir(parents=True)
     cfg = sim_rig_config(base, world_dir=run_dir, publish={"encoding": enc})
     config = write_rig(cfg, run_dir / "rig.toml")
     out = run_dir / "dataset"
@@ -244,6 +252,7 @@ async def measure_store(base: RigConfig, work: Path, enc: str, pairs: int, data:
         async with store.running(publisher.bus, cfg.rig):
             await store.until(lambda s: s.state == "running", "running", 60.0)
             rss_start = store.rss_mb("VmRSS")
+            cpu_start, own_start = store.cpu_s(), time.process_time()
             task = progress.add_task(f"{enc}: {pairs} pairs", total=pairs)
             t0 = time.time()
             queued = []
@@ -261,6 +270,7 @@ async def measure_store(base: RigConfig, work: Path, enc: str, pairs: int, data:
 
             done = await store.until(written, f"{pairs} pairs and labels written", RUN_TIMEOUT_S)
             peak = store.rss_mb("VmHWM")
+            cpu, own = store.cpu_s() - cpu_start, time.process_time() - own_start
             progress.remove_task(task)
     t_end = os.stat(out / layout.INDEX).st_mtime  # the last commit
     records = read_index(out).records
@@ -273,6 +283,8 @@ async def measure_store(base: RigConfig, work: Path, enc: str, pairs: int, data:
         "elapsed_s": elapsed,
         "publish_s": t_published - t0,
         "queued_median": float(np.median(queued)) if queued else 0.0,
+        "store_cpu_ms_per_pair": cpu / pairs * 1e3,
+        "publisher_cpu_ms_per_pair": own / pairs * 1e3,
         "peak_rss_mb": peak,
         "rss_start_mb": rss_start,
         "peak_rss_mb_at_half": peak if peak_half is None else peak_half,
@@ -305,7 +317,7 @@ def measure_disk(cfg: RigConfig, work: Path, sample: Sample, pairs: int) -> dict
     return {"pairs_per_s": pairs / elapsed, "mb_per_s": pairs * size / elapsed / 1e6, "mb_per_pair": size / 1e6}
 
 
-async def run_store_bench(*, pairs: int, as_json: bool, out: Path, directory: Path | None) -> int:
+async def run_store_bench(*, pairs: int, runs: int, as_json: bool, out: Path, directory: Path | None) -> int:
     console = Console(stderr=True)
     base = bench_rig()
     console.print(f"rendering and labelling {SCENES} scenes at {WIDTH}x{HEIGHT} ...")
@@ -315,16 +327,20 @@ async def run_store_bench(*, pairs: int, as_json: bool, out: Path, directory: Pa
         console.print("the sim rig's capture rate: 2 robots back to back ...")
         capture = await measure_throughput(base, robots=2, pairs=4, coalesce=True)
         console.print(f"  {capture['pairs_per_s']:.2f} pairs/s")
-        runs = {}
+        png_runs: list[dict[str, Any]] = []
         with Progress(console=console, transient=True) as progress:
-            for enc in ("png", "raw"):
-                runs[enc] = await measure_store(base, work, enc, pairs, data, progress)
-                console.print(f"  {enc}: {runs[enc]['pairs_per_s']:.1f} pairs/s, peak RSS {runs[enc]['peak_rss_mb']:.0f} MB")
+            for i in range(runs):
+                png_runs.append(await measure_store(base, work / f"png-{i}", "png", pairs, data, progress))
+                console.print(f"  png {i + 1}/{runs}: {png_runs[-1]['pairs_per_s']:.1f} pairs/s,"
+                              f" peak RSS {png_runs[-1]['peak_rss_mb']:.0f} MB")
+            raw = await measure_store(base, work / "raw", "raw", pairs, data, progress)
+            console.print(f"  raw: {raw['pairs_per_s']:.1f} pairs/s, peak RSS {raw['peak_rss_mb']:.0f} MB")
         console.print("the disk alone, same files ...")
         disk = await asyncio.to_thread(measure_disk, base, work, data[0], pairs)
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    png, raw = runs["png"], runs["raw"]
+    # The machine is shared: the median run is the figure, the others are kept beside it.
+    png = sorted(png_runs, key=lambda r: r["pairs_per_s"])[(len(png_runs) - 1) // 2]
     result: dict[str, Any] = {
         "pairs_per_s": round(png["pairs_per_s"], 2),
         "peak_rss_mb": round(max(png["peak_rss_mb"], raw["peak_rss_mb"]), 1),
@@ -336,7 +352,9 @@ async def run_store_bench(*, pairs: int, as_json: bool, out: Path, directory: Pa
         "store_over_disk": round(png["pairs_per_s"] / disk["pairs_per_s"], 3),
         "image": [HEIGHT, WIDTH, 3],
         "images_per_pair": 1 + len(BENCH_SIM["uv_exposures"]),
-        "runs": {enc: {k: round(v, 3) if isinstance(v, float) else v for k, v in r.items()} for enc, r in runs.items()},
+        "pairs_per_s_each_run": [round(r["pairs_per_s"], 2) for r in png_runs],
+        "runs": {enc: [{k: round(v, 3) if isinstance(v, float) else v for k, v in r.items()} for r in rs]
+                 for enc, rs in (("png", png_runs), ("raw", [raw]))},
         "disk": {k: round(v, 3) for k, v in disk.items()},
         "machine": {"python": sys.version.split()[0], "cpus": os.cpu_count()},
     }
@@ -362,11 +380,11 @@ def targets(result: dict[str, Any]) -> dict[str, bool]:
         growth = run["peak_rss_mb"] - run["peak_rss_mb_at_half"]
         return growth < run["queue_limit"] * run["wire_mb_per_pair"] * 1e6 / (1 << 20)
 
-    runs = result["runs"]
-    lost = sum(r["gaps"] + r["failed"] for r in runs.values())
+    runs = [run for each in result["runs"].values() for run in each]
+    lost = sum(r["gaps"] + r["failed"] for r in runs)
     return {
         f"pairs_per_s >= {TARGET_PAIRS_PER_S:g}": result["pairs_per_s"] >= TARGET_PAIRS_PER_S,
         f"pairs_per_s >= {TARGET_OVER_CAPTURE:g} x capture_pairs_per_s": result["over_capture"] >= TARGET_OVER_CAPTURE,
-        "peak_rss_mb grows less than a queue's worth in each run's second half": all(bounded(r) for r in runs.values()),
+        "peak_rss_mb grows less than a queue's worth in each run's second half": all(bounded(r) for r in runs),
         "no pair lost or failed": lost == 0,
     }

@@ -38,7 +38,7 @@ def test_bench_pairs_are_720p_with_every_exposure_and_real_labels(data: list[Sam
 
 async def test_a_short_run_stores_every_pair_and_its_labels_once(tmp_path: Path, data: list[Sample]) -> None:
     with Progress(disable=True) as progress:
-        run = await measure_store(bench_rig(), tmp_path, "png", 5, data[:2], progress)
+        run = await measure_store(bench_rig(), tmp_path / "png", "png", 5, data[:2], progress)
     assert run["pairs"] == 5 and run["gaps"] == 0 and run["failed"] == 0 and run["duplicates"] == 0
     assert run["pairs_per_s"] > 0 and run["peak_rss_mb"] >= run["rss_start_mb"] > 0
     # PNGs are written as they came: the dataset holds about what the wire carried.
@@ -54,7 +54,7 @@ async def test_a_short_run_stores_every_pair_and_its_labels_once(tmp_path: Path,
 def passing() -> dict[str, Any]:
     run = {"gaps": 0, "failed": 0, "peak_rss_mb": 300.0, "peak_rss_mb_at_half": 280.0, "wire_mb_per_pair": 7.5,
            "queue_limit": 16}
-    return {"pairs_per_s": 32.0, "over_capture": 18.0, "runs": {"png": dict(run), "raw": dict(run)}}
+    return {"pairs_per_s": 32.0, "over_capture": 18.0, "runs": {"png": [dict(run), dict(run)], "raw": [dict(run)]}}
 
 
 @pytest.mark.parametrize(
@@ -62,8 +62,8 @@ def passing() -> dict[str, Any]:
     [
         (lambda r: r.update(pairs_per_s=29.0), "pairs_per_s >= 30"),
         (lambda r: r.update(over_capture=9.9), "10 x capture"),
-        (lambda r: r["runs"]["raw"].update(peak_rss_mb=400.0), "queue's worth"),
-        (lambda r: r["runs"]["png"].update(gaps=1), "lost"),
+        (lambda r: r["runs"]["raw"][0].update(peak_rss_mb=400.0), "queue's worth"),
+        (lambda r: r["runs"]["png"][1].update(gaps=1), "lost"),
     ],
 )
 def test_targets_fail_on_the_figure_that_misses(change: Any, failing: str) -> None:
