@@ -569,6 +569,7 @@ class Sequencer:
             pipelined = False
             settled_uv0, results, last_uv0 = await self._serial(name)
             if abs(ratio(settled_uv0, last_uv0) - 1.0) > tol:
+                self._raise_if_moved(name, settled_uv0, last_uv0)
                 raise LightingNotVerified(
                     f"camera {name!r}: UV light kept changing during the series (first exposure "
                     f"{settled_uv0.level:.1f}, then {last_uv0.level:.1f})"
@@ -597,6 +598,18 @@ class Sequencer:
             raise SceneMoved(f"camera {name!r}: {score:.1%} of the image changed during the capture")
         return [results[i] for i in range(len(settings))], score, pipelined
 
+    def _raise_if_moved(self, name: str, a: Look, b: Look) -> None:
+        """Before blaming the light for two UV frames that disagree: did the scene move?
+
+        Paint that glows over a large area (a towel painted all over) makes a
+        moving scene change the frame's overall brightness as much as a
+        flickering lamp would; a lamp changes every pixel alike, a move changes
+        some of them. Compared at their overall ratio, the pattern tells which.
+        """
+        score = motion(a, b, gain=ratio(a, b), threshold=self.verify.motion_threshold)
+        if score > self.verify.motion_fraction:
+            raise SceneMoved(f"camera {name!r}: {score:.1%} of the image changed during the UV series")
+
     async def _serial(self, name: str) -> tuple[Look, dict[int, Look], Look]:
         """Slow path: the whole series again, one exposure at a time.
 
@@ -618,6 +631,7 @@ class Sequencer:
             item = await feed.next(after=ch.t_effect - half, timeout=timeout)
             while abs(ratio(uv0, item) / cal.uv_gain[idx] - 1.0) > self.verify.exposure_tolerance:
                 if time.monotonic() > deadline:
+                    self._raise_if_moved(name, uv0, item)
                     raise LightingNotVerified(
                         f"camera {name!r}: UV exposure {settings[idx][0]} never matched its calibrated brightness"
                     )
