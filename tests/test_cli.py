@@ -68,7 +68,7 @@ def test_demo_json_summary() -> None:
     # A labeller worker labels every pair, scored against the simulated scenes.
     assert summary["labels"] == 6 and summary["labels_per_pair"] == 1.0
     assert 0 < summary["spl_s_p50"] < 1.0
-    assert set(summary["iou"]) == {"towel_corner", "cable", "needle"}
+    assert set(summary["iou"]) == {"towel", "towel_corner", "cable", "needle"}
     assert min(summary["iou"].values()) > 0.9
     # ... and a storage writer puts every pair and its labels in a dataset.
     assert summary["dataset_pairs"] == summary["dataset_labelled"] == 6

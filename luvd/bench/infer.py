@@ -49,7 +49,8 @@ from ..learn.model import Model, bf16_supported
 from ..sim.harness import sim_rig_config
 
 WIDTH, HEIGHT = 640, 360
-CLASSES = ["cable", "towel_corner", "needle"]
+#: A segmentation model of the simulated rig learns its mask classes.
+CLASSES = ["towel", "cable", "needle"]
 TARGET_FPS = 20.0
 #: Frames timed per fps figure, after warm-up.
 REPEATS = 30

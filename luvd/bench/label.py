@@ -1,7 +1,7 @@
 """``luvd bench label``: labelling time per UV image, next to its primitive floor.
 
 - ``ms_720p`` / ``ms_2k``: :class:`~luvd.labelling.Labeller` on a simulated
-  mixed scene (towel corners, cables and needles: 3 classes) at 1280x720
+  mixed scene (towel, towel corners, cables and needles: 4 classes) at 1280x720
   and 2208x1242, median over repeats, one OpenCV thread.
 - ``floor_ms_720p`` / ``floor_ms_2k``: the bare primitives for the same image
   and rules: one HSV conversion plus one three-channel ``inRange`` per

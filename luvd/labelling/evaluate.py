@@ -6,8 +6,9 @@ numbers, whether its rules label the paint and nothing else. The simulated
 scenes carry exact ground truth, so this renders UV frames of them, labels
 them with the rig's :class:`~luvd.labelling.Labeller` and scores:
 
-- ``iou_towel``, ``iou_cable``, ``iou_needle``: mask IoU per class (the
-  towel class is ``towel_corner``, the corner dots), averaged over scenes;
+- ``iou_towel``, ``iou_towel_corner``, ``iou_cable``, ``iou_needle``: mask
+  IoU per class (``towel`` is the whole cloth, ``towel_corner`` its corner
+  dots), averaged over scenes;
 - ``kp_err_px``: mean distance between predicted towel-corner keypoints and
   the true dot centres, after an optimal one-to-one matching; keypoints with
   no partner within ``match_px`` are counted as missing or extra instead;
@@ -58,11 +59,15 @@ __all__ = [
 ]
 
 #: What the shipped rules must reach on the simulated scenes.
-TARGETS: dict[str, float] = {"iou_towel": 0.95, "iou_cable": 0.95, "iou_needle": 0.90, "kp_err_px": 2.0}
+TARGETS: dict[str, float] = {
+    "iou_towel": 0.95, "iou_towel_corner": 0.95, "iou_cable": 0.95, "iou_needle": 0.90, "kp_err_px": 2.0,
+}
 #: JSON field for each class's IoU.
-IOU_FIELDS: dict[str, str] = {"towel_corner": "iou_towel", "cable": "iou_cable", "needle": "iou_needle"}
+IOU_FIELDS: dict[str, str] = {
+    "towel": "iou_towel", "towel_corner": "iou_towel_corner", "cable": "iou_cable", "needle": "iou_needle",
+}
 #: Scene regions that must never carry a label.
-DISTRACTORS = ("red_block", "green_block", "blue_block", "white_cloth", "dark_object")
+DISTRACTORS = ("red_block", "yellow_block", "green_block", "blue_block", "white_cloth", "dark_object")
 #: The camera the frames are rendered with: the simulated rig's UV settings
 #: (uv_gain 20 is gain 1; ambient and read noise as in its sim camera).
 AMBIENT = 0.02
@@ -192,9 +197,9 @@ def score_scene(scene: Scene, labels: LabelSet, match_px: float = MATCH_PX) -> S
         name: int(cv2.countNonZero(c.mask)) for name, c in labels.classes.items() if name not in scene.masks
     }
     kp = None
-    towel = labels.classes.get("towel_corner")
-    if towel is not None and "towel_corner" in scene.masks:
-        kp = match_keypoints(towel.keypoints, scene.keypoints["towel_corner"], match_px)
+    corners = labels.classes.get("towel_corner")
+    if corners is not None and "towel_corner" in scene.masks:
+        kp = match_keypoints(corners.keypoints, scene.keypoints["towel_corner"], match_px)
     return SceneScore(
         task=scene.task,
         seed=scene.seed,
@@ -302,11 +307,11 @@ def evaluate(
     """Score ``rig``'s label rules on ``scenes`` simulated scenes per task.
 
     Scenes of task ``t`` use seeds ``seed .. seed + scenes - 1``. The
-    top-level figures (``iou_towel``, ``iou_cable``, ``iou_needle``,
-    ``kp_err_px``) are from the first UV exposure alone; ``hdr`` holds the
-    same for the whole exposure set fused with ``labels.hdr``, and
-    ``hdr_scenes`` the comparison on wide-glow scenes. Deterministic for a
-    given rig, ``scenes`` and ``seed``.
+    top-level figures (``iou_towel``, ``iou_towel_corner``, ``iou_cable``,
+    ``iou_needle``, ``kp_err_px``) are from the first UV exposure alone;
+    ``hdr`` holds the same for the whole exposure set fused with
+    ``labels.hdr``, and ``hdr_scenes`` the comparison on wide-glow scenes.
+    Deterministic for a given rig, ``scenes`` and ``seed``.
     """
     rig = load_rig(None) if rig is None else rig
     if scenes < 1:
@@ -447,13 +452,14 @@ def _print_report(report: dict[str, Any]) -> None:
 
     console = Console()
     table = Table(title=f"luvd eval-labels: rig {report['rig']}, rules {report['threshold_hash']}")
-    cols = ("task", "IoU towel", "IoU cable", "IoU needle", "kp err px", "kp miss/extra", "distractor px")
+    cols = ("task", "IoU towel", "IoU corners", "IoU cable", "IoU needle", "kp err px", "kp miss/extra",
+            "distractor px")
     for col in cols:
         table.add_column(col)
 
     def row(name: str, s: Mapping[str, Any]) -> None:
         table.add_row(
-            name, _fmt(s["iou_towel"]), _fmt(s["iou_cable"]), _fmt(s["iou_needle"]), _fmt(s["kp_err_px"], 2),
+            name, *(_fmt(s[key]) for key in IOU_FIELDS.values()), _fmt(s["kp_err_px"], 2),
             f"{s['kp_missing']}/{s['kp_extra']}", str(s["distractor_px"]),
         )
 

@@ -126,9 +126,13 @@ class Fuser:
         Dense, in uint8: start from the first exposure and let every longer
         one overwrite the pixels it does not clip (scaled down, so nothing
         can overflow). Sparse: the pixels that clip in the first exposure
-        and every longer one (bright paint; a fraction of a percent of a UV
-        frame) are gathered from the shorter exposures, scaled up and
-        brought back into range keeping their hue.
+        and every longer one (bright paint: mostly a fraction of a percent
+        of a UV frame, but a third of it for a towel painted all over) are
+        taken from the shorter exposures, each pixel from the longest one
+        that does not clip it (the shortest if all do), scaled up and
+        brought back into range keeping their hue. Which exposure serves
+        which pixel is decided on whole-frame masks, so every clipped pixel
+        is gathered and scaled once.
         """
         ref = float(exposures[0])
         out = images[0].copy()
@@ -145,14 +149,22 @@ class Fuser:
         shorter = sorted((i for i in range(1, len(images)) if exposures[i] < ref), key=lambda i: -exposures[i])
         if not shorter:
             return out
-        clipped = cv2.bitwise_not(any_ok, dst=ok)
-        if not cv2.countNonZero(clipped):
-            return out
-        pts = cv2.findNonZero(clipped).reshape(-1, 2)  # (x, y) rows
-        idx = pts[:, 1].astype(np.intp) * out.shape[1] + pts[:, 0]
-        gains = np.array([ref / float(exposures[i]) for i in shorter], np.float32)
+        clipped = cv2.bitwise_not(any_ok)
         flat = out.reshape(-1, 3)
-        flat[idx] = _recover(np.stack([_flat(images[i])[idx] for i in shorter]), gains)
+        for k, i in enumerate(shorter):  # descending, so each pixel takes the longest exposure that serves it
+            if not cv2.countNonZero(clipped):
+                break
+            if k < len(shorter) - 1:
+                take = cv2.bitwise_and(clipped, _unsaturated(images[i], ok))
+                cv2.bitwise_xor(clipped, take, dst=clipped)  # what this exposure took is no longer to do
+            else:
+                take = clipped
+            pts = cv2.findNonZero(take)
+            if pts is None:
+                continue
+            pts = pts.reshape(-1, 2)  # (x, y) rows
+            idx = pts[:, 1].astype(np.intp) * out.shape[1] + pts[:, 0]
+            flat[idx] = _recover(_flat(images[i])[idx], ref / float(exposures[i]))
         return out
 
 
@@ -165,23 +177,18 @@ def _flat(img: np.ndarray) -> np.ndarray:
     return img.reshape(-1, 3) if img.flags.c_contiguous else np.ascontiguousarray(img).reshape(-1, 3)
 
 
-def _recover(vals: np.ndarray, gains: np.ndarray) -> np.ndarray:
-    """Clipped pixels from shorter exposures, on the reference scale.
+def _recover(vals: np.ndarray, gain: float) -> np.ndarray:
+    """Clipped pixels from a shorter exposure, on the reference scale.
 
-    ``vals`` is (exposures, pixels, 3) uint8, longest exposure first, and
-    ``gains`` each exposure's factor to the reference scale. Each pixel
-    takes its longest unclipped exposure (the shortest if all clip), is
-    scaled up, and where its brightest channel then exceeds 255 all three
-    are divided by the same factor: hue and saturation of the real glow,
-    V = 255. Clipping each channel alone would bend the hue toward the
-    clipped ones and wash the saturation out.
+    ``vals`` is (pixels, 3) uint8 of that exposure and ``gain`` its factor
+    to the reference scale. Scaled up, where a pixel's brightest channel
+    exceeds 255 all three are divided by the same factor: hue and
+    saturation of the real glow, V = 255. Clipping each channel alone would
+    bend the hue toward the clipped ones and wash the saturation out.
     """
-    ok = (vals < SATURATED_AT).all(axis=2)  # (exposures, pixels)
-    pick = np.where(ok.any(axis=0), ok.argmax(axis=0), len(gains) - 1)
-    cols = np.arange(vals.shape[1])
-    chosen = vals[pick, cols].astype(np.float32) * gains[pick][:, None]
-    peak = chosen.max(axis=1, keepdims=True)
-    chosen *= 255.0 / np.maximum(peak, 255.0)
+    chosen = vals.astype(np.float32) * np.float32(gain)
+    peak = np.maximum(np.maximum(chosen[:, 0], chosen[:, 1]), chosen[:, 2])  # far faster than max(axis=1)
+    chosen *= (255.0 / np.maximum(peak, 255.0))[:, None]
     return np.rint(chosen).astype(np.uint8)
 
 

@@ -112,10 +112,14 @@ def open_labelled(root: Path | str) -> tuple[Dataset, int]:
 
 
 def task_classes(all_classes: Sequence[ClassSpec], task: str, wanted: Sequence[str] | None = None) -> list[ClassSpec]:
-    """The classes a ``task`` model learns: every class for ``seg``, the keypoint classes for ``keypoints``.
+    """The classes a ``task`` model learns: the mask classes for ``seg``, the keypoint classes for ``keypoints``.
 
-    ``wanted`` narrows the list to those names (in that order); a name
-    the dataset lacks, or a mask class for a keypoint model, is an error.
+    A keypoint class's labels carry masks too (a dot per point), but a few
+    pixels each: a segmentation model that learns them as masks spends its
+    Dice term on blobs it cannot score on, so ``seg`` takes them only by
+    name (or when the dataset has no mask class). ``wanted`` narrows the
+    list to those names (in that order); a name the dataset lacks, or a
+    mask class for a keypoint model, is an error.
     """
     if task not in TASKS:
         raise UnknownTaskError(f"unknown task {task!r}; use --task seg (masks) or --task keypoints (heatmaps)")
@@ -129,6 +133,8 @@ def task_classes(all_classes: Sequence[ClassSpec], task: str, wanted: Sequence[s
         chosen = [names[n] for n in wanted]
     else:
         chosen = list(all_classes)
+        if task == "seg":
+            chosen = [c for c in chosen if c.kind == "mask"] or chosen
     if task == "keypoints":
         bad = [c.name for c in chosen if c.kind != "keypoints"]
         if wanted and bad:

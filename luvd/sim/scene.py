@@ -20,13 +20,14 @@ A frame is their linear combination (:func:`render`), so a frame taken while
 one lamp ramps down and the other ramps up is simply a partial mix, which is
 exactly what a real camera sees during a lamp transition.
 
-Tasks, after the paper: ``towel`` (paint dots on a cloth's corners:
-keypoints plus one small mask per dot), ``cables`` (2-5 thin curves, some
-looped, painted along their length), ``needles`` (thin partial circles) and
-``mixed``. Every scene also carries distractors that trip naive detectors:
-blocks whose *visible* colour matches a paint's glow but which do not
-fluoresce, a white cloth that glows blue under UV, dark objects that glow
-weakly, and a textured table.
+Tasks, after the paper: ``towel`` (a cloth painted all over in yellow,
+class ``towel``, with blue dots on its corners painted over that, class
+``towel_corner``: keypoints plus one small mask per dot), ``cables``
+(2-5 thin curves, some looped, painted along their length), ``needles``
+(thin partial circles) and ``mixed``. Every scene also carries distractors
+that trip naive detectors: blocks whose *visible* colour matches a paint's
+glow but which do not fluoresce, a white cloth that glows blue under UV,
+dark objects that glow weakly, and a textured table.
 
 Ground truth (``masks``, ``keypoints``) covers paint only, and only where it
 is visible. ``generate_scene(..., painted=False)`` gives the same layout with
@@ -64,17 +65,25 @@ TASKS = ("towel", "cables", "needles", "mixed")
 K = 235.0
 
 #: Paint glow under full UV, BGR, in units of ``Scene.uv``. OpenCV hues
-#: (0-180) at K: red ~6, green ~78, blue ~121; all with S > 190, V > 170.
+#: (0-180) at K: red ~6, yellow ~31, green ~78, blue ~121; all with
+#: S > 190, V > 170. Yellow sits midway between red's band (up to 20) and
+#: green's (from 65), so the red halo of a needle lying on the towel or the
+#: green one of a cable beside it cannot pull it out of its own band. It is
+#: the dimmest (V ~176): a towel painted all over covers up to half the
+#: frame, and its UV frames reach ~0.75 of a white-lit one's mean luma,
+#: which the simulated rig's ``capture.verify.uv_max_white_ratio`` allows.
 PAINT_GLOW: dict[str, tuple[float, float, float]] = {
     "red": (0.08, 0.25, 0.92),
+    "yellow": (0.07, 0.75, 0.74),
     "green": (0.56, 0.88, 0.08),
     "blue": (0.95, 0.20, 0.22),
 }
-#: The paint each class wears.
-PAINTS: dict[str, str] = {"towel_corner": "blue", "cable": "green", "needle": "red"}
+#: The paint each class wears (the towel's corner dots are painted over its yellow).
+PAINTS: dict[str, str] = {"towel": "yellow", "towel_corner": "blue", "cable": "green", "needle": "red"}
 #: The colour dried transparent paint pulls a surface toward under white light.
 PAINT_TINT: dict[str, tuple[float, float, float]] = {
     "red": (0.55, 0.50, 0.95),
+    "yellow": (0.50, 0.92, 0.95),
     "green": (0.60, 0.95, 0.55),
     "blue": (0.95, 0.70, 0.60),
 }
@@ -93,8 +102,11 @@ UV_LEAK = (0.08, 0.008, 0.045)
 #: OpenCV HSV ranges (lower, upper) that pick each paint out of a UV frame.
 #: Red and green follow the original LUV code. Blue keeps LUV's hue band but
 #: needs a higher V floor: white materials glow blue too, only dimmer.
+#: Yellow (LUV had none) takes 22-42, clear of red (up to 20) and green
+#: (from 65) on both sides.
 HSV_RANGES: dict[str, tuple[tuple[tuple[int, int, int], tuple[int, int, int]], ...]] = {
     "red": (((0, 80, 100), (20, 255, 255)), ((130, 80, 100), (180, 255, 255))),
+    "yellow": (((22, 80, 100), (42, 255, 255)),),
     "green": (((65, 80, 100), (100, 255, 255)),),
     "blue": (((110, 80, 150), (130, 255, 255)),),
 }
@@ -112,8 +124,9 @@ class Scene:
 
     All arrays are read-only. ``regions`` maps every kind of object in the
     scene ("table", "towel", "cable", "needle", "red_block", "green_block",
-    "blue_block", "white_cloth", "dark_object") to its visible pixels, which
-    tests and tools use to check what a detector fires on.
+    "blue_block", "white_cloth", "dark_object", "yellow_block") to its
+    visible pixels, which tests and tools use to check what a detector
+    fires on.
     """
 
     task: str
@@ -325,6 +338,7 @@ _TABLES = (
     ((0.50, 0.56, 0.60), "laminate"),  # warm grey
 )
 _RED_BLOCK = (0.12, 0.16, 0.78)  # visible hue ~3: the red paint's glow hue
+_YELLOW_BLOCK = (0.10, 0.72, 0.74)  # visible hue ~29: the yellow paint's glow hue
 _GREEN_BLOCK = (0.46, 0.70, 0.14)  # visible hue ~78: the green paint's glow hue
 _BLUE_BLOCK = (0.72, 0.26, 0.18)  # visible hue ~118
 _WHITE_CLOTH = (0.88, 0.90, 0.90)
@@ -622,6 +636,8 @@ def generate_scene(
             hues[cls] = PAINTS[cls]
             if task != "mixed" and cls != "needle":
                 rng.integers(2)
+    if want_towel:  # came after those draws: it takes none
+        hues["towel"] = PAINTS["towel"]
 
     # ---- plan the towel first: needles (drawn above it) keep off its corners
     towel = None
@@ -692,9 +708,9 @@ def generate_scene(
             cv.fill(c, _STEEL, shade)
             paint_claims["needle"].append(c)
 
-    # ---- towel with painted corner dots
+    # ---- towel, painted all over, with corner dots painted on top
     if towel is not None:
-        classes.append("towel_corner")
+        classes += ["towel", "towel_corner"]
         poly, dots, r_dot, colour = towel
         buf = cv.blank()
         cv2.fillPoly(buf, [_pts16(poly)], 255, cv2.LINE_8, 4)
@@ -708,6 +724,8 @@ def generate_scene(
             crease = 1.0 / (1.0 + (8.0 * folds) ** 2)  # thin lines where the folds turn over
             tex = (1.0 + 0.07 * folds - 0.09 * crease) * (1.0 + 0.035 * weave) + 0.02 * _sub(fine, body)
             cv.fill(body, colour, tex)
+        # The whole visible cloth is painted, dots included: they lie on it.
+        paint_claims["towel"] = [body]
         paint_claims["towel_corner"] = []
         for d in dots:
             buf = cv.blank()
@@ -776,6 +794,11 @@ def generate_scene(
         if not c.empty:
             cv.fill(c, _DARK, 1.0 + 0.1 * _sub(fine, c), DARK_GLOW, 1.0 + 0.2 * _sub(low, c))
 
+    # Last, so that its draws leave every earlier object where it always was.
+    c = cv.claim(_place(rng, cv, block(_YELLOW_BLOCK)), "yellow_block")
+    if not c.empty:
+        cv.fill(c, _YELLOW_BLOCK, 1.0 + 0.04 * _sub(low, c) + 0.02 * _sub(fine, c))
+
     # ---- ground truth: visible paint only
     labels = cv.labels
     masks: dict[str, np.ndarray] = {}
@@ -794,6 +817,9 @@ def generate_scene(
     halo = None
     if painted and classes:
         glow_only = np.zeros((h, w, 3), _F32)
+        # In drawing order: the corner dots' blue replaces the towel's yellow
+        # glow under them (a top coat takes up the UV before the coat below
+        # sees it), while their tints add up, as two coats of paint do.
         for cls in classes:
             tint = np.asarray(PAINT_TINT[hues[cls]], _F32) * TINT_ALPHA
             gains = None

@@ -136,7 +136,8 @@ async def test_lighting_white_uv_and_dark(rig: Rig) -> None:
         dark = await cam.grab(after=t + SETTLED, timeout=1.0)
 
     assert 110 <= level(white) <= 150
-    assert level(uv) < 0.2 * level(white)
+    assert level(uv) < 0.45 * level(white)  # the towel is painted all over and glows ...
+    assert uv.image[~paint].mean() < 0.2 * white.image[~paint].mean()  # ... but nothing else does
     glow = uv.image.max(axis=2)
     assert glow[paint].mean() > 150  # the paint glows ...
     assert glow[~paint].mean() < 40  # ... and the rest stays dim

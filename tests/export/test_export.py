@@ -62,7 +62,7 @@ def test_coco_files_load_in_pycocotools_and_match_the_dataset(dataset: Path, tmp
     for name, path in written.items():
         coco = COCO(str(path))
         cats = {c["name"]: c for c in coco.loadCats(coco.getCatIds())}
-        assert list(cats) == ["towel_corner", "cable", "needle"]  # the config's order
+        assert list(cats) == ["towel", "towel_corner", "cable", "needle"]  # the config's order
         assert len(cats["towel_corner"]["keypoints"]) == 4 and "keypoints" not in cats["cable"]
         for image in coco.loadImgs(coco.getImgIds()):
             assert image["pair_id"] not in seen, f"{image['pair_id']} in two splits"
@@ -104,7 +104,7 @@ def test_mask_folders_hold_every_class_for_every_image(dataset: Path, tmp_path: 
     for split, n in counts.items():
         images = sorted((tmp_path / split / "images").iterdir())
         assert len(images) == n
-        for cls in ("towel_corner", "cable", "needle"):
+        for cls in ("towel", "towel_corner", "cable", "needle"):
             masks = sorted((tmp_path / split / "masks" / cls).iterdir())
             assert [m.name for m in masks] == [i.name for i in images]
         for image in images:

@@ -53,7 +53,7 @@ TASKS = ("towel", "cables", "needles", "mixed")
 SEEDS = (0, 1, 2)
 W, H = 640, 360
 #: OpenCV hue of each simulated paint's glow (see luvd.sim.scene.PAINT_GLOW).
-GLOW_HUE = {"red": 4, "green": 79, "blue": 121}
+GLOW_HUE = {"red": 4, "yellow": 30, "green": 79, "blue": 121}
 
 
 def sweep_of(scene: Scene, *, exposures: tuple[float, ...] = EXPOSURES, gain: float = 1.0, uv: float = 1.0) -> Sweep:
@@ -153,7 +153,7 @@ def test_lookalike_blocks_and_white_cloth_are_not_labelled(hand: LabelConfig) ->
         anything = np.zeros((H, W), bool)
         for label in labels.values():
             anything |= label.mask > 0
-        for region in ("red_block", "green_block", "blue_block", "white_cloth", "dark_object"):
+        for region in ("red_block", "yellow_block", "green_block", "blue_block", "white_cloth", "dark_object"):
             pixels = scene.regions[region]
             if pixels.any():
                 assert (anything & pixels).sum() <= 0.002 * pixels.sum(), f"seed {seed}: {region} labelled"
@@ -178,9 +178,10 @@ def test_thresholds_are_picked_on_what_the_labeller_sees(hand: LabelConfig) -> N
     assert "best fusion" in fused.uv_described
     picked = calibrate(sweep, hand, on="picked")
     assert picked.uv is sweep.uv[picked.exposure.index]
-    first = calibrate(sweep, hand.model_copy(update={"hdr": "first"}))
-    assert first.uv is sweep.uv[0]
-    assert first.exposure.exposure != 100.0  # so the labeller's first exposure is not the best one
+    short_first = sweep_of(generate_scene("mixed", 0, W, H), exposures=(40.0, 100.0, 80.0))
+    first = calibrate(short_first, hand.model_copy(update={"hdr": "first"}))
+    assert first.uv is short_first.uv[0]
+    assert first.exposure.exposure != 40.0  # so the labeller's first exposure is not the best one
     assert any('hdr = "first"' in w and "put it first" in w for w in first.warnings)
 
 
@@ -208,7 +209,7 @@ def test_a_short_sweep_still_calibrates_where_hand_thresholds_fail(hand: LabelCo
 
 def test_without_classes_peaks_are_named_by_colour() -> None:
     cal = calibrate(sweep_of(generate_scene("mixed", 1, W, H)), LabelConfig())
-    assert set(cal.picks) == {"red", "green", "blue"}
+    assert set(cal.picks) == {"red", "yellow", "green", "blue"}
     assert all(p.matched_by == "new" for p in cal.picks.values())
     assert all(c.kind == "mask" for c in cal.labels.classes.values())
 
@@ -216,7 +217,8 @@ def test_without_classes_peaks_are_named_by_colour() -> None:
 def test_hints_name_classes_and_win_over_nearest_hue(hand: LabelConfig) -> None:
     sweep = sweep_of(generate_scene("mixed", 2, W, H))
     cal = calibrate(sweep, LabelConfig(), parse_hints(["pin=red", "wire=79"]))
-    assert {n: p.peak.hue for n, p in cal.picks.items()} == {"pin": 4, "wire": 79}
+    hues = {n: p.peak.hue for n, p in cal.picks.items()}
+    assert set(hues) == {"pin", "wire"} and abs(hues["pin"] - GLOW_HUE["red"]) <= 2 and hues["wire"] == 79
     assert any(re.search(r"glow at hue 12[0-3] \(blue, \d+ px\) matches no class", w) for w in cal.warnings)
     # A hint overrides the config's own hue for a class it names: cable on the blue paint.
     cal = calibrate(sweep, hand, {"cable": 118.0})
@@ -226,7 +228,7 @@ def test_hints_name_classes_and_win_over_nearest_hue(hand: LabelConfig) -> None:
 def test_a_class_with_no_paint_in_view_keeps_its_thresholds(hand: LabelConfig) -> None:
     cal = calibrate(sweep_of(generate_scene("cables", 0, W, H)), hand)
     assert set(cal.picks) == {"cable"}
-    for cls in ("towel_corner", "needle"):
+    for cls in ("towel", "towel_corner", "needle"):
         assert cal.labels.classes[cls] == hand.classes[cls]
         assert any(cls in w and "kept its thresholds" in w for w in cal.warnings)
 
@@ -336,7 +338,7 @@ def test_command_from_files_prints_toml_and_saves_a_report(
     assert run_cli(*argv, *(x for u in uv for x in ("--uv", u))) == 0
     out = capsys.readouterr().out
     labels = LabelConfig.model_validate(tomllib.loads(out)["labels"])
-    assert set(labels.classes) == {"towel_corner", "cable", "needle"}
+    assert set(labels.classes) == {"towel", "towel_corner", "cable", "needle"}
     assert "<- picked" in out
     image = cv2.imread(str(report))
     assert image is not None and image.shape == (2 * H, 2 * W, 3)

@@ -12,6 +12,7 @@ import pytest
 from luvd.config import load_rig
 from luvd.labelling import Labeller
 from luvd.labelling.evaluate import (
+    DISTRACTORS,
     TARGETS,
     add_command,
     distractor_pixels,
@@ -26,7 +27,7 @@ from luvd.sim.scene import PAINTS, TASKS, Scene, generate_scene, render
 
 W, H = 640, 360
 #: OpenCV hue bands of the shipped rules, per paint (red wraps).
-HUE_BANDS = {"blue": [(110, 130)], "green": [(65, 100)], "red": [(130, 180), (0, 20)]}
+HUE_BANDS = {"blue": [(110, 130)], "green": [(65, 100)], "yellow": [(22, 42)], "red": [(130, 180), (0, 20)]}
 
 
 @lru_cache(maxsize=1)
@@ -67,7 +68,7 @@ def in_band(h: np.ndarray, paint: str) -> np.ndarray:
 @pytest.mark.parametrize("task", TASKS)
 @pytest.mark.parametrize("seed", range(3))
 def test_a_distractor_with_a_paints_visible_hue_is_not_labelled(task, seed):
-    """Red, green and blue blocks look like the paints' glow under white
+    """Red, yellow, green and blue blocks look like the paints' glow under white
     light (the shipped rules would label them there) but do not fluoresce:
     on the UV frame, at any of the rig's exposures, they get no label pixel."""
     import cv2
@@ -77,7 +78,8 @@ def test_a_distractor_with_a_paints_visible_hue_is_not_labelled(task, seed):
     white_labels = lab.label(white_frame(sc))
     hue = cv2.cvtColor(white_frame(sc), cv2.COLOR_BGR2HSV)[..., 0]
     checked = 0
-    for region, paint in (("red_block", "red"), ("green_block", "green"), ("blue_block", "blue")):
+    blocks = (("red_block", "red"), ("yellow_block", "yellow"), ("green_block", "green"), ("blue_block", "blue"))
+    for region, paint in blocks:
         where = sc.regions.get(region)
         if where is None or where.sum() < 50:
             continue
@@ -89,7 +91,7 @@ def test_a_distractor_with_a_paints_visible_hue_is_not_labelled(task, seed):
         for exposure in (1.0, 0.6, 0.2):
             got = labelled_on(where, lab.label(uv_frame(sc, seed, exposure)))
             assert not any(got.values()), (region, exposure, got)
-    assert checked >= 2
+    assert checked >= 3
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -111,11 +113,37 @@ def test_a_white_cloth_glowing_blue_is_not_labelled(task, seed):
     assert distractor_pixels(sc, labels)["white_cloth"]["towel_corner"] == 0
 
 
+@pytest.mark.parametrize("task", ["towel", "mixed"])
+@pytest.mark.parametrize("seed", range(4))
+def test_the_towel_is_labelled_whole_from_its_yellow_glow(task, seed):
+    """The towel class covers the cloth: the blue corner dots painted over
+    the yellow come back by hole filling where the cloth surrounds them, a
+    needle lying on it may too, and nothing off the cloth is taken."""
+    sc = scene(task, seed)
+    truth, dots = sc.masks["towel"], sc.masks["towel_corner"]
+    got = labeller().label(uv_frame(sc, seed)).classes["towel"].mask != 0
+    assert iou(got, truth) > 0.95, iou(got, truth)
+    enclosed = filled(truth & ~dots)  # the yellow, and what it surrounds
+    assert got[truth & ~dots].mean() > 0.999  # the yellow itself, red needle halo and green cables beside it too
+    assert np.array_equal(got & dots, enclosed & dots)  # a dot at the cloth's edge is no hole: left out
+    assert not (got & ~enclosed).any()  # never off the cloth: not the blocks, not the white cloth's blue glow
+
+
+def filled(mask: np.ndarray) -> np.ndarray:
+    """``mask`` with its holes filled (4-connected background not reached from the border)."""
+    import cv2
+
+    pad = np.pad(mask, 1).astype(np.uint8)
+    flood = pad.copy()
+    cv2.floodFill(flood, np.zeros((pad.shape[0] + 2, pad.shape[1] + 2), np.uint8), (0, 0), 1)
+    return (pad | (flood == 0))[1:-1, 1:-1].astype(bool)
+
+
 def test_distractor_pixels_reports_every_distractor_region():
     sc = scene("mixed", 0)
     labels = labeller().label(uv_frame(sc))
     got = distractor_pixels(sc, labels)
-    assert {"red_block", "green_block", "blue_block", "white_cloth", "dark_object"} >= set(got) >= {"white_cloth"}
+    assert set(DISTRACTORS) >= set(got) >= {"white_cloth", "yellow_block"}
     assert all(set(v) == set(labels.classes) for v in got.values())
     assert all(n == 0 for v in got.values() for n in v.values())
 
@@ -155,7 +183,7 @@ def test_score_scene_counts_classes_the_scene_lacks_as_stray():
     assert set(s.iou) == {"cable"} and s.keypoints is None
     assert s.stray_px == {}
     s = score_scene(scene("towel", 0), labeller().label(uv_frame(sc)))  # the wrong image on purpose
-    assert s.iou["towel_corner"] == 0.0 and s.stray_px["cable"] > 0
+    assert s.iou["towel"] == s.iou["towel_corner"] == 0.0 and s.stray_px["cable"] > 0
     assert s.keypoints is not None and s.keypoints.missing == 4
 
 
@@ -169,14 +197,15 @@ def full_size_report() -> dict:
 
 def test_report_has_the_promised_fields_and_is_json():
     r = full_size_report()
-    for key in ("iou_towel", "iou_cable", "iou_needle", "kp_err_px"):
+    for key in ("iou_towel", "iou_towel_corner", "iou_cable", "iou_needle", "kp_err_px"):
         assert isinstance(r[key], float), key
     assert r["threshold_hash"] == load_rig().labels.threshold_hash()
     assert set(r["tasks"]) == set(TASKS)
     for t in r["tasks"].values():
         assert len(t["scenes"]) == 2 and {"iou", "seed", "distractor_px"} <= set(t["scenes"][0])
         assert {"kp_missing", "kp_extra", "kp_matched"} <= set(t)
-    assert r["tasks"]["cables"]["iou_towel"] is None and r["tasks"]["towel"]["kp_matched"] == 8
+    assert r["tasks"]["cables"]["iou_towel"] is None and r["tasks"]["cables"]["iou_towel_corner"] is None
+    assert r["tasks"]["towel"]["kp_matched"] == 8
     assert r["hdr"]["method"] == load_rig().labels.hdr
     assert r["size"] == [1280, 720] and r["scenes_per_task"] == 2
     assert json.loads(json.dumps(r)) == r
@@ -184,14 +213,15 @@ def test_report_has_the_promised_fields_and_is_json():
 
 def test_shipped_rules_meet_the_targets_at_1280x720():
     r = full_size_report()
-    assert r["iou_towel"] >= TARGETS["iou_towel"] and r["summary"]["iou_towel_min"] >= TARGETS["iou_towel"]
-    assert r["iou_cable"] >= TARGETS["iou_cable"] and r["summary"]["iou_cable_min"] >= TARGETS["iou_cable"]
-    assert r["iou_needle"] >= TARGETS["iou_needle"] and r["summary"]["iou_needle_min"] >= TARGETS["iou_needle"]
+    ious = ("iou_towel", "iou_towel_corner", "iou_cable", "iou_needle")
+    assert set(TARGETS) == {*ious, "kp_err_px"}
+    for key in ious:
+        assert r[key] >= TARGETS[key] and r["summary"][f"{key}_min"] >= TARGETS[key], key
     assert r["kp_err_px"] <= TARGETS["kp_err_px"]
     assert r["summary"]["kp_missing"] == 0 and r["summary"]["kp_extra"] == 0
     assert r["summary"]["distractor_px"] == 0 and r["summary"]["stray_px"] == 0
     assert r["ok"] and all(r["met"].values())
-    for key in ("iou_towel", "iou_cable", "iou_needle"):  # fusing the UV set costs nothing here
+    for key in ious:  # fusing the UV set costs nothing here
         assert r["hdr"][key] >= TARGETS[key]
 
 
@@ -257,7 +287,7 @@ async def test_the_command_prints_json(capsys, monkeypatch):
     rc = await args.run(args)
     out = json.loads(capsys.readouterr().out)
     assert rc in (0, 1) and rc == (0 if out["ok"] else 1)
-    assert {"iou_towel", "iou_cable", "iou_needle", "kp_err_px", "threshold_hash"} <= set(out)
+    assert {"iou_towel", "iou_towel_corner", "iou_cable", "iou_needle", "kp_err_px", "threshold_hash"} <= set(out)
     args = parse(["eval-labels", "--scenes", "1"])
     await args.run(args)
     assert "iou_towel" in capsys.readouterr().out

@@ -52,7 +52,8 @@ def test_summary_finds_classes_kinds_and_threshold_hash(dataset: Path) -> None:
     assert summary.classes == (CABLE, CORNER)
     assert summary.threshold_hashes == (THRESHOLD_HASH,)
     # seg learns every class's mask (a keypoint class has one too); keypoints only the keypoint classes.
-    assert task_classes(summary.classes, "seg") == [CABLE, CORNER]
+    assert task_classes(summary.classes, "seg") == [CABLE]  # dots are not a segmentation target
+    assert task_classes([CORNER], "seg") == [CORNER]  # unless there is nothing else
     assert task_classes(summary.classes, "keypoints") == [CORNER]
     assert task_classes(summary.classes, "seg", ["corner"]) == [CORNER]
 

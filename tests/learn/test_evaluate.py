@@ -22,7 +22,7 @@ from tests.dataset.helpers import make_labels, make_pair
 
 W, H = 128, 96
 PAIRS = 6
-CLASSES = ["cable", "towel_corner", "needle"]
+CLASSES = ["cable", "towel", "towel_corner", "needle"]
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +56,7 @@ def truth(root: Path) -> dict[str, list[np.ndarray]]:
 
 def test_the_ground_truth_scores_perfectly(testset: Path) -> None:
     """Fed the truth itself (masks, and points read from them as a seg model's are), every figure is perfect."""
-    scores = Scores({"cable": "mask", "towel_corner": "keypoints", "needle": "mask"})
+    scores = Scores({"cable": "mask", "towel": "mask", "towel_corner": "keypoints", "needle": "mask"})
     for item in open_dataset(testset):
         for cls in CLASSES:
             mask = item.mask(CAMERA, cls) != 0
@@ -64,13 +64,16 @@ def test_the_ground_truth_scores_perfectly(testset: Path) -> None:
         dots = item.mask(CAMERA, "towel_corner") != 0
         scores.add_keypoints("towel_corner", blob_centres(dots), item.keypoints(CAMERA, "towel_corner"), counted=False)
     s = scores.summary()
-    assert s["iou"] == {"cable": 1.0, "towel_corner": 1.0, "needle": 1.0}
-    assert s["iou_mean_per_image"] == {"cable": 1.0, "towel_corner": 1.0, "needle": 1.0}
+    assert s["iou"] == dict.fromkeys(CLASSES, 1.0)
+    assert s["iou_mean_per_image"] == dict.fromkeys(CLASSES, 1.0)
     assert corners(testset) == 16  # four scenes with a towel (mixed and towel, twice each), 4 corners each
     assert s["kp_missed"] == 0 and s["kp_extra"] == 0 and s["kp_matched"] == 16
     assert s["kp_err_px"] < 0.5  # dot centroids against the true centres: rasterisation only
     assert s["targets"] == dict.fromkeys(TARGETS, True)
-    assert s["classes"]["cable"]["images"] == PAIRS and s["classes"]["towel_corner"]["images"] == PAIRS
+    # towels are judged on the whole cloth's mask; the corner dots only by keypoint error
+    assert {cls for cls, _ in TARGETS.values()} == {"cable", "towel", "needle"}
+    assert all(s["classes"][cls]["images"] == PAIRS for cls in CLASSES)
+    assert s["classes"]["towel"]["present"] == 4 and s["classes"]["towel"]["truth_px"] > 0.1 * 4 * H * W
 
 
 def test_keypoint_error_from_known_peaks() -> None:
@@ -170,7 +173,7 @@ def test_errors(testset: Path, tmp_path: Path) -> None:
         evaluate(model, tmp_path / "unlabelled")
     with pytest.raises(EvalError, match=r"camera 'cam9' is not in 6 of 6 .*cameras: cam0"):
         evaluate(model, testset, camera="cam9")
-    with pytest.raises(EvalError, match=r"rope \(missing on 6 of 6 pairs\).*labels cable, needle, towel_corner"):
+    with pytest.raises(EvalError, match=r"rope \(missing on 6 of 6 pairs\).*labels cable, needle, towel, towel_corner"):
         evaluate(constant_model("seg", ["cable", "rope"], 0.0), testset)
     with pytest.raises(EvalError, match="threshold"):
         evaluate(model, testset, threshold=1.0)
@@ -194,4 +197,4 @@ def test_command(testset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[st
     args = parser.parse_args(["eval", str(path), str(testset)])
     assert asyncio.run(args.run(args)) == 1
     text = capsys.readouterr().out
-    assert "towel_corner" in text and "MISSED" in text and "ground truth" in text
+    assert "iou towel >= 0.90: MISSED" in text and "ground truth" in text

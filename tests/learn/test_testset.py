@@ -57,9 +57,11 @@ def test_labels_are_the_scenes_ground_truth(testset: Path) -> None:
         np.testing.assert_allclose(got, expected, atol=1e-4)
         assert item.class_labels(CAMERA, "towel_corner")["kind"] == "keypoints"
         assert item.class_labels(CAMERA, "cable")["kind"] == "mask"
+        assert item.class_labels(CAMERA, "towel")["kind"] == "mask"
         assert item.meta["labels"]["worker"] == GROUND_TRUTH
     assert tasks == [TASKS[i % 4] for i in range(8)]  # tasks taken in turn
     assert any(len(item.keypoints(CAMERA, "towel_corner")) == 4 for item in ds)
+    assert any((item.mask(CAMERA, "towel") != 0).mean() > 0.1 for item in ds)  # the whole cloth, not its dots
 
 
 def test_images_are_unpainted(testset: Path) -> None:

@@ -105,7 +105,7 @@ def test_the_model_card_says_what_the_model_was_trained_on(dataset: Path, tmp_pa
     card = json.loads(result.card_path.read_text())
     assert card == Model.load(out).card == json.loads(json.dumps(result.card))
     assert card["task"] == "seg" and card["camera"] == "cam0"
-    assert card["classes"] == [{"name": "cable", "kind": "mask"}, {"name": "corner", "kind": "keypoints"}]
+    assert card["classes"] == [{"name": "cable", "kind": "mask"}]  # the dots of keypoint classes only by name
     assert card["dataset"]["path"] == str(dataset.resolve()) and card["dataset"]["pairs"] == 16
     assert sum(card["dataset"][k] for k in ("train", "val", "test")) == 16
     assert card["threshold_hashes"] == [THRESHOLD_HASH]
@@ -113,7 +113,7 @@ def test_the_model_card_says_what_the_model_was_trained_on(dataset: Path, tmp_pa
     assert card["training"]["batch"] == 4 and card["training"]["size"] == 64 and card["training"]["seed"] == 0
     assert card["training"]["optimizer"] == "AdamW" and card["training"]["channels_last"] is True
     assert card["time"]["seconds"] > 0 and card["time"]["started"] <= card["time"]["finished"]
-    assert set(card["metrics"]["iou"]) == {"cable", "corner"} and card["metrics"]["loss"] > 0
+    assert set(card["metrics"]["iou"]) == {"cable"} and card["metrics"]["loss"] > 0
     assert len(card["history"]) == 1
 
 

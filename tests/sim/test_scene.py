@@ -8,16 +8,20 @@ import cv2
 import numpy as np
 import pytest
 
-from luvd.sim.scene import HSV_RANGES, TASKS, K, Scene, generate_scene, paint_threshold, render
+from luvd.cameras.base import Frame
+from luvd.config import load_rig
+from luvd.photometry import look
+from luvd.sim.scene import HSV_RANGES, PAINTS, TASKS, K, Scene, generate_scene, paint_threshold, render
 
 W, H = 640, 360
 CLASSES = {
-    "towel": {"towel_corner"},
+    "towel": {"towel", "towel_corner"},
     "cables": {"cable"},
     "needles": {"needle"},
-    "mixed": {"towel_corner", "cable", "needle"},
+    "mixed": {"towel", "towel_corner", "cable", "needle"},
 }
-ALLOWED_HUES = {"towel_corner": {"green", "blue"}, "cable": {"red", "green"}, "needle": {"red"}}
+ALLOWED_HUES = {"towel": {"yellow"}, "towel_corner": {"green", "blue"}, "cable": {"red", "green"}, "needle": {"red"}}
+BLOCKS = ("red_block", "yellow_block", "green_block", "blue_block")
 
 
 @lru_cache(maxsize=None)
@@ -34,6 +38,11 @@ def frame(sc: Scene, *, white=0.0, uv=0.0, ambient=0.03, exposure=1.0, gain=1.0,
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+def look_of(image: np.ndarray) -> float:
+    """The mean luma the sequencer judges a frame's lighting by."""
+    return look(Frame(image, 0.0, 0.0, 0)).level
 
 
 # --------------------------------------------------------------------------- layout
@@ -83,9 +92,9 @@ def test_every_task_has_paint_of_the_right_kind(task, seed):
         assert sc.paint_hue[cls] in ALLOWED_HUES[cls]
         assert sc.keypoints[cls].dtype == np.float32 and sc.keypoints[cls].shape[1] == 2
     if task == "mixed":  # each class its own colour, so one threshold per class
-        assert len(set(sc.paint_hue.values())) == 3
+        assert len(set(sc.paint_hue.values())) == 4
     # every scene carries the distractors
-    for kind in ("red_block", "green_block", "white_cloth", "dark_object"):
+    for kind in (*BLOCKS, "white_cloth", "dark_object"):
         assert sc.regions[kind].sum() > 100, kind
 
 
@@ -128,6 +137,23 @@ def test_towel_has_four_corner_keypoints_on_the_towel(task, seed):
     # the towel is large and the corners spread over it
     assert sc.regions["towel"].sum() > 0.1 * W * H
     assert np.ptp(kp[:, 0]) > 0.25 * W and np.ptp(kp[:, 1]) > 0.25 * H
+
+
+@pytest.mark.parametrize("task", ["towel", "mixed"])
+@pytest.mark.parametrize("seed", range(4))
+def test_the_whole_towel_is_painted_yellow_with_blue_dots_on_top(task, seed):
+    sc = scene(task, seed)
+    towel, dots = sc.masks["towel"], sc.masks["towel_corner"]
+    assert sc.paint_hue["towel"] == "yellow"
+    assert np.array_equal(towel, sc.regions["towel"])  # all the cloth that shows, dots included
+    uv = frame(sc, uv=1.0, seed=seed)
+    yellow, blue = paint_threshold(uv, "yellow"), paint_threshold(uv, "blue")
+    body = towel & ~dots
+    assert yellow[body].mean() > 0.99 and blue[dots].mean() > 0.7  # the top coat is what glows
+    assert (yellow & dots).sum() < 0.1 * dots.sum()
+    assert not (yellow & ~towel).any()  # no yellow glow off the cloth: not the blocks, not the table
+    hsv = cv2.cvtColor(uv, cv2.COLOR_BGR2HSV)
+    assert 25 <= np.median(hsv[..., 0][body]) <= 35 and np.percentile(hsv[..., 1][body], 5) > 150
 
 
 def test_painted_and_unpainted_share_the_layout():
@@ -196,6 +222,10 @@ def test_threshold_ranges_follow_luv():
     for ranges in HSV_RANGES.values():
         for lo, _ in ranges:
             assert lo[1] >= 80 and lo[2] >= 100
+    # LUV had no yellow: its band keeps clear of red's and green's
+    ((y_lo, y_hi),) = HSV_RANGES["yellow"]
+    assert red_hi[0] < y_lo[0] <= 25 and 35 <= y_hi[0] < HSV_RANGES["green"][0][0][0]
+    assert set(PAINTS.values()) == set(HSV_RANGES)
 
 
 @pytest.mark.parametrize("task", ["cables", "needles", "mixed"])
@@ -208,7 +238,7 @@ def test_threshold_ignores_distractors(task):
             if hue == "blue":
                 continue
             got = paint_threshold(uv, hue)
-            for kind in ("red_block", "green_block", "blue_block", "white_cloth", "dark_object", "table"):
+            for kind in (*BLOCKS, "white_cloth", "dark_object", "table"):
                 region = sc.regions[kind]
                 assert (got & region).sum() <= 0.002 * max(region.sum(), 1), (task, seed, cls, kind)
             paint_of_hue = np.logical_or.reduce([sc.masks[c] for c, h in sc.paint_hue.items() if h == hue])
@@ -265,6 +295,17 @@ def test_paint_glows_bright_and_saturated():
         assert np.percentile(hsv[..., 2][m], 5) > 150, cls
 
 
+@pytest.mark.parametrize("task", ["towel", "mixed"])
+def test_a_painted_towel_leaves_uv_frames_darker_than_white_light(task):
+    # The simulated rig's sequencer would take a brighter UV frame for white light left on.
+    limit = load_rig().capture.verify.uv_max_white_ratio
+    for seed in range(8):
+        sc = scene(task, seed)
+        white = look_of(frame(sc, white=1.0, ambient=0.02))
+        uv = look_of(frame(sc, uv=1.0, ambient=0.02))
+        assert uv < 0.95 * limit * white, (task, seed, uv / white)
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_frame_statistics(task):
     for seed in range(3):
@@ -274,7 +315,9 @@ def test_frame_statistics(task):
         dark = frame(sc, ambient=0.02)
         assert 100 < white.mean() < 160, white.mean()
         assert (white == 255).mean() < 0.01  # highlights not clipped
-        assert 6 < uv.mean() < 40 and uv.mean() < white.mean() / 4
+        # away from the painted towel (which glows all over) UV frames are dim
+        off = ~sc.regions["towel"] if "towel" in sc.regions else np.ones((H, W), bool)
+        assert 6 < uv[off].mean() < 40 and uv[off].mean() < white[off].mean() / 4
         assert dark.mean() < 8
 
 

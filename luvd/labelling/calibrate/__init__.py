@@ -10,9 +10,11 @@ What is paint, in three steps that need no threshold from the user:
 
 1. *Fluorescent pixels.* A surface that does not fluoresce shows up in a UV
    frame only through ambient light and the lamps' violet leak, i.e. as its
-   std frame scaled per channel. The scale is the median UV/std ratio (most
-   pixels do not glow), and pixels far brighter than their scaled std value
-   are fluorescent. Objects that merely *look* like a paint's glow (a red
+   std frame scaled per channel. The scale is the median UV/std ratio of
+   the pixels that do not glow: glow only adds light, so they are found
+   from the lowest ratios up, however much of the scene is painted (a towel
+   painted all over). Pixels far brighter than their scaled std value are
+   fluorescent. Objects that merely *look* like a paint's glow (a red
    block) are bright in the std frame as well, so they are fully explained
    and never become candidates.
 2. *Paint level.* Fluorescent is not yet paint: white materials glow a dim

@@ -34,8 +34,12 @@ Target = Literal["labeller", "picked"]
 S_GLOW = 64
 #: The lowest S floor ever written: below it, greys pass.
 S_FLOOR_MIN = 40
-#: Fluorescence must exceed this many noise sigmas (and half the pixel's V).
+#: Fluorescence must exceed this many noise sigmas, and at least FLUOR_MIN
+#: levels (and half the pixel's V).
 FLUOR_SIGMAS = 6.0
+FLUOR_MIN = 8.0
+#: Rounds allowed for the leak ratio to settle (it takes two or three).
+LEAK_ROUNDS = 10
 #: Otsu splits the fluorescent pixels' glow again while its upper side is at
 #: least this many times as bright as its lower side.
 LEVEL_RATIO = 1.8
@@ -91,37 +95,52 @@ class _Frame:
         return self.hsv[..., 2]
 
 
-def _leak_ratio(std: np.ndarray, uv: np.ndarray) -> np.ndarray:
+def _leak(std: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per channel, what fraction of the std frame a non-fluorescent surface shows under UV.
 
-    The median over well-exposed pixels: paint and brighteners are a
-    minority of any scene, so they do not move it.
+    That is the median UV/std ratio of the well-exposed pixels that do not
+    glow; returned with those pixels (flat, of every other row and column),
+    on which the noise is judged too. Paint may cover most of a scene (a
+    towel painted all over), so the median of all pixels will not do. Glow
+    only adds light, though: from the 5th percentile up, the median is taken
+    again and again over the pixels that no channel shows twice as bright
+    (plus noise) as the ratios so far explain, until it settles. All
+    channels judge a pixel together, because a paint glows in one or two of
+    them and its other channels must not pass for reflection.
     """
     s = std[::2, ::2].reshape(-1, 3).astype(np.float32)
     u = uv[::2, ::2].reshape(-1, 3).astype(np.float32)
-    ratio = np.empty(3, np.float32)
-    for c in range(3):
-        ok = (s[:, c] >= 16) & (s[:, c] <= 250) & (u[:, c] < 255)
-        if ok.sum() < 100:
-            raise CalibrationError(
-                "the std frame is too dark or too bright to tell reflection from fluorescence; "
-                "take it with the white lamps on, at an exposure that clips nothing"
-            )
-        ratio[c] = float(np.median(u[ok, c] / s[ok, c]))
-    return ratio
+    ok = (s >= 16) & (s <= 250) & (u < 255)
+    if (ok.sum(axis=0) < 100).any():
+        raise CalibrationError(
+            "the std frame is too dark or too bright to tell reflection from fluorescence; "
+            "take it with the white lamps on, at an exposure that clips nothing"
+        )
+    ratio = np.array([np.percentile(u[ok[:, c], c] / s[ok[:, c], c], 5) for c in range(3)], np.float32)
+    dim = np.ones(len(u), bool)
+    for _ in range(LEAK_ROUNDS):
+        looks_dim = (u < 2.0 * ratio * s + FLUOR_MIN).all(axis=1)
+        use = ok & looks_dim[:, None]
+        if (use.sum(axis=0) < 100).any():
+            break
+        settled, dim = ratio, looks_dim
+        ratio = np.array([np.median(u[use[:, c], c] / s[use[:, c], c]) for c in range(3)], np.float32)
+        if np.allclose(ratio, settled, rtol=1e-3, atol=0.0):
+            break
+    return ratio, dim
 
 
 def _analyse(std: np.ndarray, uv: np.ndarray) -> _Frame:
     hsv = cv2.cvtColor(uv, cv2.COLOR_BGR2HSV)
     v = hsv[..., 2]
-    ratio = _leak_ratio(std, uv)
+    ratio, dim = _leak(std, uv)
     leak = std.astype(np.float32) * ratio
     leak_v = leak.max(axis=2)
     excess = (uv.astype(np.float32) - leak).max(axis=2)
     resid = v.astype(np.float32) - leak_v
-    sample = resid[::2, ::2]
+    sample = resid[::2, ::2].reshape(-1)[dim]
     sigma = max(1.0, 1.4826 * float(np.median(np.abs(sample - np.median(sample)))))
-    fluorescent = (excess >= max(FLUOR_SIGMAS * sigma, 8.0)) & (excess >= 0.5 * v)
+    fluorescent = (excess >= max(FLUOR_SIGMAS * sigma, FLUOR_MIN)) & (excess >= 0.5 * v)
     # Split on the glow alone, reflection taken out: under strong ambient
     # light a white cloth reflects nearly as much as it glows.
     glow_level = np.clip(excess, 0, 255).astype(np.uint8)
