@@ -637,7 +637,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera", default=None, help="the camera whose live stream to follow (default: the rig's first)")
     p.add_argument("--name", default=None, help="this worker's name, [A-Za-z0-9_-]{1,64} (default: the camera's)")
     p.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
-                   help=f"probability above which a pixel is in a mask (default {DEFAULT_THRESHOLD:g})")
+                   help=f"probability above which a pixel is in a mask (default {DEFAULT_THRESHOLD:g}, where"
+                        " a seg model's per-class cuts, chosen on its validation split, already sit)")
     p.add_argument("--no-quality", action="store_true", help="do not predict on pairs nor compare with their labels")
     p.add_argument("--status-period", type=float, default=None,
                    help="seconds between status messages (default: the rig's publish.status_period_s)")

@@ -43,7 +43,8 @@ def add_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("model", type=Path, metavar="MODEL", help="the model file (luvd train --out)")
     p.add_argument("dataset", type=Path, metavar="DATASET", help="a labelled dataset, best a test set from luvd testset")
     p.add_argument("--camera", default=None, help="which camera's images (default: the model's, from its card; else cam0)")
-    p.add_argument("--threshold", type=float, default=0.5, help="probability that makes a mask pixel or a peak (default 0.5)")
+    p.add_argument("--threshold", type=float, default=0.5, help="probability that makes a mask pixel or a peak (default 0.5,"
+                   " where a seg model's per-class cuts, chosen on its validation split, already sit)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--out", type=Path, default=None, help="also write the JSON to this file")
     p.set_defaults(run=deferred("luvd.learn.evaluate"), command="eval")

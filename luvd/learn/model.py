@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final, Literal
@@ -83,6 +83,21 @@ class UNet(nn.Module):
     def multiple(self) -> int:
         """What the input's height and width must be multiples of."""
         return 2**self.depth
+
+    @torch.no_grad()
+    def cut_at(self, thresholds: Sequence[float]) -> None:
+        """Move each output channel's cut from probability ``thresholds[c]`` to 0.5.
+
+        Every consumer of a model (``luvd eval``, ``luvd infer``, the
+        predictions on the bus) cuts at one threshold; a thin class such as
+        a needle is best cut lower than a broad one. Lowering the head's
+        bias by ``logit(t)`` makes ``sigmoid(out) > 0.5`` exactly where the
+        old output was above ``t``, so the choice travels inside the weights.
+        """
+        if len(thresholds) != self.head.out_channels or not all(0.0 < t < 1.0 for t in thresholds):
+            raise ValueError(f"one threshold in (0, 1) per output channel, got {list(thresholds)}")
+        t = torch.tensor(thresholds, dtype=self.head.bias.dtype)
+        self.head.bias -= torch.log(t / (1.0 - t))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         skips = []

@@ -23,6 +23,10 @@ The model file comes with a model card (``model.pt`` -> ``model.card.json``,
 also inside the file as ``Model.card``): the dataset and its pair counts,
 classes and kinds, the labellers' threshold hashes, task, architecture,
 settings, time, and the validation metrics.
+
+A segmentation model's cut is chosen per class on the validation split
+(``cuts`` in the card: thin needles are best cut lower than broad towels)
+and moved into the head's bias, so whatever uses the model cuts at 0.5.
 """
 
 from __future__ import annotations
@@ -55,6 +59,8 @@ from .model import TASKS, Model, Task, bf16_supported, fast_cpu
 
 CKPT_FORMAT = "luvd-train-checkpoint"
 CKPT_VERSION = 1
+#: Thresholds a segmentation model's per-class cut is chosen from, on its validation split.
+CUT_GRID: tuple[float, ...] = tuple(round(0.2 + 0.05 * i, 2) for i in range(13))
 CARD_FORMAT = "luvd-model-card"
 SPLIT = (0.8, 0.1, 0.1)
 
@@ -236,12 +242,14 @@ def validate(
     *,
     bf16: bool,
     match_px: float | None = None,
+    sweep: bool = False,
 ) -> dict[str, Any]:
     """Loss and metrics over full validation images, one at a time (their sizes may differ).
 
     ``seg``: IoU per class of the thresholded (0.5) masks, pooled over all
     images (a class absent everywhere and predicted nowhere has no IoU:
-    ``None``). ``keypoints``: points read back with
+    ``None``); with ``sweep``, also ``cuts``: per class the threshold of
+    :data:`CUT_GRID` with the best IoU, and that IoU. ``keypoints``: points read back with
     :func:`luvd.learn.heatmaps.peaks`, matched greedily to the labels within
     ``match_px`` (default ``4 * sigma``); the mean error of the matches in
     pixels, recall and precision per class.
@@ -250,6 +258,8 @@ def validate(
     radius = match_px if match_px is not None else max(4.0, 4.0 * samples.sigma)
     n_cls = len(samples.classes)
     inter, union = np.zeros(n_cls), np.zeros(n_cls)
+    grid = np.array(CUT_GRID)[:, None, None, None]
+    inter_g, union_g = np.zeros((len(CUT_GRID), n_cls)), np.zeros((len(CUT_GRID), n_cls))
     errors: list[list[float]] = [[] for _ in range(n_cls)]
     n_truth, n_pred = np.zeros(n_cls), np.zeros(n_cls)
     losses = []
@@ -266,6 +276,10 @@ def validate(
             p, t = probs > 0.5, target > 0.5
             inter += (p & t).sum(axis=(1, 2))
             union += (p | t).sum(axis=(1, 2))
+            if sweep:
+                pg = probs[None] > grid
+                inter_g += (pg & t).sum(axis=(2, 3))
+                union_g += (pg | t).sum(axis=(2, 3))
         else:
             for c, truth in enumerate(samples.keypoints(index)):
                 found = heatmaps.peaks(probs[c])
@@ -279,6 +293,8 @@ def validate(
         scored = [v for v in iou.values() if v is not None]
         out["iou"] = iou
         out["mean_iou"] = float(np.mean(scored)) if scored else None
+        if sweep:
+            out["cuts"] = {n: _best_cut(inter_g[:, c], union_g[:, c]) for c, n in enumerate(names)}
     else:
         per = {}
         for c, n in enumerate(names):
@@ -294,6 +310,15 @@ def validate(
         out["error_px"] = float(np.mean(matched)) if matched else None
         out["recall"] = float(len(matched) / n_truth.sum()) if n_truth.sum() else None
     return out
+
+
+def _best_cut(inter: np.ndarray, union: np.ndarray) -> dict[str, float | None]:
+    """The grid threshold with the best IoU (the one nearest 0.5 among equals); 0.5 for a class never seen."""
+    if not union.any():
+        return {"threshold": 0.5, "iou": None}
+    iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+    best = max(range(len(CUT_GRID)), key=lambda i: (round(float(iou[i]), 6), -abs(CUT_GRID[i] - 0.5)))
+    return {"threshold": CUT_GRID[best], "iou": float(iou[best])}
 
 
 def _headline(task: str, metrics: dict[str, Any]) -> str:
@@ -496,6 +521,16 @@ def _run(
                 break
     if not metrics:  # resumed a finished run: validate what it left
         metrics = validate(model, val_samples, loss_fn, bf16=bf16)
+    cuts: dict[str, Any] | None = None
+    if cfg.task == "seg" and val_on == "val":
+        # Each class's best cut, chosen on the validation split and moved into
+        # the head's bias (UNet.cut_at): every consumer then cuts at 0.5. The
+        # checkpoint keeps the uncut weights, so a resumed run cuts afresh.
+        swept = validate(model, val_samples, loss_fn, bf16=bf16, sweep=True)
+        chosen = {c.name: float(swept["cuts"][c.name]["threshold"]) for c in classes}
+        model.net.cut_at([chosen[c.name] for c in classes])
+        metrics = validate(model, val_samples, loss_fn, bf16=bf16)
+        cuts = {"chosen_on": val_on, "grid": list(CUT_GRID), "threshold": chosen, "iou_at_0.5_before": swept["iou"]}
 
     seconds = elapsed_before + (time.perf_counter() - t0)
     card = {
@@ -528,6 +563,7 @@ def _run(
             "seconds": round(seconds, 1),
         },
         "metrics": {"split": val_on, **metrics},
+        "cuts": cuts,
         "history": [{k: v for k, v in h.items() if k != "val"} | {"headline": _headline(cfg.task, h["val"])} for h in history],
         "software": {"luvd": __version__, "torch": str(torch.__version__), "python": platform.python_version(),
                      "cpu_capability": torch.backends.cpu.get_cpu_capability()},

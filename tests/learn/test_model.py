@@ -51,3 +51,22 @@ def test_bad_model_files_are_refused_with_the_reason(tmp_path: Path) -> None:
         Model.load(tmp_path / "future.pt")
     with pytest.raises(ModelError, match="task"):
         Model.new("depth", ["cable"])  # type: ignore[arg-type]
+
+
+def test_cut_at_moves_each_channels_cut_to_one_half() -> None:
+    torch.manual_seed(0)
+    net = UNet(3, 3, depth=2, base=4).eval()
+    x = torch.randn(2, 3, 32, 32)
+    with torch.no_grad():
+        before = torch.sigmoid(net(x))
+        cuts = [float(before[:, c].median()) for c in range(3)]  # cuts that split each channel's pixels
+        net.cut_at(cuts)
+        after = torch.sigmoid(net(x))
+    for c, t in enumerate(cuts):
+        clear = (before[:, c] - t).abs() > 1e-5  # float32 rounding decides the pixels right at the cut
+        assert torch.equal((after[:, c] > 0.5)[clear], (before[:, c] > t)[clear])
+        assert not torch.equal(after[:, c] > 0.5, before[:, c] > 0.5)  # the cut did move
+    with pytest.raises(ValueError, match="one threshold"):
+        net.cut_at([0.5, 0.5])
+    with pytest.raises(ValueError, match="one threshold"):
+        net.cut_at([0.0, 0.5, 1.0])

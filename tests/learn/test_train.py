@@ -16,6 +16,7 @@ from luvd.learn.data import ClassMissingError, NoLabelledPairsError, UnknownTask
 from luvd.learn.model import Model
 from luvd.learn.commands import add_train
 from luvd.learn.train import (
+    CUT_GRID,
     SPLIT,
     ResumeError,
     TrainConfig,
@@ -115,6 +116,12 @@ def test_the_model_card_says_what_the_model_was_trained_on(dataset: Path, tmp_pa
     assert card["time"]["seconds"] > 0 and card["time"]["started"] <= card["time"]["finished"]
     assert set(card["metrics"]["iou"]) == {"cable"} and card["metrics"]["loss"] > 0
     assert len(card["history"]) == 1
+    # The cut was chosen on the validation split and is in the weights: the
+    # metrics, taken at 0.5 from the saved model, are the best of the sweep.
+    cuts = card["cuts"]
+    assert cuts["chosen_on"] == card["metrics"]["split"] == "val" and set(cuts["threshold"]) == {"cable"}
+    assert cuts["threshold"]["cable"] in CUT_GRID
+    assert card["metrics"]["iou"]["cable"] >= cuts["iou_at_0.5_before"]["cable"] - 1e-9
 
 
 def test_a_time_budget_plans_the_run_to_fit(dataset: Path, tmp_path: Path) -> None:
