@@ -1,8 +1,10 @@
 """``luvd bench label``: labelling time per UV image, next to its primitive floor.
 
 - ``ms_720p`` / ``ms_2k``: :class:`~luvd.labelling.Labeller` on a simulated
-  mixed scene (towel, towel corners, cables and needles: 4 classes) at 1280x720
-  and 2208x1242, median over repeats, one OpenCV thread.
+  mixed scene at 1280x720 and 2208x1242, median over repeats, one OpenCV
+  thread, with the three classes the targets are for (towel corners, cables
+  and needles); ``ms_720p_all`` / ``ms_2k_all`` with every class of the rig
+  (the sim's towel, painted all over, is a fourth).
 - ``floor_ms_720p`` / ``floor_ms_2k``: the bare primitives for the same image
   and rules: one HSV conversion plus one three-channel ``inRange`` per
   configured range (a hue range that wraps through red counts as two, as
@@ -33,8 +35,12 @@ from ..sim.scene import generate_scene, render
 
 PAPER_MS = 178.0
 SIZES = {"720p": (1280, 720), "2k": (2208, 1242)}
-#: Targets from the labelling issue.
+#: Targets from the labelling issue, for a UV image with 3 classes.
 TARGET_MS = {"720p": 4.0, "2k": 12.0}
+#: The three classes the labelling issue's targets were set for (the sim's
+#: before its towel was painted all over): timed for the targets when the rig
+#: has them all; every class of the rig is timed as well (``*_all``).
+TARGET_CLASSES = ("towel_corner", "cable", "needle")
 
 
 def uv_image(width: int, height: int, *, seed: int = 7) -> np.ndarray:
@@ -100,19 +106,34 @@ def _hdr() -> dict[str, Any]:
     return {k: round(v, 3) for k, v in bench_hdr().items()}
 
 
+def target_config(cfg: RigConfig) -> RigConfig:
+    """``cfg`` with only :data:`TARGET_CLASSES`, if it has them all (else ``cfg``)."""
+    classes = cfg.labels.classes
+    if set(classes) == set(TARGET_CLASSES) or not set(TARGET_CLASSES) <= set(classes):
+        return cfg
+    labels = cfg.labels.model_copy(update={"classes": {name: classes[name] for name in TARGET_CLASSES}})
+    return cfg.model_copy(update={"labels": labels})
+
+
 def run_label_bench(*, config: Path | None, repeats: int, as_json: bool, out: Path) -> int:
-    cfg = load_rig(config)
+    full = load_rig(config)
+    cfg = target_config(full)
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     console = Console(stderr=as_json)
     try:
         console.print(f"labelling {len(cfg.labels.classes)} classes ({', '.join(cfg.labels.classes)}), one thread ...")
         figures = measure(cfg, repeats=repeats)
+        if cfg is not full:
+            console.print(f"and all {len(full.labels.classes)} of the rig's ({', '.join(full.labels.classes)}) ...")
+            every = measure(full, repeats=repeats)
+            figures.update({f"{key}_all": every[key] for key in every if key.startswith(("ms_", "floor_ms_"))})
     finally:
         cv2.setNumThreads(threads)
     result = {
         **figures,
         "classes": list(cfg.labels.classes),
+        "classes_all": list(full.labels.classes),
         "threshold_hash": cfg.labels.threshold_hash(),
         "repeats": repeats,
         "machine": {"python": platform.python_version(), "opencv": cv2.__version__, "threads": 1},
