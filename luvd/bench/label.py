@@ -94,7 +94,6 @@ def measure(cfg: RigConfig, *, repeats: int) -> dict[str, Any]:
     out["paper_ms"] = PAPER_MS
     out["speedup_vs_paper"] = round(PAPER_MS / out["ms_720p"], 1)
     out["over_floor_720p"] = round(out["ms_720p"] / out["floor_ms_720p"], 2)
-    out.update(_hdr())
     return out
 
 
@@ -128,6 +127,7 @@ def run_label_bench(*, config: Path | None, repeats: int, as_json: bool, out: Pa
             console.print(f"and all {len(full.labels.classes)} of the rig's ({', '.join(full.labels.classes)}) ...")
             every = measure(full, repeats=repeats)
             figures.update({f"{key}_all": every[key] for key in every if key.startswith(("ms_", "floor_ms_"))})
+        figures.update(_hdr())
     finally:
         cv2.setNumThreads(threads)
     result = {
