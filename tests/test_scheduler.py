@@ -323,6 +323,7 @@ def test_coalescing_property_with_arrival_times(ops, window_ms):
         s = make(coalesce=True, coalesce_window_ms=window_ms, queue_limit=10000, per_robot_limit=10000)
         model = FairnessModel()
         clock = time.monotonic() - ACTIVE_S - 60.0
+        window = window_ms / 1000.0
         for op in [*ops, *([None] * len(ops))]:
             if op is not None:
                 robot, gap_ms = op
