@@ -20,8 +20,9 @@ def test_measure_reports_both_modes_and_their_ratio() -> None:
     figures = measure(batch=2, size=32, base=4, depth=2, classes=1, steps=2, warmup=1)
     assert figures["s_per_step"] > 0 and figures["fp32_s_per_step"] > 0
     assert figures["imgs_per_s"] == pytest.approx(2 / figures["s_per_step"], rel=0.01)
-    # Both sides are rounded to 2 decimals: near 1.0 that alone is a 1 % difference.
-    assert figures["speedup_bf16"] == pytest.approx(figures["fp32_s_per_step"] / figures["s_per_step"], rel=0.01, abs=0.01)
+    # The figures are rounded (step times of ~0.03 s to 3 decimals, 1.5 % each;
+    # the speedup to 2): their ratio can differ from the speedup by 3 %.
+    assert figures["speedup_bf16"] == pytest.approx(figures["fp32_s_per_step"] / figures["s_per_step"], rel=0.05)
     assert figures["settings"]["batch"] == 2 and figures["settings"]["params"] > 0
 
 
