@@ -2,7 +2,8 @@
 
 The simulated world knows what it rendered, so every label the worker
 publishes can be scored: the scene of a pair is the last one a robot set
-before the pair's std frame, regenerated from its seed.
+before the middle of the pair's std exposure (where the simulated camera
+picks its scene, :mod:`luvd.cameras.sim`), regenerated from its seed.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 
 from . import protocol
 from .bus import Bus
+from .cameras.sim import EXPOSURE_FULL
 from .errors import LuvdError
 from .sim.harness import SimRig
 from .sim.scene import Scene, generate_scene
@@ -33,10 +35,18 @@ LABELS_DRAIN_S = 15.0
 
 @dataclass
 class SceneLog:
-    """Every scene the robots set, in order: ``(monotonic time, seed)``."""
+    """Every scene the robots set, in order: ``(monotonic time, seed)``.
+
+    ``clock_offset`` (wall minus monotonic) is taken when the log starts,
+    just after the daemon took its own to stamp frames: an offset taken at
+    scoring time, a minute later, may have drifted by milliseconds under
+    NTP slewing, and a robot's move lands milliseconds before the frames of
+    a cycle it shares with another.
+    """
 
     initial_seed: int
     moves: list[tuple[float, int]] = field(default_factory=list)
+    clock_offset: float = field(default_factory=lambda: time.time() - time.monotonic())
 
     def record(self, t: float, seed: int) -> None:
         self.moves.append((t, seed))
@@ -45,6 +55,11 @@ class SceneLog:
     def seed_at(self, t: float) -> int:
         i = bisect.bisect_right([m[0] for m in self.moves], t)
         return self.initial_seed if i == 0 else self.moves[i - 1][1]
+
+    def seed_of(self, shot: protocol.CameraShot, fps: float) -> int:
+        """The scene a simulated camera showed in ``shot``'s std frame: the one set by the middle of its exposure."""
+        exposure = min(max(shot.std_exposure, 0.0), EXPOSURE_FULL) / EXPOSURE_FULL
+        return self.seed_at(shot.t_std - self.clock_offset + exposure / fps / 2.0)
 
 
 @dataclass
@@ -150,7 +165,6 @@ class LabelWatcher:
     def score(self, pairs: dict[str, protocol.PairMessage], scenes: SceneLog) -> LabelScores:
         """Each label against the ground truth of the scene its pair showed."""
         cams = self.rig.cfg.cameras
-        offset = time.time() - time.monotonic()
         scores = LabelScores()
         for pair_id, label in self.labels.items():
             scores.labels += 1
@@ -160,7 +174,7 @@ class LabelWatcher:
                 continue
             for cam_name, cam_labels in label.cameras.items():
                 cam = cams[cam_name]
-                seed = scenes.seed_at(pair.cameras[cam_name].t_std - offset)
+                seed = scenes.seed_of(pair.cameras[cam_name], cam.fps)
                 truth = _scene(cam.sim.task, seed, cam.width, cam.height)
                 for cls, got in cam_labels.classes.items():
                     if got.count_ok is not None:
