@@ -185,10 +185,17 @@ class Scheduler:
             first_robot, first = self._oldest_head()
             batch = [first]
             if self.coalesce:
-                window_end = first.t_arrival + self.cfg.coalesce_window_ms / 1000.0
+                # The window opens when the rig can start the cycle: the first
+                # request's arrival, or now if it waited for the last cycle.
+                # Robots capturing back to back ask again a few ms after their
+                # pair, so one that was served alone last time joins this cycle
+                # instead of waiting a whole cycle behind the other: two robots
+                # out of step would otherwise stay out of step, at half the rate.
+                # Every request already waiting shares the cycle: it starts
+                # after each of them was made, so it is fresh for all of them.
+                window_end = max(first.t_arrival, time.monotonic()) + self.cfg.coalesce_window_ms / 1000.0
                 # Wait for the window to close unless every robot that has been
-                # active lately is already waiting: a lone robot never waits,
-                # and a queue that built up during the last cycle goes at once.
+                # active lately is already waiting: a lone robot never waits.
                 # Stop early when the first is answered meanwhile (it expired,
                 # or close() failed it): waiting on would only delay others.
                 while (

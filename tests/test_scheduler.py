@@ -315,15 +315,14 @@ def test_coalescing_property_with_arrival_times(ops, window_ms):
     """Coalescing on, arrival times given explicitly and all in the past.
 
     Every robot was last seen long ago (more than ACTIVE_S), so no batch waits
-    for anyone in real time; which requests share a batch is decided purely
-    by the arrival times.
+    for anyone in real time, and the window opens when the batch is taken:
+    every robot with a request waiting shares it, one request each.
     """
 
     async def scenario() -> None:
         s = make(coalesce=True, coalesce_window_ms=window_ms, queue_limit=10000, per_robot_limit=10000)
         model = FairnessModel()
         clock = time.monotonic() - ACTIVE_S - 60.0
-        window = window_ms / 1000.0
         for op in [*ops, *([None] * len(ops))]:
             if op is not None:
                 robot, gap_ms = op
@@ -335,13 +334,11 @@ def test_coalescing_property_with_arrival_times(ops, window_ms):
                 assert batch == []
                 continue
             assert batch
-            window_end = batch[0].t_arrival + window
             members = {t.robot for t in batch}
             for robot, q in model.queues.items():
-                if q and q[0].t_arrival <= window_end:
-                    assert robot in members, f"{robot} arrived within the window but was left out"
-            for t in batch[1:]:
-                assert t.t_arrival <= window_end, "a request from after the window joined the batch"
+                if q:
+                    assert robot in members, f"{robot} was waiting but was left out"
+            assert len(members) == len(batch), "a robot has two requests in one batch"
             model.check_batch(batch)
         assert len(s) == 0
 
@@ -374,25 +371,41 @@ async def test_coalescing_waiting_robots_share_one_batch_one_each():
     assert await s.next_batch(timeout=HANG) == [a2]
 
 
-async def test_coalescing_request_after_the_window_goes_to_next_batch():
+async def test_requests_that_waited_for_the_last_cycle_share_the_next_however_far_apart():
+    # The cycle starts after all of them were made, so it is fresh for each.
     s = make(coalesce=True, coalesce_window_ms=100)
     now = time.monotonic()
     a = s.submit(req("alpha"), t_arrival=now - 0.5)
-    b_in = s.submit(req("beta"), t_arrival=now - 0.45)  # within alpha's window
-    c_late = s.submit(req("gamma"), t_arrival=now - 0.2)  # 300 ms after alpha
-    assert await asyncio.wait_for(s.next_batch(timeout=HANG), HANG) == [a, b_in]
-    assert await asyncio.wait_for(s.next_batch(timeout=HANG), HANG) == [c_late]
+    b = s.submit(req("beta"), t_arrival=now - 0.45)
+    c = s.submit(req("gamma"), t_arrival=now - 0.2)  # 300 ms after alpha
+    assert await asyncio.wait_for(s.next_batch(timeout=HANG), HANG) == [a, b, c]
 
 
 async def test_coalescing_request_after_the_window_real_time():
-    """Same as above with real arrivals: beta asks 250 ms after alpha, window 60 ms."""
+    """The batch is being formed when alpha asks; beta asks 250 ms later, after the 60 ms window."""
     s = make(coalesce=True, coalesce_window_ms=60)
+    await prime(s, "alpha", "beta")
     a = s.submit(req("alpha"))
+    first = asyncio.create_task(s.next_batch(timeout=HANG))
+    assert await asyncio.wait_for(first, HANG) == [a]
     await asyncio.sleep(0.25)  # the behaviour under test is the window itself
     b = s.submit(req("beta"))
     assert b.t_arrival - a.t_arrival > 0.06
-    assert await asyncio.wait_for(s.next_batch(timeout=HANG), HANG) == [a]
     assert await asyncio.wait_for(s.next_batch(timeout=HANG), HANG) == [b]
+
+
+async def test_a_robot_served_alone_joins_the_next_cycle_of_one_that_waited():
+    # Two robots capturing back to back, out of step: beta's request waited
+    # through alpha's cycle, and alpha asks again a few ms after its pair.
+    # The window opens when the rig is free, so alpha joins beta's cycle and
+    # from then on they share every cycle.
+    s = make(coalesce=True, coalesce_window_ms=200)
+    await prime(s, "alpha", "beta")
+    b = s.submit(req("beta"), t_arrival=time.monotonic() - 0.5)  # asked during alpha's cycle
+    task = asyncio.create_task(s.next_batch(timeout=HANG))
+    await started(task)  # the rig is free: waiting for alpha, within the window
+    a = s.submit(req("alpha"))
+    assert await asyncio.wait_for(task, HANG) == [b, a]
 
 
 async def test_lone_robot_is_not_delayed_by_the_window():
