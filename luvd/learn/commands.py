@@ -63,11 +63,15 @@ def add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg
     p.add_argument("--depth", type=int, default=4, help="U-Net levels (default 4)")
     p.add_argument("--base", type=int, default=16, help="U-Net channels at full resolution (default 16)")
     p.add_argument("--lr", type=float, default=3e-3, help="peak AdamW learning rate (default 3e-3)")
+    p.add_argument("--bce-weight", type=float, default=1.0,
+                   help="weight of the BCE term beside Dice in the mask loss (default 1.0)")
     p.add_argument("--seed", type=int, default=0, help="seed of the split, the initial weights and every draw (default 0)")
     p.add_argument("--camera", default=None, help="camera whose images to learn (default: the first of the first pair)")
     p.add_argument("--classes", default=None, help="comma-separated classes to learn (default: all the task can)")
     p.add_argument("--repeats", type=int, default=1, help="crops of each pair per epoch (default 1)")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (default 0)")
+    p.add_argument("--cache-mb", type=float, default=2048.0,
+                   help="decoded images and labels kept in memory, per process (default 2048; 0 decodes every time)")
     p.add_argument("--fp32", action="store_true", help="no bf16 autocast (3-4x slower on CPUs with AVX-512)")
     p.add_argument("--stop-after", type=int, default=None, metavar="N", help="stop after epoch N (checkpointed; --resume goes on)")
     p.add_argument("--resume", action="store_true", help="continue from OUT.ckpt with the same settings")

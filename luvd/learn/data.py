@@ -214,6 +214,12 @@ class Augment:
     (the rest fall anywhere): a needle or a towel corner covers a fraction
     of a percent of a frame, and uniform crops of a 640x360 frame mostly
     miss it, which teaches a keypoint model to predict nothing at all.
+    ``exact`` is the fraction of crops cut on the source's pixel grid: no
+    rotation, no scale, a whole-pixel shift (flip and brightness still
+    apply). Any other warp resamples, and bilinear resampling at a
+    sub-pixel offset spreads a 1-pixel needle over 2 pixels at half its
+    contrast; a model that only ever saw such crops meets sharper needles
+    in real frames than it learnt on, and draws them too thick.
     """
 
     rotate_deg: float = 20.0
@@ -222,12 +228,13 @@ class Augment:
     flip: float = 0.5
     brightness: float = 0.2
     focus: float = 0.5
+    exact: float = 0.5
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
-NO_AUGMENT = Augment(rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=0.0, brightness=0.0, focus=0.0)
+NO_AUGMENT = Augment(rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=0.0, brightness=0.0, focus=0.0, exact=0.0)
 
 
 def sample_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
@@ -242,7 +249,9 @@ def draw_affine(rng: np.random.Generator, src_shape: tuple[int, int], size: int,
     The crop's centre is ``centre`` (a pixel ``(x, y)``) when given, else
     uniform over the positions that keep a native-scale crop inside the
     image (the image's centre if it is smaller); then rotation, scale and
-    flip about the crop's centre, and a shift.
+    flip about the crop's centre, and a shift. An ``aug.exact`` draw keeps
+    the flip and a whole-pixel shift only, so every crop pixel is a source
+    pixel.
     """
     h, w = src_shape
     half = size / 2.0
@@ -256,10 +265,15 @@ def draw_affine(rng: np.random.Generator, src_shape: tuple[int, int], size: int,
     angle = math.radians(rng.uniform(-aug.rotate_deg, aug.rotate_deg)) if aug.rotate_deg else 0.0
     flip = -1.0 if rng.random() < aug.flip else 1.0
     tx, ty = (rng.uniform(-aug.translate, aug.translate, 2) * size) if aug.translate else (0.0, 0.0)
+    exact = aug.exact > 0 and rng.random() < aug.exact
+    if exact:
+        scale, angle = 1.0, 0.0
     c, s = math.cos(angle) * scale, math.sin(angle) * scale
     # dst = R(angle) * S(scale) * F(flip) * (src - centre) + (crop centre + shift)
     linear = np.array([[c * flip, -s], [s * flip, c]])
     offset = np.array([half - 0.5 + tx, half - 0.5 + ty]) - linear @ np.array([cx - 0.5, cy - 0.5])
+    if exact:
+        offset = np.round(offset)  # a whole-pixel shift: no resampling
     # (pixel centres are at integer coordinates; the -0.5 terms keep the crop's centre between pixels)
     return np.hstack([linear, offset[:, None]]).astype(np.float64)
 
@@ -295,8 +309,13 @@ class LuvSamples(torch.utils.data.Dataset):
     ``repeats`` crops of each pair make one epoch (each its own draws), so
     a small dataset still gives a useful number of steps per epoch.
     The image is :func:`luvd.learn.model.to_input`'s form (RGB in
-    [-0.5, 0.5]). Holds only the dataset view (pickled into workers cheaply);
-    images are read per sample.
+    [-0.5, 0.5]).
+
+    Decoding a pair's PNGs costs about as much as its augmentation, every
+    epoch, so up to ``cache_mb`` of decoded images and labels stay in
+    memory (500 simulated 640x360 pairs with three classes take ~550 MB).
+    The cache is per process: a DataLoader worker starts with an empty one
+    and fills its own.
     """
 
     def __init__(
@@ -312,6 +331,7 @@ class LuvSamples(torch.utils.data.Dataset):
         augment: Augment = Augment(),
         sigma: float = heatmaps.DEFAULT_SIGMA,
         repeats: int = 1,
+        cache_mb: float = 0.0,
     ) -> None:
         if task not in TASKS:
             raise UnknownTaskError(f"unknown task {task!r}; use seg or keypoints")
@@ -328,6 +348,14 @@ class LuvSamples(torch.utils.data.Dataset):
         self.sigma = float(sigma)
         self.repeats = max(1, int(repeats))
         self.epoch = 0
+        self.cache_bytes = max(0, int(cache_mb * 2**20))
+        self._cache: dict[int, tuple[np.ndarray, list[Any]]] = {}
+        self._cached = 0
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_cache"], state["_cached"] = {}, 0  # workers fill their own
+        return state
 
     def set_epoch(self, epoch: int) -> None:
         """Pick the augmentation draws of ``epoch`` (before the loader's iterator is made)."""
@@ -338,13 +366,7 @@ class LuvSamples(torch.utils.data.Dataset):
 
     def arrays(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         """The sample as numpy: BGR ``uint8`` image ``H x W x 3`` and float32 target ``C x H x W``."""
-        item = self.ds[index % len(self.ds)]
-        image = item.std(self.camera)
-        if image.ndim == 2 or image.shape[-1] == 1:
-            image = cv2.cvtColor(image.reshape(image.shape[:2]), cv2.COLOR_GRAY2BGR)
-        if image.dtype != np.uint8:
-            image = (image >> 8).astype(np.uint8) if image.dtype == np.uint16 else image.astype(np.uint8)
-        labels = self._labels(item)
+        image, labels = self._source(index % len(self.ds))
         if not self.train:
             return image, self._targets(labels, image.shape[:2], None)
         rng = sample_rng(self.seed, self.epoch, index)
@@ -357,6 +379,27 @@ class LuvSamples(torch.utils.data.Dataset):
     def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
         image, target = self.arrays(index)
         return to_input(image)[0].contiguous(), torch.from_numpy(target)
+
+    def _source(self, i: int) -> tuple[np.ndarray, list[Any]]:
+        """Pair ``i``'s BGR ``uint8`` image and labels, decoded (read-only: they may be the cache's)."""
+        hit = self._cache.get(i)
+        if hit is not None:
+            return hit
+        item = self.ds[i]
+        image = item.std(self.camera)
+        if image.ndim == 2 or image.shape[-1] == 1:
+            image = cv2.cvtColor(image.reshape(image.shape[:2]), cv2.COLOR_GRAY2BGR)
+        if image.dtype != np.uint8:
+            image = (image >> 8).astype(np.uint8) if image.dtype == np.uint16 else image.astype(np.uint8)
+        labels = self._labels(item)
+        arrays = [image] + [a for a in labels if isinstance(a, np.ndarray)]
+        for a in arrays:
+            a.setflags(write=False)
+        size = sum(a.nbytes for a in arrays)
+        if self._cached + size <= self.cache_bytes:
+            self._cache[i] = (image, labels)
+            self._cached += size
+        return image, labels
 
     def _labels(self, item: Item) -> list[Any]:
         """Per class, as labelled: the keypoints (``keypoints`` task) or the 0/255 mask (``seg``)."""
@@ -387,10 +430,14 @@ class LuvSamples(torch.utils.data.Dataset):
                     points = warp_points(points, matrix)
                 out[i] = heatmaps.render(points, (h, w), self.sigma)
             else:
-                mask = label
-                if matrix is not None:
-                    mask = cv2.warpAffine(mask, matrix, (w, h), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
-                out[i] = mask > 127
+                if matrix is None:
+                    out[i] = label > 127
+                else:
+                    # Resampled as the image is, so a target pixel holds the share of it the
+                    # object covers: nearest-neighbour would move a thin needle's edge by up
+                    # to half a pixel from where the blurred image puts it.
+                    warped = cv2.warpAffine(label, matrix, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+                    np.multiply(warped, 1.0 / 255.0, out=out[i], casting="unsafe")
         return out
 
     def keypoints(self, index: int) -> list[list[tuple[float, float]]]:

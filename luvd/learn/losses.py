@@ -8,6 +8,7 @@ in bf16's 8-bit mantissa.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import torch
@@ -31,8 +32,10 @@ def dice_loss(logits: torch.Tensor, target: torch.Tensor, *, smooth: float = 1.0
     return (1.0 - (2.0 * inter + smooth) / (total + smooth)).mean()
 
 
-def bce_dice_loss(logits: torch.Tensor, target: torch.Tensor, *, dice_weight: float = 1.0) -> torch.Tensor:
-    """Mask loss: mean binary cross-entropy plus ``dice_weight`` times :func:`dice_loss`.
+def bce_dice_loss(
+    logits: torch.Tensor, target: torch.Tensor, *, bce_weight: float = 1.0, dice_weight: float = 1.0
+) -> torch.Tensor:
+    """Mask loss: ``bce_weight`` times mean binary cross-entropy plus ``dice_weight`` times :func:`dice_loss`.
 
     BCE alone is dominated by the background on sparse masks and learns to
     predict nothing; Dice alone gives poor gradients early on (every pixel
@@ -40,7 +43,7 @@ def bce_dice_loss(logits: torch.Tensor, target: torch.Tensor, *, dice_weight: fl
     masks whose IoU is what Dice optimises.
     """
     bce = F.binary_cross_entropy_with_logits(logits.float(), target.float())
-    return bce + dice_weight * dice_loss(logits, target)
+    return bce_weight * bce + dice_weight * dice_loss(logits, target)
 
 
 def heatmap_loss(logits: torch.Tensor, target: torch.Tensor, *, pos_weight: float = 50.0) -> torch.Tensor:
@@ -64,10 +67,10 @@ def heatmap_loss(logits: torch.Tensor, target: torch.Tensor, *, pos_weight: floa
     return (weight * bce).sum() / weight.sum()
 
 
-def loss_for(task: str) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-    """The loss function of a task (``seg`` or ``keypoints``)."""
+def loss_for(task: str, *, bce_weight: float = 1.0) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """The loss function of a task (``seg`` or ``keypoints``); ``bce_weight`` weighs a mask loss's BCE term."""
     if task == "seg":
-        return bce_dice_loss
+        return functools.partial(bce_dice_loss, bce_weight=bce_weight)
     if task == "keypoints":
         return heatmap_loss
     raise ValueError(f"unknown task {task!r}")

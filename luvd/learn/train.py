@@ -60,7 +60,7 @@ from .model import TASKS, Model, Task, bf16_supported, fast_cpu
 CKPT_FORMAT = "luvd-train-checkpoint"
 CKPT_VERSION = 1
 #: Thresholds a segmentation model's per-class cut is chosen from, on its validation split.
-CUT_GRID: tuple[float, ...] = tuple(round(0.2 + 0.05 * i, 2) for i in range(13))
+CUT_GRID: tuple[float, ...] = tuple(round(0.1 + 0.05 * i, 2) for i in range(17))
 CARD_FORMAT = "luvd-model-card"
 SPLIT = (0.8, 0.1, 0.1)
 
@@ -89,6 +89,7 @@ class TrainConfig:
     lr: float = 3e-3
     weight_decay: float = 1e-4
     warmup: float = 0.05
+    bce_weight: float = 1.0
     seed: int = 0
     camera: str | None = None
     classes: list[str] | None = None
@@ -97,6 +98,8 @@ class TrainConfig:
     augment: Augment = field(default_factory=Augment)
     bf16: bool = True
     workers: int = 0
+    #: Decoded images and labels kept in memory (per process); they do not change the weights.
+    cache_mb: float = 2048.0
     threads: int | None = None
     resume: bool = False
     #: Stop (checkpointed) after this many epochs in all, to split a run into sessions.
@@ -128,6 +131,8 @@ class TrainConfig:
             raise TrainError(f"--size {self.size} must be a multiple of 2**depth = {2**self.depth}")
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise TrainError(f"--lr must be a positive number, got {self.lr}")
+        if not (self.bce_weight >= 0 and math.isfinite(self.bce_weight)):
+            raise TrainError(f"--bce-weight must be a number of at least 0, got {self.bce_weight}")
 
     def weights_settings(self) -> dict[str, Any]:
         """The settings the weights depend on: the card's ``training``, and what ``resume`` compares."""
@@ -143,6 +148,7 @@ class TrainConfig:
             "optimizer": "AdamW",
             "schedule": "linear warm-up, cosine to 0",
             "loss": "bce+dice" if self.task == "seg" else "weighted bce on gaussian heatmaps",
+            "bce_weight": self.bce_weight if self.task == "seg" else None,
             "sigma": self.sigma if self.task == "keypoints" else None,
             "seed": self.seed,
             "augment": self.augment.to_dict(),
@@ -435,9 +441,9 @@ def _run(
 ) -> TrainResult:
     bf16 = cfg.bf16 and bf16_supported()
     common = dict(camera=summary.camera, task=cfg.task, classes=classes, size=cfg.size, seed=cfg.seed, sigma=cfg.sigma)
-    train_samples = LuvSamples(train_ds, train=True, augment=cfg.augment, repeats=cfg.repeats, **common)
-    val_samples = LuvSamples(val_ds, train=False, **common)
-    loss_fn = loss_for(cfg.task)
+    train_samples = LuvSamples(train_ds, train=True, augment=cfg.augment, repeats=cfg.repeats, cache_mb=cfg.cache_mb, **common)
+    val_samples = LuvSamples(val_ds, train=False, cache_mb=cfg.cache_mb / 4, **common)
+    loss_fn = loss_for(cfg.task, bce_weight=cfg.bce_weight)
 
     torch.manual_seed(cfg.seed)
     model = Model.new(cfg.task, [c.name for c in classes], depth=cfg.depth, base=cfg.base)
@@ -585,9 +591,10 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     classes = [c.strip() for c in args.classes.split(",") if c.strip()] if args.classes else None
     return TrainConfig(
         dataset=args.dataset, task=args.task, out=args.out, epochs=args.epochs, minutes=args.minutes, size=args.size,
-        batch=args.batch, depth=args.depth, base=args.base, lr=args.lr, seed=args.seed, camera=args.camera,
-        classes=classes, repeats=args.repeats, workers=args.workers, bf16=not args.fp32, resume=args.resume,
-        stop_after=args.stop_after,
+        batch=args.batch, depth=args.depth, base=args.base, lr=args.lr, bce_weight=args.bce_weight, seed=args.seed,
+        camera=args.camera,
+        classes=classes, repeats=args.repeats, workers=args.workers, cache_mb=args.cache_mb, bf16=not args.fp32,
+        resume=args.resume, stop_after=args.stop_after,
     )
 
 

@@ -18,6 +18,7 @@ from luvd.learn.data import (
     LuvSamples,
     NoLabelledPairsError,
     UnknownTaskError,
+    draw_affine,
     open_labelled,
     summarize,
     task_classes,
@@ -128,7 +129,7 @@ def test_random_augmentations_keep_image_masks_and_keypoints_aligned(dataset: Pa
 
 
 def test_focused_crops_are_centred_on_what_is_labelled(dataset: Path) -> None:
-    focus = Augment(rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=0.0, brightness=0.0, focus=1.0)
+    focus = Augment(rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=0.0, brightness=0.0, focus=1.0, exact=1.0)
     kp = samples(dataset, "keypoints", size=16, augment=focus)
     seg = samples(dataset, size=16, augment=focus)
     for index in range(len(kp)):
@@ -136,6 +137,39 @@ def test_focused_crops_are_centred_on_what_is_labelled(dataset: Path) -> None:
         assert heat[0, 7:9, 7:9].max() > 0.9  # a point at the crop's centre
         _, masks = seg.arrays(index)
         assert masks[:, 7:9, 7:9].max() == 1.0  # a labelled pixel there
+
+
+def _is_window_of(crop: np.ndarray, source: np.ndarray) -> bool:
+    """Whether ``crop`` is a window of ``source`` or of its mirror image, zero outside it."""
+    k = crop.shape[0]
+    for src in (source, source[:, ::-1]):
+        padded = np.pad(src, ((k, k), (k, k), (0, 0)))
+        windows = np.lib.stride_tricks.sliding_window_view(padded, (k, k, 3))[..., 0, :, :, :]
+        if (windows == crop).all(axis=(-3, -2, -1)).any():
+            return True
+    return False
+
+
+def test_exact_crops_copy_source_pixels_and_the_rest_get_soft_targets(dataset: Path) -> None:
+    rng = np.random.default_rng(7)
+    strong = dict(rotate_deg=30.0, scale=(0.7, 1.4), translate=0.2, flip=0.5, brightness=0.0, focus=0.5)
+    for _ in range(50):
+        m = draw_affine(rng, (64, 64), 32, Augment(**strong, exact=1.0), centre=tuple(rng.uniform(0, 63, 2)))
+        assert abs(m[0, 0]) == 1.0 and m[1, 1] == 1.0 and m[0, 1] == m[1, 0] == 0.0
+        assert np.array_equal(m[:, 2], np.round(m[:, 2]))  # a whole-pixel shift
+    exact = samples(dataset, size=32, augment=Augment(**strong, exact=1.0))
+    warped = samples(dataset, size=32, augment=Augment(**strong, exact=0.0))
+    soft = 0
+    for epoch in range(3):
+        exact.set_epoch(epoch)
+        warped.set_epoch(epoch)
+        for index in range(len(exact)):
+            image, target = exact.arrays(index)
+            assert set(np.unique(target)) <= {0.0, 1.0}
+            assert _is_window_of(image, exact.ds[index].std("cam0")), (epoch, index)
+            t = warped.arrays(index)[1]
+            soft += int(((t > 0) & (t < 1)).sum())
+    assert soft > 0  # resampled crops' edges hold the covered share, between 0 and 1
 
 
 def test_draws_depend_on_seed_epoch_and_index_only(dataset: Path) -> None:
@@ -168,3 +202,22 @@ def test_loader_batches_are_the_same_with_and_without_workers(dataset: Path) -> 
     for (x0, y0), (x2, y2) in zip(batches[0], batches[2]):
         assert x0.shape == (4, 3, 32, 32) and y0.shape == (4, 2, 32, 32)
         assert torch.equal(x0, x2) and torch.equal(y0, y2)
+
+
+def test_the_decode_cache_keeps_samples_identical_and_its_budget(dataset: Path) -> None:
+    import pickle
+
+    plain = samples(dataset, size=32)
+    cached = samples(dataset, size=32, cache_mb=64)
+    one_pair = samples(dataset, size=32, cache_mb=1.5 * 64 * 64 * 5 / 2**20)  # room for one 64x64 pair (image + 2 masks)
+    for s in (plain, cached, one_pair):
+        s.set_epoch(1)
+    for _ in range(2):  # the second pass reads from the cache
+        for index in range(len(plain)):
+            (a, ta), (b, tb), (c, tc) = plain.arrays(index), cached.arrays(index), one_pair.arrays(index)
+            assert np.array_equal(a, b) and np.array_equal(ta, tb) and np.array_equal(a, c) and np.array_equal(ta, tc)
+    assert len(plain._cache) == 0 and len(cached._cache) == len(plain.ds) and len(one_pair._cache) == 1
+    image, _ = cached._cache[0]
+    assert not image.flags.writeable  # shared by every later sample: nothing may draw on it
+    clone = pickle.loads(pickle.dumps(cached))  # what a DataLoader worker gets
+    assert len(clone._cache) == 0 and clone.cache_bytes == cached.cache_bytes

@@ -61,7 +61,13 @@ def test_losses_compute_in_float32_and_give_gradients_under_bf16() -> None:
     assert logits.grad is not None and torch.isfinite(logits.grad).all() and logits.grad.abs().sum() > 0
 
 
-def test_loss_for_picks_the_task_loss() -> None:
-    assert loss_for("seg") is bce_dice_loss and loss_for("keypoints") is heatmap_loss
+def test_loss_for_picks_the_task_loss_and_weighs_the_bce_term() -> None:
+    target = small_object()
+    logits = torch.randn_like(target)
+    bce = float(bce_dice_loss(logits, target, dice_weight=0.0))
+    dice = float(dice_loss(logits, target))
+    assert float(loss_for("seg")(logits, target)) == pytest.approx(bce + dice)
+    assert float(loss_for("seg", bce_weight=0.1)(logits, target)) == pytest.approx(0.1 * bce + dice)
+    assert loss_for("keypoints") is heatmap_loss
     with pytest.raises(ValueError, match="unknown task"):
         loss_for("detect")

@@ -139,6 +139,8 @@ def test_bad_requests_are_clear_errors(dataset: Path, tmp_path: Path) -> None:
         train(config(write_dataset(tmp_path / "raw", 2, labelled=0), tmp_path / "m.pt"), show_progress=False)
     with pytest.raises(TrainError, match="--size"):
         train(config(dataset, tmp_path / "m.pt", size=50), show_progress=False)
+    with pytest.raises(TrainError, match="--bce-weight"):
+        train(config(dataset, tmp_path / "m.pt", bce_weight=-1.0), show_progress=False)
     assert not (tmp_path / "m.pt").exists()
 
 
