@@ -63,8 +63,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg
     p.add_argument("--depth", type=int, default=4, help="U-Net levels (default 4)")
     p.add_argument("--base", type=int, default=16, help="U-Net channels at full resolution (default 16)")
     p.add_argument("--lr", type=float, default=3e-3, help="peak AdamW learning rate (default 3e-3)")
-    p.add_argument("--bce-weight", type=float, default=1.0,
-                   help="weight of the BCE term beside Dice in the mask loss (default 1.0)")
+    p.add_argument("--bce-weight", type=float, default=0.03,
+                   help="weight of the BCE term beside Dice in the mask loss (default 0.03: at 1, a broad class"
+                        " such as a towel drowns the thin ones)")
     p.add_argument("--seed", type=int, default=0, help="seed of the split, the initial weights and every draw (default 0)")
     p.add_argument("--camera", default=None, help="camera whose images to learn (default: the first of the first pair)")
     p.add_argument("--classes", default=None, help="comma-separated classes to learn (default: all the task can)")

@@ -220,6 +220,9 @@ class Augment:
     sub-pixel offset spreads a 1-pixel needle over 2 pixels at half its
     contrast; a model that only ever saw such crops meets sharper needles
     in real frames than it learnt on, and draws them too thick.
+    ``paint_cast`` puts half the crops' labelled objects under random
+    colour casts of up to that fraction per channel (:func:`cast_objects`),
+    against a model that spots the paint's faint tint instead of the object.
     """
 
     rotate_deg: float = 20.0
@@ -229,12 +232,19 @@ class Augment:
     brightness: float = 0.2
     focus: float = 0.5
     exact: float = 0.5
+    paint_cast: float = 0.06
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
-NO_AUGMENT = Augment(rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=0.0, brightness=0.0, focus=0.0, exact=0.0)
+NO_AUGMENT = Augment(
+    rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=0.0, brightness=0.0, focus=0.0, exact=0.0, paint_cast=0.0
+)
+
+
+#: Classes covering more of a frame than this share get no focused crops (when a smaller class is present).
+FOCUS_MAX_SHARE = 0.05
 
 
 def sample_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
@@ -294,6 +304,22 @@ def adjust_brightness(image: np.ndarray, rng: np.random.Generator, amount: float
     gain = 1.0 + rng.uniform(-amount, amount)
     offset = rng.uniform(-amount, amount) * 64.0
     return cv2.convertScaleAbs(image, alpha=gain, beta=offset)
+
+
+def cast_objects(image: np.ndarray, targets: np.ndarray, rng: np.random.Generator, amount: float) -> np.ndarray:
+    """Each labelled object's pixels under a colour cast of its own: per-channel gains in ``1 +/- amount``.
+
+    Dried LUV paint pulls an object's colour a few percent toward the
+    paint's under white light. A model can learn that cue instead of the
+    object, and then misses the unpainted objects it is deployed on
+    (:mod:`luvd.learn.testset` scores exactly those). Random casts of the
+    same size over the labelled pixels make the cue unreliable.
+    """
+    gains = 1.0 + rng.uniform(-amount, amount, (len(targets), 3)).astype(np.float32)
+    factor = np.ones(image.shape, np.float32)
+    for target, gain in zip(targets, gains):
+        factor += target[..., None] * (gain - 1.0)
+    return cv2.convertScaleAbs(image.astype(np.float32) * factor)
 
 
 # --------------------------------------------------------------------------
@@ -374,7 +400,10 @@ class LuvSamples(torch.utils.data.Dataset):
         matrix = draw_affine(rng, image.shape[:2], self.size, self.augment, centre=centre)
         out = cv2.warpAffine(image, matrix, (self.size, self.size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         out = adjust_brightness(out, rng, self.augment.brightness)
-        return out, self._targets(labels, (self.size, self.size), matrix)
+        targets = self._targets(labels, (self.size, self.size), matrix)
+        if self.task == "seg" and self.augment.paint_cast > 0 and rng.random() < 0.5:
+            out = cast_objects(out, targets, rng, self.augment.paint_cast)
+        return out, targets
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
         image, target = self.arrays(index)
@@ -408,13 +437,22 @@ class LuvSamples(torch.utils.data.Dataset):
         return [item.mask(self.camera, c.name) for c in self.classes]
 
     def _focus(self, labels: list[Any], rng: np.random.Generator) -> tuple[float, float] | None:
-        """A labelled point, or a pixel of a non-empty mask (class first, then pixel), to centre a crop on."""
+        """A labelled point, or a pixel of a non-empty mask (class first, then pixel), to centre a crop on.
+
+        Masks covering more than :data:`FOCUS_MAX_SHARE` of the frame are
+        skipped while a smaller class is present.
+        """
         if self.task == "keypoints":
             points = [p for pts in labels for p in pts]
             return points[int(rng.integers(len(points)))] if points else None
-        present = [m for m in labels if cv2.countNonZero(m)]
+        counts = [cv2.countNonZero(m) for m in labels]
+        present = [m for m, n in zip(labels, counts) if n]
         if not present:
             return None
+        # A class covering much of the frame (a towel) is in almost every crop
+        # anyway: focused crops go to the small ones, which uniform crops miss.
+        small = [m for m, n in zip(labels, counts) if 0 < n <= FOCUS_MAX_SHARE * m.size]
+        present = small or present
         mask = present[int(rng.integers(len(present)))]
         flat = np.flatnonzero(mask)
         y, x = divmod(int(flat[rng.integers(len(flat))]), mask.shape[1])

@@ -54,7 +54,7 @@ from ..dataset import split
 from ..errors import LuvdError
 from . import heatmaps
 from .data import Augment, ClassSpec, DatasetSummary, LuvSamples, NoLabelledPairsError, open_labelled, summarize, task_classes
-from .losses import loss_for
+from .losses import SEG_BCE_WEIGHT, loss_for
 from .model import TASKS, Model, Task, bf16_supported, fast_cpu
 
 CKPT_FORMAT = "luvd-train-checkpoint"
@@ -89,7 +89,11 @@ class TrainConfig:
     lr: float = 3e-3
     weight_decay: float = 1e-4
     warmup: float = 0.05
-    bce_weight: float = 1.0
+    bce_weight: float = SEG_BCE_WEIGHT
+    #: A segmentation head's initial output probability. Masks are mostly
+    #: background; a head that starts at 0.5 spends its first epochs learning
+    #: that, and thin classes start later (needles: epoch 7 instead of 4).
+    head_prior: float | None = 0.01
     seed: int = 0
     camera: str | None = None
     classes: list[str] | None = None
@@ -131,6 +135,8 @@ class TrainConfig:
             raise TrainError(f"--size {self.size} must be a multiple of 2**depth = {2**self.depth}")
         if not (self.lr > 0 and math.isfinite(self.lr)):
             raise TrainError(f"--lr must be a positive number, got {self.lr}")
+        if self.head_prior is not None and not 0.0 < self.head_prior < 1.0:
+            raise TrainError(f"head_prior must be a probability in (0, 1), got {self.head_prior}")
         if not (self.bce_weight >= 0 and math.isfinite(self.bce_weight)):
             raise TrainError(f"--bce-weight must be a number of at least 0, got {self.bce_weight}")
 
@@ -149,6 +155,7 @@ class TrainConfig:
             "schedule": "linear warm-up, cosine to 0",
             "loss": "bce+dice" if self.task == "seg" else "weighted bce on gaussian heatmaps",
             "bce_weight": self.bce_weight if self.task == "seg" else None,
+            "head_prior": self.head_prior if self.task == "seg" else None,
             "sigma": self.sigma if self.task == "keypoints" else None,
             "seed": self.seed,
             "augment": self.augment.to_dict(),
@@ -447,6 +454,9 @@ def _run(
 
     torch.manual_seed(cfg.seed)
     model = Model.new(cfg.task, [c.name for c in classes], depth=cfg.depth, base=cfg.base)
+    if cfg.task == "seg" and cfg.head_prior is not None:
+        with torch.no_grad():
+            model.net.head.bias.fill_(math.log(cfg.head_prior / (1.0 - cfg.head_prior)))
     optimizer = torch.optim.AdamW(model.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_samples) / cfg.batch)
     planned = cfg.planned_epochs()

@@ -18,6 +18,7 @@ from luvd.learn.data import (
     LuvSamples,
     NoLabelledPairsError,
     UnknownTaskError,
+    cast_objects,
     draw_affine,
     open_labelled,
     summarize,
@@ -89,7 +90,7 @@ def test_validation_samples_are_the_full_image_and_its_masks(dataset: Path) -> N
 
 
 def test_a_flip_moves_the_mask_and_the_keypoints_with_the_image(dataset: Path) -> None:
-    flip = Augment(rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=1.0, brightness=0.0, focus=0.0)
+    flip = Augment(rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=1.0, brightness=0.0, focus=0.0, paint_cast=0.0)
     seg = samples(dataset, size=64, augment=flip)
     kp = samples(dataset, "keypoints", size=64, augment=flip)
     item = seg.ds[0]
@@ -152,7 +153,7 @@ def _is_window_of(crop: np.ndarray, source: np.ndarray) -> bool:
 
 def test_exact_crops_copy_source_pixels_and_the_rest_get_soft_targets(dataset: Path) -> None:
     rng = np.random.default_rng(7)
-    strong = dict(rotate_deg=30.0, scale=(0.7, 1.4), translate=0.2, flip=0.5, brightness=0.0, focus=0.5)
+    strong = dict(rotate_deg=30.0, scale=(0.7, 1.4), translate=0.2, flip=0.5, brightness=0.0, focus=0.5, paint_cast=0.0)
     for _ in range(50):
         m = draw_affine(rng, (64, 64), 32, Augment(**strong, exact=1.0), centre=tuple(rng.uniform(0, 63, 2)))
         assert abs(m[0, 0]) == 1.0 and m[1, 1] == 1.0 and m[0, 1] == m[1, 0] == 0.0
@@ -221,3 +222,50 @@ def test_the_decode_cache_keeps_samples_identical_and_its_budget(dataset: Path) 
     assert not image.flags.writeable  # shared by every later sample: nothing may draw on it
     clone = pickle.loads(pickle.dumps(cached))  # what a DataLoader worker gets
     assert len(clone._cache) == 0 and clone.cache_bytes == cached.cache_bytes
+
+
+def test_focused_crops_skip_a_class_that_covers_much_of_the_frame(dataset: Path) -> None:
+    s = samples(dataset, size=16)
+    towel = np.zeros((100, 100), np.uint8)
+    towel[:, :50] = 255  # half the frame
+    needle = np.zeros_like(towel)
+    needle[80, 70:73] = 255
+    rng = np.random.default_rng(0)
+    centres = {s._focus([towel, needle], rng) for _ in range(40)}
+    assert centres <= {(70.0, 80.0), (71.0, 80.0), (72.0, 80.0)} and len(centres) == 3
+    assert s._focus([towel, np.zeros_like(towel)], rng)[0] < 50  # alone, a broad class still gets them
+
+
+def test_paint_casts_touch_only_labelled_pixels_and_stay_within_their_amount() -> None:
+    rng = np.random.default_rng(3)
+    image = rng.integers(60, 200, (32, 32, 3)).astype(np.uint8)
+    targets = np.zeros((2, 32, 32), np.float32)
+    targets[0, 4:8, 4:20] = 1.0
+    targets[1, 20:22, 10:30] = 1.0
+    targets[1, 22, 10:30] = 0.5  # a resampled edge: half the cast
+    out = cast_objects(image, targets, np.random.default_rng(5), 0.05)
+    outside = targets.max(axis=0) == 0
+    assert np.array_equal(out[outside], image[outside])
+    ratio = out[~outside].astype(float) / image[~outside]
+    assert np.all(np.abs(ratio - 1.0) <= 0.05 + 1.0 / 60) and np.abs(ratio - 1.0).max() > 0.01
+    assert np.array_equal(out, cast_objects(image, targets, np.random.default_rng(5), 0.05))
+    gain_a = out[5, 5].astype(float) / image[5, 5]
+    gain_b = out[20, 12].astype(float) / image[20, 12]
+    assert not np.allclose(gain_a, gain_b, atol=0.02)  # each class its own cast
+
+
+def test_training_crops_get_paint_casts_on_labelled_pixels_only(dataset: Path) -> None:
+    still = dict(rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=0.0, brightness=0.0, focus=0.0, exact=1.0)
+    plain = samples(dataset, size=64, augment=Augment(**still, paint_cast=0.0))
+    cast = samples(dataset, size=64, augment=Augment(**still, paint_cast=0.1))
+    changed = 0
+    for epoch in range(4):
+        plain.set_epoch(epoch)
+        cast.set_epoch(epoch)
+        for index in range(len(plain)):
+            (a, ta), (b, tb) = plain.arrays(index), cast.arrays(index)
+            assert np.array_equal(ta, tb)
+            differs = (a != b).any(axis=-1)
+            assert not (differs & (ta.max(axis=0) == 0)).any()
+            changed += int(differs.any())
+    assert 0 < changed < 16  # about half the crops

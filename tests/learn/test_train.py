@@ -13,6 +13,7 @@ import torch
 
 from luvd.dataset import open_dataset, split
 from luvd.learn.data import ClassMissingError, NoLabelledPairsError, UnknownTaskError
+from luvd.learn.losses import SEG_BCE_WEIGHT
 from luvd.learn.model import Model
 from luvd.learn.commands import add_train
 from luvd.learn.train import (
@@ -24,6 +25,7 @@ from luvd.learn.train import (
     WarmupCosine,
     card_path,
     checkpoint_path,
+    config_from_args,
     train,
 )
 from tests.learn import THRESHOLD_HASH, write_dataset
@@ -154,6 +156,15 @@ def test_the_schedule_warms_up_then_decays_to_zero() -> None:
         sched.step()
     assert lrs[0] == pytest.approx(0.1) and max(lrs) == pytest.approx(1.0) and lrs.index(max(lrs)) == 9
     assert lrs[-1] < 0.01 and all(a >= b for a, b in zip(lrs[9:], lrs[10:]))
+
+
+def test_the_command_line_defaults_are_the_training_defaults(tmp_path: Path) -> None:
+    # luvd.learn.commands may not import torch, so it spells the defaults out.
+    parser = argparse.ArgumentParser(prog="luvd")
+    add_train(parser.add_subparsers())
+    args = parser.parse_args(["train", str(tmp_path), "--task", "seg", "--out", str(tmp_path / "m.pt")])
+    got, want = config_from_args(args), TrainConfig(dataset=tmp_path, task="seg", out=tmp_path / "m.pt")
+    assert got == want and got.bce_weight == SEG_BCE_WEIGHT
 
 
 def test_the_command_trains_and_prints_the_card(dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
