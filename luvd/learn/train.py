@@ -216,6 +216,11 @@ class WarmupCosine(torch.optim.lr_scheduler.LRScheduler):
         return [base * f for base in self.base_lrs]
 
 
+def epochs_that_fit(done: int, remaining_s: float, epoch_s: float, cap: int) -> int:
+    """The epochs a ``--minutes`` run plans in all: those done, and as many more of ``epoch_s`` as fit, up to ``cap``."""
+    return min(cap, done + max(0, int(remaining_s // max(epoch_s, 1e-9))))
+
+
 # --------------------------------------------------------------------------
 # Validation.
 
@@ -516,10 +521,15 @@ def _run(
                 "epoch": epoch, "train_loss": total / max(1, count), "val_loss": metrics["loss"],
                 "lr": optimizer.param_groups[0]["lr"], "seconds": round(seconds, 3), "val": metrics,
             })
-            if budget_s is not None and epoch == start_epoch + 1 and epoch < planned:
+            replan = epoch == start_epoch + 1 or (start_epoch == 0 and epoch == 2)
+            if budget_s is not None and replan and epoch < planned:
                 # Re-plan the whole run to what fits the time budget, so the LR still decays to 0.
-                remaining = budget_s - (time.perf_counter() - t0)
-                fits = min(planned, epoch + max(0, int(remaining // seconds)))
+                # Again after epoch 2, the first with the decoded pairs cached: the first
+                # epoch decodes every image and took 35 s where the rest take 27, which
+                # planned a 14-minute run 5 epochs short. The cosine is then near its top,
+                # so stretching it moves the learning rate by under 1 %.
+                cap = planned if epoch == start_epoch + 1 else cfg.planned_epochs()
+                fits = epochs_that_fit(epoch, budget_s - (time.perf_counter() - t0), seconds, cap)
                 if fits != planned:
                     planned = fits
                     scheduler.total_steps = planned * steps_per_epoch

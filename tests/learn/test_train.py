@@ -26,6 +26,7 @@ from luvd.learn.train import (
     card_path,
     checkpoint_path,
     config_from_args,
+    epochs_that_fit,
     train,
 )
 from tests.learn import THRESHOLD_HASH, write_dataset
@@ -144,6 +145,15 @@ def test_bad_requests_are_clear_errors(dataset: Path, tmp_path: Path) -> None:
     with pytest.raises(TrainError, match="--bce-weight"):
         train(config(dataset, tmp_path / "m.pt", bce_weight=-1.0), show_progress=False)
     assert not (tmp_path / "m.pt").exists()
+
+
+def test_a_timed_run_plans_the_epochs_that_fit() -> None:
+    # After a slow first epoch (decoding every pair) 24 fit; after a warm
+    # second one the run stretches to 30, never past the cap.
+    assert epochs_that_fit(1, 805.0, 35.0, 10_000) == 24
+    assert epochs_that_fit(2, 778.0, 27.0, 10_000) == 30
+    assert epochs_that_fit(2, 778.0, 27.0, 25) == 25
+    assert epochs_that_fit(3, -5.0, 27.0, 100) == 3  # over the budget already: stop here
 
 
 def test_the_schedule_warms_up_then_decays_to_zero() -> None:
