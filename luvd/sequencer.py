@@ -586,7 +586,7 @@ class Sequencer:
         # the pixels that glow under UV are left out of that comparison. (The
         # first UV-lit frame is not compared: it may still hold fading white
         # light, which no exposure scaling models.)
-        score = motion(settled_uv0, last_uv0, gain=ratio(settled_uv0, last_uv0), threshold=self.verify.motion_threshold)
+        score = self._uv_motion(settled_uv0, last_uv0)
         if std is not None and bridge:
             glow = glowing(settled_uv0)
             for b in bridge:
@@ -606,9 +606,13 @@ class Sequencer:
         flickering lamp would; a lamp changes every pixel alike, a move changes
         some of them. Compared at their overall ratio, the pattern tells which.
         """
-        score = motion(a, b, gain=ratio(a, b), threshold=self.verify.motion_threshold)
+        score = self._uv_motion(a, b)
         if score > self.verify.motion_fraction:
             raise SceneMoved(f"camera {name!r}: {score:.1%} of the image changed during the UV series")
+
+    def _uv_motion(self, a: Look, b: Look) -> float:
+        """The share of pixels that changed between two UV frames, compared at their overall brightness ratio."""
+        return motion(a, b, gain=ratio(a, b), threshold=self.verify.motion_threshold)
 
     async def _serial(self, name: str) -> tuple[Look, dict[int, Look], Look]:
         """Slow path: the whole series again, one exposure at a time.

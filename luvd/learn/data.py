@@ -445,15 +445,13 @@ class LuvSamples(torch.utils.data.Dataset):
         if self.task == "keypoints":
             points = [p for pts in labels for p in pts]
             return points[int(rng.integers(len(points)))] if points else None
-        counts = [cv2.countNonZero(m) for m in labels]
-        present = [m for m, n in zip(labels, counts) if n]
+        present = [(m, n) for m in labels if (n := cv2.countNonZero(m))]
         if not present:
             return None
         # A class covering much of the frame (a towel) is in almost every crop
         # anyway: focused crops go to the small ones, which uniform crops miss.
-        small = [m for m, n in zip(labels, counts) if 0 < n <= FOCUS_MAX_SHARE * m.size]
-        present = small or present
-        mask = present[int(rng.integers(len(present)))]
+        chosen = [m for m, n in present if n <= FOCUS_MAX_SHARE * m.size] or [m for m, _ in present]
+        mask = chosen[int(rng.integers(len(chosen)))]
         flat = np.flatnonzero(mask)
         y, x = divmod(int(flat[rng.integers(len(flat))]), mask.shape[1])
         return float(x), float(y)

@@ -612,9 +612,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     return TrainConfig(
         dataset=args.dataset, task=args.task, out=args.out, epochs=args.epochs, minutes=args.minutes, size=args.size,
         batch=args.batch, depth=args.depth, base=args.base, lr=args.lr, bce_weight=args.bce_weight, seed=args.seed,
-        camera=args.camera,
-        classes=classes, repeats=args.repeats, workers=args.workers, cache_mb=args.cache_mb, bf16=not args.fp32,
-        resume=args.resume, stop_after=args.stop_after,
+        camera=args.camera, classes=classes, repeats=args.repeats, workers=args.workers, cache_mb=args.cache_mb,
+        bf16=not args.fp32, resume=args.resume, stop_after=args.stop_after,
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,15 @@ def samples(root: Path, task: str = "seg", **options) -> LuvSamples:
     ds, _ = open_labelled(root)
     classes = [CABLE, CORNER] if task == "seg" else [CORNER]
     return LuvSamples(ds, camera="cam0", task=task, classes=classes, **options)
+
+
+def draws(epochs: int, *sets: LuvSamples) -> Iterator[tuple[int, int]]:
+    """Every ``(epoch, index)`` of sample sets over one dataset, each set moved to that epoch first."""
+    for epoch in range(epochs):
+        for s in sets:
+            s.set_epoch(epoch)
+        for index in range(len(sets[0])):
+            yield epoch, index
 
 
 def green(image: np.ndarray) -> np.ndarray:
@@ -110,22 +120,19 @@ def test_random_augmentations_keep_image_masks_and_keypoints_aligned(dataset: Pa
     seg = samples(dataset, size=48, augment=strong)
     kp = samples(dataset, "keypoints", size=48, augment=strong)
     checked = 0
-    for epoch in range(3):
-        seg.set_epoch(epoch)
-        kp.set_epoch(epoch)
-        for index in range(len(seg)):
-            image, target = seg.arrays(index)
-            painted, mask = green(image), target[0] > 0.5
-            if mask.sum() < 20:
-                continue  # the bar left the crop
-            # Linear interpolation blurs the bar's edge by a pixel; the bulk must coincide.
-            iou = (painted & mask).sum() / (painted | mask).sum()
-            assert iou > 0.7, (epoch, index, iou)
-            checked += 1
-            kp_image, heat = kp.arrays(index)
-            for x, y in heatmaps.peaks(heat[0]):
-                b, g = int(kp_image[round(y), round(x), 0]), int(kp_image[round(y), round(x), 1])
-                assert b > 150 and b > g, (epoch, index, x, y)  # a peak sits on a blue dot
+    for epoch, index in draws(3, seg, kp):
+        image, target = seg.arrays(index)
+        painted, mask = green(image), target[0] > 0.5
+        if mask.sum() < 20:
+            continue  # the bar left the crop
+        # Linear interpolation blurs the bar's edge by a pixel; the bulk must coincide.
+        iou = (painted & mask).sum() / (painted | mask).sum()
+        assert iou > 0.7, (epoch, index, iou)
+        checked += 1
+        kp_image, heat = kp.arrays(index)
+        for x, y in heatmaps.peaks(heat[0]):
+            b, g = int(kp_image[round(y), round(x), 0]), int(kp_image[round(y), round(x), 1])
+            assert b > 150 and b > g, (epoch, index, x, y)  # a peak sits on a blue dot
     assert checked >= 6
 
 
@@ -161,15 +168,12 @@ def test_exact_crops_copy_source_pixels_and_the_rest_get_soft_targets(dataset: P
     exact = samples(dataset, size=32, augment=Augment(**strong, exact=1.0))
     warped = samples(dataset, size=32, augment=Augment(**strong, exact=0.0))
     soft = 0
-    for epoch in range(3):
-        exact.set_epoch(epoch)
-        warped.set_epoch(epoch)
-        for index in range(len(exact)):
-            image, target = exact.arrays(index)
-            assert set(np.unique(target)) <= {0.0, 1.0}
-            assert _is_window_of(image, exact.ds[index].std("cam0")), (epoch, index)
-            t = warped.arrays(index)[1]
-            soft += int(((t > 0) & (t < 1)).sum())
+    for epoch, index in draws(3, exact, warped):
+        image, target = exact.arrays(index)
+        assert set(np.unique(target)) <= {0.0, 1.0}
+        assert _is_window_of(image, exact.ds[index].std("cam0")), (epoch, index)
+        t = warped.arrays(index)[1]
+        soft += int(((t > 0) & (t < 1)).sum())
     assert soft > 0  # resampled crops' edges hold the covered share, between 0 and 1
 
 
@@ -259,13 +263,10 @@ def test_training_crops_get_paint_casts_on_labelled_pixels_only(dataset: Path) -
     plain = samples(dataset, size=64, augment=Augment(**still, paint_cast=0.0))
     cast = samples(dataset, size=64, augment=Augment(**still, paint_cast=0.1))
     changed = 0
-    for epoch in range(4):
-        plain.set_epoch(epoch)
-        cast.set_epoch(epoch)
-        for index in range(len(plain)):
-            (a, ta), (b, tb) = plain.arrays(index), cast.arrays(index)
-            assert np.array_equal(ta, tb)
-            differs = (a != b).any(axis=-1)
-            assert not (differs & (ta.max(axis=0) == 0)).any()
-            changed += int(differs.any())
+    for _, index in draws(4, plain, cast):
+        (a, ta), (b, tb) = plain.arrays(index), cast.arrays(index)
+        assert np.array_equal(ta, tb)
+        differs = (a != b).any(axis=-1)
+        assert not (differs & (ta.max(axis=0) == 0)).any()
+        changed += int(differs.any())
     assert 0 < changed < 16  # about half the crops
