@@ -132,6 +132,9 @@ class Daemon:
         self.scheduler = Scheduler(cfg.capture)
         self.counters = Counters()
         self.errors: Counter[str] = Counter()
+        # Every failed attempt, retried or not: errors only sees the last one.
+        self.verification_failures: Counter[str] = Counter()
+        self.pairs_per_robot: Counter[str] = Counter()
         self.state = "starting"
         self.capturing = False
         self.last_cycle: Cycle | None = None
@@ -412,6 +415,8 @@ class Daemon:
                     break
                 assert isinstance(exc, CaptureError)
                 last_exc = exc
+                if isinstance(exc, (LightingNotVerified, SceneMoved)):
+                    self.verification_failures[exc.code] += 1
                 for ticket in live:
                     ticket.last_error = exc
                 log.info("attempt %d for %s: %s: %s", attempt, [t.robot for t in live], exc.code, exc)
@@ -492,6 +497,7 @@ class Daemon:
                 data = await loop.run_in_executor(self._bulk, message.encode, self.cfg.publish.encoding)
                 await self._outlet.publish(message, data)
                 self.counters.pairs += 1
+                self.pairs_per_robot[ticket.robot] += 1
             self._pairs_out.task_done()  # a stopping daemon waits for this (see _cancel_tasks)
 
     def _encode_shots(self, cycle: Cycle) -> dict[str, Any]:
@@ -590,6 +596,8 @@ class Daemon:
             last_cycle_ms=None if self.last_cycle is None else 1e3 * (self.last_cycle.t_end - self.last_cycle.t_start),
             light_changes=controller.toggles if controller else 0,
             retention=self._outlet.status() if self._outlet is not None else None,
+            pairs_per_robot=dict(self.pairs_per_robot),
+            verification_failures=dict(self.verification_failures),
         )
 
     async def _watch_lights(self) -> None:

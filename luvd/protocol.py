@@ -1355,6 +1355,8 @@ class Status:
     last_cycle_ms: float | None = None
     light_changes: int = 0
     retention: RetentionStatus | None = None
+    pairs_per_robot: dict[str, int] = field(default_factory=dict)
+    verification_failures: dict[str, int] = field(default_factory=dict)
     v: int = PROTOCOL_VERSION
 
     def __post_init__(self) -> None:
@@ -1362,6 +1364,8 @@ class Status:
         if self.v != PROTOCOL_VERSION:
             raise err(f"unsupported protocol version v={self.v!r}")
         _check_name("rig", self.rig, err, "field 'rig': ")
+        for robot in self.pairs_per_robot:
+            _check_name("robot", robot, err, "field 'pairs_per_robot': ")
         if self.state not in STATUS_STATES:
             raise err(f"field 'state' must be one of {STATUS_STATES}, got {_show(self.state)}")
         for robot in self.queue.per_robot:
@@ -1393,6 +1397,8 @@ class Status:
             "last_cycle_ms": None if self.last_cycle_ms is None else float(self.last_cycle_ms),
             "light_changes": self.light_changes,
             "retention": None if self.retention is None else self.retention.to_map(),
+            "pairs_per_robot": self.pairs_per_robot,
+            "verification_failures": self.verification_failures,
         }
 
     def encode(self) -> bytes:
@@ -1406,8 +1412,13 @@ class Status:
         lights = f.mapping("lights")
         cameras = f.mapping("cameras")
         errors = f.mapping("errors")
+        # Optional: daemons before them sent neither.
+        per_robot_pairs = f.mapping("pairs_per_robot") if f.get("pairs_per_robot", optional=True) is not None else {}
+        failures = f.mapping("verification_failures") if f.get("verification_failures", optional=True) is not None else {}
         for mapping, path in ((per_robot, queue.path("per_robot")), (lights, f.path("lights")),
-                              (cameras, f.path("cameras")), (errors, f.path("errors"))):
+                              (cameras, f.path("cameras")), (errors, f.path("errors")),
+                              (per_robot_pairs, f.path("pairs_per_robot")),
+                              (failures, f.path("verification_failures"))):
             for key in mapping:
                 _want_str(key, f"{path} key")
         light_fields = {name: _Fields(light, f"status.lights.{name}") for name, light in lights.items()}
@@ -1437,6 +1448,8 @@ class Status:
             last_cycle_ms=f.opt_number("last_cycle_ms"),
             light_changes=f.opt_integer("light_changes") or 0,
             retention=None if f.get("retention", optional=True) is None else RetentionStatus._from_fields(f.sub("retention")),
+            pairs_per_robot={r: _want_int(n, f"status.pairs_per_robot.{r}") for r, n in per_robot_pairs.items()},
+            verification_failures={c: _want_int(n, f"status.verification_failures.{c}") for c, n in failures.items()},
         )
 
 

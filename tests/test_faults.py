@@ -301,8 +301,13 @@ async def test_motion_during_capture_is_caught_or_retried_cleanly(caplog: pytest
             assert check.ok, check.problems
             outcomes.append(f"pair after {result.reply.attempts} attempt(s)")
         assert pairs.get_nowait() is None
+        status = await rig.sim.status()
     # Every UV switch-on moves the scene: the check must have fired.
     assert scene_moved_attempts(caplog), f"motion was never detected: {outcomes}"
+    # The status counts every failed attempt, the retried ones too, and the pairs per robot.
+    attempts = [m for m in scene_moved_attempts(caplog) if m.startswith("attempt ")]
+    assert status.verification_failures.get("SCENE_MOVED", 0) == len(attempts), (status.verification_failures, attempts)
+    assert status.pairs_per_robot.get("r1", 0) == sum(o.startswith("pair") for o in outcomes)
 
 
 async def test_a_still_scene_never_counts_as_moved(caplog: pytest.LogCaptureFixture) -> None:

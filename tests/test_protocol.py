@@ -877,6 +877,8 @@ def make_status(**changes: Any) -> Status:
         pairs_published=17,
         errors={"SCENE_MOVED": 2},
         last_cycle_ms=450.5,
+        pairs_per_robot={"arm-1": 12, "arm-2": 5},
+        verification_failures={"SCENE_MOVED": 3, "LIGHTING_NOT_VERIFIED": 1},
     )
     fields.update(changes)
     return Status(**fields)
@@ -901,9 +903,19 @@ def test_status_ignores_unknown_fields_rejects_bad_ones() -> None:
         ({"cameras": {"cam0": {"ok": True, "warnings": [1]}}}, "warnings"),
         ({"lights": {"uv": {"role": "uv", "on": "yes", "reachable": True}}}, "on"),
         ({"errors": {"SCENE_MOVED": 1.5}}, "errors"),
+        ({"pairs_per_robot": {"arm-1": "many"}}, "pairs_per_robot"),
+        ({"pairs_per_robot": {"bad robot": 1}}, "pairs_per_robot"),
+        ({"verification_failures": [1]}, "verification_failures"),
     ]:
         with pytest.raises(ProtocolError, match=fragment):
             Status.decode(pack(wire | change))
+
+
+def test_status_from_a_daemon_without_per_robot_counts_decodes_them_empty() -> None:
+    wire = make_status().to_map()
+    del wire["pairs_per_robot"], wire["verification_failures"]
+    decoded = Status.decode(pack(wire))
+    assert decoded.pairs_per_robot == {} and decoded.verification_failures == {}
 
 
 DAEMON_DECODERS = [decode_reply, PairMessage.decode, LiveFrame.decode, Status.decode]
