@@ -84,6 +84,7 @@ def _parser() -> argparse.ArgumentParser:
     from clients.infer import add_command as add_infer
     from clients.labeller import add_command as add_label
     from clients.store import add_command as add_store
+    from clients.viewer import add_command as add_view
 
     from .dataset.info import add_command as add_dataset
     from .export import add_command as add_export
@@ -102,6 +103,7 @@ def _parser() -> argparse.ArgumentParser:
     add_train(sub)
     add_eval(sub)
     add_infer(sub)
+    add_view(sub)
 
     s = sub.add_parser("bench", help="benchmarks on the simulated rig")
     bench = s.add_subparsers(metavar="BENCH")

@@ -1,0 +1,59 @@
+"""``luvd view``: the rig in a browser."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+from pathlib import Path
+
+from luvd.config import load_rig
+from luvd.tasks import run_until_signalled
+
+from .hub import ViewerHub, ViewerSettings
+from .server import serving
+
+log = logging.getLogger(__name__)
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8080
+
+
+def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``luvd view``."""
+    defaults = ViewerSettings()
+    p = sub.add_parser("view", help="watch the rig in a browser: live frames, predictions, pairs, labels, health")
+    p.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"HTTP port (default {DEFAULT_PORT}; 0 picks a free one)")
+    p.add_argument("--host", default=DEFAULT_HOST,
+                   help=f"address to serve on (default {DEFAULT_HOST}; the page has no login, so think before widening it)")
+    p.add_argument("--name", default=defaults.name, help=f"this viewer's worker name (default {defaults.name!r})")
+    p.add_argument("--max-fps", type=float, default=defaults.max_fps,
+                   help=f"live previews per camera per second, at most (default {defaults.max_fps:g})")
+    p.add_argument("--preview-width", type=int, default=defaults.preview_width,
+                   help=f"width of the previews in pixels (default {defaults.preview_width})")
+    p.add_argument("--strip", type=int, default=defaults.strip,
+                   help=f"recent pairs in the strip (default {defaults.strip})")
+    p.add_argument("--jpeg-quality", type=int, default=defaults.jpeg_quality,
+                   help=f"JPEG quality of the previews, 1-100 (default {defaults.jpeg_quality})")
+    p.set_defaults(run=run)
+
+
+def settings_from(args: argparse.Namespace) -> ViewerSettings:
+    return ViewerSettings(name=args.name, preview_width=args.preview_width, max_fps=args.max_fps,
+                          strip=args.strip, jpeg_quality=args.jpeg_quality)
+
+
+async def run(args: argparse.Namespace) -> int:
+    """``luvd view``: serve the page until SIGTERM or SIGINT."""
+    cfg = load_rig(args.config)
+    hub = ViewerHub(cfg, settings_from(args))
+
+    async def serve(stop: asyncio.Event) -> None:
+        async with serving(hub, args.host, args.port) as port:
+            host = f"[{args.host}]" if ":" in args.host else args.host
+            print(f"luvd view: rig {cfg.rig!r} at http://{host}:{port}/", flush=True)
+            await hub.run(stop)
+
+    await run_until_signalled(serve)
+    return 0

@@ -1,0 +1,159 @@
+"""The viewer's Zenoh side over real sessions on loopback, with the test as the daemon's session.
+
+No daemon runs here: the test plays the daemon's peer (where clients
+connect), holds or drops its liveliness token and publishes what it likes,
+well-formed or not.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from clients.viewer.hub import ViewerError, ViewerHub, ViewerSettings
+from clients.viewer.updates import Outbox, unpack
+from luvd import __version__, protocol
+from luvd.bus import Bus
+from luvd.config import RigConfig
+from luvd.sim.harness import sim_rig_config
+from tests.support import HANG_S
+
+CAM = "cam0"
+
+
+@pytest.fixture
+def cfg(tmp_path: Path) -> RigConfig:
+    return sim_rig_config(world_dir=tmp_path)
+
+
+@contextlib.asynccontextmanager
+async def hub_running(cfg: RigConfig, **settings: Any) -> AsyncIterator[ViewerHub]:
+    hub = ViewerHub(cfg, ViewerSettings(**settings))
+    stop = asyncio.Event()
+    task = asyncio.create_task(hub.run(stop), name="hub")
+    try:
+        yield hub
+    finally:
+        stop.set()
+        await asyncio.wait_for(task, HANG_S)
+
+
+async def next_update(box: Outbox, want: Callable[[dict[str, Any]], bool], what: str,
+                      timeout: float = HANG_S) -> dict[str, Any]:
+    """The first update in ``box`` whose header satisfies ``want``."""
+    deadline = time.monotonic() + timeout
+    while (remaining := deadline - time.monotonic()) > 0:
+        try:
+            batch = await asyncio.wait_for(box.take(), remaining)
+        except TimeoutError:
+            break
+        for data in batch:
+            header, _ = unpack(data)
+            if want(header):
+                return header
+    pytest.fail(f"no update with {what} within {timeout} s")
+
+
+def rig_state(state: str) -> Callable[[dict[str, Any]], bool]:
+    return lambda h: h["type"] == "rig" and h["state"] == state
+
+
+def live_frame(cfg: RigConfig, seq: int) -> bytes:
+    image = np.full((36, 64, 3), seq % 256, np.uint8)
+    return protocol.LiveFrame(rig=cfg.rig, camera=CAM, seq=seq, t=time.time(), exposure=100.0, gain=1.0,
+                              image=image).encode()
+
+
+def status(cfg: RigConfig) -> bytes:
+    return protocol.Status(
+        rig=cfg.rig, version=__version__, state="idle", t=time.time(), uptime_s=1.0,
+        queue=protocol.QueueStatus(length=0), lights={}, cameras={}, uv_on=False, pairs_published=0,
+        pairs_per_robot={"arm-1": 4},
+    ).encode()
+
+
+def test_bad_settings_are_refused_with_the_setting_named() -> None:
+    for changes, fragment in [({"name": "no spaces"}, "viewer name"), ({"max_fps": 0}, "max_fps"),
+                              ({"strip": 0}, "strip"), ({"jpeg_quality": 101}, "jpeg_quality"),
+                              ({"preview_width": 2}, "preview_width")]:
+        with pytest.raises(ViewerError, match=fragment):
+            ViewerSettings(**changes)
+
+
+async def test_the_rig_state_follows_the_bus_the_daemon_token_and_the_age_of_its_status(cfg: RigConfig) -> None:
+    async with hub_running(cfg, stale_s=0.6) as hub:
+        box = hub.attach()
+        await next_update(box, rig_state("connecting"), "the rig connecting (nothing listens yet)")
+        async with Bus(cfg.zenoh) as daemon:
+            await next_update(box, rig_state("offline"), "the rig offline (a session, no daemon token)")
+            token = daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
+            await next_update(box, rig_state("online"), "the rig online (the token)")
+            await next_update(box, rig_state("stale"), "the rig stale (no status for 0.6 s)")
+            await daemon.put(protocol.status_key(cfg.rig), status(cfg))
+            await next_update(box, rig_state("online"), "the rig online again (a status)")
+            header, _ = unpack(dict(hub.snapshot.items())["status"])
+            assert header["status"]["pairs_per_robot"] == {"arm-1": 4}
+            await asyncio.to_thread(token.undeclare)
+            await next_update(box, rig_state("offline"), "the rig offline (the token gone)")
+
+
+async def test_malformed_messages_are_counted_and_the_viewer_goes_on(cfg: RigConfig) -> None:
+    async with Bus(cfg.zenoh) as daemon, hub_running(cfg) as hub:
+        box = hub.attach()
+        daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
+        await next_update(box, rig_state("online"), "the rig online")
+        junk = b"\x93\x01\x02"
+        for key in (protocol.live_key(cfg.rig, CAM), protocol.pred_key(cfg.rig, CAM), protocol.status_key(cfg.rig),
+                    protocol.pair_key(cfg.rig, "arm-1", 1), protocol.label_key(cfg.rig, "arm-1", 1),
+                    protocol.worker_status_key(cfg.rig, protocol.LABELLER_KIND, "lab")):
+            await daemon.put(key, junk)
+        # A frame on another camera's key is as bad as junk.
+        await daemon.put(protocol.live_key(cfg.rig, "cam9"), live_frame(cfg, 3))
+        await daemon.put(protocol.status_key(cfg.rig), status(cfg))
+        await next_update(box, lambda h: h["type"] == "status", "a good status after the junk")
+        await daemon.put(protocol.live_key(cfg.rig, CAM), live_frame(cfg, 5))
+        header = await next_update(box, lambda h: h["type"] == "live", "a good frame after the junk")
+        assert header["seq"] == 5 and header["camera"] == CAM and header["width"] == 64
+        assert hub.counters.malformed >= 5  # the live frame junk may be passed over by the rate limit
+
+
+async def test_a_browser_that_never_reads_holds_one_update_per_slot(cfg: RigConfig) -> None:
+    async with Bus(cfg.zenoh) as daemon, hub_running(cfg, max_fps=60) as hub:
+        reader, idle = hub.attach(), hub.attach()
+        daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
+        await next_update(reader, rig_state("online"), "the rig online")
+        for seq in range(1, 41):
+            for _ in range(int(HANG_S / 0.2)):  # sent again if it came sooner than 1/max_fps after the last
+                await daemon.put(protocol.live_key(cfg.rig, CAM), live_frame(cfg, seq))
+                with contextlib.suppress(pytest.fail.Exception):
+                    await next_update(reader, lambda h, s=seq: h["type"] == "live" and h["seq"] == s, f"frame {seq}", 0.2)
+                    break
+            else:
+                pytest.fail(f"frame {seq} was never previewed")
+        slots = [slot for slot, _ in idle.items()]
+        assert len(slots) == len(set(slots)) <= 8, slots  # hello, rig, workers, live: never a backlog
+        assert idle.superseded >= 39
+        _, newest = next((s, d) for s, d in idle.items() if s == f"live/{CAM}")
+        assert unpack(newest)[0]["seq"] == 40
+
+
+async def test_no_browser_no_previews(cfg: RigConfig) -> None:
+    async with Bus(cfg.zenoh) as daemon, hub_running(cfg) as hub:
+        box = hub.attach()
+        await next_update(box, rig_state("offline"), "the hub on the bus")
+        hub.detach(box)
+        for seq in range(1, 6):
+            await daemon.put(protocol.live_key(cfg.rig, CAM), live_frame(cfg, seq))
+        await daemon.put(protocol.status_key(cfg.rig), status(cfg))  # same session and priority: after the frames
+        deadline = time.monotonic() + HANG_S
+        while hub.counters.statuses == 0 and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)  # polling a counter the hub's own task bumps
+        assert hub.counters.statuses == 1
+        assert hub.counters.live_previews == 0
