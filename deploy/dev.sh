@@ -28,6 +28,18 @@ fi
 .venv/bin/pip install --quiet --disable-pip-version-check torch==2.13.0
 .venv/bin/pip install --quiet --disable-pip-version-check -e ".[dev,train]"
 
+# The viewer's browser tests drive Debian's chromium through Playwright
+# (never "playwright install": it downloads a browser from the internet).
+if [ "$job" = test ] && [ ! -x "${LUVD_CHROMIUM:-/usr/bin/chromium}" ]; then
+  echo "installing Debian's chromium for the viewer's browser tests" >&2
+  sudo=""
+  [ "$(id -u)" -ne 0 ] && sudo="sudo"
+  apt_chromium() {
+    $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null
+  }
+  apt_chromium || { $sudo apt-get update -qq && apt_chromium; }
+fi
+
 case "$job" in
   demo)  exec .venv/bin/luvd demo "$@" ;;
   test)  exec .venv/bin/python -m pytest "$@" ;;

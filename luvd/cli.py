@@ -79,6 +79,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--pairs", type=int, default=10, help="pairs per robot (default 10)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.add_argument("--out", type=Path, help="dataset directory to write (default: a new temporary directory)")
+    s.add_argument("--view", type=int, default=None, metavar="PORT",
+                   help="also serve the rig as a web page on 127.0.0.1:PORT (luvd view), and keep it up until Ctrl-C")
+    s.add_argument("--model", type=Path, default=None,
+                   help="run live inference with this model file (from luvd train), for the page's overlay")
     s.set_defaults(run=_demo)
 
     from clients.infer import add_command as add_infer
@@ -214,7 +218,8 @@ async def _sim_plug(args: argparse.Namespace) -> int:
 async def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    return await run_demo(load_rig(args.config), robots=args.robots, pairs=args.pairs, as_json=args.json, out=args.out)
+    return await run_demo(load_rig(args.config), robots=args.robots, pairs=args.pairs, as_json=args.json, out=args.out,
+                          view_port=args.view, model=args.model)
 
 
 async def _bench_cycle(args: argparse.Namespace) -> int:

@@ -9,6 +9,7 @@ published pair is checked against the lamps' real switching history.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import random
 import tempfile
@@ -25,10 +26,11 @@ from . import protocol
 from .bus import Bus, client_config
 from .config import RigConfig
 from .demo_labels import LabelWatcher, SceneLog, stored, worker_process
-from .errors import CaptureError, LightingNotVerified, SceneMoved
+from .errors import CaptureError, LightingNotVerified, LuvdError, SceneMoved
 from .sim.audit import LightingAudit
 from .sim.harness import SimRig
 from .sim.world import move_scene
+from .tasks import run_until_signalled
 
 
 @dataclass
@@ -109,20 +111,40 @@ class PairWatcher:
                 self.audit_failures.append(f"{pair.pair_id}: {'; '.join(result.problems)}")
 
 
-async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool, out: Path | None = None) -> int:
+async def run_demo(
+    base: RigConfig,
+    *,
+    robots: int,
+    pairs: int,
+    as_json: bool,
+    out: Path | None = None,
+    view_port: int | None = None,
+    model: Path | None = None,
+) -> int:
+    """The demo; with ``view_port`` the rig is also served as a web page (``luvd view``), and with
+    ``model`` a live inference worker runs on it, so the page shows predictions too."""
     if robots < 1 or pairs < 1:
         raise ValueError("--robots and --pairs must be at least 1")
+    if model is not None and not model.is_file():
+        raise LuvdError(f"--model {model}: no such file (train one with 'luvd train')")
     out = out if out is not None else Path(tempfile.mkdtemp(prefix="luvd-demo-"))
     console = Console(stderr=True)
     names = [f"robot{i}" for i in range(robots)]
     stats = {n: RobotStats(n) for n in names}
     t0 = time.monotonic()
     async with SimRig(base, daemon="process", plugs="process") as rig:
-        async with (
-            Bus(client_config(rig.cfg.zenoh)) as bus,
-            worker_process(rig, bus, "label", "demo-labeller"),
-            worker_process(rig, bus, "store", "demo-store", "--out", str(out)),
-        ):
+        async with contextlib.AsyncExitStack() as extras:
+            bus = await extras.enter_async_context(Bus(client_config(rig.cfg.zenoh)))
+            await extras.enter_async_context(worker_process(rig, bus, "label", "demo-labeller"))
+            await extras.enter_async_context(worker_process(rig, bus, "store", "demo-store", "--out", str(out)))
+            if model is not None:
+                await extras.enter_async_context(worker_process(rig, bus, "infer", "demo-infer", "--model", str(model)))
+            viewer = None
+            if view_port is not None:
+                from clients.viewer.command import viewing
+
+                viewer = await extras.enter_async_context(viewing(rig.cfg, port=view_port))
+                console.print(f"luvd demo: watch the rig at {viewer.url}")
             watcher = PairWatcher(rig)
             watch = asyncio.create_task(watcher.run(bus))
             labels = LabelWatcher(rig)
@@ -149,6 +171,9 @@ async def run_demo(base: RigConfig, *, robots: int, pairs: int, as_json: bool, o
             scores = labels.score(watcher.pairs, scenes)
             store = await stored(bus, rig.cfg.rig, "demo-store", len(watcher.pairs))
             status = await rig.status()
+            if viewer is not None:
+                console.print(f"luvd demo: the robots are done; the rig stays up at {viewer.url} until Ctrl-C")
+                await run_until_signalled(lambda stop: stop.wait())
         code = await rig.stop_daemon()
         uv_off = rig.uv_lamp_output() < 0.01
     elapsed = time.monotonic() - t0

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import subprocess
 import sys
+import urllib.request
 from pathlib import Path
 
 import pytest
@@ -75,6 +77,41 @@ def test_demo_json_summary() -> None:
     ds = open_dataset(summary["dataset"])
     assert len(ds) == 6 and all(item.labelled for item in ds)
     assert {item.robot for item in ds} == {"robot0", "robot1"}
+
+
+@pytest.mark.slow
+async def test_demo_with_view_serves_the_page_until_ctrl_c(tmp_path: Path) -> None:
+    port = free_port()
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "luvd", "demo", "--robots", "1", "--pairs", "2", "--json", "--view", str(port),
+        "--out", str(tmp_path / "ds"), stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+    )
+    try:
+        assert proc.stderr is not None and proc.stdout is not None
+        seen = ""
+        while "Ctrl-C" not in seen:  # the robots are done; the rig stays up for the page
+            line = (await asyncio.wait_for(proc.stderr.readline(), 240)).decode()
+            assert line, f"the demo ended early: {seen[-2000:]}"
+            seen += line
+        page = await asyncio.to_thread(
+            lambda: urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode())
+        assert "<title>luvd viewer</title>" in page
+        proc.send_signal(signal.SIGINT)
+        out, err = await asyncio.wait_for(proc.communicate(), 60)
+        assert proc.returncode == 0, err.decode()[-3000:]
+        summary = json.loads(out)
+        assert summary["problems"] == [] and summary["pairs_total"] == 2 and summary["uv_off_at_exit"] is True
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+
+
+def test_demo_with_a_missing_model_says_so(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "luvd", "demo", "--model", str(tmp_path / "none.pt")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1
+    assert "none.pt: no such file" in out.stderr and "Traceback" not in out.stderr
 
 
 def test_bad_config_is_reported_without_traceback(tmp_path: Path) -> None:

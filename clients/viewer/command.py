@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import logging
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
 from pathlib import Path
 
-from luvd.config import load_rig
-from luvd.tasks import run_until_signalled
+from luvd.config import RigConfig, load_rig
+from luvd.tasks import run_until_signalled, until_stopped
 
-from .hub import ViewerHub, ViewerSettings
+from .hub import ViewerError, ViewerHub, ViewerSettings
 from .server import serving
 
 log = logging.getLogger(__name__)
@@ -39,6 +42,30 @@ def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     p.set_defaults(run=run)
 
 
+@dataclass(frozen=True, slots=True)
+class Viewer:
+    """A running viewer: its hub, the page's address, and the task watching the rig."""
+
+    hub: ViewerHub
+    url: str
+    task: asyncio.Task[None]
+
+
+@contextlib.asynccontextmanager
+async def viewing(cfg: RigConfig, settings: ViewerSettings | None = None, *, host: str = DEFAULT_HOST,
+                  port: int = DEFAULT_PORT) -> AsyncIterator[Viewer]:
+    """The page served and the rig watched for as long as the block runs (``port`` 0 picks a free one)."""
+    hub = ViewerHub(cfg, settings)
+    stop = asyncio.Event()
+    async with serving(hub, host, port) as bound:
+        task = asyncio.create_task(hub.run(stop), name="viewer")
+        try:
+            yield Viewer(hub, f"http://{f'[{host}]' if ':' in host else host}:{bound}/", task)
+        finally:
+            stop.set()
+            await task
+
+
 def settings_from(args: argparse.Namespace) -> ViewerSettings:
     return ViewerSettings(name=args.name, preview_width=args.preview_width, max_fps=args.max_fps,
                           strip=args.strip, jpeg_quality=args.jpeg_quality)
@@ -47,13 +74,12 @@ def settings_from(args: argparse.Namespace) -> ViewerSettings:
 async def run(args: argparse.Namespace) -> int:
     """``luvd view``: serve the page until SIGTERM or SIGINT."""
     cfg = load_rig(args.config)
-    hub = ViewerHub(cfg, settings_from(args))
+    settings = settings_from(args)
 
     async def serve(stop: asyncio.Event) -> None:
-        async with serving(hub, args.host, args.port) as port:
-            host = f"[{args.host}]" if ":" in args.host else args.host
-            print(f"luvd view: rig {cfg.rig!r} at http://{host}:{port}/", flush=True)
-            await hub.run(stop)
+        async with viewing(cfg, settings, host=args.host, port=args.port) as viewer:
+            print(f"luvd view: rig {cfg.rig!r} at {viewer.url}", flush=True)
+            await until_stopped(stop, [viewer.task], error=ViewerError, what="viewer")
 
     await run_until_signalled(serve)
     return 0

@@ -150,6 +150,8 @@ class ViewerHub:
         self.browsers: set[Outbox] = set()
         self.stale_s = self.settings.stale_s or max(3.0, 3 * cfg.publish.status_period_s)
         self._recent: OrderedDict[tuple[str, int], _Recent] = OrderedDict()
+        # Labels and scores that overtook their pair (it is still being decoded), held for it.
+        self._early: OrderedDict[tuple[str, int], list[protocol.LabelMessage | protocol.PredQuality]] = OrderedDict()
         self._last_preview: dict[str, float] = {}
         self._workers: dict[tuple[str, str], dict[str, Any]] = {}
         self._daemon_alive = False
@@ -254,11 +256,12 @@ class ViewerHub:
                 now = time.monotonic()
                 if not self.browsers or now - self._last_preview.get(rate, -math.inf) < period:
                     continue
-                self._last_preview[rate] = now
             try:
                 result = handle(message)
                 if asyncio.iscoroutine(result):
                     await result
+                if rate is not None:
+                    self._last_preview[rate] = now  # only a shown message uses up the slot
             except protocol.ProtocolError as exc:
                 self.counters.malformed += 1
                 log.warning("ignoring a malformed message on %s: %s", message.key_expr, exc)
@@ -376,6 +379,17 @@ class ViewerHub:
         for cam, (header, blobs) in per_camera.items():
             self._send(f"pair/{cam}", "pair", header, blobs)
         self._send_strip(recent)
+        for early in self._early.pop(ref, []):
+            if isinstance(early, protocol.LabelMessage):
+                await self._show_label(early)
+            else:
+                self._show_quality(early)
+
+    def _hold(self, ref: tuple[str, int], message: protocol.LabelMessage | protocol.PredQuality) -> None:
+        """Keep a label or score whose pair is not in the strip yet; the oldest go first."""
+        self._early.setdefault(ref, []).append(message)
+        while len(self._early) > self.settings.strip:
+            self._early.popitem(last=False)
 
     def _pair_previews(self, message: Message) -> tuple[_Recent, dict[str, tuple[dict[str, Any], list[Blob]]]]:
         _, robot, seq = protocol.parse_pair_key(message.key_expr)
@@ -406,9 +420,15 @@ class ViewerHub:
         label = protocol.LabelMessage.decode(message.payload.to_bytes())
         if label.rig != self.rig:
             raise protocol.ProtocolError(f"a label of rig {label.rig!r} on {message.key_expr}")
+        await self._show_label(label)
+
+    async def _show_label(self, label: protocol.LabelMessage) -> None:
         recent = self._recent.get((label.robot, label.seq))
-        if recent is None or recent.header["pair_id"] != label.pair_id:
-            return  # its pair left the strip, or passed the viewer by: nothing to lay it over
+        if recent is None:
+            self._hold((label.robot, label.seq), label)
+            return
+        if recent.header["pair_id"] != label.pair_id:
+            return  # the label of another daemon run's pair with this seq
         out = await asyncio.to_thread(self._label_overlays, label, recent)
         self.counters.labels += 1
         for cam, (header, blobs) in out.items():
@@ -439,8 +459,16 @@ class ViewerHub:
 
     def _on_quality(self, message: Message) -> None:
         quality = protocol.PredQuality.decode(message.payload.to_bytes())
+        if quality.rig != self.rig:
+            raise protocol.ProtocolError(f"a score of rig {quality.rig!r} on {message.key_expr}")
+        self._show_quality(quality)
+
+    def _show_quality(self, quality: protocol.PredQuality) -> None:
         recent = self._recent.get((quality.robot, quality.seq))
-        if recent is None or recent.header["pair_id"] != quality.pair_id:
+        if recent is None:
+            self._hold((quality.robot, quality.seq), quality)
+            return
+        if recent.header["pair_id"] != quality.pair_id:
             return
         recent.header = {**recent.header, "miou": quality.miou, "model": quality.model}
         self._send_strip(recent)

@@ -41,16 +41,18 @@ from clients.infer import (  # noqa: E402
     model_hash,
     settings_from,
 )
-from luvd import __version__, protocol  # noqa: E402
+from luvd import protocol  # noqa: E402
 from luvd.bus import Bus  # noqa: E402
 from luvd.config import RigConfig  # noqa: E402
 from luvd.learn.model import Model  # noqa: E402
 from luvd.sim.harness import sim_rig_config, write_rig  # noqa: E402
-from tests.support import HANG_S, subscription  # noqa: E402
+from tests.support import HANG_S, H, W, cable_mask, subscription  # noqa: E402
+from tests.support import label_message as label  # noqa: E402
+from tests.support import pair_message as pair  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 PERIOD = 0.2
-H, W = 48, 64
+
 CLASSES = ["cable", "towel"]
 
 
@@ -68,35 +70,6 @@ def frame(rig: str, seq: int, *, t: float | None = None, camera: str = "cam0", i
         image = np.random.default_rng(seq).integers(0, 256, (H, W, 3), dtype=np.uint8)
     return protocol.LiveFrame(rig=rig, camera=camera, seq=seq, t=time.time() if t is None else t, exposure=100.0,
                               gain=1.0, image=image).encode()
-
-
-def pair(rig: str, seq: int, robot: str = "arm-1") -> protocol.PairMessage:
-    rng = np.random.default_rng(seq)
-    shot = protocol.CameraShot(
-        std=rng.integers(0, 256, (H, W, 3), dtype=np.uint8), t_std=1.0, std_exposure=100.0, std_gain=1.0,
-        uv=[rng.integers(0, 256, (H, W, 3), dtype=np.uint8)], uv_exposures=[1.0], uv_gain=1.0, t_uv=[1.1],
-        verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
-    )
-    return protocol.PairMessage(
-        pair_id=f"{seq:032x}", seq=seq, rig=rig, robot=robot, request_id=f"{robot}:{seq}", t_request=time.time(),
-        t_published=time.time(), lights={"uv": {"role": "uv"}}, cameras={"cam0": shot},
-    )
-
-
-def cable_mask() -> np.ndarray:
-    mask = np.zeros((H, W), np.uint8)
-    mask[10:20, 20:30] = 255  # 100 pixels
-    return mask
-
-
-def label(rig: str, seq: int, robot: str = "arm-1", pair_id: str | None = None) -> protocol.LabelMessage:
-    cable = protocol.ClassLabels.from_mask(cable_mask(), kind="mask", area=100, bbox=(20, 10, 10, 10))
-    towel = protocol.ClassLabels.from_mask(np.zeros((H, W), np.uint8), kind="mask", area=0, bbox=None)
-    return protocol.LabelMessage(
-        pair_id=pair_id or f"{seq:032x}", seq=seq, rig=rig, robot=robot, worker="w1", labeller_version=__version__,
-        threshold_hash="0" * 16, hdr="best", t_labelled=time.time(), label_ms=1.0,
-        cameras={"cam0": protocol.CameraLabels(shape=(H, W), classes={"cable": cable, "towel": towel})},
-    )
 
 
 class Watch:

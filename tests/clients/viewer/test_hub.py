@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 
 from clients.viewer.hub import ViewerError, ViewerHub, ViewerSettings
-from clients.viewer.updates import Outbox, unpack
+from clients.viewer.updates import unpack
 from luvd import __version__, protocol
 from luvd.bus import Bus
 from luvd.config import RigConfig
 from luvd.sim.harness import sim_rig_config
-from tests.support import HANG_S
+from tests.support import HANG_S, label_message, pair_message
 
 CAM = "cam0"
 
@@ -45,20 +45,26 @@ async def hub_running(cfg: RigConfig, **settings: Any) -> AsyncIterator[ViewerHu
         await asyncio.wait_for(task, HANG_S)
 
 
-async def next_update(box: Outbox, want: Callable[[dict[str, Any]], bool], what: str,
-                      timeout: float = HANG_S) -> dict[str, Any]:
-    """The first update in ``box`` whose header satisfies ``want``."""
-    deadline = time.monotonic() + timeout
-    while (remaining := deadline - time.monotonic()) > 0:
-        try:
-            batch = await asyncio.wait_for(box.take(), remaining)
-        except TimeoutError:
-            break
-        for data in batch:
-            header, _ = unpack(data)
-            if want(header):
-                return header
-    pytest.fail(f"no update with {what} within {timeout} s")
+class Browser:
+    """A browser's view of the hub: its outbox, read in order, one update at a time."""
+
+    def __init__(self, hub: ViewerHub) -> None:
+        self.box = hub.attach()
+        self.pending: list[bytes] = []
+
+    async def next(self, want: Callable[[dict[str, Any]], bool], what: str, timeout: float = HANG_S) -> dict[str, Any]:
+        """The next update whose header satisfies ``want``; those before it are passed over."""
+        deadline = time.monotonic() + timeout
+        while True:
+            while self.pending:
+                header, _ = unpack(self.pending.pop(0))
+                if want(header):
+                    return header
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                pytest.fail(f"no update with {what} within {timeout} s")
+            with contextlib.suppress(TimeoutError):
+                self.pending = await asyncio.wait_for(self.box.take(), remaining)
 
 
 def rig_state(state: str) -> Callable[[dict[str, Any]], bool]:
@@ -89,51 +95,49 @@ def test_bad_settings_are_refused_with_the_setting_named() -> None:
 
 async def test_the_rig_state_follows_the_bus_the_daemon_token_and_the_age_of_its_status(cfg: RigConfig) -> None:
     async with hub_running(cfg, stale_s=0.6) as hub:
-        box = hub.attach()
-        await next_update(box, rig_state("connecting"), "the rig connecting (nothing listens yet)")
+        box = Browser(hub)
+        await box.next(rig_state("connecting"), "the rig connecting (nothing listens yet)")
         async with Bus(cfg.zenoh) as daemon:
-            await next_update(box, rig_state("offline"), "the rig offline (a session, no daemon token)")
+            await box.next(rig_state("offline"), "the rig offline (a session, no daemon token)")
             token = daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
-            await next_update(box, rig_state("online"), "the rig online (the token)")
-            await next_update(box, rig_state("stale"), "the rig stale (no status for 0.6 s)")
+            await box.next(rig_state("online"), "the rig online (the token)")
+            await box.next(rig_state("stale"), "the rig stale (no status for 0.6 s)")
             await daemon.put(protocol.status_key(cfg.rig), status(cfg))
-            await next_update(box, rig_state("online"), "the rig online again (a status)")
+            await box.next(rig_state("online"), "the rig online again (a status)")
             header, _ = unpack(dict(hub.snapshot.items())["status"])
             assert header["status"]["pairs_per_robot"] == {"arm-1": 4}
             await asyncio.to_thread(token.undeclare)
-            await next_update(box, rig_state("offline"), "the rig offline (the token gone)")
+            await box.next(rig_state("offline"), "the rig offline (the token gone)")
 
 
 async def test_malformed_messages_are_counted_and_the_viewer_goes_on(cfg: RigConfig) -> None:
     async with Bus(cfg.zenoh) as daemon, hub_running(cfg) as hub:
-        box = hub.attach()
+        box = Browser(hub)
         daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
-        await next_update(box, rig_state("online"), "the rig online")
+        await box.next(rig_state("online"), "the rig online")
         junk = b"\x93\x01\x02"
         for key in (protocol.live_key(cfg.rig, CAM), protocol.pred_key(cfg.rig, CAM), protocol.status_key(cfg.rig),
                     protocol.pair_key(cfg.rig, "arm-1", 1), protocol.label_key(cfg.rig, "arm-1", 1),
                     protocol.worker_status_key(cfg.rig, protocol.LABELLER_KIND, "lab")):
             await daemon.put(key, junk)
-        # A frame on another camera's key is as bad as junk.
-        await daemon.put(protocol.live_key(cfg.rig, "cam9"), live_frame(cfg, 3))
         await daemon.put(protocol.status_key(cfg.rig), status(cfg))
-        await next_update(box, lambda h: h["type"] == "status", "a good status after the junk")
+        await box.next(lambda h: h["type"] == "status", "a good status after the junk")
         await daemon.put(protocol.live_key(cfg.rig, CAM), live_frame(cfg, 5))
-        header = await next_update(box, lambda h: h["type"] == "live", "a good frame after the junk")
+        header = await box.next(lambda h: h["type"] == "live", "a good frame after the junk")
         assert header["seq"] == 5 and header["camera"] == CAM and header["width"] == 64
-        assert hub.counters.malformed >= 5  # the live frame junk may be passed over by the rate limit
+        assert hub.counters.malformed == 6
 
 
 async def test_a_browser_that_never_reads_holds_one_update_per_slot(cfg: RigConfig) -> None:
     async with Bus(cfg.zenoh) as daemon, hub_running(cfg, max_fps=60) as hub:
-        reader, idle = hub.attach(), hub.attach()
+        reader, idle = Browser(hub), hub.attach()
         daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
-        await next_update(reader, rig_state("online"), "the rig online")
+        await reader.next(rig_state("online"), "the rig online")
         for seq in range(1, 41):
             for _ in range(int(HANG_S / 0.2)):  # sent again if it came sooner than 1/max_fps after the last
                 await daemon.put(protocol.live_key(cfg.rig, CAM), live_frame(cfg, seq))
                 with contextlib.suppress(pytest.fail.Exception):
-                    await next_update(reader, lambda h, s=seq: h["type"] == "live" and h["seq"] == s, f"frame {seq}", 0.2)
+                    await reader.next(lambda h, s=seq: h["type"] == "live" and h["seq"] == s, f"frame {seq}", 0.2)
                     break
             else:
                 pytest.fail(f"frame {seq} was never previewed")
@@ -146,9 +150,9 @@ async def test_a_browser_that_never_reads_holds_one_update_per_slot(cfg: RigConf
 
 async def test_no_browser_no_previews(cfg: RigConfig) -> None:
     async with Bus(cfg.zenoh) as daemon, hub_running(cfg) as hub:
-        box = hub.attach()
-        await next_update(box, rig_state("offline"), "the hub on the bus")
-        hub.detach(box)
+        box = Browser(hub)
+        await box.next(rig_state("offline"), "the hub on the bus")
+        hub.detach(box.box)
         for seq in range(1, 6):
             await daemon.put(protocol.live_key(cfg.rig, CAM), live_frame(cfg, seq))
         await daemon.put(protocol.status_key(cfg.rig), status(cfg))  # same session and priority: after the frames
@@ -157,3 +161,22 @@ async def test_no_browser_no_previews(cfg: RigConfig) -> None:
             await asyncio.sleep(0.02)  # polling a counter the hub's own task bumps
         assert hub.counters.statuses == 1
         assert hub.counters.live_previews == 0
+
+
+async def test_a_label_that_overtakes_its_pair_is_laid_over_it_when_the_pair_comes(cfg: RigConfig) -> None:
+    async with Bus(cfg.zenoh) as daemon, hub_running(cfg) as hub:
+        box = Browser(hub)
+        daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
+        await box.next(rig_state("online"), "the rig online")
+        await daemon.put(protocol.label_key(cfg.rig, "arm-1", 7), label_message(cfg.rig, 7).encode())
+        await daemon.put(protocol.pair_key(cfg.rig, "arm-1", 7), pair_message(cfg.rig, 7).encode())
+        header = await box.next(lambda h: h["type"] == "label", "the label over its pair")
+        assert header["pair_id"] == f"{7:032x}" and header["classes"]["cable"]["area"] == 100
+        strip = await box.next(lambda h: h["type"] == "strip" and h["labelled"], "the strip entry labelled")
+        assert (strip["robot"], strip["seq"]) == ("arm-1", 7)
+        # A label whose pair_id is not the pair's (another daemon run's seq 7) is not laid over it.
+        await daemon.put(protocol.label_key(cfg.rig, "arm-1", 7),
+                         label_message(cfg.rig, 7, pair_id="f" * 32).encode())
+        await daemon.put(protocol.status_key(cfg.rig), status(cfg))
+        await box.next(lambda h: h["type"] == "status", "a status after the stray label")
+        assert hub.counters.labels == 1

@@ -25,9 +25,9 @@ import pytest_asyncio
 torch = pytest.importorskip("torch")
 
 from clients.robot import RigClient  # noqa: E402
+from clients.viewer.command import viewing  # noqa: E402
 from clients.viewer.hub import ViewerHub, ViewerSettings  # noqa: E402
 from clients.viewer.previews import Palette  # noqa: E402
-from clients.viewer.server import serving  # noqa: E402
 from luvd.bus import Bus, client_config  # noqa: E402
 from luvd.config import RigConfig  # noqa: E402
 from luvd.demo_labels import worker_process  # noqa: E402
@@ -55,16 +55,8 @@ def towel_everywhere() -> Model:
 
 @contextlib.asynccontextmanager
 async def viewer(cfg: RigConfig, port: int = 0) -> AsyncIterator[tuple[ViewerHub, str]]:
-    """The viewer's hub and web server, until the block ends."""
-    hub = ViewerHub(cfg, ViewerSettings(name=f"page-viewer-{port}"))
-    stop = asyncio.Event()
-    async with serving(hub, "127.0.0.1", port) as bound:
-        task = asyncio.create_task(hub.run(stop), name="viewer")
-        try:
-            yield hub, f"http://127.0.0.1:{bound}/"
-        finally:
-            stop.set()
-            await asyncio.wait_for(task, HANG_S)
+    async with viewing(cfg, ViewerSettings(name=f"page-viewer-{port}"), port=port) as running:
+        yield running.hub, running.url
 
 
 @dataclass
