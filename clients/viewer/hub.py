@@ -47,6 +47,8 @@ log = logging.getLogger(__name__)
 KIND = "viewer"
 #: Worker kinds whose status the page shows; one that has never been seen shows as "none".
 WATCHED_KINDS: tuple[str, ...] = (protocol.LABELLER_KIND, protocol.STORE_KIND, protocol.INFER_KIND)
+#: Workers listed at most; past it, those gone longest are forgotten (names may change every run).
+MAX_WORKERS = 64
 _STATUS_DECODERS: dict[str, Callable[[bytes], Any]] = {
     protocol.LABELLER_KIND: protocol.LabellerStatus.decode,
     protocol.STORE_KIND: protocol.StoreStatus.decode,
@@ -113,14 +115,6 @@ class _Recent:
     std: dict[str, np.ndarray]
     thumb: bytes
     labels: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
-
-
-def _size(shape: tuple[int, int], width: int) -> tuple[int, int]:
-    """(h, w) of a ``shape`` image shrunk to at most ``width`` across."""
-    h, w = shape
-    if w <= width:
-        return h, w
-    return max(1, round(h * width / w)), width
 
 
 def _jsonable(value: Any) -> Any:
@@ -307,11 +301,18 @@ class ViewerHub:
     # -- workers -------------------------------------------------------------
 
     def _worker(self, kind: str, name: str) -> dict[str, Any]:
-        return self._workers.setdefault((kind, name), {"kind": kind, "name": name, "alive": False, "status": None})
+        return self._workers.setdefault(
+            (kind, name), {"kind": kind, "name": name, "alive": False, "since": time.time(), "status": None}
+        )
 
     def _on_worker_token(self, message: Message) -> None:
         _, kind, name = protocol.parse_worker_token_key(message.key_expr)
-        self._worker(kind, name)["alive"] = message.kind == zenoh.SampleKind.PUT
+        worker = self._worker(kind, name)
+        worker["alive"] = message.kind == zenoh.SampleKind.PUT
+        worker["since"] = time.time()
+        gone = sorted((w["since"], key) for key, w in self._workers.items() if not w["alive"])
+        for _, key in gone[: max(0, len(self._workers) - MAX_WORKERS)]:
+            del self._workers[key]
         self._send_workers()
 
     def _on_worker_status(self, message: Message) -> None:
@@ -355,7 +356,7 @@ class ViewerHub:
         pred = protocol.PredMessage.decode(message.payload.to_bytes())
         if pred.rig != self.rig or message.key_expr != protocol.pred_key(pred.rig, pred.camera):
             raise protocol.ProtocolError(f"a prediction of {pred.rig}/{pred.camera} on {message.key_expr}")
-        size = _size(pred.shape, self.settings.preview_width)
+        size = previews.fitted(pred.shape, self.settings.preview_width)
         scale = size[1] / pred.shape[1]
         masks = {name: c.mask() for name, c in pred.classes.items()}
         points = {name: [(x * scale, y * scale) for x, y in c.keypoints] for name, c in pred.classes.items()}

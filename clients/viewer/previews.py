@@ -65,14 +65,21 @@ class Palette:
         return f"#{r:02x}{g:02x}{b:02x}"
 
 
+def fitted(shape: tuple[int, int], width: int) -> tuple[int, int]:
+    """(h, w) of an image of ``shape`` (h, w) shrunk to at most ``width`` across, its aspect kept."""
+    h, w = shape
+    if w <= width:
+        return h, w
+    return max(1, round(h * width / w)), width
+
+
 def fit(image: np.ndarray, width: int) -> np.ndarray:
     """``image`` as 8-bit BGR, shrunk to at most ``width`` pixels across (never enlarged)."""
     bgr = as_bgr8(image)
-    h, w = bgr.shape[:2]
-    if w <= width:
+    h, w = fitted(bgr.shape[:2], width)
+    if (h, w) == bgr.shape[:2]:
         return np.ascontiguousarray(bgr)
-    height = max(1, round(h * width / w))
-    return cv2.resize(bgr, (width, height), interpolation=cv2.INTER_AREA)
+    return cv2.resize(bgr, (w, h), interpolation=cv2.INTER_AREA)
 
 
 def jpeg(image: np.ndarray, quality: int) -> bytes:

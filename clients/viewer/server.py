@@ -7,7 +7,11 @@ or a lock. Each browser has its own sender task draining its own
 its own socket and sees fewer frames; nobody else notices.
 
 The page is served on loopback unless told otherwise: it has no login,
-and anyone who can reach the port can watch the rig.
+and anyone who can reach the port can watch the rig. Browsers let any web
+page open a WebSocket anywhere, so ``/ws`` answers only pages of its own
+origin, and on loopback only requests addressed to a loopback name: a
+page from elsewhere (or one that rebinds its DNS name to 127.0.0.1) gets
+403 instead of the rig's pictures.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import logging
 from collections.abc import AsyncIterator
 from importlib import resources
 from pathlib import Path
+from urllib.parse import urlsplit
 
 from aiohttp import WSCloseCode, WSMsgType, web
 
@@ -33,13 +38,20 @@ STATIC = Path(str(resources.files(__package__) / "static"))
 HEARTBEAT_S = 10.0
 _HUB: web.AppKey[ViewerHub] = web.AppKey("hub", ViewerHub)
 _SOCKETS: web.AppKey[set[web.WebSocketResponse]] = web.AppKey("sockets", set)
+_LOOPBACK_ONLY: web.AppKey[bool] = web.AppKey("loopback_only", bool)
+LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
 
 
-def make_app(hub: ViewerHub) -> web.Application:
-    """The page at ``/``, its files at ``/static/``, updates at ``/ws``."""
+def make_app(hub: ViewerHub, *, loopback_only: bool = True) -> web.Application:
+    """The page at ``/``, its files at ``/static/``, updates at ``/ws``.
+
+    ``loopback_only``: the server listens on loopback, so a request whose
+    ``Host`` is not a loopback name came through a rebound DNS name.
+    """
     app = web.Application()
     app[_HUB] = hub
     app[_SOCKETS] = set()
+    app[_LOOPBACK_ONLY] = loopback_only
     app.router.add_get("/", _index)
     app.router.add_get("/ws", _socket)
     app.router.add_static("/static/", STATIC, follow_symlinks=False)
@@ -51,8 +63,23 @@ async def _index(request: web.Request) -> web.FileResponse:
     return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
 
 
+def _refusal(request: web.Request) -> str | None:
+    """Why this WebSocket request must be refused, or ``None``."""
+    host = urlsplit(f"//{request.host}").hostname or ""
+    if request.app[_LOOPBACK_ONLY] and host not in LOOPBACK_NAMES and not _is_loopback(host):
+        return f"Host {request.host!r} is not a loopback name"
+    origin = request.headers.get("Origin")
+    if origin is not None and urlsplit(origin).netloc != request.host:
+        return f"Origin {origin!r} is not this page's"
+    return None
+
+
 async def _socket(request: web.Request) -> web.WebSocketResponse:
     hub = request.app[_HUB]
+    refusal = _refusal(request)
+    if refusal is not None:
+        log.warning("refused a WebSocket from %s: %s", request.remote, refusal)
+        raise web.HTTPForbidden(text=f"{refusal}: open the page from this server")
     ws = web.WebSocketResponse(heartbeat=HEARTBEAT_S)
     await ws.prepare(request)
     outbox = hub.attach()
@@ -88,7 +115,7 @@ async def _close_sockets(app: web.Application) -> None:
 @contextlib.asynccontextmanager
 async def serving(hub: ViewerHub, host: str, port: int) -> AsyncIterator[int]:
     """The page served on ``host:port`` for as long as the block runs; yields the port (0 picks one)."""
-    runner = web.AppRunner(make_app(hub), access_log=None, shutdown_timeout=2.0)
+    runner = web.AppRunner(make_app(hub, loopback_only=_is_loopback(host)), access_log=None, shutdown_timeout=2.0)
     await runner.setup()
     try:
         site = web.TCPSite(runner, host, port)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from clients.viewer.hub import ViewerError, ViewerHub, ViewerSettings
+from clients.viewer.hub import MAX_WORKERS, ViewerError, ViewerHub, ViewerSettings
 from clients.viewer.updates import unpack
 from luvd import __version__, protocol
 from luvd.bus import Bus
@@ -180,3 +180,24 @@ async def test_a_label_that_overtakes_its_pair_is_laid_over_it_when_the_pair_com
         await daemon.put(protocol.status_key(cfg.rig), status(cfg))
         await box.next(lambda h: h["type"] == "status", "a status after the stray label")
         assert hub.counters.labels == 1
+
+
+async def test_workers_are_listed_alive_then_gone_and_the_list_stays_bounded(cfg: RigConfig) -> None:
+    async with Bus(cfg.zenoh) as daemon, hub_running(cfg) as hub:
+        box = Browser(hub)
+        daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
+        await box.next(rig_state("online"), "the rig online")
+        tokens = [daemon.liveliness_token(protocol.worker_token_key(cfg.rig, protocol.STORE_KIND, f"s{i}"))
+                  for i in range(MAX_WORKERS + 6)]
+
+        def listed(h: dict[str, Any]) -> list[tuple[str, bool]]:
+            return [(w["name"], w["alive"]) for w in h["workers"] if w["kind"] == protocol.STORE_KIND]
+
+        header = await box.next(lambda h: h["type"] == "workers" and len(listed(h)) == len(tokens), "every token")
+        assert all(alive for _, alive in listed(header))
+        for token in tokens:
+            await asyncio.to_thread(token.undeclare)
+        header = await box.next(lambda h: h["type"] == "workers" and not any(a for _, a in listed(h)), "all gone")
+        assert len(header["workers"]) == MAX_WORKERS  # the viewer itself, and the stores that went last
+        kept = MAX_WORKERS - 1
+        assert {name for name, _ in listed(header)} == {f"s{i}" for i in range(len(tokens) - kept, len(tokens))}
