@@ -358,7 +358,7 @@ class LabellerWorker:
             labels_out = bus.retaining_publisher(
                 limit=self.cfg.publish.retention_labels, max_bytes=LABEL_RETENTION_MAX_BYTES
             )
-            tokens = await self._watch_tokens(bus, stack)
+            tokens = bus.liveliness_subscriber(protocol.worker_tokens_selector(self.rig, KIND))
             labels = bus.subscribe(protocol.labels_selector(self.rig), capacity=1024, policy="ring")
             # A ring, never "block": a slow labeller must not hold up the daemon's publisher.
             self._pairs = bus.subscribe(
@@ -395,28 +395,6 @@ class LabellerWorker:
         if left:
             self.counters.drop("stopping", left)
             log.warning("stopping with %d pairs unlabelled; the other workers take them over", left)
-
-    async def _watch_tokens(self, bus: Bus, stack: contextlib.AsyncExitStack) -> Inbox[Message]:
-        """A liveliness subscriber on every labeller's token, with history.
-
-        Its inbox is generous: losing a DELETE would leave a dead worker's
-        pairs unlabelled, and token events are rare and tiny.
-        """
-        loop = asyncio.get_running_loop()
-        inbox: Inbox[Message] = Inbox(loop, 4096, "ring", Message.of)
-        sub = bus.session.liveliness().declare_subscriber(
-            protocol.worker_tokens_selector(self.rig, KIND),
-            zenoh.handlers.Callback(inbox.feed, indirect=False),
-            history=True,
-        )
-
-        async def undeclare() -> None:
-            inbox.close()
-            with contextlib.suppress(zenoh.ZError):
-                await asyncio.to_thread(sub.undeclare)
-
-        stack.push_async_callback(undeclare)
-        return inbox
 
     # -- intake --------------------------------------------------------------
 

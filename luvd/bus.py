@@ -386,6 +386,21 @@ class Bus:
         await finished
         return list(found)
 
+    def liveliness_subscriber(self, key: str, *, capacity: int = 4096) -> Inbox[Message]:
+        """Liveliness events on ``key``: PUT when a token appears, DELETE when it goes.
+
+        With history, the tokens already there arrive first as PUTs. The
+        inbox is generous: losing a DELETE would leave a dead worker listed
+        as alive (and, for labellers, its pairs unlabelled), and token
+        events are rare and tiny. ``@``-chunks are verbatim in Zenoh: a
+        wildcard never matches one, so name them in ``key``.
+        """
+        inbox = self._inbox(capacity, "ring", Message.of)
+        self._declared.append(self.session.liveliness().declare_subscriber(
+            key, zenoh.handlers.Callback(inbox.feed, indirect=False), history=True
+        ))
+        return inbox
+
     def liveliness_token(self, key: str) -> zenoh.LivelinessToken:
         token = self.session.liveliness().declare_token(key)
         self._declared.append(token)

@@ -10,6 +10,7 @@ import sys
 import time
 
 import pytest
+import zenoh
 
 from luvd.bus import CLIENT_SHARED_MEMORY_MIB, Bus, client_config, reaching
 from luvd.config import ZenohConfig
@@ -90,6 +91,21 @@ async def test_two_clients_of_the_daemon_hear_each_other() -> None:
             assert message.payload.to_bytes() == b"hi"
             return
         pytest.fail(f"a client's put never reached the other client within {HANG} s")
+
+
+async def test_a_liveliness_subscriber_hears_tokens_there_before_it_then_each_coming_and_going() -> None:
+    daemon = daemon_side()
+    async with Bus(daemon) as d, Bus(client_config(daemon)) as worker, Bus(client_config(daemon)) as watcher:
+        worker.liveliness_token("luv/test/@worker/store/early")
+        inbox = watcher.liveliness_subscriber("luv/test/@worker/**")
+        first = await asyncio.wait_for(inbox.get(), HANG)
+        assert (first.key_expr, first.kind) == ("luv/test/@worker/store/early", zenoh.SampleKind.PUT)
+        late = d.liveliness_token("luv/test/@worker/label/late")
+        second = await asyncio.wait_for(inbox.get(), HANG)
+        assert (second.key_expr, second.kind) == ("luv/test/@worker/label/late", zenoh.SampleKind.PUT)
+        await asyncio.to_thread(late.undeclare)
+        third = await asyncio.wait_for(inbox.get(), HANG)
+        assert (third.key_expr, third.kind) == ("luv/test/@worker/label/late", zenoh.SampleKind.DELETE)
 
 
 async def test_reaching_gives_up_after_its_timeout() -> None:

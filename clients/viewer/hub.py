@@ -34,7 +34,7 @@ import numpy as np
 import zenoh
 
 from luvd import __version__, protocol
-from luvd.bus import Bus, Inbox, Message, client_config, reaching
+from luvd.bus import Inbox, Message, client_config, reaching
 from luvd.config import RigConfig, ZenohConfig
 from luvd.errors import LuvdError
 from luvd.tasks import cancel_all, until_stopped
@@ -207,8 +207,8 @@ class ViewerHub:
             quality = bus.subscribe(protocol.pred_quality_selector(self.rig), capacity=16, policy="ring")
             status = bus.subscribe(protocol.status_key(self.rig), capacity=1, policy="ring")
             workers = bus.subscribe(f"luv/{self.rig}/worker/*/*/status", capacity=16, policy="ring")
-            tokens = self._tokens(bus, stack, protocol.daemon_token_key(self.rig))
-            worker_tokens = self._tokens(bus, stack, f"luv/{self.rig}/@worker/**")
+            tokens = bus.liveliness_subscriber(protocol.daemon_token_key(self.rig))
+            worker_tokens = bus.liveliness_subscriber(f"luv/{self.rig}/@worker/**")
             tasks += [
                 asyncio.create_task(self._take(pairs, self._on_pair), name="pairs"),
                 asyncio.create_task(self._take(labels, self._on_label), name="labels"),
@@ -222,21 +222,6 @@ class ViewerHub:
             bus.liveliness_token(protocol.worker_token_key(self.rig, KIND, self.settings.name))
             stack.push_async_callback(cancel_all, tasks)
             await until_stopped(stop, tasks, error=ViewerError, what="viewer")
-
-    def _tokens(self, bus: Bus, stack: contextlib.AsyncExitStack, key: str) -> Inbox[Message]:
-        """Liveliness events on ``key``, with history: tokens already there arrive as PUTs."""
-        inbox: Inbox[Message] = Inbox(asyncio.get_running_loop(), 1024, "ring", Message.of)
-        sub = bus.session.liveliness().declare_subscriber(
-            key, zenoh.handlers.Callback(inbox.feed, indirect=False), history=True
-        )
-
-        async def undeclare() -> None:
-            inbox.close()
-            with contextlib.suppress(zenoh.ZError):
-                await asyncio.to_thread(sub.undeclare)
-
-        stack.push_async_callback(undeclare)
-        return inbox
 
     async def _take(self, inbox: Inbox[Message], handle: Callable[[Message], Any], *, rate: str | None = None) -> None:
         """Feed each message to ``handle`` (a coroutine or a plain function); a bad message costs only itself.
