@@ -228,8 +228,20 @@ async def test_scene_moved(faulty: SimRig) -> None:
         assert (await client.capture("wobbly")).reply.robot == "wobbly"
 
 
-async def test_queue_full(faulty: SimRig) -> None:
-    async with client_for(faulty) as client:
+@pytest_asyncio.fixture(loop_scope="module", scope="module")
+async def narrow() -> AsyncIterator[SimRig]:
+    """A queue of one, with the usual retries: the queue's limits alone decide who is turned away.
+
+    (With one attempt per request, as on ``faulty``, a rare false
+    verification failure of the pair in service would fail a test about
+    something else; the sequencer's tests judge verification.)
+    """
+    async with SimRig(daemon="task", capture={"queue_limit": 1, "per_robot_limit": 1}) as r:
+        yield r
+
+
+async def test_queue_full(narrow: SimRig) -> None:
+    async with client_for(narrow) as client:
         results = await asyncio.gather(*(client.capture(f"q{i}", timeout=20.0) for i in range(4)), return_exceptions=True)
     assert isinstance(results[0], CaptureResult), results[0]
     full = [r for r in results if isinstance(r, QueueFull)]
