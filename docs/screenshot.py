@@ -16,13 +16,10 @@ import signal
 import sys
 from pathlib import Path
 
-from playwright.async_api import async_playwright
-
+from clients.viewer.browser import CHROMIUM, headless_chromium
 from luvd.sim.harness import free_port
 
 HERE = Path(__file__).resolve().parent
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
 async def main() -> int:
@@ -30,7 +27,7 @@ async def main() -> int:
     p.add_argument("--model", type=Path, required=True, help="model file for the live overlay (from luvd train)")
     p.add_argument("--out", type=Path, default=HERE / "viewer.png")
     p.add_argument("--pairs", type=int, default=8, help="pairs per robot before the picture (default 8)")
-    p.add_argument("--chromium", default="/usr/bin/chromium")
+    p.add_argument("--chromium", default=CHROMIUM)
     args = p.parse_args()
     port = free_port()
     demo = await asyncio.create_subprocess_exec(
@@ -45,8 +42,7 @@ async def main() -> int:
                 raise SystemExit(f"the demo ended early (exit code {await demo.wait()})")
             if "Ctrl-C" in line:
                 break
-        async with async_playwright() as pw:
-            browser = await pw.chromium.launch(executable_path=args.chromium, args=CHROMIUM_ARGS)
+        async with headless_chromium(args.chromium) as browser:
             page = await browser.new_page(viewport={"width": 1400, "height": 1040})
             await page.goto(f"http://127.0.0.1:{port}/")
             await page.wait_for_selector('body[data-rig="online"] .strip-item[data-labelled="true"]')
@@ -54,7 +50,6 @@ async def main() -> int:
             await page.wait_for_function("() => !document.querySelector('#model .miou').textContent.includes('–')")
             await page.wait_for_timeout(1500)  # a few more live frames: the picture, not a check
             await page.screenshot(path=str(args.out), full_page=True)
-            await browser.close()
         print(f"wrote {args.out}")
     finally:
         if demo.returncode is None:

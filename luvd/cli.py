@@ -129,6 +129,12 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-store.json"), help="where to write the JSON")
     b.set_defaults(run=_bench_store)
+    b = bench.add_parser("view", help="what luvd view and its browsers cost the rig: cycle time and CPU, with and without")
+    b.add_argument("--pairs", type=int, default=20, help="captures per phase (default 20)")
+    b.add_argument("--browsers", type=int, default=3, help="headless Chromium pages watching (default 3)")
+    b.add_argument("--json", action="store_true", help="print the results as JSON")
+    b.add_argument("--out", type=Path, default=Path("bench-view.json"), help="where to write the JSON")
+    b.set_defaults(run=_bench_view)
     b = bench.add_parser("train", help="U-Net training step time and images per second, bf16 against fp32")
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-train.json"), help="where to write the JSON")
@@ -236,6 +242,12 @@ async def _bench_store(args: argparse.Namespace) -> int:
     if args.runs < 1:
         raise LuvdError(f"--runs must be at least 1, got {args.runs}")
     return await run_store_bench(pairs=args.pairs, runs=args.runs, as_json=args.json, out=args.out, directory=args.dir)
+
+
+async def _bench_view(args: argparse.Namespace) -> int:
+    from .bench.view import run_view_bench
+
+    return await run_view_bench(pairs=args.pairs, browsers=args.browsers, as_json=args.json, out=args.out)
 
 
 async def _bench_label(args: argparse.Namespace) -> int:
