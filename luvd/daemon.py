@@ -51,6 +51,8 @@ log = logging.getLogger(__name__)
 
 #: Verification failures worth another attempt within the deadline.
 RETRYABLE = (LightingNotVerified, SceneMoved, LightsUnavailable, CameraUnavailable)
+#: Robots whose pair counts the status carries at most: the busiest.
+STATUS_ROBOTS = 256
 #: How long a stopping daemon waits to publish pairs it has already answered.
 PAIRS_DRAIN_S = 5.0
 #: Nice value for the thread that encodes pairs and live frames.
@@ -498,6 +500,8 @@ class Daemon:
                 await self._outlet.publish(message, data)
                 self.counters.pairs += 1
                 self.pairs_per_robot[ticket.robot] += 1
+                if len(self.pairs_per_robot) > 4 * STATUS_ROBOTS:  # robots named afresh per run: forget the idlest
+                    self.pairs_per_robot = Counter(dict(self.pairs_per_robot.most_common(STATUS_ROBOTS)))
             self._pairs_out.task_done()  # a stopping daemon waits for this (see _cancel_tasks)
 
     def _encode_shots(self, cycle: Cycle) -> dict[str, Any]:
@@ -596,7 +600,7 @@ class Daemon:
             last_cycle_ms=None if self.last_cycle is None else 1e3 * (self.last_cycle.t_end - self.last_cycle.t_start),
             light_changes=controller.toggles if controller else 0,
             retention=self._outlet.status() if self._outlet is not None else None,
-            pairs_per_robot=dict(self.pairs_per_robot),
+            pairs_per_robot=dict(self.pairs_per_robot.most_common(STATUS_ROBOTS)),
             verification_failures=dict(self.verification_failures),
         )
 

@@ -30,7 +30,7 @@ from .errors import CaptureError, LightingNotVerified, LuvdError, SceneMoved
 from .sim.audit import LightingAudit
 from .sim.harness import SimRig
 from .sim.world import move_scene
-from .tasks import run_until_signalled
+from .tasks import run_until_signalled, until_stopped
 
 
 @dataclass
@@ -173,7 +173,8 @@ async def run_demo(
             status = await rig.status()
             if viewer is not None:
                 console.print(f"luvd demo: the robots are done; the rig stays up at {viewer.url} until Ctrl-C")
-                await run_until_signalled(lambda stop: stop.wait())
+                task = viewer.task  # a crashed viewer ends the wait too, with its error
+                await run_until_signalled(lambda stop: until_stopped(stop, [task], error=LuvdError, what="viewer"))
         code = await rig.stop_daemon()
         uv_off = rig.uv_lamp_output() < 0.01
     elapsed = time.monotonic() - t0

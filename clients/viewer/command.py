@@ -6,7 +6,7 @@ import argparse
 import asyncio
 import contextlib
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +30,9 @@ def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"HTTP port (default {DEFAULT_PORT}; 0 picks a free one)")
     p.add_argument("--host", default=DEFAULT_HOST,
                    help=f"address to serve on (default {DEFAULT_HOST}; the page has no login, so think before widening it)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="a DNS name browsers may reach the page by, besides IP addresses, localhost and this"
+                        " machine's name (repeatable); other names are refused, against DNS rebinding")
     p.add_argument("--name", default=defaults.name, help=f"this viewer's worker name (default {defaults.name!r})")
     p.add_argument("--max-fps", type=float, default=defaults.max_fps,
                    help=f"live previews per camera per second, at most (default {defaults.max_fps:g})")
@@ -53,11 +56,11 @@ class Viewer:
 
 @contextlib.asynccontextmanager
 async def viewing(cfg: RigConfig, settings: ViewerSettings | None = None, *, host: str = DEFAULT_HOST,
-                  port: int = DEFAULT_PORT) -> AsyncIterator[Viewer]:
+                  port: int = DEFAULT_PORT, allow_hosts: Sequence[str] = ()) -> AsyncIterator[Viewer]:
     """The page served and the rig watched for as long as the block runs (``port`` 0 picks a free one)."""
     hub = ViewerHub(cfg, settings)
     stop = asyncio.Event()
-    async with serving(hub, host, port) as bound:
+    async with serving(hub, host, port, allow_hosts) as bound:
         task = asyncio.create_task(hub.run(stop), name="viewer")
         try:
             yield Viewer(hub, f"http://{f'[{host}]' if ':' in host else host}:{bound}/", task)
@@ -77,7 +80,7 @@ async def run(args: argparse.Namespace) -> int:
     settings = settings_from(args)
 
     async def serve(stop: asyncio.Event) -> None:
-        async with viewing(cfg, settings, host=args.host, port=args.port) as viewer:
+        async with viewing(cfg, settings, host=args.host, port=args.port, allow_hosts=args.allow_host) as viewer:
             print(f"luvd view: rig {cfg.rig!r} at {viewer.url}", flush=True)
             await until_stopped(stop, [viewer.task], error=ViewerError, what="viewer")
 

@@ -27,7 +27,7 @@ import math
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -47,6 +47,8 @@ log = logging.getLogger(__name__)
 KIND = "viewer"
 #: Worker kinds whose status the page shows; one that has never been seen shows as "none".
 WATCHED_KINDS: tuple[str, ...] = (protocol.LABELLER_KIND, protocol.STORE_KIND, protocol.INFER_KIND)
+#: Labels and scores held for one pair that has not arrived (a relabelled pair has a few).
+EARLY_PER_PAIR = 4
 #: Workers listed at most; past it, those gone longest are forgotten (names may change every run).
 MAX_WORKERS = 64
 _STATUS_DECODERS: dict[str, Callable[[bytes], Any]] = {
@@ -105,6 +107,10 @@ class Counters:
     labels: int = 0
     statuses: int = 0
     malformed: int = 0
+    #: Messages that decoded but could not be shown (a bug: logged with its traceback).
+    failed: int = 0
+    #: Live frames and predictions passed over: no browser watching, or sooner than max_fps allows.
+    skipped: int = 0
 
 
 @dataclass(slots=True)
@@ -114,7 +120,6 @@ class _Recent:
     header: dict[str, Any]
     std: dict[str, np.ndarray]
     thumb: bytes
-    labels: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
 
 def _jsonable(value: Any) -> Any:
@@ -154,7 +159,6 @@ class ViewerHub:
         self._send("hello", "hello", {
             "rig": self.rig, "version": __version__, "strip": self.settings.strip,
             "cameras": [{"name": n, "width": c.width, "height": c.height} for n, c in cfg.cameras.items()],
-            "kinds": list(WATCHED_KINDS), "stale_s": self.stale_s,
         })
         self._set_rig("connecting", f"dialling {', '.join(self.zenoh_cfg.connect) or 'the rig'}")
         self._send_workers()
@@ -227,13 +231,16 @@ class ViewerHub:
         """Feed each message to ``handle`` (a coroutine or a plain function); a bad message costs only itself.
 
         With ``rate``, messages are passed over while no browser watches or
-        sooner than ``1 / max_fps`` after the last one that was shown.
+        sooner than about ``1 / max_fps`` after the last one shown: 10 %
+        early still passes, or a stream at exactly ``max_fps`` would lose
+        every other frame to jitter.
         """
-        period = 0.9 / self.settings.max_fps  # a little slack: jitter must not halve the rate
+        period = 0.9 / self.settings.max_fps
         async for message in inbox:
             if rate is not None:
                 now = time.monotonic()
                 if not self.browsers or now - self._last_preview.get(rate, -math.inf) < period:
+                    self.counters.skipped += 1
                     continue
             try:
                 result = handle(message)
@@ -244,9 +251,9 @@ class ViewerHub:
             except protocol.ProtocolError as exc:
                 self.counters.malformed += 1
                 log.warning("ignoring a malformed message on %s: %s", message.key_expr, exc)
-            except (ValueError, KeyError) as exc:  # a message that decodes but cannot be shown
-                self.counters.malformed += 1
-                log.warning("cannot show the message on %s: %s", message.key_expr, exc)
+            except Exception:  # a message that decodes but cannot be shown: a bug, and it costs only itself
+                self.counters.failed += 1
+                log.exception("cannot show the message on %s", message.key_expr)
 
     # -- rig state -----------------------------------------------------------
 
@@ -295,9 +302,6 @@ class ViewerHub:
         worker = self._worker(kind, name)
         worker["alive"] = message.kind == zenoh.SampleKind.PUT
         worker["since"] = time.time()
-        gone = sorted((w["since"], key) for key, w in self._workers.items() if not w["alive"])
-        for _, key in gone[: max(0, len(self._workers) - MAX_WORKERS)]:
-            del self._workers[key]
         self._send_workers()
 
     def _on_worker_status(self, message: Message) -> None:
@@ -313,6 +317,9 @@ class ViewerHub:
         self._send_workers()
 
     def _send_workers(self) -> None:
+        gone = sorted((w["since"], key) for key, w in self._workers.items() if not w["alive"])
+        for _, key in gone[: max(0, len(self._workers) - MAX_WORKERS)]:
+            del self._workers[key]
         workers = sorted(self._workers.values(), key=lambda w: (w["kind"], w["name"]))
         self._send("workers", "workers", {"kinds": list(WATCHED_KINDS), "workers": workers})
 
@@ -373,7 +380,9 @@ class ViewerHub:
 
     def _hold(self, ref: tuple[str, int], message: protocol.LabelMessage | protocol.PredQuality) -> None:
         """Keep a label or score whose pair is not in the strip yet; the oldest go first."""
-        self._early.setdefault(ref, []).append(message)
+        held = self._early.setdefault(ref, [])
+        held.append(message)
+        del held[:-EARLY_PER_PAIR]
         while len(self._early) > self.settings.strip:
             self._early.popitem(last=False)
 
@@ -415,33 +424,39 @@ class ViewerHub:
             return
         if recent.header["pair_id"] != label.pair_id:
             return  # the label of another daemon run's pair with this seq
-        out = await asyncio.to_thread(self._label_overlays, label, recent)
+        out, thumb = await asyncio.to_thread(self._label_overlays, label, recent)
         self.counters.labels += 1
         for cam, (header, blobs) in out.items():
             self._send(f"label/{cam}", "label", header, blobs)
+        if thumb is not None:
+            recent.thumb = thumb
+            recent.header = {**recent.header, "labelled": True, "classes": out[recent.header["camera"]][0]["classes"]}
         self._send_strip(recent)
 
-    def _label_overlays(self, label: protocol.LabelMessage, recent: _Recent) -> dict[str, tuple[dict[str, Any], list[Blob]]]:
-        """Each camera's std preview with the label's masks over it; the strip entry updated too."""
+    def _label_overlays(
+        self, label: protocol.LabelMessage, recent: _Recent
+    ) -> tuple[dict[str, tuple[dict[str, Any], list[Blob]]], bytes | None]:
+        """Each camera's std preview with the label's masks over it, and the strip's new thumbnail.
+
+        Runs in a worker thread, so it only reads ``recent``: the event loop
+        applies the result, and nothing else changes it meanwhile.
+        """
         q = self.settings.jpeg_quality
-        out = {}
+        out, thumb = {}, None
         for cam, labels in label.cameras.items():
             std = recent.std.get(cam)
             if std is None:
                 continue
             masks = {name: c.mask() for name, c in labels.classes.items()}
-            recent.labels[cam] = masks
             classes = {name: {"area": c.area, "kind": c.kind, "keypoints": len(c.keypoints), "count_ok": c.count_ok,
                               "colour": self.palette.css(name)} for name, c in labels.classes.items()}
             header = {"robot": label.robot, "seq": label.seq, "pair_id": label.pair_id, "camera": cam,
                       "worker": label.worker, "label_ms": label.label_ms, "classes": classes}
-            out[cam] = (header, [("label", "image/jpeg", previews.jpeg(previews.blend(self.palette, std, masks), q))])
-        first = recent.header["camera"]
-        if first in recent.labels:
-            thumb = previews.fit(previews.blend(self.palette, recent.std[first], recent.labels[first]), self.settings.thumb_width)
-            recent.thumb = previews.jpeg(thumb, q)
-            recent.header = {**recent.header, "labelled": True, "classes": out[first][0]["classes"]}
-        return out
+            blended = previews.blend(self.palette, std, masks)
+            out[cam] = (header, [("label", "image/jpeg", previews.jpeg(blended, q))])
+            if cam == recent.header["camera"]:
+                thumb = previews.jpeg(previews.fit(blended, self.settings.thumb_width), q)
+        return out, thumb
 
     def _on_quality(self, message: Message) -> None:
         quality = protocol.PredQuality.decode(message.payload.to_bytes())

@@ -9,9 +9,10 @@ its own socket and sees fewer frames; nobody else notices.
 The page is served on loopback unless told otherwise: it has no login,
 and anyone who can reach the port can watch the rig. Browsers let any web
 page open a WebSocket anywhere, so ``/ws`` answers only pages of its own
-origin, and on loopback only requests addressed to a loopback name: a
-page from elsewhere (or one that rebinds its DNS name to 127.0.0.1) gets
-403 instead of the rig's pictures.
+origin, addressed by a name the viewer knows: an IP address, ``localhost``,
+this machine's host name, or one given with ``--allow-host``. A page from
+elsewhere, or one that rebinds its own DNS name to this machine, gets 403
+instead of the rig's pictures.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ import contextlib
 import errno
 import ipaddress
 import logging
-from collections.abc import AsyncIterator
+import socket
+from collections.abc import AsyncIterator, Iterable
 from importlib import resources
 from pathlib import Path
 from urllib.parse import urlsplit
@@ -38,20 +40,29 @@ STATIC = Path(str(resources.files(__package__) / "static"))
 HEARTBEAT_S = 10.0
 _HUB: web.AppKey[ViewerHub] = web.AppKey("hub", ViewerHub)
 _SOCKETS: web.AppKey[set[web.WebSocketResponse]] = web.AppKey("sockets", set)
-_LOOPBACK_ONLY: web.AppKey[bool] = web.AppKey("loopback_only", bool)
-LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
+_HOST_NAMES: web.AppKey[frozenset[str]] = web.AppKey("host_names", frozenset)
+#: Seconds a stopping viewer gives its browsers' sockets to close.
+CLOSE_S = 1.0
 
 
-def make_app(hub: ViewerHub, *, loopback_only: bool = True) -> web.Application:
-    """The page at ``/``, its files at ``/static/``, updates at ``/ws``.
+def host_names(bind: str, allow: Iterable[str] = ()) -> frozenset[str]:
+    """The DNS names a page may reach the viewer by (IP addresses always may).
 
-    ``loopback_only``: the server listens on loopback, so a request whose
-    ``Host`` is not a loopback name came through a rebound DNS name.
+    On loopback only ``localhost``: no other name leads there unless it was
+    rebound. Beyond it, also this machine's own names.
     """
+    names = {"localhost", *allow}
+    if not _is_loopback(bind):
+        names |= {socket.gethostname(), socket.getfqdn()}
+    return frozenset(n.lower().rstrip(".") for n in names if n)
+
+
+def make_app(hub: ViewerHub, *, names: frozenset[str] = frozenset({"localhost"})) -> web.Application:
+    """The page at ``/``, its files at ``/static/``, updates at ``/ws`` for pages reaching it by ``names``."""
     app = web.Application()
     app[_HUB] = hub
     app[_SOCKETS] = set()
-    app[_LOOPBACK_ONLY] = loopback_only
+    app[_HOST_NAMES] = names
     app.router.add_get("/", _index)
     app.router.add_get("/ws", _socket)
     app.router.add_static("/static/", STATIC, follow_symlinks=False)
@@ -65,9 +76,9 @@ async def _index(request: web.Request) -> web.FileResponse:
 
 def _refusal(request: web.Request) -> str | None:
     """Why this WebSocket request must be refused, or ``None``."""
-    host = urlsplit(f"//{request.host}").hostname or ""
-    if request.app[_LOOPBACK_ONLY] and host not in LOOPBACK_NAMES and not _is_loopback(host):
-        return f"Host {request.host!r} is not a loopback name"
+    host = (urlsplit(f"//{request.host}").hostname or "").rstrip(".")
+    if not _is_ip(host) and host not in request.app[_HOST_NAMES]:
+        return f"Host {request.host!r} is not a name of this viewer (--allow-host adds one)"
     origin = request.headers.get("Origin")
     if origin is not None and urlsplit(origin).netloc != request.host:
         return f"Origin {origin!r} is not this page's"
@@ -80,7 +91,9 @@ async def _socket(request: web.Request) -> web.WebSocketResponse:
     if refusal is not None:
         log.warning("refused a WebSocket from %s: %s", request.remote, refusal)
         raise web.HTTPForbidden(text=f"{refusal}: open the page from this server")
-    ws = web.WebSocketResponse(heartbeat=HEARTBEAT_S)
+    # No permessage-deflate: the pictures are JPEG and PNG already, and
+    # deflating them again per browser would cost CPU for nothing.
+    ws = web.WebSocketResponse(heartbeat=HEARTBEAT_S, compress=False)
     await ws.prepare(request)
     outbox = hub.attach()
     sockets = request.app[_SOCKETS]
@@ -108,14 +121,21 @@ async def _socket(request: web.Request) -> web.WebSocketResponse:
 
 
 async def _close_sockets(app: web.Application) -> None:
-    for ws in list(app[_SOCKETS]):
-        await ws.close(code=WSCloseCode.GOING_AWAY, message=b"the viewer is stopping")
+    """Say goodbye to every browser at once, without waiting on one that stopped reading."""
+
+    async def close(ws: web.WebSocketResponse) -> None:
+        with contextlib.suppress(TimeoutError, ConnectionError):
+            await asyncio.wait_for(ws.close(code=WSCloseCode.GOING_AWAY, message=b"the viewer is stopping",
+                                            drain=False), CLOSE_S)
+
+    await asyncio.gather(*(close(ws) for ws in list(app[_SOCKETS])))
 
 
 @contextlib.asynccontextmanager
-async def serving(hub: ViewerHub, host: str, port: int) -> AsyncIterator[int]:
+async def serving(hub: ViewerHub, host: str, port: int, allow_hosts: Iterable[str] = ()) -> AsyncIterator[int]:
     """The page served on ``host:port`` for as long as the block runs; yields the port (0 picks one)."""
-    runner = web.AppRunner(make_app(hub, loopback_only=_is_loopback(host)), access_log=None, shutdown_timeout=2.0)
+    app = make_app(hub, names=host_names(host, allow_hosts))
+    runner = web.AppRunner(app, access_log=None, shutdown_timeout=2.0)
     await runner.setup()
     try:
         site = web.TCPSite(runner, host, port)
@@ -132,6 +152,14 @@ async def serving(hub: ViewerHub, host: str, port: int) -> AsyncIterator[int]:
         yield bound
     finally:
         await runner.cleanup()
+
+
+def _is_ip(host: str) -> bool:
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        return False
+    return True
 
 
 def _is_loopback(host: str) -> bool:

@@ -23,7 +23,8 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 #: Slots whose names start with this are the strip of recent pairs: at most
-#: ``strip`` of them are kept, the oldest going first.
+#: ``strip`` of them are kept, the first offered going first (a pair updated
+#: later, once labelled, keeps its place in that order).
 STRIP = "strip/"
 _LENGTH = struct.Struct(">I")
 
@@ -59,6 +60,8 @@ class Outbox:
             raise ValueError(f"the strip holds at least one pair, got {strip}")
         self.strip = strip
         self._slots: OrderedDict[str, bytes] = OrderedDict()
+        #: The strip's slots in the order they were first offered, sent or not.
+        self._strip: OrderedDict[str, None] = OrderedDict()
         self._ready = asyncio.Event()
         #: Updates replaced by a newer one before they were sent.
         self.superseded = 0
@@ -70,9 +73,10 @@ class Outbox:
             self.superseded += 1
         self._slots[slot] = data
         if slot.startswith(STRIP):
-            strips = [s for s in self._slots if s.startswith(STRIP)]
-            for old in strips[: max(0, len(strips) - self.strip)]:
-                del self._slots[old]
+            self._strip.setdefault(slot)
+            while len(self._strip) > self.strip:
+                old, _ = self._strip.popitem(last=False)
+                self._slots.pop(old, None)
         self._ready.set()
 
     def items(self) -> list[tuple[str, bytes]]:

@@ -134,9 +134,10 @@ async def run_view_bench(*, pairs: int, browsers: int, as_json: bool, out: Path)
         finally:
             viewer.terminate()
             await viewer.wait()
-    # What a page can show: every published frame, unless they come faster than the viewer's cap.
+    # What a page can show: every published frame, unless a camera's come faster than the viewer's cap.
+    cameras = len(rig.cfg.cameras)
     published_fps = watched["live_published"] / watched["wall_s"]
-    showable = min(published_fps, ViewerSettings().max_fps) * watched["wall_s"]
+    showable = cameras * min(published_fps / cameras, ViewerSettings().max_fps) * watched["wall_s"]
     result = {
         "cycle_s": {"no_viewer": round(alone["cycle_s"], 4), "watched": round(watched["cycle_s"], 4),
                     "stalled": round(stalled["cycle_s"], 4)},

@@ -13,7 +13,6 @@ const view = {
   pairOf: new Map(),    // camera -> pair_id shown in its latest-pair panel
   strip: new Map(),     // pair_id -> strip element
   stripLen: 12,
-  lastStatus: null,
 };
 
 function el(tag, attrs = {}, ...children) {
@@ -136,12 +135,41 @@ function legend(node, classes) {
     el("span", {}, el("span", { class: "swatch", style: `background:${c.colour}` }), `${name} ${c.area} px`)));
 }
 
+function forget(node) {
+  for (const img of node.querySelectorAll("img")) {
+    if (img.dataset.url) URL.revokeObjectURL(img.dataset.url);
+  }
+  node.remove();
+}
+
 const handlers = {
+  // The first update on every connection: what follows is the viewer's
+  // snapshot, so whatever an earlier connection left on the page goes.
   hello(h) {
     document.getElementById("rig-name").textContent = `rig ${h.rig}`;
     document.title = `luvd viewer: ${h.rig}`;
     view.stripLen = h.strip;
-    for (const c of h.cameras) camera(c.name);
+    for (const item of view.strip.values()) forget(item);
+    view.strip.clear();
+    view.pairOf.clear();
+    const names = new Set(h.cameras.map((c) => c.name));
+    for (const [name, article] of view.cameras) {
+      if (!names.has(name)) { forget(article); view.cameras.delete(name); }
+    }
+    for (const c of h.cameras) {
+      const article = camera(c.name);
+      article.querySelector(".live").style.aspectRatio = `${c.width} / ${c.height}`;
+      for (const img of article.querySelectorAll("img")) {
+        if (img.dataset.url) URL.revokeObjectURL(img.dataset.url);
+        img.removeAttribute("src");
+        delete img.dataset.url;
+        delete img.dataset.seq;
+        delete img.dataset.pair;
+      }
+      for (const info of article.querySelectorAll(".pred-info, .live-info, .pair-info, .label-legend")) info.replaceChildren();
+    }
+    document.getElementById("daemon").replaceChildren();
+    for (const rows of ["#lamps tbody", "#robots tbody", "#failures tbody"]) document.querySelector(rows).replaceChildren();
   },
 
   rig(h) {
@@ -208,9 +236,9 @@ const handlers = {
       while (strip.children.length > view.stripLen) {
         const last = strip.lastElementChild;
         view.strip.delete(last.dataset.pair);
-        URL.revokeObjectURL(last.querySelector("img").dataset.url || "");
-        last.remove();
+        forget(last);
       }
+      if (!item.isConnected) return; // older than every pair shown: not worth a picture
     }
     item.dataset.labelled = h.labelled;
     showPicture(item.querySelector("img"), blobs.thumb);
@@ -221,7 +249,6 @@ const handlers = {
 
   status(h) {
     const s = h.status;
-    view.lastStatus = s;
     const uv = document.getElementById("uv");
     uv.dataset.on = s.uv_on;
     uv.textContent = s.uv_on ? "UV ON" : "UV off";

@@ -141,8 +141,8 @@ async def test_a_browser_that_never_reads_holds_one_update_per_slot(cfg: RigConf
                     break
             else:
                 pytest.fail(f"frame {seq} was never previewed")
-        slots = [slot for slot, _ in idle.items()]
-        assert len(slots) == len(set(slots)) <= 8, slots  # hello, rig, workers, live: never a backlog
+        slots = {slot for slot, _ in idle.items()}
+        assert slots <= {"hello", "rig", "workers", f"live/{CAM}"}, slots  # one each: never a backlog
         assert idle.superseded >= 39
         _, newest = next((s, d) for s, d in idle.items() if s == f"live/{CAM}")
         assert unpack(newest)[0]["seq"] == 40
@@ -153,13 +153,12 @@ async def test_no_browser_no_previews(cfg: RigConfig) -> None:
         box = Browser(hub)
         await box.next(rig_state("offline"), "the hub on the bus")
         hub.detach(box.box)
-        for seq in range(1, 6):
+        for seq in range(1, 6):  # one at a time: a ring of one would drop a burst before the hub saw it
             await daemon.put(protocol.live_key(cfg.rig, CAM), live_frame(cfg, seq))
-        await daemon.put(protocol.status_key(cfg.rig), status(cfg))  # same session and priority: after the frames
-        deadline = time.monotonic() + HANG_S
-        while hub.counters.statuses == 0 and time.monotonic() < deadline:
-            await asyncio.sleep(0.02)  # polling a counter the hub's own task bumps
-        assert hub.counters.statuses == 1
+            deadline = time.monotonic() + HANG_S
+            while hub.counters.skipped < seq and time.monotonic() < deadline:
+                await asyncio.sleep(0.02)  # polling a counter the hub's own task bumps
+            assert hub.counters.skipped == seq
         assert hub.counters.live_previews == 0
 
 

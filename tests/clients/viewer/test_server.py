@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import socket
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -11,7 +12,7 @@ import pytest
 import pytest_asyncio
 
 from clients.viewer.hub import ViewerError, ViewerHub
-from clients.viewer.server import serving
+from clients.viewer.server import host_names, serving
 from clients.viewer.updates import unpack
 from luvd.sim.harness import sim_rig_config
 
@@ -67,3 +68,44 @@ async def test_a_port_in_use_is_named_with_the_fix(tmp_path: Path) -> None:
         with pytest.raises(ViewerError, match=f"port {port} on 127.0.0.1 is in use.*--port"):
             async with serving(hub, "127.0.0.1", port):
                 pass
+
+
+def test_the_names_a_page_may_use_are_localhost_on_loopback_and_this_machine_beyond_it() -> None:
+    assert host_names("127.0.0.1") == {"localhost"}
+    wide = host_names("0.0.0.0", ["Rig.Lab."])
+    assert {"localhost", "rig.lab", socket.gethostname().lower()} <= wide
+
+
+async def test_a_name_given_with_allow_host_may_open_the_socket(tmp_path: Path) -> None:
+    hub = ViewerHub(sim_rig_config(world_dir=tmp_path))
+    async with serving(hub, "127.0.0.1", 0, allow_hosts=["rig.lab"]) as port, aiohttp.ClientSession() as http:
+        named = {"Host": f"rig.lab:{port}", "Origin": f"http://rig.lab:{port}"}
+        async with http.ws_connect(f"http://127.0.0.1:{port}/ws", headers=named) as ws:
+            assert unpack(await ws.receive_bytes(timeout=5))[0]["type"] == "hello"
+
+
+async def test_stopping_does_not_wait_for_a_browser_that_stopped_reading(tmp_path: Path) -> None:
+    hub = ViewerHub(sim_rig_config(world_dir=tmp_path))
+    stopped = False
+
+    async def serve_then_stop() -> None:
+        nonlocal stopped
+        async with serving(hub, "127.0.0.1", 0) as port:
+            reader, writer = await asyncio.open_connection("127.0.0.1", port)
+            writer.write(
+                f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n".encode()
+            )
+            await writer.drain()
+            assert b"101" in await reader.readline()  # upgraded; from here on it reads nothing
+            while not hub.browsers:
+                await asyncio.sleep(0.01)  # the handler attaches right after the upgrade
+            big = b"\xff" * (2 << 20)
+            for i in range(16):  # far more than the socket buffers hold
+                hub._send(f"live/cam{i}", "live", {"seq": i}, [("frame", "image/jpeg", big)])
+                await asyncio.sleep(0)
+        writer.close()
+        stopped = True
+
+    await asyncio.wait_for(serve_then_stop(), 15.0)
+    assert stopped

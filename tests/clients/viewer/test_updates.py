@@ -47,6 +47,15 @@ async def test_the_outbox_holds_at_most_strip_pairs_and_take_waits_for_an_update
     assert await asyncio.wait_for(waiting, 1.0) == [b"r"]
 
 
+def test_the_strip_lets_the_first_offered_pair_go_first_even_if_it_was_updated_since() -> None:
+    box = Outbox(strip=2)
+    box.offer(f"{STRIP}A", b"a")
+    box.offer(f"{STRIP}B", b"b")
+    box.offer(f"{STRIP}A", b"a labelled")  # an update keeps A's place: it is still the oldest
+    box.offer(f"{STRIP}C", b"c")
+    assert [slot for slot, _ in box.items()] == [f"{STRIP}B", f"{STRIP}C"]
+
+
 def test_an_outbox_needs_room_for_a_pair() -> None:
     with pytest.raises(ValueError, match="at least one"):
         Outbox(strip=0)
