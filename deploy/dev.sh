@@ -28,16 +28,22 @@ fi
 .venv/bin/pip install --quiet --disable-pip-version-check torch==2.13.0
 .venv/bin/pip install --quiet --disable-pip-version-check -e ".[dev,train]"
 
-# The viewer's browser tests drive Debian's chromium through Playwright
-# (never "playwright install": it downloads a browser from the internet).
-if [ "$job" = test ] && [ ! -x "${LUVD_CHROMIUM:-/usr/bin/chromium}" ]; then
-  echo "installing Debian's chromium for the viewer's browser tests" >&2
-  sudo=""
-  [ "$(id -u)" -ne 0 ] && sudo="sudo"
-  apt_chromium() {
-    $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null
-  }
-  apt_chromium || { $sudo apt-get update -qq && apt_chromium; }
+# Debian packages the tests need: chromium for the viewer's browser tests,
+# driven through Playwright (never "playwright install": it downloads a
+# browser from the internet), and systemd-analyze to check the units.
+if [ "$job" = test ]; then
+  debs=()
+  [ -x "${LUVD_CHROMIUM:-/usr/bin/chromium}" ] || debs+=(chromium)
+  command -v systemd-analyze >/dev/null || debs+=(systemd)
+  if [ ${#debs[@]} -gt 0 ]; then
+    echo "installing Debian packages for the tests: ${debs[*]}" >&2
+    sudo=""
+    [ "$(id -u)" -ne 0 ] && sudo="sudo"
+    apt_install() {
+      $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${debs[@]}" >/dev/null
+    }
+    apt_install || { $sudo apt-get update -qq && apt_install; }
+  fi
 fi
 
 case "$job" in

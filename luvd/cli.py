@@ -96,6 +96,7 @@ def _parser() -> argparse.ArgumentParser:
     from .labelling.evaluate import add_command as add_eval_labels
     from .learn.commands import add_eval, add_train, deferred
     from .learn.testset import add_command as add_testset
+    from .router import add_command as add_router
 
     add_label(sub)
     add_store(sub)
@@ -108,6 +109,7 @@ def _parser() -> argparse.ArgumentParser:
     add_eval(sub)
     add_infer(sub)
     add_view(sub)
+    add_router(sub)
 
     s = sub.add_parser("bench", help="benchmarks on the simulated rig")
     bench = s.add_subparsers(metavar="BENCH")

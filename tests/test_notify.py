@@ -23,6 +23,7 @@ import pytest
 from clients.robot import RigClient
 from luvd import protocol
 from luvd.bus import client_config, reaching
+from luvd.daemon import Daemon
 from luvd.notify import Notifier
 from luvd.sim.harness import SimRig
 
@@ -202,8 +203,13 @@ async def test_daemon_under_systemd(tmp_path: Path) -> None:
                 assert status.state == "idle", f"READY=1 came while the daemon was {status.state!r}"
                 client = RigClient(rig.cfg.rig, bus=bus)
                 await client.wait_for_daemon(timeout=1.0)
-                result = await client.capture("systemd-bot")
-                assert result.reply.robot == "systemd-bot"
+                # Captures back to back for longer than the watchdog interval: the
+                # capture loop feeds the watchdog between cycles.
+                t_captures = time.monotonic()
+                while time.monotonic() - t_captures < 1.5 * watchdog_usec / 1e6:
+                    result = await client.capture("systemd-bot")
+                    assert result.reply.robot == "systemd-bot"
+                t_captured = time.monotonic()
                 # The watchdog keeps being fed while the daemon idles.
                 for _ in range(3):
                     await listener.until("WATCHDOG=1")
@@ -224,7 +230,59 @@ async def test_daemon_under_systemd(tmp_path: Path) -> None:
     assert sum("READY=1" in m.split("\n") for m in messages) == 1, messages
     pings = [t for t, m in listener.messages if m == "WATCHDOG=1" and t_ready <= t <= t_stopping]
     assert len(pings) >= 3, messages
+    assert sum(t_captures <= t <= t_captured for t in pings) >= 2, (t_captures, t_captured, pings)
     gaps = [b - a for a, b in zip([t_ready, *pings], [*pings, t_stopping])]
     # systemd kills a service that stays silent for WATCHDOG_USEC.
     assert max(gaps) < watchdog_usec / 1e6, (gaps, log_text[-2000:])
     assert messages[-1] == "STOPPING=1\nSTATUS=stopping", messages
+
+
+async def test_no_watchdog_while_the_capture_loop_hangs(tmp_path: Path) -> None:
+    """The watchdog is fed by the capture loop, not by a timer: a loop stuck in
+    a cycle stops it, while the rest of the daemon (its statuses) goes on."""
+    watchdog_s = 1.0
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(tmp_path / "notify.sock"))
+    env = {"NOTIFY_SOCKET": str(tmp_path / "notify.sock"), "WATCHDOG_USEC": str(int(watchdog_s * 1e6))}
+    listener = Listener(sock)
+    never = asyncio.Event()
+
+    async def hung(*args: object, **kwargs: object) -> None:
+        await never.wait()  # a cycle that never ends: the bug the watchdog is for
+
+    try:
+        async with SimRig(daemon="none") as rig:
+            daemon = Daemon(rig.cfg, notifier=Notifier(env))
+            stop = asyncio.Event()
+            task = asyncio.create_task(daemon.run(stop))
+            try:
+                await listener.until("READY=1")
+                await listener.until("WATCHDOG=1")
+                assert daemon._sequencer is not None
+                daemon._sequencer.capture = hung  # type: ignore[method-assign]  # the one faked collaborator
+                async with reaching(client_config(rig.cfg.zenoh), timeout=HANG) as bus:
+                    statuses = bus.subscribe(protocol.status_key(rig.cfg.rig), capacity=64)
+                    client = RigClient(rig.cfg.rig, bus=bus)
+                    await client.wait_for_daemon(timeout=HANG)
+                    stuck = asyncio.create_task(client.capture("stuck-bot", timeout=60.0))
+                    while True:  # until the daemon says it is inside the cycle
+                        status = protocol.Status.decode((await asyncio.wait_for(statuses.get(), HANG)).payload.to_bytes())
+                        if status.state == "capturing":
+                            break
+                    t_hung = time.monotonic()
+                    seen = 0
+                    while time.monotonic() - t_hung < 3 * watchdog_s:  # the daemon still publishes...
+                        await asyncio.wait_for(statuses.get(), HANG)
+                        seen += 1
+                    assert seen >= 2
+                    # ... but nobody feeds the watchdog any more, and systemd would restart it.
+                    late = [t for t, m in listener.messages if m == "WATCHDOG=1" and t > t_hung]
+                    assert late == [], late
+                    stuck.cancel()
+            finally:
+                stop.set()
+                never.set()
+                await asyncio.wait_for(task, HANG)
+    finally:
+        listener.close()
+        sock.close()
