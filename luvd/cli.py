@@ -96,6 +96,7 @@ def _parser() -> argparse.ArgumentParser:
     from .labelling.evaluate import add_command as add_eval_labels
     from .learn.commands import add_eval, add_train, deferred
     from .learn.testset import add_command as add_testset
+    from .certs import add_command as add_certs
     from .router import add_command as add_router
 
     add_label(sub)
@@ -110,6 +111,7 @@ def _parser() -> argparse.ArgumentParser:
     add_infer(sub)
     add_view(sub)
     add_router(sub)
+    add_certs(sub)
 
     s = sub.add_parser("bench", help="benchmarks on the simulated rig")
     bench = s.add_subparsers(metavar="BENCH")
