@@ -27,6 +27,7 @@ from .cameras.sim import EXPOSURE_FULL
 from .errors import LuvdError
 from .sim.harness import SimRig
 from .sim.scene import Scene, generate_scene
+from .tasks import terminate
 
 #: Seconds a worker has to come up, and later to finish the last pairs.
 WORKER_START_S = 30.0
@@ -96,13 +97,7 @@ async def worker_process(rig: SimRig, bus: Bus, kind: str, name: str, *args: str
         await _wait_for_token(bus, rig.cfg.rig, "labeller" if kind == "label" else kind, proc)
         yield
     finally:
-        if proc.returncode is None:
-            proc.terminate()
-            try:
-                await asyncio.wait_for(proc.wait(), 10.0)
-            except TimeoutError:
-                proc.kill()
-                await proc.wait()
+        await terminate(proc)
         log.close()
 
 

@@ -9,6 +9,7 @@ with the task's error instead, and systemd restarts it.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import signal
 from collections.abc import Awaitable, Callable, Sequence
 
@@ -50,3 +51,17 @@ async def run_until_signalled(run: Callable[[asyncio.Event], Awaitable[None]]) -
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
     await run(stop)
+
+
+async def terminate(proc: asyncio.subprocess.Process, timeout: float = 10.0) -> int:
+    """SIGTERM a child and wait for it; SIGKILL if it has not gone within ``timeout`` s. Its exit code."""
+    if proc.returncode is None:
+        with contextlib.suppress(ProcessLookupError):
+            proc.terminate()
+        try:
+            await asyncio.wait_for(proc.wait(), timeout)
+        except TimeoutError:
+            proc.kill()
+            await proc.wait()
+    assert proc.returncode is not None
+    return proc.returncode

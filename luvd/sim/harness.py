@@ -29,6 +29,7 @@ from .. import protocol
 from ..bus import Bus, client_config, reaching
 from ..config import RigConfig, load_rig, validate
 from ..errors import LuvdError, RigUnreachable
+from ..tasks import terminate
 from .plug import SimPlug
 
 DaemonMode = Literal["process", "task", "none"]
@@ -297,13 +298,7 @@ class SimRig:
                 await plug.stop()
         self.plugs.clear()
         for proc in self.plug_processes:
-            if proc.returncode is None:
-                proc.terminate()
-                try:
-                    await asyncio.wait_for(proc.wait(), 5.0)
-                except TimeoutError:
-                    proc.kill()
-                    await proc.wait()
+            await terminate(proc, 5.0)
         self.plug_processes.clear()
         if self._own_world and not os.environ.get("LUVD_KEEP_WORLD"):
             shutil.rmtree(self.world_dir, ignore_errors=True)

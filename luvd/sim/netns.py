@@ -24,6 +24,7 @@ from types import TracebackType
 from typing import Self
 
 from ..errors import LuvdError
+from ..tasks import terminate
 
 IP = shutil.which("ip") or "/usr/sbin/ip"
 
@@ -111,14 +112,7 @@ class Network:
 
     async def close(self) -> None:
         for proc in self._procs:
-            if proc.returncode is None:
-                with contextlib.suppress(ProcessLookupError):
-                    proc.terminate()
-                try:
-                    await asyncio.wait_for(proc.wait(), 10.0)
-                except TimeoutError:
-                    proc.kill()
-                    await proc.wait()
+            await terminate(proc)
         await asyncio.to_thread(self._teardown)
 
     def _teardown(self) -> None:

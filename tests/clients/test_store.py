@@ -51,6 +51,7 @@ from luvd.dataset import open_dataset
 from luvd.dataset.index import read_index
 from luvd.dataset.info import summarize
 from luvd.sim.harness import SimRig, sim_rig_config, write_rig
+from luvd.tasks import terminate
 from tests.support import HANG_S, subscription
 
 REPO = Path(__file__).resolve().parents[2]
@@ -203,13 +204,7 @@ async def store_process(
     try:
         yield proc
     finally:
-        if proc.returncode is None:
-            proc.terminate()
-            try:
-                await asyncio.wait_for(proc.wait(), HANG_S)
-            except TimeoutError:
-                proc.kill()
-                await proc.wait()
+        await terminate(proc, HANG_S)
 
 
 @contextlib.asynccontextmanager
