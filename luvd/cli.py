@@ -139,6 +139,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-view.json"), help="where to write the JSON")
     b.set_defaults(run=_bench_view)
+    b = bench.add_parser("bus", help="pair delivery rate and latency: one host, and across hosts over TCP and TLS")
+    from .bench.bus import add_arguments as bus_arguments
+
+    bus_arguments(b)
+    b.set_defaults(run=_bench_bus)
     b = bench.add_parser("train", help="U-Net training step time and images per second, bf16 against fp32")
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-train.json"), help="where to write the JSON")
@@ -246,6 +251,14 @@ async def _bench_store(args: argparse.Namespace) -> int:
     if args.runs < 1:
         raise LuvdError(f"--runs must be at least 1, got {args.runs}")
     return await run_store_bench(pairs=args.pairs, runs=args.runs, as_json=args.json, out=args.out, directory=args.dir)
+
+
+async def _bench_bus(args: argparse.Namespace) -> int:
+    from .bench.bus import run_bus_bench
+
+    if args.pairs < 2 or not args.rate > 0:
+        raise LuvdError(f"--pairs must be at least 2 and --rate positive, got {args.pairs} and {args.rate}")
+    return await run_bus_bench(pairs=args.pairs, rate=args.rate, as_json=args.json, out=args.out)
 
 
 async def _bench_view(args: argparse.Namespace) -> int:
