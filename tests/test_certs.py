@@ -34,12 +34,14 @@ from luvd.sim.harness import SimRig, free_port, wait_for_port, write_rig
 from tests.support import HANG_S
 
 REPO = Path(__file__).resolve().parents[1]
-PARTIES = [Party("daemon", "sim"), Party("robot", "arm1"), Party("viewer", "v1"), Party("labeller", "lab1")]
+PARTIES = [Party("daemon", "sim"), Party("robot", "arm1"), Party("robot", "arm2"), Party("viewer", "v1"),
+           Party("labeller", "lab1")]
 
 
 def test_issue_writes_a_ca_a_certificate_per_party_and_the_router_config(tmp_path: Path) -> None:
     done = issue(tmp_path, rig="sim", router_hosts=["10.77.0.1", "router.lab"], parties=PARTIES)
-    assert done.new_ca and set(done.files) == {"router-sim", "daemon-sim", "robot-arm1", "viewer-v1", "labeller-lab1"}
+    assert done.new_ca and set(done.files) == {"router-sim", "daemon-sim", "robot-arm1", "robot-arm2", "viewer-v1",
+                                              "labeller-lab1"}
     for cn, (cert_path, key_path) in done.files.items():
         cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
         assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == cn
@@ -127,9 +129,13 @@ async def test_the_router_lets_each_certificate_do_its_role_and_nothing_else(tmp
         async with (
             Bus(ZenohConfig(**zenoh_of(done, "viewer-v1", port))) as viewer,
             Bus(ZenohConfig(**zenoh_of(done, "robot-arm1", port))) as arm,
+            Bus(ZenohConfig(**zenoh_of(done, "robot-arm2", port))) as other,
             RigClient("sim", bus=arm) as robot,
         ):
             pairs = viewer.subscribe(protocol.pairs_selector("sim"), capacity=16, policy="block")
+            # arm2 asks for every robot's pairs (arm1's fake below comes from another session:
+            # a session's own puts reach its own subscribers without passing the router).
+            own = other.subscribe(protocol.pairs_selector("sim"), capacity=16, policy="block")
             labels = viewer.subscribe(protocol.labels_selector("sim"), capacity=16, policy="block")
             proc = await asyncio.create_subprocess_exec(
                 sys.executable, "-m", "luvd", "label", "--config", str(lab_rig), "--name", "lab1",
@@ -147,8 +153,11 @@ async def test_the_router_lets_each_certificate_do_its_role_and_nothing_else(tmp
                 result = await robot.capture("arm1")
                 # A robot's certificate cannot publish a pair: subscribers get nothing.
                 await arm.put(protocol.pair_key("sim", "arm1", result.reply.seq + 1000), b"a fake pair")
+                # Another robot's pair reaches the viewer; each robot gets only its own.
+                theirs = await RigClient("sim", bus=other).capture("arm2")
                 got = await drain(pairs)
-                assert got == [result.key], got
+                assert got == [result.key, theirs.key], got
+                assert await drain(own, quiet_s=0.5) == [theirs.key]
                 # The labeller on its own certificate labels the pair.
                 label = protocol.LabelMessage.decode((await asyncio.wait_for(labels.get(), HANG_S)).payload.to_bytes())
                 assert (label.pair_id, label.worker) == (result.pair_id, "lab1")
