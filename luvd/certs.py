@@ -253,8 +253,16 @@ def _key_pem(key: ec.EllipticCurvePrivateKey) -> bytes:
 def _load_ca(out: Path) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate] | None:
     key_path, cert_path = out / "ca.key", out / "ca.pem"
     if not key_path.exists():
+        if cert_path.exists():
+            raise CertsError(f"{cert_path} is there but not its key {key_path}: put the key back to add parties, "
+                             "or use a new --out for a new CA (every certificate must then be replaced)")
         return None
-    key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
+    if not cert_path.exists():
+        raise CertsError(f"{key_path} is there but not {cert_path}: put the CA certificate back")
+    try:
+        key = serialization.load_pem_private_key(key_path.read_bytes(), password=None)
+    except (ValueError, TypeError) as exc:
+        raise CertsError(f"{key_path} is not a readable, unencrypted PEM key: {exc}") from None
     if not isinstance(key, ec.EllipticCurvePrivateKey):
         raise CertsError(f"{key_path} is not the EC key luvd certs makes")
     return key, x509.load_pem_x509_certificate(cert_path.read_bytes())

@@ -77,6 +77,13 @@ def test_a_bad_party_is_refused(role: str, name: str, fragment: str) -> None:
         Party(role, name)
 
 
+def test_half_a_ca_is_refused_rather_than_replaced(tmp_path: Path) -> None:
+    issue(tmp_path, rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES[:1])
+    (tmp_path / "ca.key").unlink()
+    with pytest.raises(CertsError, match="not its key"):
+        issue(tmp_path, rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES[:1])
+
+
 def test_the_router_address_is_required(tmp_path: Path) -> None:
     with pytest.raises(CertsError, match="--router-host"):
         issue(tmp_path, rig="sim", router_hosts=[], parties=PARTIES)
