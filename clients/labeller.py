@@ -26,6 +26,13 @@ over the workers still alive, and the new owner labels them. Each survivor
 computes the same new owner, so a dead worker's pairs are labelled once
 more, not twice.
 
+**Catching up after a broken link.** Pair ``seq`` numbers are daemon-wide
+and consecutive, so a jump the worker's own inbox did not cause (it counts
+its overflow) means pairs went by while its link was down: a router
+restart, a cable pulled for a moment. The worker fetches the missing ones,
+at most ``window`` of them, from the daemon's retention window and treats
+them as if they had just arrived.
+
 **Bounded memory, no silent loss.** Pair messages wait in a bounded inbox
 and owned pairs in a bounded queue; the window is bounded in pairs, bytes
 and age. When the queue is full the oldest waiting pair is dropped, and
@@ -252,6 +259,8 @@ class Backlog:
 DEFAULT_INBOX = 8
 DEFAULT_WINDOW = 32
 DEFAULT_WINDOW_S = 30.0
+#: Seconds a fetch of one missed pair from the daemon's retention may take.
+RECOVER_TIMEOUT_S = 5.0
 #: A backstop on the bytes of retained label messages (``publish.retention_labels``
 #: bounds their number); labels are a few KiB each, so it only matters for huge rigs.
 LABEL_RETENTION_MAX_BYTES = 256 << 20
@@ -305,6 +314,7 @@ class Counters:
     skipped: int = 0
     failed: int = 0
     behind: int = 0
+    recovered: int = 0
     dropped: dict[str, int] = field(default_factory=dict)
 
     def drop(self, reason: str, n: int = 1) -> None:
@@ -339,6 +349,11 @@ class LabellerWorker:
         self._behind_reported = 0  # counters.behind as of the last status published
         self._t0 = time.monotonic()
         self._token_key = protocol.worker_token_key(self.rig, KIND, self.name)
+        # The newest pair seq seen, and the inbox's overflow count then: a
+        # jump beyond it that the inbox did not cause is a gap to fetch.
+        self._last_seq: int | None = None
+        self._overflow_seen = 0
+        self._recovering: set[asyncio.Task[None]] = set()
 
     # -- lifecycle -----------------------------------------------------------
 
@@ -368,13 +383,14 @@ class LabellerWorker:
             log.info("labeller %r on rig %r: hdr %s, thresholds %s", self.name, self.rig, self.hdr,
                      self._labeller.threshold_hash)
             intake = [
-                asyncio.create_task(self._take_pairs(self._pairs), name="pairs"),
+                asyncio.create_task(self._take_pairs(bus, self._pairs), name="pairs"),
                 asyncio.create_task(self._take_labels(labels), name="labels"),
                 asyncio.create_task(self._take_tokens(tokens), name="tokens"),
                 asyncio.create_task(self._report(bus), name="status"),
             ]
             work = asyncio.create_task(self._work(labels_out), name="work")
             stack.push_async_callback(cancel_all, [*intake, work])
+            stack.push_async_callback(lambda: cancel_all(list(self._recovering)))
             await until_stopped(stop, [*intake, work], error=LabellerError, what="labeller")
             await cancel_all(intake)
             self.state = "stopping"
@@ -398,9 +414,44 @@ class LabellerWorker:
 
     # -- intake --------------------------------------------------------------
 
-    async def _take_pairs(self, inbox: Inbox[Message]) -> None:
+    async def _take_pairs(self, bus: Bus, inbox: Inbox[Message]) -> None:
         async for message in inbox:
+            gap = self.gap_before(message.key_expr, inbox.dropped)
+            if gap:
+                task = asyncio.create_task(self._recover(bus, gap), name="recover")
+                self._recovering.add(task)
+                task.add_done_callback(self._recovering.discard)
             self.on_pair(message.key_expr, message.payload.to_bytes())
+
+    def gap_before(self, key: str, overflow: int) -> range:
+        """The seqs missing before the pair on ``key`` that a broken link, not our inbox, lost.
+
+        Gaps wider than the window (a daemon that restarted and counts
+        from a new start, or a worker that just joined) are not fetched.
+        """
+        try:
+            seq = protocol.parse_pair_key(key)[2]
+        except protocol.ProtocolError:
+            return range(0)
+        last, self._last_seq = self._last_seq, seq if self._last_seq is None else max(self._last_seq, seq)
+        ours, self._overflow_seen = overflow != self._overflow_seen, overflow
+        if last is None or ours or not 1 < seq - last <= self.settings.window + 1:
+            return range(0)
+        return range(last + 1, seq)
+
+    async def _recover(self, bus: Bus, seqs: range) -> None:
+        """Fetch the pairs of ``seqs`` from the daemon's retention window and take them in."""
+        log.warning("pairs %d..%d went by unseen (a broken link?); fetching them from the daemon's retention",
+                    seqs.start, seqs.stop - 1)
+        for seq in seqs:
+            try:
+                found = await bus.fetch_retained(f"luv/{self.rig}/pair/*/{seq}", timeout=RECOVER_TIMEOUT_S)
+            except zenoh.ZError as exc:
+                log.warning("could not fetch pair %d: %s", seq, exc)
+                continue
+            for message in found:
+                self.counters.recovered += 1
+                self.on_pair(message.key_expr, message.payload.to_bytes())
 
     def on_pair(self, key: str, payload: bytes) -> None:
         """Decide, from the key alone, whether this pair is ours, held or done."""
@@ -591,6 +642,7 @@ class LabellerWorker:
             taken_over=c.taken_over,
             labelled=c.labelled,
             skipped=c.skipped,
+            recovered=c.recovered,
             failed=c.failed,
             behind=c.behind,
             expired=self._window.expired,

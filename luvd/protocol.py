@@ -1779,7 +1779,9 @@ class LabellerStatus:
     or is still ``queued``. ``behind`` counts owned pairs that arrived with
     the queue full (each pushed the oldest waiting pair out);
     ``dropped.overflow`` counts pair messages lost in the subscriber's inbox
-    before they could be looked at. ``expired`` counts pairs held for
+    before they could be looked at. ``recovered`` counts pairs fetched from
+    the daemon's retention because they went by while the worker's link was
+    down (0 from workers that predate it). ``expired`` counts pairs held for
     another worker that left the window without a label being seen.
     ``peers`` are the labellers this one shares the work with, itself
     included once its own token is visible.
@@ -1800,6 +1802,7 @@ class LabellerStatus:
     failed: int = 0
     behind: int = 0
     expired: int = 0
+    recovered: int = 0
     dropped: dict[str, int] = field(default_factory=dict)
     queued: int = 0
     queue_limit: int = 1
@@ -1817,7 +1820,7 @@ class LabellerStatus:
             raise err(f"field 'state' must be one of {LABELLER_STATES}, got {_show(self.state)}")
         for i, peer in enumerate(self.peers):
             _check_name("worker", peer, err, f"field 'peers'[{i}]: ")
-        for key in (*_LABELLER_COUNTERS, "queued", "window"):
+        for key in (*_LABELLER_COUNTERS, "queued", "window", "recovered"):
             _check_count(getattr(self, key), err, f"field {key!r}")
         if type(self.queue_limit) is not int or self.queue_limit < 1:
             raise err(f"field 'queue_limit' must be an int >= 1, {_got(self.queue_limit)}")
@@ -1848,6 +1851,7 @@ class LabellerStatus:
             "queue_limit": self.queue_limit,
             "window": self.window,
             "last_label_ms": None if self.last_label_ms is None else float(self.last_label_ms),
+            "recovered": self.recovered,
         })
         return m
 
@@ -1874,6 +1878,7 @@ class LabellerStatus:
             queue_limit=f.integer("queue_limit"),
             window=f.integer("window"),
             last_label_ms=f.opt_number("last_label_ms"),
+            recovered=f.opt_integer("recovered") or 0,
         )
 
 

@@ -161,8 +161,14 @@ async def wait_running(bus: Bus, rig: str, name: str) -> None:
 
 async def publish_frames(bus: Bus, rig: str, camera: str, image: np.ndarray, *, seq0: int, frames: int,
                          rate: float) -> None:
-    """``frames`` live frames at ``rate`` per second, as the daemon's live stream sends them."""
-    pub = bus.publisher(protocol.live_key(rig, camera), express=True)
+    """``frames`` live frames at ``rate`` per second, as the daemon's live stream sends them.
+
+    With congestion control BLOCK, unlike the daemon's stream: the figures
+    are about the worker's ring, so no frame may be lost before it (a
+    loaded machine's send queue would drop one, the last one included, and
+    the run would wait for a prediction that cannot come).
+    """
+    pub = bus.publisher(protocol.live_key(rig, camera), express=True, congestion=zenoh.CongestionControl.BLOCK)
     period = 1.0 / rate
     start = time.monotonic()
     for i in range(frames):

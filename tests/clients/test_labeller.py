@@ -438,3 +438,77 @@ def test_label_command_registers_its_flags() -> None:
     assert protocol.validate_name("worker", default.name) and default.status_period_s == cfg.publish.status_period_s
     with pytest.raises(LabellerError, match="worker name"):
         settings_from(parser.parse_args(["label", "--name", "a/b"]), cfg)
+
+
+def test_a_jump_in_seq_the_inbox_did_not_cause_is_a_gap_to_fetch(tmp_path: Path) -> None:
+    worker = LabellerWorker(sim_rig_config(world_dir=tmp_path), WorkerSettings(name="w", window=4))
+
+    def key(seq: int) -> str:
+        return protocol.pair_key("sim", "arm1", seq)
+
+    assert worker.gap_before(key(10), 0) == range(0)  # the first pair: nothing known before it
+    assert worker.gap_before(key(11), 0) == range(0)
+    assert worker.gap_before(key(14), 0) == range(12, 14)  # 12 and 13 went by unseen
+    assert worker.gap_before(key(17), 2) == range(0)  # the inbox dropped two: our loss, not the link's
+    assert worker.gap_before(key(30), 2) == range(0)  # wider than the window: a new daemon run
+    assert worker.gap_before(key(12), 2) == range(0)  # an older pair changes nothing
+    assert worker.gap_before(key(33), 2) == range(31, 33)
+    assert worker.gap_before("luv/sim/pair/bad key/1", 2) == range(0)
+
+
+async def test_pairs_that_went_by_while_the_link_was_down_are_fetched_and_labelled(tmp_path: Path) -> None:
+    """Daemon side and worker both dial a router; a pair published while it is down is caught up."""
+    from luvd.bus import client_config
+    from luvd.config import ZenohConfig
+    from luvd.daemon import PairOutlet
+    from luvd.sim.harness import free_port, wait_for_port
+    from luvd.tasks import terminate
+    from tests.support import pair_message
+
+    port = free_port()
+    router_file = tmp_path / "router.json5"
+    router_file.write_text(f'{{ mode: "router", listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }} }}')
+
+    async def router() -> asyncio.subprocess.Process:
+        proc = await asyncio.create_subprocess_exec(sys.executable, "-m", "luvd", "router", "--config", str(router_file),
+                                                    stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL)
+        await wait_for_port("127.0.0.1", port, timeout=HANG_S, procs=[proc])
+        return proc
+
+    via = ZenohConfig(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{port}"])
+    cfg = sim_rig_config(world_dir=tmp_path, zenoh=via.model_dump())
+    seq0 = 1000
+    first = await router()
+    try:
+        async with Bus(client_config(cfg.zenoh)) as daemon, subscription(daemon, protocol.labels_selector(cfg.rig)) as q:
+            outlet = PairOutlet(daemon, cfg.publish, seq_start=seq0)
+            labels = Labels(q)
+
+            async def publish(seq: int) -> None:
+                pair = pair_message(cfg.rig, seq)
+                await outlet.publish(pair, pair.encode())
+
+            async with worker_task(cfg, "catcher") as worker:
+                deadline = time.monotonic() + HANG_S
+                while "catcher" not in worker.peers:  # it owns every pair once it sees its own token
+                    assert time.monotonic() < deadline, "the worker never saw its own token"
+                    await asyncio.sleep(0.05)  # polling the worker's own state
+                await publish(seq0)
+                await labels.until({seq0})
+                await terminate(first)
+                await publish(seq0 + 1)  # nobody hears it: only the daemon's retention keeps it
+                second = await router()
+                try:
+                    deadline = time.monotonic() + HANG_S
+                    while not any(r.ok is not None for r in await asyncio.to_thread(lambda: list(
+                            daemon.session.liveliness().get(protocol.worker_token_key(cfg.rig, KIND, "catcher"),
+                                                            timeout=0.5)))):
+                        assert time.monotonic() < deadline, "the worker never came back through the new router"
+                        await asyncio.sleep(0.1)  # retry pacing while both sessions redial
+                    await publish(seq0 + 2)
+                    await labels.until({seq0 + 1, seq0 + 2})
+                    assert worker.counters.recovered == 1
+                finally:
+                    await terminate(second)
+    finally:
+        await terminate(first)
