@@ -98,8 +98,10 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
         _rule("read-intents", ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
               ["ingress", "egress"], everything),
         _rule("see-who-is-alive", ["liveliness_token", "reply"], ["egress"], [f"{r}/@daemon", f"{r}/@worker/**"]),
-        # Advanced subscribers find publishers' caches by their tokens, and ask them.
-        _rule("find-caches", ["liveliness_token", "query"], ["ingress", "egress"], [adv(f"{r}/**")]),
+        # Advanced subscribers find publishers' caches by their tokens (declared
+        # by the daemon and labellers only, below), and ask them.
+        _rule("find-caches", ["query"], ["ingress", "egress"], [adv(f"{r}/**")]),
+        _rule("see-caches", ["liveliness_token"], ["egress"], [adv(f"{r}/**")]),
     ]
     policies: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
@@ -109,7 +111,8 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
         if party.role == "daemon":
             own = [
                 _rule(f"{p}-publish", ["put"], ["ingress"], [pairs, f"{r}/live/*", f"{r}/status"]),
-                _rule(f"{p}-serve", ["declare_queryable", "reply"], ["ingress"], [f"{r}/capture", adv(pairs)]),
+                # A cache replies on the sample's own key, not the @adv key it was asked on.
+                _rule(f"{p}-serve", ["declare_queryable", "reply"], ["ingress"], [f"{r}/capture", pairs, adv(pairs)]),
                 _rule(f"{p}-asked", ["query"], ["egress"], [f"{r}/capture", adv(pairs)]),
                 _rule(f"{p}-alive", ["liveliness_token"], ["ingress"], [f"{r}/@daemon", adv(pairs)]),
                 _rule(f"{p}-retention", ["put"], ["ingress"], [adv(pairs)]),
@@ -127,7 +130,7 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             own = [
                 _rule(f"{p}-read", ["put", "reply"], ["egress"], [pairs, adv(pairs), labels, adv(labels)]),
                 _rule(f"{p}-publish", ["put"], ["ingress"], [labels, adv(labels), f"{r}/worker/labeller/{party.name}/status"]),
-                _rule(f"{p}-serve", ["declare_queryable", "reply"], ["ingress"], [adv(labels)]),
+                _rule(f"{p}-serve", ["declare_queryable", "reply"], ["ingress"], [labels, adv(labels)]),
                 _rule(f"{p}-asked", ["query"], ["egress"], [adv(labels)]),
                 _rule(f"{p}-alive", ["liveliness_token"], ["ingress"], [f"{r}/@worker/labeller/{party.name}", adv(labels)]),
             ]
@@ -154,7 +157,8 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
         rules += own
         subjects.append({"id": p, "cert_common_names": [p]})
         policies.append({"id": f"{p}-policy", "subjects": [p], "rules": ["read-intents", "see-who-is-alive",
-                                                                       "find-caches", *(x["id"] for x in own)]})
+                                                                       "find-caches", "see-caches",
+                                                                       *(x["id"] for x in own)]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
@@ -240,7 +244,8 @@ def make_leaf(ca_key: ec.EllipticCurvePrivateKey, ca: x509.Certificate, cn: str,
 
 def _write(path: Path, data: bytes, *, private: bool) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600 if private else 0o644)
+    tmp.unlink(missing_ok=True)  # a leftover keeps its own mode through O_TRUNC: never reuse one
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600 if private else 0o644)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
     os.replace(tmp, path)

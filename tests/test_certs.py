@@ -35,13 +35,13 @@ from tests.support import HANG_S
 
 REPO = Path(__file__).resolve().parents[1]
 PARTIES = [Party("daemon", "sim"), Party("robot", "arm1"), Party("robot", "arm2"), Party("viewer", "v1"),
-           Party("labeller", "lab1")]
+           Party("labeller", "lab1"), Party("store", "st")]
 
 
 def test_issue_writes_a_ca_a_certificate_per_party_and_the_router_config(tmp_path: Path) -> None:
     done = issue(tmp_path, rig="sim", router_hosts=["10.77.0.1", "router.lab"], parties=PARTIES)
     assert done.new_ca and set(done.files) == {"router-sim", "daemon-sim", "robot-arm1", "robot-arm2", "viewer-v1",
-                                              "labeller-lab1"}
+                                              "labeller-lab1", "store-st"}
     for cn, (cert_path, key_path) in done.files.items():
         cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
         assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == cn
@@ -168,6 +168,15 @@ async def test_the_router_lets_each_certificate_do_its_role_and_nothing_else(tmp
                 # The labeller on its own certificate labels the pair.
                 label = protocol.LabelMessage.decode((await asyncio.wait_for(labels.get(), HANG_S)).payload.to_bytes())
                 assert (label.pair_id, label.worker) == (result.pair_id, "lab1")
+                # The retention windows answer the store (a cache replies on the sample's own
+                # key), and no robot: arm2 gets nothing of arm1's.
+                async with Bus(ZenohConfig(**zenoh_of(done, "store-st", port))) as store:
+                    kept = await store.fetch_retained(protocol.pairs_selector("sim"), timeout=3.0)
+                    assert result.key in {m.key_expr for m in kept}
+                    kept_labels = await store.fetch_retained(protocol.labels_selector("sim"), timeout=3.0)
+                    assert protocol.label_key("sim", "arm1", result.reply.seq) in {m.key_expr for m in kept_labels}
+                stolen = await other.fetch_retained(protocol.pairs_selector("sim", "arm1"), timeout=3.0)
+                assert stolen == [], [m.key_expr for m in stolen]
                 # A viewer's certificate cannot ask for a capture: no answer comes.
                 with pytest.raises(RigUnreachable):
                     await RigClient("sim", bus=viewer).capture("v1", timeout=3.0)

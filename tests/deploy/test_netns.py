@@ -34,6 +34,7 @@ from luvd.config import RigConfig, ZenohConfig
 from luvd.dataset.reader import open_dataset
 from luvd.sim.harness import sim_rig_config, write_rig
 from luvd.sim.netns import Network, unavailable
+from luvd.tasks import terminate
 
 WHY_NOT = unavailable()
 pytestmark = [
@@ -85,15 +86,22 @@ async def main():
         out["nocert"] = type(exc).__name__
     async with Bus(client_config(viewer.zenoh)) as watch, Bus(client_config(robot.zenoh)) as fake:
         pairs = watch.subscribe(protocol.pairs_selector(viewer.rig), capacity=16)
-        await asyncio.sleep(1.0)  # the subscription reaches the router before the fake is sent
-        await fake.put(protocol.pair_key(robot.rig, "arm1", 10**9), b"not a pair")
-        got = []
-        try:
-            while True:
-                got.append((await asyncio.wait_for(pairs.get(), 3.0)).key_expr)
-        except TimeoutError:
-            pass
-        out["fake_pair_received"] = got
+        client = RigClient(robot.rig, bus=fake)
+        await client.wait_for_daemon(timeout=30.0)
+        # The fake, then a real pair as the control: the viewer must see the real one and only it.
+        for _ in range(20):
+            await fake.put(protocol.pair_key(robot.rig, "arm1", 10**9), b"not a pair")
+            real = await client.capture("arm1", timeout=20.0)
+            got = []
+            try:
+                while True:
+                    got.append((await asyncio.wait_for(pairs.get(), 2.0)).key_expr)
+            except TimeoutError:
+                pass
+            if real.key in got:  # the subscription had reached the router: the check counts
+                break
+        out["fake_pair_received"] = [k for k in got if k != real.key]
+        out["control_received"] = real.key in got
         try:
             await RigClient(viewer.rig, bus=watch).capture("v1", timeout=3.0)
             out["viewer_capture"] = "captured"
@@ -111,6 +119,7 @@ class Lab:
     pki: Issued
     cfg: RigConfig
     router: asyncio.subprocess.Process | None = None
+    store: asyncio.subprocess.Process | None = None
 
     def rig_file(self, cn: str | None, name: str) -> Path:
         """The rig file of a party: the daemon's rig, dialling the router as ``cn`` (``None``: no certificate)."""
@@ -130,6 +139,11 @@ class Lab:
         assert self.router is not None
         self.router.terminate()
         assert await asyncio.wait_for(self.router.wait(), 15.0) == 0
+
+    async def start_store(self) -> None:
+        self.store = await self.net.run("store", sys.executable, "-m", "luvd", "store", "--config",
+                                        str(self.rig_file("store-store", "store")), "--name", "store",
+                                        "--out", str(self.tmp / "dataset"), stderr=self._log("store"))
 
     def _log(self, name: str) -> Any:
         return open(self.tmp / f"{name}.log", "ab")  # noqa: SIM115 - the child holds it
@@ -161,9 +175,7 @@ async def lab(tmp_path_factory: pytest.TempPathFactory) -> AsyncIterator[Lab]:
                       stderr=lab._log("daemon"))
         await net.run("labeller", sys.executable, "-m", "luvd", "label", "--config",
                       str(lab.rig_file("labeller-lab1", "labeller")), "--name", "lab1", stderr=lab._log("labeller"))
-        await net.run("store", sys.executable, "-m", "luvd", "store", "--config",
-                      str(lab.rig_file("store-store", "store")), "--name", "store", "--out", str(tmp / "dataset"),
-                      stderr=lab._log("store"))
+        await lab.start_store()
         yield lab
 
 
@@ -191,16 +203,22 @@ async def test_no_certificate_no_fake_pairs_and_no_captures_for_a_viewer(lab: La
     out = await lab.script("rogue", ROGUE, str(lab.rig_file(None, "nocert")),
                            str(lab.rig_file("robot-arm1", "rogue-robot")), str(lab.rig_file("viewer-v1", "rogue-viewer")))
     assert out["nocert"] == "RigUnreachable", out
-    assert out["fake_pair_received"] == [], out
+    assert out["control_received"] and out["fake_pair_received"] == [], out
     assert out["viewer_capture"] == "RigUnreachable", out
     assert f"{10**9}" not in {str(item.seq) for item in open_dataset(lab.tmp / "dataset")}
 
 
 async def test_restarting_the_router_loses_no_pair(lab: Lab) -> None:
+    """The store is down while the first pairs are captured, and the router restarts before it
+    returns: those pairs and their labels reach it only from the retention windows, through the
+    router's access control."""
     robot_file = str(lab.rig_file("robot-arm1", "robot"))
+    assert lab.store is not None
+    await terminate(lab.store)
     before = await lab.script("robot", ROBOT, robot_file, "3", str(UP_S))
-    await lab.stop_router()  # at once: the store may not have had the last pairs yet
+    await lab.stop_router()
     await lab.start_router()
+    await lab.start_store()
     after = await lab.script("robot", ROBOT, robot_file, "3", str(UP_S))
     wanted = {r["pair_id"] for r in before + after}
     found = await stored(lab, wanted)
