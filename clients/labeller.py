@@ -435,23 +435,40 @@ class LabellerWorker:
             return range(0)
         last, self._last_seq = self._last_seq, seq if self._last_seq is None else max(self._last_seq, seq)
         ours, self._overflow_seen = overflow != self._overflow_seen, overflow
-        if last is None or ours or not 1 < seq - last <= self.settings.window + 1:
+        if last is None or ours or seq - last <= 1:
+            return range(0)
+        if seq - last > self.settings.window + 1:
+            log.info("pair seq jumped from %d to %d: a new daemon run, or a gap wider than the window (not fetched)",
+                     last, seq)
             return range(0)
         return range(last + 1, seq)
 
     async def _recover(self, bus: Bus, seqs: range) -> None:
-        """Fetch the pairs of ``seqs`` from the daemon's retention window and take them in."""
-        log.warning("pairs %d..%d went by unseen (a broken link?); fetching them from the daemon's retention",
-                    seqs.start, seqs.stop - 1)
-        for seq in seqs:
-            try:
-                found = await bus.fetch_retained(f"luv/{self.rig}/pair/*/{seq}", timeout=RECOVER_TIMEOUT_S)
-            except zenoh.ZError as exc:
-                log.warning("could not fetch pair %d: %s", seq, exc)
-                continue
-            for message in found:
-                self.counters.recovered += 1
-                self.on_pair(message.key_expr, message.payload.to_bytes())
+        """Fetch what went by for ``seqs``: their labels first, then the pairs still ours to label.
+
+        Labels first, because while this worker was cut off another may have
+        taken its pairs over and labelled them; only the pairs this worker
+        owns are fetched (every worker recovers its own share).
+        """
+        try:
+            log.warning("pairs %d..%d went by unseen (a broken link?); fetching them from the retention windows",
+                        seqs.start, seqs.stop - 1)
+            for seq in seqs:
+                for message in await bus.fetch_retained(f"luv/{self.rig}/label/*/{seq}", timeout=RECOVER_TIMEOUT_S):
+                    self.on_label(message.key_expr, message.payload.to_bytes())
+            for seq in seqs:
+                if self.state != "running":
+                    return
+                if owner(seq, self.peers) not in (None, self.name):
+                    continue  # another live worker's to fetch (with no peers known yet, it may be ours)
+                for message in await bus.fetch_retained(f"luv/{self.rig}/pair/*/{seq}", timeout=RECOVER_TIMEOUT_S):
+                    _, robot, _ = protocol.parse_pair_key(message.key_expr)
+                    if (robot, seq) in self._done:
+                        continue  # labelled by whoever took it over
+                    self.counters.recovered += 1
+                    self.on_pair(message.key_expr, message.payload.to_bytes())
+        except (zenoh.ZError, protocol.ProtocolError) as exc:
+            log.warning("could not fetch the pairs that went by: %s", exc)
 
     def on_pair(self, key: str, payload: bytes) -> None:
         """Decide, from the key alone, whether this pair is ours, held or done."""

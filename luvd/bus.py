@@ -339,7 +339,9 @@ class Bus:
             self.session,
             key,
             zenoh.handlers.Callback(callback, indirect=False),
-            history=zenoh.ext.HistoryConfig() if history else None,
+            # Late publishers too: a labeller that (re)joins after us, through a
+            # restarted router say, still has its cache asked for what it kept.
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True) if history else None,
         )
         self._declared.append(sub)
         return sub

@@ -372,7 +372,14 @@ class Daemon:
                 await self._sequencer.calibrate()
             except (LuvdError, TimeoutError) as exc:
                 self.state = "degraded"
-                self.notifier.status(f"degraded: {exc}")
+                if not self.ready.is_set():
+                    # Up, if not whole: it answers every request with a clear error
+                    # and keeps trying. Holding READY back would have systemd kill
+                    # and restart it every TimeoutStartSec while a plug is down.
+                    self.ready.set()
+                    self.notifier.ready(f"degraded: {exc}")
+                else:
+                    self.notifier.status(f"degraded: {exc}")
                 log.warning("rig not ready: %s", exc)
                 if once:
                     return

@@ -61,7 +61,8 @@ async def terminate(proc: asyncio.subprocess.Process, timeout: float = 10.0) -> 
         try:
             await asyncio.wait_for(proc.wait(), timeout)
         except TimeoutError:
-            proc.kill()
+            with contextlib.suppress(ProcessLookupError):
+                proc.kill()
             await proc.wait()
     assert proc.returncode is not None
     return proc.returncode

@@ -286,3 +286,28 @@ async def test_no_watchdog_while_the_capture_loop_hangs(tmp_path: Path) -> None:
     finally:
         listener.close()
         sock.close()
+
+
+async def test_a_daemon_whose_plugs_are_down_says_ready_degraded_then_serving_once_they_answer(tmp_path: Path) -> None:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(tmp_path / "notify.sock"))
+    listener = Listener(sock)
+    try:
+        async with SimRig(daemon="none") as rig:
+            rig.plug("white").set_fault("refuse")
+            daemon = Daemon(rig.cfg, notifier=Notifier({"NOTIFY_SOCKET": str(tmp_path / "notify.sock")}))
+            stop = asyncio.Event()
+            task = asyncio.create_task(daemon.run(stop))
+            try:
+                await listener.until("READY=1")
+                ready = next(m for _, m in listener.messages if "READY=1" in m.split("\n"))
+                assert "STATUS=degraded" in ready, ready
+                rig.plug("white").set_fault(None)
+                await listener.until(f"STATUS=serving rig {rig.cfg.rig}")
+                assert sum("READY=1" in m.split("\n") for _, m in listener.messages) == 1
+            finally:
+                stop.set()
+                await asyncio.wait_for(task, HANG)
+    finally:
+        listener.close()
+        sock.close()

@@ -34,7 +34,10 @@ class NetnsError(LuvdError):
 
 
 def _ip(*args: str) -> None:
-    out = subprocess.run([IP, *args], capture_output=True, text=True, timeout=30)
+    try:
+        out = subprocess.run([IP, *args], capture_output=True, text=True, timeout=30)
+    except subprocess.TimeoutExpired:
+        raise NetnsError(f"ip {' '.join(args)}: no answer within 30 s") from None
     if out.returncode != 0:
         raise NetnsError(f"ip {' '.join(args)}: {out.stderr.strip() or out.returncode}")
 
@@ -75,7 +78,15 @@ class Network:
         return f"10.{self.subnet}.0.{list(self.hosts).index(host) + 1}"
 
     async def __aenter__(self) -> Self:
-        await asyncio.to_thread(self._build)
+        build = asyncio.ensure_future(asyncio.to_thread(self._build))
+        try:
+            await asyncio.shield(build)
+        except asyncio.CancelledError:
+            # The thread builds on regardless: let it finish, then take it all down.
+            with contextlib.suppress(Exception):
+                await build
+            await asyncio.to_thread(self._teardown)
+            raise
         return self
 
     async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
@@ -111,9 +122,12 @@ class Network:
         return proc
 
     async def close(self) -> None:
-        for proc in self._procs:
-            await terminate(proc)
-        await asyncio.to_thread(self._teardown)
+        try:
+            for proc in self._procs:
+                with contextlib.suppress(Exception):
+                    await terminate(proc)
+        finally:
+            await asyncio.to_thread(self._teardown)
 
     def _teardown(self) -> None:
         for ns in reversed(self._made):
