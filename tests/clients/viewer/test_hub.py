@@ -67,6 +67,16 @@ class Browser:
                 self.pending = await asyncio.wait_for(self.box.take(), remaining)
 
 
+@contextlib.asynccontextmanager
+async def online(cfg: RigConfig) -> AsyncIterator[tuple[Bus, ViewerHub, Browser]]:
+    """The test as the daemon's session holding its token, a hub, and a browser that has seen the rig online."""
+    async with Bus(cfg.zenoh) as daemon, hub_running(cfg) as hub:
+        box = Browser(hub)
+        daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
+        await box.next(rig_state("online"), "the rig online")
+        yield daemon, hub, box
+
+
 def rig_state(state: str) -> Callable[[dict[str, Any]], bool]:
     return lambda h: h["type"] == "rig" and h["state"] == state
 
@@ -111,10 +121,7 @@ async def test_the_rig_state_follows_the_bus_the_daemon_token_and_the_age_of_its
 
 
 async def test_malformed_messages_are_counted_and_the_viewer_goes_on(cfg: RigConfig) -> None:
-    async with Bus(cfg.zenoh) as daemon, hub_running(cfg) as hub:
-        box = Browser(hub)
-        daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
-        await box.next(rig_state("online"), "the rig online")
+    async with online(cfg) as (daemon, hub, box):
         junk = b"\x93\x01\x02"
         for key in (protocol.live_key(cfg.rig, CAM), protocol.pred_key(cfg.rig, CAM), protocol.status_key(cfg.rig),
                     protocol.pair_key(cfg.rig, "arm-1", 1), protocol.label_key(cfg.rig, "arm-1", 1),
@@ -163,10 +170,7 @@ async def test_no_browser_no_previews(cfg: RigConfig) -> None:
 
 
 async def test_a_label_that_overtakes_its_pair_is_laid_over_it_when_the_pair_comes(cfg: RigConfig) -> None:
-    async with Bus(cfg.zenoh) as daemon, hub_running(cfg) as hub:
-        box = Browser(hub)
-        daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
-        await box.next(rig_state("online"), "the rig online")
+    async with online(cfg) as (daemon, hub, box):
         await daemon.put(protocol.label_key(cfg.rig, "arm-1", 7), label_message(cfg.rig, 7).encode())
         await daemon.put(protocol.pair_key(cfg.rig, "arm-1", 7), pair_message(cfg.rig, 7).encode())
         header = await box.next(lambda h: h["type"] == "label", "the label over its pair")
@@ -182,10 +186,7 @@ async def test_a_label_that_overtakes_its_pair_is_laid_over_it_when_the_pair_com
 
 
 async def test_workers_are_listed_alive_then_gone_and_the_list_stays_bounded(cfg: RigConfig) -> None:
-    async with Bus(cfg.zenoh) as daemon, hub_running(cfg) as hub:
-        box = Browser(hub)
-        daemon.liveliness_token(protocol.daemon_token_key(cfg.rig))
-        await box.next(rig_state("online"), "the rig online")
+    async with online(cfg) as (daemon, hub, box):
         tokens = [daemon.liveliness_token(protocol.worker_token_key(cfg.rig, protocol.STORE_KIND, f"s{i}"))
                   for i in range(MAX_WORKERS + 6)]
 
