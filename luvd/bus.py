@@ -441,7 +441,10 @@ class Bus:
         """A query, answered by every matching queryable within ``timeout``.
 
         With ``first``, return as soon as a reply satisfies it, without
-        waiting for the query to be finalised (one message hop less).
+        waiting for the query to be finalised (one message hop less). That
+        needs consolidation off: Zenoh's default (``Latest`` for a plain key)
+        holds every reply back until the query is finalised, so ``first``
+        would never see one early.
         Queries are control traffic: REAL_TIME priority and express, so they
         skip batching and overtake frames on a busy link (replies inherit
         the query's QoS).
@@ -472,6 +475,7 @@ class Bus:
             timeout=timeout,
             priority=zenoh.Priority.REAL_TIME,
             express=True,
+            consolidation=zenoh.ConsolidationMode.NONE if first is not None else None,
         )
         await finished
         return list(replies)

@@ -108,6 +108,37 @@ async def test_a_liveliness_subscriber_hears_tokens_there_before_it_then_each_co
         assert (third.key_expr, third.kind) == ("luv/test/@worker/label/late", zenoh.SampleKind.DELETE)
 
 
+async def test_get_with_first_returns_on_the_reply_while_the_query_is_still_open() -> None:
+    # The daemon answers a capture and finalises the query afterwards; a robot
+    # must not wait for that. Here the queryable holds its query open until
+    # the get has returned, so a get that waited for the end would only come
+    # back at its timeout.
+    daemon = daemon_side()
+    async with Bus(daemon) as d, Bus(client_config(daemon)) as robot:
+        held: list[zenoh.Query] = []
+
+        def answer(query: zenoh.Query) -> None:
+            query.reply("luv/test/ask", b"here")
+            held.append(query)  # not dropped: the query stays open
+
+        d._declared.append(d.session.declare_queryable("luv/test/ask", zenoh.handlers.Callback(answer, indirect=False)))
+        timeout = 4 * HANG
+        replies: list[zenoh.Reply] = []
+        t0 = time.monotonic()
+        for _ in range(int(HANG / 0.05)):  # the queryable's declaration travels to the client's side first
+            replies = await robot.get("luv/test/ask", b"", timeout=timeout, first=lambda r: r.ok is not None)
+            if replies:
+                break
+            await asyncio.sleep(0.05)
+        elapsed = time.monotonic() - t0
+        try:
+            assert [r.ok.payload.to_bytes() for r in replies if r.ok is not None] == [b"here"]
+            assert elapsed < timeout / 2, f"get came back after {elapsed:.1f} s: it waited for the query to end"
+        finally:
+            for query in held:
+                query.drop()
+
+
 async def test_reaching_gives_up_after_its_timeout() -> None:
     cfg = client_config(daemon_side())
     with pytest.raises(RigUnreachable, match="is the luvd daemon"):
