@@ -10,6 +10,11 @@ machine's load; compare the ratios, not the absolute seconds.
 - ``original_s``: the original LUV code's sleep schedule for the same
   exposures, driven through the same simulated plugs and camera.
 - ``overhead_ms_p50``: what a robot waits beyond the cycle itself.
+  Beside it, ``reply_floor_ms_p50``: the same client and the same pauses
+  against a bare responder process that decodes each request and answers
+  at once from its event loop. That is the bus and the two processes' own
+  hops, with no rig behind them; on a VM, waking an idle CPU for each hop
+  dominates it, and ``overhead_over_floor`` shows what the daemon adds.
 - ``coalesced_speedup``: pairs per second for 4 robots with coalescing over
   the same without it.
 - ``unverified_published``: published pairs whose frames the lamps' real
@@ -22,18 +27,22 @@ import asyncio
 import json
 import platform
 import statistics
+import sys
 import time
+import uuid
 from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 
+from .. import protocol
 from ..bus import Bus, client_config
-from ..config import RigConfig, load_rig
+from ..config import RigConfig, ZenohConfig, load_rig
 from ..demo import PairWatcher, _pct
 from ..lights.kasa import KasaLight
 from ..rig import make_camera
-from ..sim.harness import SimRig
+from ..sim.harness import SimRig, free_port
+from ..tasks import terminate
 
 #: The simulated hardware the bench is defined on (the issue's settings).
 BENCH_SIM = {
@@ -140,6 +149,54 @@ async def measure_luvd(cfg: RigConfig, pairs: int) -> dict[str, Any]:
     }
 
 
+async def respond(cfg: ZenohConfig, rig: str) -> None:
+    """The reply floor's far end: answer every capture request at once, as a daemon with no rig would.
+
+    Same path as the daemon's up to the rig: the queryable's inbox, a strict
+    decode on the event loop, the reply from the loop. Runs until killed.
+    """
+    async with Bus(cfg) as bus:
+        queries = bus.queryable(protocol.capture_key(rig))
+        bus.liveliness_token(protocol.daemon_token_key(rig))  # what RigClient.wait_for_daemon looks for
+        print("ready", flush=True)
+        async for query in queries:
+            request = protocol.decode_capture_request(
+                query.payload.to_bytes() if query.payload is not None else b"", max_meta_bytes=1 << 16, max_deadline_ms=60_000
+            )
+            zero = dict.fromkeys(protocol.TIMING_KEYS, 0.0)
+            reply = protocol.CaptureReply(
+                request_id=request.request_id, robot=request.robot, pair_id=uuid.uuid4().hex, seq=1,
+                key=protocol.pair_key(rig, request.robot, 1), cameras=["cam0"], timings=zero, attempts=1, coalesced=1,
+            )
+            query.reply(protocol.capture_key(rig), reply.encode())
+            query.drop()
+
+
+async def measure_reply_floor(cfg: RigConfig, pairs: int) -> dict[str, Any]:
+    """Round trips of the bench's robot to :func:`respond` in a process of its own, paced as in :func:`measure_luvd`."""
+    from clients.robot import RigClient
+
+    daemon_side = cfg.zenoh.model_copy(update={"listen": [f"tcp/127.0.0.1:{free_port()}"], "connect": []})
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "luvd.bench.cycle", daemon_side.model_dump_json(), cfg.rig,
+        stdout=asyncio.subprocess.PIPE,
+    )
+    try:
+        assert proc.stdout is not None
+        if await asyncio.wait_for(proc.stdout.readline(), 30.0) != b"ready\n":
+            raise RuntimeError("the bench's responder process did not start")
+        async with RigClient(cfg.rig, client_config(daemon_side)) as client:
+            await client.wait_for_daemon()
+            await client.capture("bench", timeout=10.0)  # warm-up
+            trips = []
+            for _ in range(pairs):
+                await asyncio.sleep(ROBOT_MOVE_S)  # the same pause as the measured robot's
+                trips.append((await client.capture("bench", timeout=10.0)).round_trip_ms)
+    finally:
+        await terminate(proc)
+    return {"reply_floor_ms_p50": statistics.median(trips), "reply_floor_ms_p95": _pct(trips, 95)}
+
+
 async def measure_original(cfg: RigConfig, cycles: int) -> float:
     """The original sleep schedule through the same simulated plugs and camera."""
     async with SimRig(cfg, daemon="none", plugs="process") as rig:
@@ -229,6 +286,9 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
     console.print(f"luvd: {pairs} sequential captures ...")
     luvd = await measure_luvd(cfg, pairs)
     console.print(f"  cycle {luvd['cycle_s'] * 1e3:.0f} ms, overhead p50 {luvd['overhead_ms_p50']:.2f} ms")
+    console.print(f"reply floor: {pairs} round trips to a bare responder ...")
+    reply_floor = await measure_reply_floor(cfg, pairs)
+    console.print(f"  p50 {reply_floor['reply_floor_ms_p50']:.2f} ms")
     console.print("original schedule: 3 cycles ...")
     original = await measure_original(cfg, 3)
     console.print(f"  {original:.2f} s per pair")
@@ -247,6 +307,9 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
         "original_over_cycle": round(original / luvd["cycle_s"], 2),
         "overhead_ms_p50": round(luvd["overhead_ms_p50"], 3),
         "overhead_ms_p95": luvd["overhead_ms_p95"],
+        "reply_floor_ms_p50": round(reply_floor["reply_floor_ms_p50"], 3),
+        "reply_floor_ms_p95": reply_floor["reply_floor_ms_p95"],
+        "overhead_over_floor": round(luvd["overhead_ms_p50"] / reply_floor["reply_floor_ms_p50"], 2),
         "coalesced_speedup": round(with_c["pairs_per_s"] / without["pairs_per_s"], 2),
         "pairs_per_s": {"coalesced": round(with_c["pairs_per_s"], 3), "serial": round(without["pairs_per_s"], 3)},
         "light_changes_per_pair": {
@@ -270,9 +333,14 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
     if as_json:
         print(json.dumps(result, indent=2))
     else:
-        for key in ("cycle_s", "floor_s", "original_s", "overhead_ms_p50", "coalesced_speedup", "unverified_published"):
+        for key in ("cycle_s", "floor_s", "original_s", "overhead_ms_p50", "reply_floor_ms_p50", "coalesced_speedup",
+                    "unverified_published"):
             console.print(f"{key:>22}: {result[key]}")
         for target, ok in result["targets"].items():
             console.print(f"  {'PASS' if ok else 'MISS'}  {target}")
     console.print(f"written to {out}")
     return 0
+
+
+if __name__ == "__main__":
+    asyncio.run(respond(ZenohConfig.model_validate_json(sys.argv[1]), sys.argv[2]))

@@ -1,9 +1,10 @@
-"""The bench's fixed definitions: the hardware it runs on and its floor."""
+"""The bench's fixed definitions: the hardware it runs on, its floor, and its reply floor's responder."""
 
 from __future__ import annotations
 
 import pytest
 
+from luvd.bench import cycle
 from luvd.bench.cycle import BENCH_SIM, bench_rig, floor_s
 
 
@@ -24,3 +25,23 @@ def test_floor_counts_relay_latency_and_two_frames_per_exposure() -> None:
     # 60 ms mean relay latency + 6 exposures x (1 frame to take effect + 1 to expose) at 30 fps.
     assert total == pytest.approx(0.060 + 12 / 30.0)
     assert "6 exposures" in how and "60 ms" in how
+
+
+async def test_the_reply_floor_times_real_round_trips_to_a_responder_that_answers_like_a_daemon(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(cycle, "ROBOT_MOVE_S", 0.01)
+    started: list[object] = []
+    spawn = cycle.asyncio.create_subprocess_exec
+
+    async def recording(*args: object, **kwargs: object) -> object:
+        proc = await spawn(*args, **kwargs)  # type: ignore[arg-type]
+        started.append(proc)
+        return proc
+
+    monkeypatch.setattr(cycle.asyncio, "create_subprocess_exec", recording)
+    figures = await cycle.measure_reply_floor(bench_rig(), 5)
+    # RigClient.capture decoded five CaptureReply answers (it raises on anything
+    # else), each timed from send to answer.
+    assert 0 < figures["reply_floor_ms_p50"] <= figures["reply_floor_ms_p95"] < 10_000
+    assert len(started) == 1 and started[0].returncode is not None  # the responder is stopped afterwards
