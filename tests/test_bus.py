@@ -125,7 +125,7 @@ async def test_get_with_first_returns_on_the_reply_while_the_query_is_still_open
         timeout = 4 * HANG
         replies: list[zenoh.Reply] = []
         t0 = time.monotonic()
-        for _ in range(int(HANG / 0.05)):  # the queryable's declaration travels to the client's side first
+        for _ in range(int(HANG / 0.05)):  # until the client's link to the daemon is up
             replies = await robot.get("luv/test/ask", b"", timeout=timeout, first=lambda r: r.ok is not None)
             if replies:
                 break

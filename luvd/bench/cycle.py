@@ -14,7 +14,8 @@ machine's load; compare the ratios, not the absolute seconds.
   against a bare responder process that decodes each request and answers
   at once from its event loop. That is the bus and the two processes' own
   hops, with no rig behind them; on a VM, waking an idle CPU for each hop
-  dominates it, and ``overhead_over_floor`` shows what the daemon adds.
+  dominates it. ``overhead_over_floor`` is the overhead as a multiple of
+  that floor: what is left above 1 is the daemon's own share.
 - ``coalesced_speedup``: pairs per second for 4 robots with coalescing over
   the same without it.
 - ``unverified_published``: published pairs whose frames the lamps' real
@@ -38,6 +39,7 @@ from rich.console import Console
 from .. import protocol
 from ..bus import Bus, client_config
 from ..config import RigConfig, ZenohConfig, load_rig
+from ..errors import CaptureError
 from ..demo import PairWatcher, _pct
 from ..lights.kasa import KasaLight
 from ..rig import make_camera
@@ -160,16 +162,25 @@ async def respond(cfg: ZenohConfig, rig: str) -> None:
         bus.liveliness_token(protocol.daemon_token_key(rig))  # what RigClient.wait_for_daemon looks for
         print("ready", flush=True)
         async for query in queries:
-            request = protocol.decode_capture_request(
-                query.payload.to_bytes() if query.payload is not None else b"", max_meta_bytes=1 << 16, max_deadline_ms=60_000
-            )
+            try:
+                request = protocol.decode_capture_request(
+                    query.payload.to_bytes() if query.payload is not None else b"",
+                    max_meta_bytes=1 << 16,
+                    max_deadline_ms=60_000,
+                )
+            except CaptureError as exc:  # the robot gets its error at once, not a timeout
+                query.reply_err(protocol.ErrorReply.from_exception(exc, None).encode())
+                query.drop()
+                continue
             zero = dict.fromkeys(protocol.TIMING_KEYS, 0.0)
             reply = protocol.CaptureReply(
                 request_id=request.request_id, robot=request.robot, pair_id=uuid.uuid4().hex, seq=1,
                 key=protocol.pair_key(rig, request.robot, 1), cameras=["cam0"], timings=zero, attempts=1, coalesced=1,
             )
-            query.reply(protocol.capture_key(rig), reply.encode())
-            query.drop()
+            try:
+                query.reply(protocol.capture_key(rig), reply.encode())
+            finally:
+                query.drop()
 
 
 async def measure_reply_floor(cfg: RigConfig, pairs: int) -> dict[str, Any]:

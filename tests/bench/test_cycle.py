@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+
 import pytest
 
+from luvd import protocol
 from luvd.bench import cycle
 from luvd.bench.cycle import BENCH_SIM, bench_rig, floor_s
+from luvd.bus import Bus, client_config
+from luvd.config import ZenohConfig
+from luvd.sim.harness import free_port
 
 
 def test_bench_rig_pins_the_issue_settings() -> None:
@@ -45,3 +52,26 @@ async def test_the_reply_floor_times_real_round_trips_to_a_responder_that_answer
     # else), each timed from send to answer.
     assert 0 < figures["reply_floor_ms_p50"] <= figures["reply_floor_ms_p95"] < 10_000
     assert len(started) == 1 and started[0].returncode is not None  # the responder is stopped afterwards
+
+
+async def test_the_responder_answers_a_malformed_request_with_its_error_and_keeps_answering() -> None:
+    side = ZenohConfig(listen=[f"tcp/127.0.0.1:{free_port()}"])
+    responder = asyncio.create_task(cycle.respond(side, "bench"))
+    try:
+        async with Bus(client_config(side)) as bus:
+            for _ in range(200):  # until the responder's session is up
+                replies = await bus.get(protocol.capture_key("bench"), b"\xc1garbage", timeout=5.0, first=lambda r: True)
+                if replies:
+                    break
+                await asyncio.sleep(0.05)
+            assert replies and replies[0].err is not None
+            error = protocol.decode_reply(replies[0].err.payload.to_bytes())
+            assert isinstance(error, protocol.ErrorReply) and error.code == "INVALID_REQUEST"
+            good = protocol.CaptureRequest(robot="arm", request_id="r1").encode()
+            ok = await bus.get(protocol.capture_key("bench"), good, timeout=5.0, first=lambda r: True)
+            assert ok and ok[0].ok is not None
+            assert protocol.decode_reply(ok[0].ok.payload.to_bytes()).request_id == "r1"
+    finally:
+        responder.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await responder
