@@ -13,6 +13,12 @@
   middle of its 125-221 ms), and ``speedup_vs_paper`` = paper_ms / ms_720p.
 - ``hdr_best_ms`` / ``hdr_mertens_ms``: fusing the five UV exposures of a
   1280x720 pair with each method, when HDR fusion is available.
+- ``workers``: labelled pairs per second with 1 and more ``luvd label``
+  processes sharing the sim rig's pairs (:mod:`luvd.bench.workers`), with
+  the paper's Mertens fusion and with the rig's own; ``workers_speedup`` is
+  the Mertens ratio of the most workers to one. On a 2-core machine the
+  rig's cheap fusion gains less: feeding a pair costs about as much CPU as
+  labelling it, and the feeder shares the cores.
 """
 
 from __future__ import annotations
@@ -114,7 +120,9 @@ def target_config(cfg: RigConfig) -> RigConfig:
     return cfg.model_copy(update={"labels": labels})
 
 
-def run_label_bench(*, config: Path | None, repeats: int, as_json: bool, out: Path) -> int:
+async def run_label_bench(
+    *, config: Path | None, repeats: int, as_json: bool, out: Path, workers: int = 2, worker_pairs: int = 150
+) -> int:
     full = load_rig(config)
     cfg = target_config(full)
     threads = cv2.getNumThreads()
@@ -130,6 +138,18 @@ def run_label_bench(*, config: Path | None, repeats: int, as_json: bool, out: Pa
         figures.update(_hdr())
     finally:
         cv2.setNumThreads(threads)
+    if workers > 0:
+        from .workers import measure_workers
+
+        counts = sorted({1, workers})
+        shared: dict[str, Any] = {"pairs": worker_pairs}
+        for hdr in ("mertens", full.labels.hdr):
+            console.print(f"labeller workers {counts}, {worker_pairs} pairs each, {hdr} fusion ...")
+            runs = await measure_workers(counts, worker_pairs, hdr=hdr)
+            shared[hdr] = {n: run["pairs_per_s"] for n, run in runs.items()}
+            shared[hdr]["speedup"] = round(runs[str(counts[-1])]["pairs_per_s"] / runs["1"]["pairs_per_s"], 2)
+        figures["workers"] = shared
+        figures["workers_speedup"] = shared["mertens"]["speedup"]
     result = {
         **figures,
         "classes": list(cfg.labels.classes),
@@ -141,12 +161,14 @@ def run_label_bench(*, config: Path | None, repeats: int, as_json: bool, out: Pa
             f"ms_{k} <= {v:g}": figures[f"ms_{k}"] <= v for k, v in TARGET_MS.items()
         },
     }
+    if "workers_speedup" in figures:
+        result["targets"]["adding a worker raises throughput (mertens)"] = figures["workers_speedup"] > 1.0
     out.write_text(json.dumps(result, indent=2))
     if as_json:
         print(json.dumps(result, indent=2))
     else:
         for key, value in figures.items():
-            console.print(f"{key:>18}: {value}")
+            console.print(f"{key:>18}: {value}")  # the workers' dict prints whole
         for target, ok in result["targets"].items():
             console.print(f"  {'PASS' if ok else 'MISS'}  {target}")
     console.print(f"written to {out}")
