@@ -124,7 +124,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--config", type=Path, help="rig TOML file whose [labels] to time (default: the embedded simulated rig)")
     b.add_argument("--repeats", type=int, default=60, help="timed runs per figure (default 60)")
     b.add_argument("--workers", type=int, default=2,
-                   help="also measure labelled pairs/s with 1 and this many luvd label processes (default 2; 0 skips)")
+                   help="also measure labelled pairs/s with 1 and N luvd label processes (default 2; 0 skips)")
     b.add_argument("--worker-pairs", type=int, default=150, help="pairs per worker run (default 150)")
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-label.json"), help="where to write the JSON")
@@ -273,7 +273,9 @@ async def _bench_view(args: argparse.Namespace) -> int:
 async def _bench_label(args: argparse.Namespace) -> int:
     from .bench.label import run_label_bench
 
-    if args.workers < 0 or args.worker_pairs < 1:
-        raise LuvdError("luvd bench label: --workers must be 0 or more and --worker-pairs 1 or more")
+    if args.workers == 1 or args.workers < 0:
+        raise LuvdError(f"luvd bench label: --workers must be 0 (skip) or 2 or more, got {args.workers}")
+    if args.worker_pairs < 1:
+        raise LuvdError(f"luvd bench label: --worker-pairs must be at least 1, got {args.worker_pairs}")
     return await run_label_bench(config=args.config, repeats=args.repeats, as_json=args.json, out=args.out,
                                  workers=args.workers, worker_pairs=args.worker_pairs)

@@ -4,3 +4,9 @@ One module per benchmark. Each compares what it measures with a reference
 taken in the same run (a physical floor, the original code, the bare
 OpenCV primitives), because this kind of machine is shared and noisy.
 """
+
+from ..errors import LuvdError
+
+
+class BenchError(LuvdError):
+    """A bench could not run: a process it started died, or never answered."""

@@ -39,8 +39,8 @@ from rich.console import Console
 from .. import protocol
 from ..bus import Bus, client_config
 from ..config import RigConfig, ZenohConfig, load_rig
-from ..errors import CaptureError
 from ..demo import PairWatcher, _pct
+from ..errors import CaptureError
 from ..lights.kasa import KasaLight
 from ..rig import make_camera
 from ..sim.harness import SimRig, free_port

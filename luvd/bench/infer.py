@@ -44,9 +44,9 @@ from rich.console import Console
 from .. import protocol
 from ..bus import Bus
 from ..config import RigConfig
-from ..errors import LuvdError
 from ..learn.model import Model, bf16_supported
 from ..sim.harness import sim_rig_config
+from . import BenchError
 
 WIDTH, HEIGHT = 640, 360
 #: A segmentation model of the simulated rig learns its mask classes.
@@ -61,10 +61,6 @@ OVERLOAD_FPS = 60.0
 STATUS_PERIOD_S = 0.25
 #: How long the bench waits for something that should come at once, before it gives up.
 WAIT_S = 30.0
-
-
-class BenchError(LuvdError):
-    """The bench could not run (the worker died, or never answered)."""
 
 
 def bench_model(*, depth: int = 4, base: int = 16, classes: list[str] | None = None, seed: int = 0) -> Model:

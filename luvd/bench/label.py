@@ -143,11 +143,12 @@ async def run_label_bench(
 
         counts = sorted({1, workers})
         shared: dict[str, Any] = {"pairs": worker_pairs}
-        for hdr in ("mertens", full.labels.hdr):
+        for hdr in dict.fromkeys(("mertens", full.labels.hdr)):
             console.print(f"labeller workers {counts}, {worker_pairs} pairs each, {hdr} fusion ...")
             runs = await measure_workers(counts, worker_pairs, hdr=hdr)
-            shared[hdr] = {n: run["pairs_per_s"] for n, run in runs.items()}
-            shared[hdr]["speedup"] = round(runs[str(counts[-1])]["pairs_per_s"] / runs["1"]["pairs_per_s"], 2)
+            shared[hdr] = {**{n: run["pairs_per_s"] for n, run in runs.items()},
+                           "speedup": round(runs[str(counts[-1])]["pairs_per_s"] / runs["1"]["pairs_per_s"], 2),
+                           "labels_by_worker": {n: run["labels_by_worker"] for n, run in runs.items()}}
         figures["workers"] = shared
         figures["workers_speedup"] = shared["mertens"]["speedup"]
     result = {

@@ -54,9 +54,9 @@ from ..dataset import layout
 from ..dataset.files import commit_files
 from ..dataset.index import read_index
 from ..dataset.records import pair_draft
-from ..errors import LuvdError
 from ..sim.harness import sim_rig_config, write_rig
 from ..sim.scene import generate_scene, render
+from . import BenchError
 from .cycle import BENCH_SIM, bench_rig, measure_throughput
 
 WIDTH, HEIGHT = 1280, 720
@@ -68,10 +68,6 @@ STATUS_PERIOD_S = 0.25
 RUN_TIMEOUT_S = 300.0
 TARGET_PAIRS_PER_S = 30.0
 TARGET_OVER_CAPTURE = 10.0
-
-
-class BenchError(LuvdError):
-    """The bench could not run (the writer died, or never finished)."""
 
 
 @dataclasses.dataclass(frozen=True)
