@@ -160,6 +160,15 @@ async def test_no_browser_no_previews(cfg: RigConfig) -> None:
         box = Browser(hub)
         await box.next(rig_state("offline"), "the hub on the bus")
         hub.detach(box.box)
+        # The hub says "offline" before its subscriptions reach the daemon's
+        # session; a status it counts proves they have (live is declared first).
+        for _ in range(int(HANG_S / 0.1)):
+            await daemon.put(protocol.status_key(cfg.rig), status(cfg))
+            deadline = time.monotonic() + 0.1
+            while hub.counters.statuses == 0 and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)  # polling a counter the hub's own task bumps
+            if hub.counters.statuses:
+                break
         for seq in range(1, 6):  # one at a time: a ring of one would drop a burst before the hub saw it
             await daemon.put(protocol.live_key(cfg.rig, CAM), live_frame(cfg, seq))
             deadline = time.monotonic() + HANG_S
