@@ -64,6 +64,10 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--timeout", type=float, default=5.0)
     s.set_defaults(run=_status)
 
+    s = sub.add_parser("uv-off", help="switch every UV plug of the rig off and read it back (the daemon unit's ExecStopPost)")
+    s.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
+    s.set_defaults(run=_uv_off)
+
     s = sub.add_parser("sim-plug", help="run one simulated Kasa plug on loopback")
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, required=True)
@@ -200,6 +204,14 @@ async def _capture(args: argparse.Namespace) -> int:
             f"pair {reply.seq} at {reply.key}: cycle {t['cycle_ms']:.0f} ms, "
             f"round trip {result.round_trip_ms:.0f} ms, {reply.attempts} attempt(s)"
         )
+    return 0
+
+
+async def _uv_off(args: argparse.Namespace) -> int:
+    from .uv_off import uv_off
+
+    for name in await uv_off(load_rig(args.config)):
+        print(f"UV plug {name!r}: off")
     return 0
 
 

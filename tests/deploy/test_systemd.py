@@ -74,11 +74,12 @@ def test_each_unit_is_hardened(unit: Path, tmp_path: Path) -> None:
 def test_exec_start_is_a_luvd_command_whose_flags_parse(unit: Path) -> None:
     s = settings(unit)
     env = dict(pair.split("=", 1) for value in s.get("Environment", []) for pair in shlex.split(value))
-    argv = shlex.split(s["ExecStart"][0].replace("%i", "lab1"))
-    assert argv[0] == INSTALLED
-    argv = [re.sub(r"\$\{(\w+)\}", lambda m: env[m.group(1)], a) for a in argv[1:]]
-    args = _parser().parse_args(argv)  # an unknown flag or command exits here
-    assert hasattr(args, "run"), argv
+    for line in s["ExecStart"] + s.get("ExecStopPost", []):
+        argv = shlex.split(line.replace("%i", "lab1"))
+        assert argv[0] == INSTALLED
+        argv = [re.sub(r"\$\{(\w+)\}", lambda m: env[m.group(1)], a) for a in argv[1:]]
+        args = _parser().parse_args(argv)  # an unknown flag or command exits here
+        assert hasattr(args, "run"), argv
 
 
 def test_the_daemon_unit_is_what_the_lab_pc_needs() -> None:
@@ -89,3 +90,5 @@ def test_the_daemon_unit_is_what_the_lab_pc_needs() -> None:
     assert s["DevicePolicy"] == ["closed"] and "char-video4linux rw" in s["DeviceAllow"]
     assert "PrivateDevices" not in s  # it would hide /dev/video*
     assert s["SupplementaryGroups"] == ["video"]
+    # UV off as soon as the daemon is gone, from the same rig file it served.
+    assert s["ExecStopPost"] == [s["ExecStart"][0].replace(" serve ", " uv-off ")]
