@@ -6,8 +6,12 @@ import asyncio
 import sys
 from pathlib import Path
 
+import pytest
+
+from luvd.errors import LightsUnavailable
 from luvd.lights.kasa import KasaLight
 from luvd.sim.harness import SimRig, free_port, write_rig
+from luvd.uv_off import uv_off
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -17,9 +21,21 @@ async def luvd(*args: str) -> tuple[int, str, str]:
         sys.executable, "-m", "luvd", *args, cwd=REPO,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
     )
-    out, err = await asyncio.wait_for(proc.communicate(), 60)
+    try:
+        out, err = await asyncio.wait_for(proc.communicate(), 60)
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
     assert proc.returncode is not None
     return proc.returncode, out.decode(), err.decode()
+
+
+async def uv_on(rig: SimRig) -> None:
+    name = next(n for n, c in rig.cfg.lights.items() if c.role == "uv")
+    async with KasaLight(name, rig.cfg.lights[name]) as light:
+        await light.set(True)
+    assert rig.plug("uv").relay_on
 
 
 async def test_uv_goes_off_and_white_is_left_as_it_was(tmp_path: Path) -> None:
@@ -44,3 +60,20 @@ async def test_an_unreachable_uv_plug_is_named_and_the_command_fails(tmp_path: P
         code, out, err = await luvd("uv-off", "--config", str(write_rig(cfg, tmp_path / "rig.toml")))
     assert code == 1
     assert f"{name}:" in err and "could not switch UV off" in err and "countdown" in err, err
+
+
+async def test_a_plug_that_acknowledges_but_stays_on_is_caught_by_the_read_back() -> None:
+    async with SimRig(daemon="none") as rig:
+        await uv_on(rig)
+        rig.plug("uv").set_fault("ignore")  # says yes to "off", keeps the relay on
+        with pytest.raises(LightsUnavailable, match=r"uv: plug at \S+ still reports its relay on"):
+            await uv_off(rig.cfg)
+        assert rig.plug("uv").relay_on
+
+
+async def test_a_frozen_plug_is_named_within_the_deadline_not_waited_for() -> None:
+    async with SimRig(daemon="none") as rig:
+        rig.plug("uv").set_fault("freeze")  # accepts the connection, never answers
+        # Its own retries would take about 4 s; the command's deadline ends them.
+        with pytest.raises(LightsUnavailable, match=r"uv: no answer within 0.5 s"):
+            await uv_off(rig.cfg, deadline_s=0.5)
