@@ -51,7 +51,7 @@ async def uv_off(rig: RigConfig, *, deadline_s: float = DEADLINE_S) -> list[str]
     for task in late:
         task.cancel()
     await asyncio.gather(*late, return_exceptions=True)
-    failed = []
+    failed, done = [], []
     for light, task in zip(uv, tasks, strict=True):
         if task in late:
             failed.append(f"{light.name}: no answer within {deadline_s:g} s")
@@ -59,11 +59,12 @@ async def uv_off(rig: RigConfig, *, deadline_s: float = DEADLINE_S) -> list[str]
             if not isinstance(exc, LightsUnavailable):
                 log.error("UV plug %r: unexpected failure", light.name, exc_info=exc)
             failed.append(f"{light.name}: {exc}")
+        else:
+            done.append(light.name)
     if failed:
-        done = [light.name for light, task in zip(uv, tasks, strict=True) if task not in late and task.exception() is None]
         raise LightsUnavailable(
             "could not switch UV off: " + "; ".join(failed)
             + (f" (off: {', '.join(done)})" if done else "")
             + ". A countdown rule the daemon armed, on a plug that takes them, still ends UV within max_uv_s"
         )
-    return [light.name for light in uv]
+    return done

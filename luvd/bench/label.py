@@ -169,7 +169,7 @@ async def run_label_bench(
         print(json.dumps(result, indent=2))
     else:
         for key, value in figures.items():
-            console.print(f"{key:>18}: {value}")  # the workers' dict prints whole
+            console.print(f"{key:>18}: {value}")
         for target, ok in result["targets"].items():
             console.print(f"  {'PASS' if ok else 'MISS'}  {target}")
     console.print(f"written to {out}")

@@ -55,7 +55,8 @@ from ..dataset.files import commit_files
 from ..dataset.index import read_index
 from ..dataset.records import pair_draft
 from ..sim.harness import sim_rig_config, write_rig
-from ..sim.scene import generate_scene, render
+from ..sim.scene import generate_scene
+from ..sim.shots import painted_shot
 from . import BenchError
 from .cycle import BENCH_SIM, bench_rig, measure_throughput
 
@@ -87,18 +88,9 @@ def samples(cfg: RigConfig) -> list[Sample]:
     rng = np.random.default_rng(0)
     out = []
     for seed in range(SCENES):
-        scene = generate_scene("mixed", seed, WIDTH, HEIGHT)
-        look = {"ambient": 0.02, "gain": 1.0, "noise": 2.0, "rng": rng}
-        shot = protocol.CameraShot(
-            std=render(scene, white=1.0, uv=0.0, exposure=1.0, **look),
-            t_std=time.time(),
-            std_exposure=float(BENCH_SIM["std_exposure"]),
-            std_gain=float(BENCH_SIM["std_gain"]),
-            uv=[render(scene, white=0.0, uv=1.0, exposure=e / 100.0, **look) for e in exposures],
-            uv_exposures=[float(e) for e in exposures],
-            uv_gain=float(BENCH_SIM["uv_gain"]),
-            t_uv=[time.time()] * len(exposures),
-            verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
+        shot = painted_shot(
+            generate_scene("mixed", seed, WIDTH, HEIGHT), std_exposure=BENCH_SIM["std_exposure"],
+            std_gain=BENCH_SIM["std_gain"], uv_exposures=exposures, uv_gain=BENCH_SIM["uv_gain"], rng=rng, t=time.time(),
         )
         label = labeller.label(_pair(cfg.rig, 0, shot))
         out.append(Sample(shot, label.cameras["cam0"]))

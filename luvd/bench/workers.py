@@ -30,7 +30,8 @@ from .. import protocol
 from ..bus import Bus, Inbox, Message
 from ..config import RigConfig
 from ..sim.harness import sim_rig_config, write_rig
-from ..sim.scene import generate_scene, render
+from ..sim.scene import generate_scene
+from ..sim.shots import painted_shot
 from ..tasks import terminate
 from . import BenchError
 
@@ -45,19 +46,14 @@ WAIT_S = 60.0
 
 def camera_shots(cfg: RigConfig, seed: int) -> dict[str, protocol.CameraShot]:
     """What the sim rig's daemon would send for a painted mixed scene: every camera, every UV exposure."""
-    shots = {}
-    for name, cam in cfg.cameras.items():
-        scene = generate_scene("mixed", seed, cam.width, cam.height)
-        rng = np.random.default_rng(seed)
-        exposures = [e / 100 for e in cam.uv_exposures]
-        uv = [render(scene, white=0.0, uv=1.0, ambient=0.02, exposure=e, gain=1.0, noise=2.0, rng=rng) for e in exposures]
-        std = render(scene, white=1.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
-        shots[name] = protocol.CameraShot(
-            std=std, t_std=1.0, std_exposure=cam.std_exposure, std_gain=cam.std_gain, uv=uv,
-            uv_exposures=list(cam.uv_exposures), uv_gain=cam.uv_gain, t_uv=[1.1 + i / 10 for i in range(len(uv))],
-            verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
+    return {
+        name: painted_shot(
+            generate_scene("mixed", seed, cam.width, cam.height), std_exposure=cam.std_exposure,
+            std_gain=cam.std_gain, uv_exposures=cam.uv_exposures, uv_gain=cam.uv_gain,
+            rng=np.random.default_rng(seed), t=1.0,
         )
-    return shots
+        for name, cam in cfg.cameras.items()
+    }
 
 
 class Workers:
