@@ -51,6 +51,7 @@ import argparse
 import asyncio
 import contextlib
 import hashlib
+import json
 import logging
 import os
 import re
@@ -70,6 +71,7 @@ from luvd.config import RigConfig, ZenohConfig, load_rig
 from luvd.errors import LuvdError
 from luvd.labelling import ClassLabel, Labeller
 from luvd.labelling import hdr as hdr_fusion
+from luvd.labelling.offline import label_folder
 from luvd.tasks import cancel_all, run_until_signalled, until_stopped
 
 log = logging.getLogger(__name__)
@@ -333,7 +335,9 @@ class LabellerWorker:
         self.counters = Counters()
         self.peers: set[str] = set()
         self.state = "running"
-        self._labeller = Labeller(cfg.labels)
+        # One Labeller per camera, each with its camera's leak model.
+        self._labellers: dict[str, Labeller] = {}
+        self.threshold_hash = cfg.labels.threshold_hash()
         # One Fuser per worker: it reuses its buffers from pair to pair (one
         # pair at a time, so no two threads share it).
         self._fuser = hdr_fusion.Fuser(cfg.labels.hdr)
@@ -381,7 +385,7 @@ class LabellerWorker:
             )
             bus.liveliness_token(self._token_key)
             log.info("labeller %r on rig %r: hdr %s, thresholds %s", self.name, self.rig, self.hdr,
-                     self._labeller.threshold_hash)
+                     self.threshold_hash)
             intake = [
                 asyncio.create_task(self._take_pairs(bus, self._pairs), name="pairs"),
                 asyncio.create_task(self._take_labels(labels), name="labels"),
@@ -591,7 +595,7 @@ class LabellerWorker:
         CPU-bound; runs in a worker thread.
         """
         t0 = time.perf_counter()
-        cameras = {name: self._label_camera(shot) for name, shot in pair.cameras.items()}
+        cameras = {name: self._label_camera(name, shot) for name, shot in pair.cameras.items()}
         return protocol.LabelMessage(
             pair_id=pair.pair_id,
             seq=pair.seq,
@@ -599,18 +603,21 @@ class LabellerWorker:
             robot=pair.robot,
             worker=self.name,
             labeller_version=__version__,
-            threshold_hash=self._labeller.threshold_hash,
+            threshold_hash=self.threshold_hash,
             hdr=self.hdr,
             t_labelled=time.time(),
             label_ms=(time.perf_counter() - t0) * 1e3,
             cameras=cameras,
         )
 
-    def _label_camera(self, shot: protocol.CameraShot) -> protocol.CameraLabels:
+    def _label_camera(self, camera: str, shot: protocol.CameraShot) -> protocol.CameraLabels:
         t0 = time.perf_counter()
         uv = self._fuser.fuse(shot.uv, shot.uv_exposures)
         fuse_ms = (time.perf_counter() - t0) * 1e3
-        result = self._labeller.label(uv)
+        labeller = self._labellers.get(camera)
+        if labeller is None:
+            labeller = self._labellers[camera] = Labeller(self.cfg.labels, self.cfg.labels.leak_for(camera))
+        result = labeller.label(uv, shot.std, over=self._fuser.over)
         return protocol.CameraLabels(
             shape=(int(uv.shape[0]), int(uv.shape[1])),
             classes={name: class_labels(label) for name, label in result.classes.items()},
@@ -710,9 +717,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    """Register ``luvd label``."""
-    p = sub.add_parser("label", help="label pairs as they are published, sharing the work with other labellers")
+    """Register ``luvd label``: the bus worker, or with ``--dir`` the offline labeller of a pair folder."""
+    p = sub.add_parser(
+        "label", help="label pairs as they are published, sharing the work with other labellers; or a pair folder (--dir)",
+        description="Without --dir, a labeller worker on the rig's bus. With --dir DIR --out OUT, label every pair of "
+        "a pair folder (NAME_std.png with NAME_uv.png or NAME_uv_<exposure>.png) with the rig's [labels] and write "
+        "OUT/NAME_<class>.png and OUT/NAME_labels.json.",
+    )
     add_arguments(p)
+    p.add_argument("--dir", type=Path, default=None, help="a pair folder to label offline (then --out is needed)")
+    p.add_argument("--out", type=Path, default=None, help="where --dir's labels go")
+    p.add_argument("--camera", default=None, help="camera whose leak model to use with --dir (default: the rig's first)")
+    p.add_argument("--workers", type=int, default=None, help="processes for --dir (default: one per core)")
+    p.add_argument("--json", action="store_true", help="with --dir, print the summary as JSON")
     p.set_defaults(run=run)
 
 
@@ -728,7 +745,27 @@ def settings_from(args: argparse.Namespace, cfg: RigConfig) -> WorkerSettings:
 
 
 async def run(args: argparse.Namespace) -> int:
-    """``luvd label``: serve until SIGTERM or SIGINT."""
+    """``luvd label``: serve until SIGTERM or SIGINT; with ``--dir``, label a pair folder and exit."""
     cfg = load_rig(args.config)
+    if args.dir is not None or args.out is not None:
+        return await _label_folder(args, cfg)
     await run_until_signalled(LabellerWorker(cfg, settings_from(args, cfg)).run)
+    return 0
+
+
+async def _label_folder(args: argparse.Namespace, cfg: RigConfig) -> int:
+    if args.dir is None or args.out is None:
+        raise LuvdError("luvd label: --dir and --out go together (the pair folder, and where its labels go)")
+    if args.workers is not None and args.workers < 1:
+        raise LuvdError(f"luvd label: --workers must be at least 1, got {args.workers}")
+    camera = args.camera or next(iter(cfg.cameras), None)
+    summary = await asyncio.to_thread(
+        label_folder, args.dir, cfg.labels, args.out, camera=camera, workers=args.workers, progress=True
+    )
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        leak = f"camera {camera}'s leak model" if summary["leak"] else "the UV images alone (no leak model)"
+        print(f"labelled {summary['pairs']} pairs of {summary['dir']} into {summary['out']} with {leak}, "
+              f"{summary['workers']} workers, {summary['elapsed_s']} s (label {summary['label_ms_p50']} ms p50)")
     return 0

@@ -102,6 +102,7 @@ def _parser() -> argparse.ArgumentParser:
     from .learn.testset import add_command as add_testset
     from .certs import add_command as add_certs
     from .router import add_command as add_router
+    from .sim.pairs import add_command as add_sim_pairs
 
     add_label(sub)
     add_store(sub)
@@ -110,6 +111,7 @@ def _parser() -> argparse.ArgumentParser:
     add_dataset(sub)
     add_export(sub)
     add_testset(sub)
+    add_sim_pairs(sub)
     add_train(sub)
     add_eval(sub)
     add_infer(sub)

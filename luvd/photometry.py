@@ -81,12 +81,21 @@ def motion(a: Look, b: Look, *, gain: float, threshold: float, ignore: np.ndarra
     return float(np.count_nonzero(diff > limit)) / diff.size
 
 
-def glowing(uv: Look, *, factor: float = 3.0) -> np.ndarray:
+def glowing(uv: Look, std: Look | None = None, *, factor: float = 3.0) -> np.ndarray:
     """Thumbnail pixels that glow under UV: paint, white cloth, fluorescing stuff.
 
     A frame caught while UV was coming on carries part of that glow, which
     is not motion; comparisons across the switch leave these pixels out.
-    The mask is dilated by one pixel so glow edges are left out too.
+    A pixel glows when it is ``factor`` times the UV frame's median, or,
+    given the std frame, when it is brighter under UV than its reflectance
+    explains by ``factor``: the lamps' leak lights every surface a little,
+    so dim paint on a dark part may be no brighter than a white table, but
+    it is far brighter than the table for what it reflects. The mask is
+    dilated by one pixel so glow edges are left out too.
     """
-    mask = (uv.thumb > factor * max(float(np.median(uv.thumb)), 1.0)).astype(np.uint8)
-    return cv2.dilate(mask, np.ones((3, 3), np.uint8)).astype(bool)
+    level = max(float(np.median(uv.thumb)), 1.0)
+    mask = uv.thumb > factor * level
+    if std is not None and std.thumb.shape == uv.thumb.shape:
+        r = uv.thumb / np.maximum(std.thumb, 2.0)
+        mask |= (uv.thumb > 1.5 * level) & (r > factor * max(float(np.median(r)), 1e-3))
+    return cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)

@@ -588,7 +588,7 @@ class Sequencer:
         # light, which no exposure scaling models.)
         score = self._uv_motion(settled_uv0, last_uv0)
         if std is not None and bridge:
-            glow = glowing(settled_uv0)
+            glow = glowing(settled_uv0, std)
             for b in bridge:
                 gain = ratio(std, b)
                 if abs(gain - 1.0) <= tol or abs(gain - cal.white_gain[0]) <= self.verify.exposure_tolerance:
@@ -653,14 +653,16 @@ class Sequencer:
         ratio as well as of the comparison. A frame counts as white-lit when it
         matches the std frame's brightness, or, if the scene changed so much
         that it cannot, when it is bright enough and agrees with the frame
-        before it.
+        before it; and its glowing pixels match the rest, or the UV lamp is
+        still on (its visible leak, uneven over the table, would pass for
+        motion).
         """
         feed = self.feeds[name]
         cal = self.calibration[name]
         tol = self.verify.settle_tolerance
         half = feed.period / 2
         timeout = self.cfg.settle_timeout_s
-        glow = glowing(uv0)
+        glow = glowing(uv0, std)
         lit_gain = self.verify.white_min_ratio * cal.white / max(std.level, 1e-6)
 
         def failure(item: Look) -> str:
@@ -674,7 +676,11 @@ class Sequencer:
             async for item in frames:
                 gain = ratio(std, item, ignore=glow)
                 steady = prev is not None and gain >= lit_gain and abs(ratio(prev, item, ignore=glow) - 1.0) <= tol
-                if abs(gain - 1.0) <= tol or steady:
+                # UV still on (a slow UV relay) makes the paint brighter than the rest: wait until it is
+                # gone, or at least no longer fading (a scene that moved never matches again).
+                uv_gone = not glow.any() or abs(ratio(std, item, ignore=~glow) / max(gain, 1e-6) - 1.0) <= tol
+                uv_steady = prev is not None and abs(ratio(prev, item, ignore=~glow) - 1.0) <= tol / 2
+                if (abs(gain - 1.0) <= tol or steady) and (uv_gone or uv_steady):
                     score = motion(std, item, gain=gain, threshold=self.verify.motion_threshold, ignore=glow)
                     if score > self.verify.motion_fraction:
                         raise SceneMoved(

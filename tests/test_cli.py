@@ -71,7 +71,8 @@ def test_demo_json_summary() -> None:
     assert summary["labels"] == 6 and summary["labels_per_pair"] == 1.0
     assert 0 < summary["spl_s_p50"] < 1.0
     assert set(summary["iou"]) == {"towel", "towel_corner", "cable", "needle"}
-    assert min(summary["iou"].values()) > 0.9
+    # against the simulator's truth; needles are 1-2 pixels wide at 640x360
+    assert min(summary["iou"].values()) > 0.75 and summary["iou"]["towel"] > 0.95
     # ... and a storage writer puts every pair and its labels in a dataset.
     assert summary["dataset_pairs"] == summary["dataset_labelled"] == 6
     ds = open_dataset(summary["dataset"])

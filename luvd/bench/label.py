@@ -5,10 +5,20 @@
   thread, with the three classes the targets are for (towel corners, cables
   and needles); ``ms_720p_all`` / ``ms_2k_all`` with every class of the rig
   (the sim's towel, painted all over, is a fourth).
-- ``floor_ms_720p`` / ``floor_ms_2k``: the bare primitives for the same image
-  and rules: one HSV conversion plus one three-channel ``inRange`` per
-  configured range (a hue range that wraps through red counts as two, as
-  OpenCV needs). No cleanup, no blobs, no statistics.
+- ``floor_ms_720p`` / ``floor_ms_2k``: the bare primitives the same rules
+  call for on the same pair: the leak subtraction (one matrix transform of
+  the std image and one subtraction), one HSV conversion, one
+  three-channel ``inRange`` per configured range (a hue range that wraps
+  through red counts as two, as OpenCV needs), one maximum filter per class
+  with a local cut, and one transform per class painted on another. No
+  cleanup, no blobs, no statistics. ``floor_ms_720p_uv_only`` is the older,
+  smaller floor (HSV and ``inRange`` alone) of a rule set without a leak
+  model or local cuts, for comparison.
+- ``hard_ms_720p`` / ``hard_floor_ms_720p`` / ``hard_over_floor``: the same on
+  hard scenes (look-alikes, brighteners, dim paint on dark cloth, exposure
+  that varies): six simulated 1280x720 scenes with yellow dots on towel
+  corners, green cables and red needles; rules calibrated on three of them
+  (``luvd calibrate``'s method), timed on the other three.
 - ``paper_ms``: the paper's seconds per label for cable masks (178 ms, the
   middle of its 125-221 ms), and ``speedup_vs_paper`` = paper_ms / ms_720p.
 - ``hdr_best_ms`` / ``hdr_mertens_ms``: fusing the five UV exposures of a
@@ -35,41 +45,62 @@ import cv2
 import numpy as np
 from rich.console import Console
 
-from ..config import LabelConfig, RigConfig, load_rig
+from ..config import LabelConfig, LeakModel, RigConfig, load_rig
 from ..labelling import Labeller
+from ..labelling.hdr import Fuser
 from ..sim.scene import generate_scene, render
+from .cpu import cpu_info
 
 PAPER_MS = 178.0
 SIZES = {"720p": (1280, 720), "2k": (2208, 1242)}
-#: Targets from the labelling issue, for a UV image with 3 classes.
+#: Targets from the labelling issue, for a UV image with 3 classes (set on a machine with AVX-512).
 TARGET_MS = {"720p": 4.0, "2k": 12.0}
+#: Labelling may cost at most this multiple of its primitive floor.
+FLOOR_RATIO = 1.3
 #: The three classes the labelling issue's targets were set for (the sim's
 #: before its towel was painted all over): timed for the targets when the rig
 #: has them all; every class of the rig is timed as well (``*_all``).
 TARGET_CLASSES = ("towel_corner", "cable", "needle")
 
 
-def uv_image(width: int, height: int, *, seed: int = 7) -> np.ndarray:
-    """A UV frame of a mixed scene at the sim's nominal exposure."""
-    scene = generate_scene("mixed", seed, width, height)
+def pair_images(width: int, height: int, *, seed: int = 7, paints: dict[str, str] | None = None,
+                task: str = "mixed") -> tuple[np.ndarray, np.ndarray]:
+    """The std frame and a UV frame of a scene at the sim's nominal exposure."""
+    scene = generate_scene(task, seed, width, height, paints=paints)
     rng = np.random.default_rng(seed)
-    return render(scene, white=0.0, uv=1.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
+    look = {"ambient": 0.02, "gain": 1.0, "noise": 2.0, "rng": rng}
+    std = render(scene, white=1.0, uv=0.0, exposure=1.0, **look)
+    return std, render(scene, white=0.0, uv=1.0, exposure=1.0, **look)
 
 
-def floor_ops(cfg: LabelConfig) -> Callable[[np.ndarray], None]:
-    """The primitive floor for ``cfg``: HSV plus one 3-channel inRange per range."""
+def floor_ops(cfg: LabelConfig, leak: LeakModel | None) -> Callable[[np.ndarray, np.ndarray], None]:
+    """The primitive floor for ``cfg``: leak subtraction, HSV, one 3-channel inRange per range, one max filter per cut."""
     boxes: list[tuple[tuple[int, int, int], tuple[int, int, int]]] = []
+    kernels = []
+    unmix = []
     for rule in cfg.classes.values():
         for r in rule.ranges:
             s_lo, v_lo = max(r.s[0], rule.min_s), max(r.v[0], rule.min_v)
             lo, hi = r.h
             hues = [(lo, hi)] if lo <= hi else [(lo, 180), (0, hi)]
             boxes += [((h0, s_lo, v_lo), (h1, r.s[1], r.v[1])) for h0, h1 in hues]
+        if rule.cut is not None:
+            kernels.append(np.ones((2 * rule.peak_radius_px + 1,) * 2, np.uint8))
+        if rule.on is not None:
+            unmix.append(np.ones((1, 3), np.float32) / 3)
+    ratio = None if leak is None else np.diag(np.asarray(leak.ratio, np.float32))
 
-    def run(image: np.ndarray) -> None:
+    def run(image: np.ndarray, std: np.ndarray) -> None:
+        if ratio is not None:
+            image = cv2.subtract(image, cv2.transform(std, ratio))
         hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+        v = hsv[..., 2]
         for lo, hi in boxes:
             cv2.inRange(hsv, lo, hi)
+        for k in kernels:
+            cv2.dilate(v, k)
+        for m in unmix:
+            cv2.transform(image, m)
 
     return run
 
@@ -88,19 +119,66 @@ def median_ms(fn: Callable[[], object], *, repeats: int, warmup: int = 3) -> flo
 def measure(cfg: RigConfig, *, repeats: int) -> dict[str, Any]:
     if not cfg.labels.classes:
         raise ValueError("the rig config has no [labels.classes]; nothing to label")
-    labeller = Labeller(cfg.labels)
-    floor = floor_ops(cfg.labels)
+    leak = cfg.labels.leak_for(next(iter(cfg.cameras), None))
+    labeller = Labeller(cfg.labels, leak)
+    floor = floor_ops(cfg.labels, leak)
+    plain = floor_ops(_plain(cfg.labels), None)
     out: dict[str, Any] = {}
-    # Interleave the two measurements, size by size, so that both see the
-    # same load on a shared machine.
+    # Interleave the measurements, size by size, so that all see the same load on a shared machine.
     for name, (w, h) in SIZES.items():
-        image = uv_image(w, h)
-        out[f"ms_{name}"] = round(median_ms(lambda: labeller.label(image), repeats=repeats), 3)
-        out[f"floor_ms_{name}"] = round(median_ms(lambda: floor(image), repeats=repeats), 3)
+        std, image = pair_images(w, h)
+        out[f"ms_{name}"] = round(median_ms(lambda: labeller.label(image, std), repeats=repeats), 3)
+        out[f"floor_ms_{name}"] = round(median_ms(lambda: floor(image, std), repeats=repeats), 3)
+        if name == "720p":
+            out["floor_ms_720p_uv_only"] = round(median_ms(lambda: plain(image, std), repeats=repeats), 3)
     out["paper_ms"] = PAPER_MS
     out["speedup_vs_paper"] = round(PAPER_MS / out["ms_720p"], 1)
     out["over_floor_720p"] = round(out["ms_720p"] / out["floor_ms_720p"], 2)
     return out
+
+
+def _plain(labels: LabelConfig) -> LabelConfig:
+    """The rules as a UV-only, global-floor rule set: what the older floor times."""
+    classes = {n: c.model_copy(update={"cut": None, "peak_v": 0, "on": None}) for n, c in labels.classes.items()}
+    return labels.model_copy(update={"classes": classes, "leak": {}})
+
+
+#: The hard scenes: three paints as a lab might choose them, on everything that fools a labeller.
+HARD_PAINTS = {"towel_corner": "yellow", "cable": "green", "needle": "red"}
+HARD_CLASSES = ["towel_corner=yellow:keypoints", "cable=green", "needle=red"]
+
+
+def measure_hard(*, repeats: int, width: int = 1280, height: int = 720) -> dict[str, Any]:
+    """Labelling time on hard scenes, against its floor, with rules calibrated on other hard scenes."""
+    from ..labelling.calibrate import Sweep, calibrate, parse_hints
+
+    exposures = (100.0, 80.0, 60.0, 40.0, 20.0)
+    sweeps, held = [], []
+    for i in range(6):
+        scene = generate_scene(("mixed", "cables", "needles")[i % 3], 31000 + i, width, height, paints=HARD_PAINTS)
+        rng = np.random.default_rng(i)
+        look = {"ambient": 0.02, "gain": 1.0, "noise": 2.0, "rng": rng}
+        std = render(scene, white=1.0, uv=0.0, exposure=1.0, **look)
+        uvs = [render(scene, white=0.0, uv=1.0, exposure=e / 100.0, **look) for e in exposures]
+        if i % 2 == 0:
+            sweeps.append(Sweep(std, tuple(uvs), exposures, source=f"hard{i}"))
+        else:
+            held.append((std, uvs))
+    hints, kinds = parse_hints(HARD_CLASSES)
+    labels = calibrate(sweeps, None, hints, kinds=kinds, leave_one_out=False).labels
+    leak = labels.leak_for("cam0")
+    labeller, floor, fuser = Labeller(labels, leak), floor_ops(labels, leak), Fuser(labels.hdr)
+    ms, floors = [], []
+    for std, uvs in held:
+        image = fuser.fuse(uvs, exposures)
+        over = fuser.over
+        ms.append(median_ms(lambda: labeller.label(image, std, over=over), repeats=repeats))
+        floors.append(median_ms(lambda: floor(image, std), repeats=repeats))
+    hard_ms, hard_floor = statistics.median(ms), statistics.median(floors)
+    return {
+        "hard_ms_720p": round(hard_ms, 3), "hard_floor_ms_720p": round(hard_floor, 3),
+        "hard_over_floor": round(hard_ms / hard_floor, 2), "hard_classes": list(labels.classes),
+    }
 
 
 def _hdr() -> dict[str, Any]:
@@ -116,7 +194,10 @@ def target_config(cfg: RigConfig) -> RigConfig:
     classes = cfg.labels.classes
     if set(classes) == set(TARGET_CLASSES) or not set(TARGET_CLASSES) <= set(classes):
         return cfg
-    labels = cfg.labels.model_copy(update={"classes": {name: classes[name] for name in TARGET_CLASSES}})
+    kept = {name: classes[name] for name in TARGET_CLASSES}
+    # a marker painted on a class left out is timed as a plain class
+    kept = {n: c if c.on in kept or c.on is None else c.model_copy(update={"on": None}) for n, c in kept.items()}
+    labels = cfg.labels.model_copy(update={"classes": kept})
     return cfg.model_copy(update={"labels": labels})
 
 
@@ -131,6 +212,8 @@ async def run_label_bench(
     try:
         console.print(f"labelling {len(cfg.labels.classes)} classes ({', '.join(cfg.labels.classes)}), one thread ...")
         figures = measure(cfg, repeats=repeats)
+        console.print("hard scenes: calibrating on three, timing on three more ...")
+        figures.update(measure_hard(repeats=max(5, repeats // 3)))
         if cfg is not full:
             console.print(f"and all {len(full.labels.classes)} of the rig's ({', '.join(full.labels.classes)}) ...")
             every = measure(full, repeats=repeats)
@@ -157,9 +240,11 @@ async def run_label_bench(
         "classes_all": list(full.labels.classes),
         "threshold_hash": cfg.labels.threshold_hash(),
         "repeats": repeats,
-        "machine": {"python": platform.python_version(), "opencv": cv2.__version__, "threads": 1},
+        "machine": {"python": platform.python_version(), "opencv": cv2.__version__, "threads": 1, "cpu": cpu_info()},
         "targets": {
-            f"ms_{k} <= {v:g}": figures[f"ms_{k}"] <= v for k, v in TARGET_MS.items()
+            **{f"ms_{k} <= {v:g}": figures[f"ms_{k}"] <= v for k, v in TARGET_MS.items()},
+            f"over_floor_720p <= {FLOOR_RATIO:g}": figures["over_floor_720p"] <= FLOOR_RATIO,
+            f"hard_over_floor <= {FLOOR_RATIO:g}": figures["hard_over_floor"] <= FLOOR_RATIO,
         },
     }
     if "workers_speedup" in figures:

@@ -8,7 +8,7 @@ from .base import NAME_PATTERN, Name
 from .bus import TlsConfig, ZenohConfig
 from .cameras import CameraConfig, SimCameraConfig
 from .capture import CaptureConfig, VerifyConfig
-from .labels import Cleanup, HsvRange, LabelClass, LabelConfig
+from .labels import Cleanup, HsvRange, LabelClass, LabelConfig, LeakModel
 from .lights import LightConfig
 from .load import EMBEDDED_SIM, load_model, load_rig, validate
 from .publish import PublishConfig
@@ -24,6 +24,7 @@ __all__ = [
     "HsvRange",
     "LabelClass",
     "LabelConfig",
+    "LeakModel",
     "LightConfig",
     "Name",
     "PublishConfig",

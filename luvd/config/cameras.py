@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
 from .base import Section, invalid
+
+
+#: A simulated paint: a named colour, or an OpenCV hue.
+PaintColour = Literal["red", "orange", "yellow", "green", "blue", "pink"] | Annotated[float, Field(ge=0, le=180)]
 
 
 class SimCameraConfig(Section):
@@ -22,6 +26,11 @@ class SimCameraConfig(Section):
     ambient: float = Field(default=0.02, ge=0, le=1)
     task: Literal["towel", "cables", "needles", "mixed"] = "mixed"
     seed: int = 0
+    #: Which parts are painted, and with what: class (towel, towel_corner,
+    #: cable, needle) to a colour (red, orange, yellow, green, blue, pink) or
+    #: an OpenCV hue. Unset: towel yellow, its corners pink, cables green,
+    #: needles red. A part whose class is left out is there, unpainted.
+    paints: dict[Literal["towel", "towel_corner", "cable", "needle"], PaintColour] | None = None
     #: Paint the scene (False gives the unpainted variants used for test sets).
     painted: bool = True
     #: Chance that the scene moves while a capture is in progress.

@@ -25,9 +25,7 @@ where one exposure cannot get everything and fusion must.
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
-import math
 import time
 import zlib
 from collections.abc import Iterable, Mapping, Sequence
@@ -39,9 +37,12 @@ import cv2
 import numpy as np
 
 from ..config import RigConfig, load_rig
-from ..config.labels import LabelConfig
+from ..errors import LuvdError
+from ..config.labels import LabelConfig, LeakModel
 from ..sim.scene import TASKS, Scene, generate_scene, render
+from .folder_eval import parse_gt_classes, score_folder
 from .hdr import Fuser
+from .scoring import MATCH_PX, KeypointMatch, iou, match_keypoints
 from .threshold import Labeller, LabelSet
 
 __all__ = [
@@ -67,7 +68,7 @@ IOU_FIELDS: dict[str, str] = {
     "towel": "iou_towel", "towel_corner": "iou_towel_corner", "cable": "iou_cable", "needle": "iou_needle",
 }
 #: Scene regions that must never carry a label.
-DISTRACTORS = ("red_block", "yellow_block", "green_block", "blue_block", "white_cloth", "dark_object")
+DISTRACTORS = ("lookalike_block", "lookalike_ball", "white_cloth", "paper", "dark_object", "occluder", "dark_cloth")
 #: The camera the frames are rendered with: the simulated rig's UV settings
 #: (uv_gain 20 is gain 1; ambient and read noise as in its sim camera).
 AMBIENT = 0.02
@@ -80,74 +81,9 @@ DEFAULT_EXPOSURES = (1.0, 0.8, 0.6, 0.4, 0.2)
 #: paint passes the V floors even at the reference exposure, which no
 #: fusion on the reference scale can undo.
 HDR_GLOW_RANGE = (0.8, 5.0)
-#: A predicted keypoint this far from every true one is extra (and the true one missing).
-MATCH_PX = 20.0
 
 
 # --------------------------------------------------------------------------- scoring
-
-
-def iou(pred: np.ndarray, truth: np.ndarray) -> float:
-    """Intersection over union of two masks (any nonzero is in); 1 when both are empty."""
-    p, t = pred.astype(bool, copy=False), truth.astype(bool, copy=False)
-    union = int(np.count_nonzero(p | t))
-    return 1.0 if union == 0 else int(np.count_nonzero(p & t)) / union
-
-
-@dataclass(frozen=True, slots=True)
-class KeypointMatch:
-    """Predicted keypoints against true ones, matched one to one."""
-
-    distances: tuple[float, ...]  # px, one per matched pair
-    missing: int  # true keypoints with no prediction within the match radius
-    extra: int  # predictions with no true keypoint within it
-
-
-def match_keypoints(
-    pred: Sequence[Sequence[float]], truth: Sequence[Sequence[float]], max_px: float = MATCH_PX
-) -> KeypointMatch:
-    """Match predictions to truths minimising the total distance.
-
-    Exhaustive over assignments while that is small (4 corners against a
-    handful of predictions: at most a few thousand), greedy nearest pairs
-    beyond; pairs farther apart than ``max_px`` are split into one missing
-    and one extra, so one stray blob cannot hide behind an average.
-    """
-    p = np.asarray(pred, np.float64).reshape(-1, 2)
-    t = np.asarray(truth, np.float64).reshape(-1, 2)
-    if len(p) == 0 or len(t) == 0:
-        return KeypointMatch((), len(t), len(p))
-    d = np.hypot(p[:, None, 0] - t[None, :, 0], p[:, None, 1] - t[None, :, 1])
-    pairs = _assign(d)
-    kept = [d[i, j] for i, j in pairs if d[i, j] <= max_px]
-    return KeypointMatch(tuple(float(x) for x in kept), len(t) - len(kept), len(p) - len(kept))
-
-
-def _assign(d: np.ndarray) -> list[tuple[int, int]]:
-    n_p, n_t = d.shape
-    transpose = n_p < n_t  # permute over the larger side
-    m = d.T if transpose else d
-    big, small = m.shape
-    if math.perm(big, small) <= 50_000:
-        cols = np.arange(small)
-        best = min(itertools.permutations(range(big), small), key=lambda rows: float(m[list(rows), cols].sum()))
-        pairs = list(zip(best, range(small)))
-    else:
-        pairs = _greedy(m)
-    return [(j, i) for i, j in pairs] if transpose else pairs
-
-
-def _greedy(m: np.ndarray) -> list[tuple[int, int]]:
-    order = np.dstack(np.unravel_index(np.argsort(m, axis=None), m.shape))[0]
-    used_r: set[int] = set()
-    used_c: set[int] = set()
-    out = []
-    for r, c in order:
-        if r not in used_r and c not in used_c:
-            used_r.add(int(r))
-            used_c.add(int(c))
-            out.append((int(r), int(c)))
-    return out
 
 
 def distractor_pixels(scene: Scene, labels: LabelSet) -> dict[str, dict[str, int]]:
@@ -228,12 +164,11 @@ def uv_exposures(rig: RigConfig) -> tuple[float, ...]:
     return tuple(e / exps[0] for e in exps)
 
 
-def render_uv(scene: Scene, exposures: Iterable[float], rng: np.random.Generator) -> list[np.ndarray]:
-    """One UV frame per exposure (white lamp off, a little room light)."""
-    return [
-        render(scene, white=0.0, uv=1.0, ambient=AMBIENT, exposure=e, gain=GAIN, noise=NOISE, rng=rng)
-        for e in exposures
-    ]
+def render_uv(scene: Scene, exposures: Iterable[float], rng: np.random.Generator) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The std frame (white lamp on) and one UV frame per exposure (white lamp off, a little room light)."""
+    look = {"ambient": AMBIENT, "gain": GAIN, "noise": NOISE, "rng": rng}
+    std = render(scene, white=1.0, uv=0.0, exposure=1.0, **look)
+    return std, [render(scene, white=0.0, uv=1.0, exposure=e, **look) for e in exposures]
 
 
 def _rng(task: str, seed: int) -> np.random.Generator:
@@ -319,7 +254,9 @@ def evaluate(
     unknown = [t for t in tasks if t not in TASKS]
     if unknown:
         raise ValueError(f"unknown task(s) {', '.join(unknown)}; expected some of {', '.join(TASKS)}")
-    labeller = Labeller(rig.labels)
+    camera = next(iter(rig.cameras), None)
+    labeller = Labeller(rig.labels, rig.labels.leak_for(camera))
+    paints = rig.cameras[camera].sim.paints if camera is not None else None
     exposures = uv_exposures(rig)
     fuser = Fuser(rig.labels.hdr)
     run = _Run()
@@ -327,10 +264,11 @@ def evaluate(
     for task in tasks:
         run.single[task], run.fused[task] = [], []
         for s in range(seed, seed + scenes):
-            scene = generate_scene(task, s, width, height)
-            frames = render_uv(scene, exposures, _rng(task, s))
-            run.single[task].append(score_scene(scene, labeller.label(frames[0]), match_px))
-            run.fused[task].append(score_scene(scene, labeller.label(fuser.fuse(frames, exposures)), match_px))
+            scene = generate_scene(task, s, width, height, paints=paints)
+            std, frames = render_uv(scene, exposures, _rng(task, s))
+            run.single[task].append(score_scene(scene, labeller.label(frames[0], std), match_px))
+            fused = fuser.fuse(frames, exposures)
+            run.fused[task].append(score_scene(scene, labeller.label(fused, std, over=fuser.over), match_px))
     single = [s for v in run.single.values() for s in v]
     fused = [s for v in run.fused.values() for s in v]
     head = _summary(single)
@@ -353,7 +291,8 @@ def evaluate(
     }
     if hdr_scenes:
         report["hdr_scenes"] = hdr_comparison(
-            rig.labels, tasks=tasks, seeds=range(seed, seed + scenes), width=width, height=height, exposures=exposures
+            rig.labels, tasks=tasks, seeds=range(seed, seed + scenes), width=width, height=height, exposures=exposures,
+            leak=rig.labels.leak_for(camera), paints=paints,
         )
     report["ok"] = all(v is not False for v in report["met"].values())
     report["elapsed_s"] = round(time.perf_counter() - t0, 2)
@@ -370,6 +309,8 @@ def hdr_comparison(
     exposures: Sequence[float] = DEFAULT_EXPOSURES,
     glow_range: tuple[float, float] = HDR_GLOW_RANGE,
     methods: Sequence[str] = ("best", "mertens"),
+    leak: LeakModel | None = None,
+    paints: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Mask IoU of every single exposure against every fusion, on HDR scenes.
 
@@ -379,16 +320,17 @@ def hdr_comparison(
     of each scene (an oracle no fixed setting can beat) and for each method,
     plus the smallest margin of each method over the best *fixed* exposure.
     """
-    labeller = Labeller(labels)
+    labeller = Labeller(labels, leak)
     fusers = {m: Fuser(m) for m in methods}
     rows: list[dict[str, Any]] = []
     seeds = list(seeds)
     for task in tasks:
         for s in seeds:
-            scene = generate_scene(task, s, width, height, glow_range=glow_range)
-            frames = render_uv(scene, exposures, _rng(task, s))
-            singles = [_mean_iou(scene, labeller.label(f)) for f in frames]
-            fused = {m: _mean_iou(scene, labeller.label(f.fuse(frames, exposures))) for m, f in fusers.items()}
+            scene = generate_scene(task, s, width, height, paints=paints, glow_range=glow_range)
+            std, frames = render_uv(scene, exposures, _rng(task, s))
+            singles = [_mean_iou(scene, labeller.label(f, std)) for f in frames]
+            fused = {m: _mean_iou(scene, labeller.label(f.fuse(frames, exposures), std, over=f.over))
+                     for m, f in fusers.items()}
             rows.append({"task": task, "seed": s, "single": singles, "fused": fused})
     single = np.array([r["single"] for r in rows])  # scenes x exposures
     fixed = int(np.argmax(single.mean(axis=0)))
@@ -421,17 +363,30 @@ def _mean_iou(scene: Scene, labels: LabelSet) -> float:
 
 def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd eval-labels`` on the CLI's subcommand parser."""
-    p = sub.add_parser("eval-labels", help="score a rig's label rules against simulated ground truth")
+    p = sub.add_parser(
+        "eval-labels", help="score label rules against ground truth: simulated scenes, or a pair folder's (--dir)",
+        description="Without --dir, render simulated scenes and score --config's rules on them. With --dir DIR "
+        "--labels OUT --gt-classes CLASS=ID,..., score the labels luvd label --dir wrote into OUT against DIR's "
+        "NAME_gt.png (and NAME_kp.json for keypoints).",
+    )
     p.add_argument("--config", type=Path, default=None, help="rig TOML file (default: the embedded simulated rig)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--scenes", type=int, default=4, help="scenes per task (default 4)")
     p.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
+    p.add_argument("--dir", type=Path, default=None, help="a pair folder with ground truth (NAME_gt.png)")
+    p.add_argument("--labels", type=Path, default=None, help="the labels of --dir, from luvd label --dir --out")
+    p.add_argument("--gt-classes", default=None, metavar="CLASS=ID,...",
+                   help="which ground-truth id is which class; CLASS=ID+ID for a union (towel=1+2)")
+    p.add_argument("--match-px", type=float, default=MATCH_PX,
+                   help=f"a keypoint further than this from every true one is false (default {MATCH_PX:g})")
     p.set_defaults(run=_run)
 
 
 async def _run(args: argparse.Namespace) -> int:
-    """Exit 0 when every target is met, 1 when one is missed."""
+    """Exit 0 when every target is met, 1 when one is missed (the simulated mode); 0 once scored (--dir)."""
     cv2.setNumThreads(1)
+    if args.dir is not None or args.labels is not None or args.gt_classes is not None:
+        return _run_folder(args)
     if args.scenes < 1:
         raise SystemExit("luvd eval-labels: --scenes must be at least 1")
     report = evaluate(load_rig(args.config), scenes=args.scenes, seed=args.seed)
@@ -440,6 +395,33 @@ async def _run(args: argparse.Namespace) -> int:
     else:
         _print_report(report)
     return 0 if report["ok"] else 1
+
+
+def _run_folder(args: argparse.Namespace) -> int:
+    if args.dir is None or args.labels is None or args.gt_classes is None:
+        raise LuvdError("luvd eval-labels: --dir, --labels and --gt-classes go together")
+    report = score_folder(args.dir, args.labels, parse_gt_classes(args.gt_classes), match_px=args.match_px)
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"luvd eval-labels: {report['pairs']} pairs of {report['dir']}")
+    for col in ("class", "IoU pooled", "IoU per image", "false pos / true area", "false neg / true area", "images"):
+        table.add_column(col)
+    for cls, c in report["classes"].items():
+        table.add_row(cls, _fmt(c["iou"], 4), _fmt(c["iou_mean"], 4), _fmt(c["fp_ratio"], 4), _fmt(c["fn_ratio"], 4),
+                      str(c["images"]))
+    console = Console()
+    console.print(table)
+    for cls, k in report["keypoints"].items():
+        console.print(
+            f"keypoints {cls}: {k['matched']} matched, error {_fmt(k['err_px_mean'], 2)} px mean, "
+            f"{_fmt(k['err_px_max'], 2)} max; {k['missing']} missing, {k['false']} false "
+            f"({k['false_per_30_images']} per 30 images)"
+        )
+    return 0
 
 
 def _fmt(x: Any, digits: int = 3) -> str:

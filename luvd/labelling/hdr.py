@@ -26,12 +26,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Literal
 
 import cv2
 import numpy as np
 
-__all__ = ["METHODS", "SATURATED_AT", "Fuser", "bench_hdr", "fuse"]
+__all__ = ["METHODS", "SATURATED_AT", "Fuser", "Over", "bench_hdr", "fuse"]
 
 Method = Literal["first", "mertens", "best"]
 METHODS: tuple[str, ...] = ("first", "mertens", "best")
@@ -55,6 +56,16 @@ def fuse(images: Sequence[np.ndarray], exposures: Sequence[float], method: str) 
     keeps a :class:`Fuser`, which reuses its buffers and Mertens object.
     """
     return Fuser(method).fuse(images, exposures)
+
+
+@dataclass(frozen=True, slots=True)
+class Over:
+    """Pixels of a fused image that are brighter than 255 on the reference scale."""
+
+    #: Flat pixel indices (row * width + column).
+    index: np.ndarray
+    #: Their brightest channel on the reference scale, uint16.
+    value: np.ndarray
 
 
 class Fuser:
@@ -88,10 +99,18 @@ class Fuser:
         self._scaled: np.ndarray | None = None  # uint8 H x W x 3: a longer exposure, scaled down
         self._ok: np.ndarray | None = None  # uint8 H x W: unclipped pixels of one exposure
         self._any_ok: np.ndarray | None = None  # uint8 H x W: unclipped in the reference or a longer one
+        self.over: Over | None = None
 
     def fuse(self, images: Sequence[np.ndarray], exposures: Sequence[float]) -> np.ndarray:
-        """Fuse ``images`` (taken at ``exposures``) with this fuser's method."""
+        """Fuse ``images`` (taken at ``exposures``) with this fuser's method.
+
+        After a ``best`` fusion, :attr:`over` holds the pixels brought back
+        into range and their true brightness on the reference scale (None
+        if there were none): the labeller cuts bright parts on their real
+        profile, not on one flattened to 255.
+        """
         _check(images, exposures)
+        self.over = None
         if self.method == "first" or len(images) == 1:
             return images[0]
         if self.method == "mertens":
@@ -137,6 +156,8 @@ class Fuser:
         ref = float(exposures[0])
         out = images[0].copy()
         scaled, ok, any_ok = self._buffers(out.shape)
+        over_idx: list[np.ndarray] = []
+        over_v: list[np.ndarray] = []
         _unsaturated(images[0], any_ok)
         longer = sorted((i for i in range(1, len(images)) if exposures[i] > ref), key=lambda i: exposures[i])
         for i in longer:  # ascending, so the longest unclipped exposure is written last
@@ -164,7 +185,13 @@ class Fuser:
                 continue
             pts = pts.reshape(-1, 2)  # (x, y) rows
             idx = pts[:, 1].astype(np.intp) * out.shape[1] + pts[:, 0]
-            flat[idx] = _recover(_flat(images[i])[idx], ref / float(exposures[i]))
+            flat[idx], peak = _recover(_flat(images[i])[idx], ref / float(exposures[i]))
+            over = peak > 255.0
+            if over.any():
+                over_idx.append(idx[over])
+                over_v.append(peak[over])
+        if over_idx:
+            self.over = Over(np.concatenate(over_idx), np.minimum(np.concatenate(over_v), 65535.0).astype(np.uint16))
         return out
 
 
@@ -177,19 +204,20 @@ def _flat(img: np.ndarray) -> np.ndarray:
     return img.reshape(-1, 3) if img.flags.c_contiguous else np.ascontiguousarray(img).reshape(-1, 3)
 
 
-def _recover(vals: np.ndarray, gain: float) -> np.ndarray:
-    """Clipped pixels from a shorter exposure, on the reference scale.
+def _recover(vals: np.ndarray, gain: float) -> tuple[np.ndarray, np.ndarray]:
+    """Clipped pixels from a shorter exposure, on the reference scale, and their true brightness.
 
     ``vals`` is (pixels, 3) uint8 of that exposure and ``gain`` its factor
     to the reference scale. Scaled up, where a pixel's brightest channel
     exceeds 255 all three are divided by the same factor: hue and
     saturation of the real glow, V = 255. Clipping each channel alone would
-    bend the hue toward the clipped ones and wash the saturation out.
+    bend the hue toward the clipped ones and wash the saturation out. The
+    brightest channel before that division is returned too.
     """
     chosen = vals.astype(np.float32) * np.float32(gain)
     peak = np.maximum(np.maximum(chosen[:, 0], chosen[:, 1]), chosen[:, 2])  # far faster than max(axis=1)
     chosen *= (255.0 / np.maximum(peak, 255.0))[:, None]
-    return np.rint(chosen).astype(np.uint8)
+    return np.rint(chosen).astype(np.uint8), peak
 
 
 def _check(images: Sequence[np.ndarray], exposures: Sequence[float]) -> None:

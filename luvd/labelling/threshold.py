@@ -1,17 +1,42 @@
-"""Colour thresholds on a UV image: the masks and keypoints of every class.
+"""Colour thresholds on a UV image and its std image: the masks and keypoints of every class.
+
+Two things a threshold on the UV image alone gets wrong, and what this does
+about them:
+
+- *Look-alikes.* The UV lamps leak some visible light, so an inert red
+  block shows up red under UV. What inert surfaces show is predicted from
+  the std image by the camera's leak model (:class:`~luvd.config.LeakModel`)
+  and subtracted first: what is left is glow. A painted part is nearly
+  colourless under white light, so its glow survives; a look-alike has its
+  colour in both images and vanishes. (White cloth's blue glow from optical
+  brighteners is real glow: hue ranges keep it out.)
+- *Blurred rims, and paint both dim and bright.* A global V floor just above
+  the noise takes every blurred edge pixel as paint; one high enough for
+  bright paint on white misses dim paint on dark cloth. A class with a
+  ``cut`` keeps the pixels that reach that fraction of the brightest glow of
+  their class around them (the half maximum, 0.5, is where a blurred edge
+  crosses the true outline), for parts whose peak reaches ``peak_v``.
+- *Paint on paint.* Where a dot of one paint sits on a part painted with
+  another, the border pixels mix both glows into a hue of neither (pink on
+  yellow passes for red). A class painted ``on`` another is unmixed from it
+  by colour near its parts, and no third class may claim those pixels.
 
 The paper took 125-221 ms per image; this takes a few milliseconds on one
 core at 1280x720, by doing each expensive thing once per image and nothing
-per pixel in Python:
+per pixel in Python, with work that does not grow with the image's content:
 
-- one HSV conversion and one channel split for all classes;
+- one leak subtraction (two matrix transforms), one HSV conversion and one
+  channel split for all classes;
 - hue ranges as single-channel ``inRange`` on H (wrapping ranges as two),
   and each distinct S/V floor as one threshold pair shared by the classes
   that use it, instead of a three-channel ``inRange`` per range;
+- a class's local peaks as one maximum filter (a dilation) per class;
 - blobs from contours, not from a full-image connected-components pass:
   paint is sparse, so tracing its outlines costs a fraction of labelling
   every pixel. Areas come from the filled outlines (exact pixel counts for
-  the blobs that decide anything), centroids from their moments.
+  the blobs that decide anything), centroids from their moments. Speckle
+  (more than :data:`BLOB_BUDGET` outlines) takes one connected-components
+  pass instead, whose cost is bounded by the image.
 
 OpenCV is kept to one thread (``cv2.setNumThreads(1)`` by the caller that
 owns the process): several labellers share a machine with the daemon.
@@ -19,16 +44,20 @@ owns the process): several labellers share a machine with the daemon.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from ..config.labels import HsvRange, LabelClass, LabelConfig
+from ..config.labels import HsvRange, LabelClass, LabelConfig, LeakModel
+from .hdr import Over
 
 #: A pixel with any channel at or above this counts as saturated.
 SATURATED = 255
+#: Outlines per class traced one by one; beyond this, one connected-components pass.
+BLOB_BUDGET = 256
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,20 +101,30 @@ class _Rule:
     groups: tuple[tuple[tuple[int, int, int, int], tuple[_HueBand, ...]], ...]
     open_kernel: np.ndarray | None
     close_kernel: np.ndarray | None
+    #: The window a pixel's local peak is taken over (with ``cfg.cut``).
+    peak_kernel: np.ndarray | None
+    #: For a class painted ``on`` another: the 1 x 3 filter that gives its glow with the other's taken out,
+    #: and the hue bands from its own hue to the other's, where the border pixels' mixed hues lie.
+    unmix: np.ndarray | None = None
+    mix_bands: tuple[_HueBand, ...] = ()
 
 
 class Labeller:
-    """Turns UV images into labels with one label config; reusable across images.
+    """Turns UV images (and their std images) into labels with one label config; reusable across images.
 
-    It keeps its channel buffers from one image to the next (fresh pages
-    cost more than the split itself), so one Labeller serves one thread.
+    ``leak`` is the camera's leak model (``cfg.leak_for(camera)``); without
+    one, labels come from the UV image alone. It keeps its channel buffers
+    from one image to the next (fresh pages cost more than the split
+    itself), so one Labeller serves one thread.
     """
 
-    def __init__(self, cfg: LabelConfig) -> None:
+    def __init__(self, cfg: LabelConfig, leak: LeakModel | None = None) -> None:
         self.cfg = cfg
+        self.leak = leak
         self.threshold_hash = cfg.threshold_hash()
-        self._rules = [_compile(name, c) for name, c in cfg.classes.items()]
+        self._rules = [_compile(name, c, cfg) for name, c in cfg.classes.items()]
         self._planes: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._ratio = None if leak is None else np.diag(np.asarray(leak.ratio, np.float32))
 
     def _buffers(self, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         if self._planes is None or self._planes[0].shape != shape:
@@ -94,21 +133,54 @@ class Labeller:
         assert self._planes is not None
         return self._planes
 
-    def label(self, uv: np.ndarray) -> LabelSet:
-        """Label one UV image (BGR uint8, already fused if there were several exposures)."""
+    def label(self, uv: np.ndarray, std: np.ndarray | None = None, *, over: Over | None = None) -> LabelSet:
+        """Label one UV image (BGR uint8, already fused if there were several exposures).
+
+        ``std`` is the pair's std image; a labeller with a leak model needs it.
+        ``over`` is what the fusion brought back into range (:attr:`Fuser.over`):
+        parts brighter than 255 are cut on their true glow.
+        """
         t0 = time.perf_counter()
-        if uv.ndim != 3 or uv.shape[2] != 3 or uv.dtype != np.uint8:
-            raise ValueError(f"expected a BGR uint8 image, got shape {uv.shape} dtype {uv.dtype}")
+        _check_image("UV image", uv)
+        if self.leak is not None:
+            if std is None:
+                raise ValueError("this labeller subtracts the UV lamps' leak, predicted from the std image: pass std")
+            _check_image("std image", std)
+            if std.shape != uv.shape:
+                raise ValueError(f"the std image is {std.shape[1]}x{std.shape[0]} but the UV image {uv.shape[1]}x{uv.shape[0]}")
+            uv = self.glow(uv, std)
         hsv, h, s, v = self._buffers(uv.shape)
         cv2.cvtColor(uv, cv2.COLOR_BGR2HSV, dst=hsv)
         cv2.split(hsv, [h, s, v])
         floors: dict[tuple[int, int, int, int], np.ndarray] = {}
-        image = _Image(v)
-        out: dict[str, ClassLabel] = {}
+        value = v if over is None else _true_value(v, over)
+        raws = {rule.name: self._threshold(rule, h, s, v, floors, value) for rule in self._rules}
         for rule in self._rules:
-            raw = self._threshold(rule, h, s, v, floors)
-            out[rule.name] = _finish(rule, raw, image)
+            if rule.unmix is not None:
+                raws[rule.name], zone = _painted_on(rule, uv, h, v, raws[rule.name])
+                for other in self._rules:
+                    if other.name not in (rule.name, rule.cfg.on):
+                        cv2.bitwise_and(raws[other.name], cv2.bitwise_not(zone), dst=raws[other.name])
+                # A marker is part of what it is painted on: the towel's mask holds its corner dots.
+                partner = raws[rule.cfg.on]
+                raws[rule.cfg.on] = cv2.bitwise_or(partner, raws[rule.name])
+        image = _Image(v)
+        out = {rule.name: _finish(rule, raws[rule.name], image) for rule in self._rules}
         return LabelSet(out, (time.perf_counter() - t0) * 1e3)
+
+    def glow(self, uv: np.ndarray, std: np.ndarray) -> np.ndarray:
+        """The UV image less what the leak model says inert surfaces show: the glow alone.
+
+        The leak's level follows the UV lamps' light on the scene, which
+        changes with how far they are, so the model is scaled to each pair:
+        by the median, over a sparse grid of inert-looking pixels, of what
+        they show under UV against what the model predicts.
+        """
+        if self._ratio is None:
+            return uv
+        scale = _leak_scale(uv, std, self._ratio)
+        lit = cv2.transform(std, self._ratio * scale)
+        return cv2.subtract(uv, lit, dst=lit)
 
     def _threshold(
         self,
@@ -117,6 +189,7 @@ class Labeller:
         s: np.ndarray,
         v: np.ndarray,
         floors: dict[tuple[int, int, int, int], np.ndarray],
+        value: np.ndarray,
     ) -> np.ndarray:
         mask: np.ndarray | None = None
         for box, bands in rule.groups:
@@ -131,6 +204,8 @@ class Labeller:
             both = cv2.bitwise_and(hue, sv, dst=hue)
             mask = both if mask is None else cv2.bitwise_or(mask, both, dst=mask)
         assert mask is not None
+        if rule.peak_kernel is not None and rule.unmix is None:
+            mask = _local_cut(rule, mask, value)
         roi = rule.cfg.roi
         if roi is not None:
             x, y, w, hh = roi
@@ -140,7 +215,7 @@ class Labeller:
         return mask
 
 
-def _compile(name: str, cfg: LabelClass) -> _Rule:
+def _compile(name: str, cfg: LabelClass, labels: LabelConfig) -> _Rule:
     groups: dict[tuple[int, int, int, int], list[_HueBand]] = {}
     for r in cfg.ranges:
         box = (max(r.s[0], cfg.min_s), r.s[1], max(r.v[0], cfg.min_v), r.v[1])
@@ -152,7 +227,134 @@ def _compile(name: str, cfg: LabelClass) -> _Rule:
         groups=tuple((box, tuple(b)) for box, b in groups.items()),
         open_kernel=np.ones((c.open_px, c.open_px), np.uint8) if c.open_px > 1 else None,
         close_kernel=np.ones((c.close_px, c.close_px), np.uint8) if c.close_px > 1 else None,
+        peak_kernel=None if cfg.cut is None else np.ones((2 * cfg.peak_radius_px + 1,) * 2, np.uint8),
+        unmix=None if cfg.on is None else _unmixing(cfg, labels.classes[cfg.on]),
+        mix_bands=() if cfg.on is None else _mixing_arc(cfg, labels.classes[cfg.on]),
     )
+
+
+def _unmixing(cfg: LabelClass, under: LabelClass) -> np.ndarray:
+    """The row that reads a pixel's share of ``cfg``'s glow where it may mix with ``under``'s.
+
+    Least squares on the two colours: a pixel that is pure ``cfg`` paint
+    reads its V, one that is pure ``under`` paint reads 0, and a border
+    pixel reads its share of the first.
+    """
+    assert cfg.glow is not None and under.glow is not None
+    colours = np.array([cfg.glow, under.glow], np.float64).T  # 3 x 2
+    return np.linalg.pinv(colours)[0].astype(np.float32).reshape(1, 3)
+
+
+def _mixing_arc(cfg: LabelClass, under: LabelClass) -> tuple[_HueBand, ...]:
+    """The hues a mix of the two glows can take: the shorter way round from one hue range to the other."""
+    a, b = _centre(cfg.ranges[0].h), _centre(under.ranges[0].h)
+    d = (b - a + 90) % 180 - 90
+    lo, hi = (a, a + d) if d > 0 else (a + d, a)
+    lo, hi = int(math.floor(lo)) % 180, int(math.ceil(hi)) % 180
+    return (_HueBand(lo, hi),) if lo <= hi else (_HueBand(lo, 180), _HueBand(0, hi))
+
+
+def _centre(h: tuple[int, int]) -> float:
+    lo, hi = h
+    return (lo + ((hi - lo) % 180) / 2) % 180
+
+
+_OPEN_2 = np.ones((2, 2), np.uint8)
+
+
+def _painted_on(
+    rule: _Rule, glow: np.ndarray, h: np.ndarray, v: np.ndarray, candidate: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The mask of a class painted on another, and the zone around its parts.
+
+    The zone is its bright candidates (opened, so lone noisy pixels make
+    none) grown by the peak radius: there only the two paints meet, so the
+    unmixed glow is exact; the local cut then runs on that glow.
+    """
+    cfg = rule.cfg
+    assert cfg.cut is not None and rule.unmix is not None and rule.peak_kernel is not None
+    _, strong = cv2.threshold(v, max(cfg.peak_v, 1) - 1, 255, cv2.THRESH_BINARY)
+    cv2.bitwise_and(strong, candidate, dst=strong)
+    zone = cv2.dilate(cv2.morphologyEx(strong, cv2.MORPH_OPEN, _OPEN_2), rule.peak_kernel)
+    share = cv2.transform(glow, rule.unmix)
+    peak = cv2.dilate(cv2.bitwise_and(share, share, mask=candidate), rule.peak_kernel)
+    keep = cv2.compare(share, cv2.convertScaleAbs(peak, alpha=cfg.cut), cv2.CMP_GE)
+    cv2.bitwise_and(keep, zone, dst=keep)
+    mixed = candidate.copy()
+    for band in rule.mix_bands:
+        cv2.bitwise_or(mixed, cv2.inRange(h, band.lo, band.hi), dst=mixed)
+    cv2.bitwise_and(keep, mixed, dst=keep)
+    if cfg.peak_v > 0:
+        _, bright = cv2.threshold(peak, cfg.peak_v - 1, 255, cv2.THRESH_BINARY)
+        cv2.bitwise_and(keep, bright, dst=keep)
+    return keep, zone
+
+
+def _true_value(v: np.ndarray, over: Over) -> np.ndarray:
+    """The glow's V, 16 bits wide, with the pixels the fusion compressed at their true brightness.
+
+    (The leak is not taken from them: next to glow that bright it is noise.)
+    """
+    wide = v.astype(np.uint16)
+    flat = wide.reshape(-1)
+    flat[over.index] = np.maximum(flat[over.index], over.value)
+    return wide
+
+
+def _local_cut(rule: _Rule, mask: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Keep the pixels at ``cut`` of their class's local glow peak, where that peak reaches ``peak_v``.
+
+    The local peak is a maximum filter of the class's candidate glow: a
+    square window, separable, so its cost does not depend on the content.
+    ``v`` is 8 or 16 bits (a fused image's true brightness).
+    """
+    cfg = rule.cfg
+    assert cfg.cut is not None
+    glow = cv2.bitwise_and(v, v, mask=mask)
+    peak = cv2.dilate(glow, rule.peak_kernel)
+    level = cv2.convertScaleAbs(peak, alpha=cfg.cut) if v.dtype == np.uint8 else cv2.multiply(peak, cfg.cut)
+    keep = cv2.compare(glow, level, cv2.CMP_GE)
+    cv2.bitwise_and(keep, mask, dst=keep)
+    if cfg.peak_v > 0:
+        cv2.bitwise_and(keep, cv2.compare(peak, float(cfg.peak_v), cv2.CMP_GE), dst=keep)
+    return keep
+
+
+#: Every how many pixels, along each axis, the leak's scale is sampled.
+LEAK_GRID = 12
+#: The scale a pair's leak may take, against the calibrated one.
+LEAK_SCALE = (0.5, 2.0)
+
+
+def _leak_scale(uv: np.ndarray, std: np.ndarray, ratio: np.ndarray) -> float:
+    """How much brighter this pair's leak is than the calibrated one, from pixels that do not glow.
+
+    Each sampled pixel's brightest channel under UV over its predicted
+    leak; glow only adds light, so the pixels that glow have ratios far
+    above the rest and the median of those below twice the current guess
+    (from 1, twice) settles on the inert ones, however much is painted.
+    """
+    s = std[::LEAK_GRID, ::LEAK_GRID].reshape(-1, 3).astype(np.float32) @ ratio
+    u = uv[::LEAK_GRID, ::LEAK_GRID].reshape(-1, 3).astype(np.float32)
+    c = np.argmax(s, axis=1)
+    rows = np.arange(len(s))
+    pred, seen = s[rows, c], u[rows, c]
+    ok = (pred >= 4.0) & (seen < 250)
+    if np.count_nonzero(ok) < 50:
+        return 1.0
+    r = seen[ok] / pred[ok]
+    scale = 1.0
+    for _ in range(2):
+        inert = r[r < 2.0 * scale]
+        if inert.size < 50:
+            break
+        scale = float(np.median(inert))
+    return float(np.clip(scale, *LEAK_SCALE))
+
+
+def _check_image(what: str, image: np.ndarray) -> None:
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"expected the {what} as BGR uint8, got shape {image.shape} dtype {image.dtype}")
 
 
 def _bands(r: HsvRange) -> list[_HueBand]:
@@ -227,6 +429,8 @@ def _blobs(
     """
     min_area = cfg.cleanup.min_area_px
     contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if len(contours) > BLOB_BUDGET:
+        return _blobs_by_components(mask, cfg)
     out = mask.copy()
     keypoints: list[tuple[float, float]] = []
     kept: list[np.ndarray] = []
@@ -238,8 +442,10 @@ def _blobs(
             continue  # a hole: its blob decides
         rect = cv2.boundingRect(c)
         if min_area > 0:
+            # An upper bound on the blob's pixels (Pick's theorem, the outline's length for its lattice points):
+            # a speck below the floor by it is dropped without counting.
             estimate = cv2.contourArea(c) + cv2.arcLength(c, True) / 2 + 1
-            if estimate < 4 * min_area and _pixels(mask, c, rect) < min_area:
+            if estimate < min_area or (estimate < 4 * min_area and _pixels(mask, c, rect) < min_area):
                 dropped.append(c)
                 continue
         kept.append(c)
@@ -252,6 +458,29 @@ def _blobs(
     if cfg.cleanup.fill_holes and kept:
         cv2.drawContours(out, kept, -1, 255, thickness=cv2.FILLED)
     return out, keypoints, ((x0, y0, x1 - x0, y1 - y0) if x1 >= 0 else None)
+
+
+def _blobs_by_components(
+    mask: np.ndarray, cfg: LabelClass
+) -> tuple[np.ndarray, list[tuple[float, float]], tuple[int, int, int, int] | None]:
+    """:func:`_blobs` for speckle: one connected-components pass, whatever the number of blobs."""
+    n, labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
+    keep = stats[:, cv2.CC_STAT_AREA] >= max(cfg.cleanup.min_area_px, 1)
+    keep[0] = False
+    lut = np.where(keep, 255, 0).astype(np.uint8)
+    out = lut[labels]
+    kept = np.flatnonzero(keep)
+    if cfg.cleanup.fill_holes and kept.size:
+        outer, _ = cv2.findContours(out, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(out, outer, -1, 255, thickness=cv2.FILLED)
+    keypoints = [(float(x), float(y)) for x, y in centroids[kept]] if cfg.kind == "keypoints" else []
+    if not kept.size:
+        return out, keypoints, None
+    st = stats[kept]
+    x0, y0 = int(st[:, cv2.CC_STAT_LEFT].min()), int(st[:, cv2.CC_STAT_TOP].min())
+    x1 = int((st[:, cv2.CC_STAT_LEFT] + st[:, cv2.CC_STAT_WIDTH]).max())
+    y1 = int((st[:, cv2.CC_STAT_TOP] + st[:, cv2.CC_STAT_HEIGHT]).max())
+    return out, keypoints, (x0, y0, x1 - x0, y1 - y0)
 
 
 def _blob(mask: np.ndarray, c: np.ndarray, rect: tuple[int, int, int, int]) -> np.ndarray:

@@ -50,7 +50,8 @@ from .. import __version__, protocol
 from ..config import CameraConfig, load_rig
 from ..dataset import DatasetWriter, Item
 from ..errors import LuvdError
-from ..sim.scene import PAINTS, TASKS, Scene, generate_scene, render
+from ..sim.scene import TASKS, Scene, generate_scene, resolve_paints
+from ..sim.shots import camera_frames
 
 __all__ = [
     "CAMERA",
@@ -78,12 +79,6 @@ RIG: Final = "sim"
 CAMERA: Final = "cam0"
 #: Keypoint classes (the rest are masks), as the simulated rig labels them.
 KEYPOINT_CLASSES: Final = frozenset({"towel_corner"})
-#: Lamp outputs of a settled capture: std is white light alone, UV is UV alone (white_first ordering).
-_STD_LAMPS: Final = {"white": 1.0, "uv": 0.0}
-_UV_LAMPS: Final = {"white": 0.0, "uv": 1.0}
-#: Driver units of the simulated camera (luvd.cameras.sim): exposure in % of the frame, gain 20 = 1x.
-_EXPOSURE_FULL: Final = 100.0
-_GAIN_NOMINAL: Final = 20.0
 
 
 class HeldOutError(LuvdError):
@@ -134,14 +129,10 @@ def scene_pair(
     generator is seeded from the scene's seed, so the images, like the
     layout, are the same every time.
     """
-    scene = generate_scene(task, seed, width, height, painted=False)
+    scene = generate_scene(task, seed, width, height, painted=False, paints=camera.sim.paints)
     rng = np.random.default_rng([seed, 0x7E57])
-    look = {"ambient": camera.sim.ambient, "noise": camera.sim.noise, "rng": rng}
-    std_gain = camera.std_gain / _GAIN_NOMINAL
-    uv_gain = camera.uv_gain / _GAIN_NOMINAL
-    std = render(scene, **_STD_LAMPS, exposure=_factor(camera.std_exposure), gain=std_gain, **look)
     uv_exposures = list(camera.uv_exposures) if all_uv else list(camera.uv_exposures[:1])
-    uvs = [render(scene, **_UV_LAMPS, exposure=_factor(e), gain=uv_gain, **look) for e in uv_exposures]
+    std, uvs = camera_frames(scene, camera, rng, uv_exposures=uv_exposures)
     t = time.time() if now is None else now
     pair_id = testset_pair_id(task, seed, width, height)
     shot = protocol.CameraShot(
@@ -156,6 +147,7 @@ def scene_pair(
         white_balance_k=camera.white_balance_k,
         verify={"white_ratio": 1.0, "uv_ratio": 1.0, "motion": 0.0},
     )
+    classes = list(resolve_paints(camera.sim.paints))
     meta = {"ground_truth": True, "task": task, "seed": int(seed), "painted": False, "source": f"luvd testset {__version__}"}
     pair = protocol.PairMessage(
         pair_id=pair_id, seq=index, rig=RIG, robot=ROBOT, request_id=f"{ROBOT}:{task}:{seed}", t_request=t,
@@ -164,7 +156,7 @@ def scene_pair(
     labels = protocol.LabelMessage(
         pair_id=pair_id, seq=index, rig=RIG, robot=ROBOT, worker=GROUND_TRUTH,
         labeller_version=f"sim-ground-truth {__version__}", threshold_hash=GROUND_TRUTH, hdr="first",
-        t_labelled=t, label_ms=0.0, cameras={CAMERA: _truth(scene)},
+        t_labelled=t, label_ms=0.0, cameras={CAMERA: _truth(scene, classes)},
     )
     return GroundTruthPair(pair, labels, scene)
 
@@ -174,15 +166,11 @@ def testset_pair_id(task: str, seed: int, width: int, height: int) -> str:
     return hashlib.md5(f"luvd-testset/{task}/{seed}/{width}x{height}".encode()).hexdigest()
 
 
-def _factor(exposure: float) -> float:
-    return min(max(float(exposure), 0.0), _EXPOSURE_FULL) / _EXPOSURE_FULL
-
-
-def _truth(scene: Scene) -> protocol.CameraLabels:
+def _truth(scene: Scene, names: Sequence[str]) -> protocol.CameraLabels:
     """Every class's true mask and keypoints; classes the scene lacks get an empty mask."""
     h, w = scene.height, scene.width
     classes: dict[str, protocol.ClassLabels] = {}
-    for cls in PAINTS:
+    for cls in names:
         truth = scene.masks.get(cls)
         mask = np.zeros((h, w), np.uint8) if truth is None else truth.astype(np.uint8) * 255
         area = int(np.count_nonzero(mask))

@@ -1,4 +1,10 @@
-"""A simulated scene as the daemon would publish it: one verified camera shot, for benches that play the daemon."""
+"""A simulated scene shot as a rig's camera would: its std frame and its UV exposures.
+
+The simulated camera (:mod:`luvd.cameras.sim`) integrates the lamps over
+each exposure; a settled capture is white light alone for the std frame
+and UV alone for each UV frame, which is what these give without a clock.
+Exposures are the driver's units: percent of the frame period, gain 20 = 1x.
+"""
 
 from __future__ import annotations
 
@@ -6,11 +12,34 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..config import CameraConfig
 from ..protocol import CameraShot
 from .scene import Scene, render
 
+__all__ = ["EXPOSURE_FULL", "GAIN_NOMINAL", "camera_frames", "painted_shot"]
+
+#: Driver units of the simulated camera: exposure in percent of the frame period, gain 20 is 1x.
+EXPOSURE_FULL = 100.0
+GAIN_NOMINAL = 20.0
 #: How the benches light a scene: the sim's nominal ambient leak and read noise, gain 1.
 _LOOK = {"ambient": 0.02, "gain": 1.0, "noise": 2.0}
+
+
+def _factor(exposure: float) -> float:
+    return min(max(float(exposure), 0.0), EXPOSURE_FULL) / EXPOSURE_FULL
+
+
+def camera_frames(
+    scene: Scene, camera: CameraConfig, rng: np.random.Generator, *, uv_exposures: Sequence[float] | None = None
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The std frame and one UV frame per exposure (the camera's own unless given), with its room light and noise."""
+    look = {"ambient": camera.sim.ambient, "noise": camera.sim.noise, "rng": rng}
+    std = render(scene, white=1.0, uv=0.0, exposure=_factor(camera.std_exposure),
+                 gain=camera.std_gain / GAIN_NOMINAL, **look)
+    exposures = camera.uv_exposures if uv_exposures is None else uv_exposures
+    uv = [render(scene, white=0.0, uv=1.0, exposure=_factor(e), gain=camera.uv_gain / GAIN_NOMINAL, **look)
+          for e in exposures]
+    return std, uv
 
 
 def painted_shot(

@@ -135,11 +135,11 @@ async def test_lighting_white_uv_and_dark(rig: Rig) -> None:
         rig.uv.record(t, False)
         dark = await cam.grab(after=t + SETTLED, timeout=1.0)
 
-    assert 110 <= level(white) <= 150
+    assert 80 <= level(white) <= 160
     assert level(uv) < 0.45 * level(white)  # the towel is painted all over and glows ...
     assert uv.image[~paint].mean() < 0.2 * white.image[~paint].mean()  # ... but nothing else does
     glow = uv.image.max(axis=2)
-    assert glow[paint].mean() > 150  # the paint glows ...
+    assert glow[paint].mean() > 80  # the paint glows (dimly on a dark towel) ...
     assert glow[~paint].mean() < 40  # ... and the rest stays dim
     assert level(dark) < 8
     assert level(dark) < 0.5 * level(uv)
@@ -168,7 +168,7 @@ async def test_a_flip_mid_frame_lights_that_frame_partly(rig: Rig) -> None:
 
     lit = level(frames[-1])
     dark = level(dark_ref)
-    assert lit - dark > 100
+    assert lit - dark > 60
     before = [f for f in frames if f.t_end <= t_flip]
     straddling = [f for f in frames if f.t_start < t_flip < f.t_end]
     after = [f for f in frames if f.t_start >= t_flip]

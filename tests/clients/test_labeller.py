@@ -209,16 +209,17 @@ async def worker_processes(
                 await proc.wait()
 
 
-def expected_labels(cfg: RigConfig, camera: protocol.CameraShot) -> dict[str, Any]:
-    """What :class:`Labeller` itself makes of the camera's fused UV image."""
-    fused = Fuser(cfg.labels.hdr).fuse(camera.uv, camera.uv_exposures)
-    return Labeller(cfg.labels).label(fused).classes
+def expected_labels(cfg: RigConfig, name: str, camera: protocol.CameraShot) -> dict[str, Any]:
+    """What :class:`Labeller` itself makes of the camera's fused UV image and its std image, with its leak model."""
+    fuser = Fuser(cfg.labels.hdr)
+    fused = fuser.fuse(camera.uv, camera.uv_exposures)
+    return Labeller(cfg.labels, cfg.labels.leak_for(name)).label(fused, camera.std, over=fuser.over).classes
 
 
 def assert_matches(cfg: RigConfig, label: protocol.LabelMessage, cameras: dict[str, protocol.CameraShot]) -> None:
     assert label.cameras.keys() == cameras.keys()
     for name, camera in cameras.items():
-        want = expected_labels(cfg, camera)
+        want = expected_labels(cfg, name, camera)
         got = label.cameras[name]
         assert got.shape == camera.uv[0].shape[:2]
         assert got.classes.keys() == want.keys() == cfg.labels.classes.keys()

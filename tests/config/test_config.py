@@ -582,6 +582,8 @@ def _doc_tables() -> dict[str, dict[str, list[str]]]:
 def _toml_type(annotation: Any) -> str:
     args = [a for a in typing.get_args(annotation) if a is not type(None)]
     origin = typing.get_origin(annotation)
+    if origin is typing.Annotated:  # a constrained type (Name): what it constrains
+        return _toml_type(args[0])
     if origin is typing.Literal:
         return "string"
     if origin in (list, tuple):

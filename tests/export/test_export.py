@@ -59,6 +59,7 @@ def test_coco_files_load_in_pycocotools_and_match_the_dataset(dataset: Path, tmp
     ds = open_dataset(dataset)
     written = coco_export(ds, tmp_path, labels=load_rig().labels, seed=3)
     seen: set[str] = set()
+    keypoints_seen = 0
     for name, path in written.items():
         coco = COCO(str(path))
         cats = {c["name"]: c for c in coco.loadCats(coco.getCatIds())}
@@ -77,10 +78,15 @@ def test_coco_files_load_in_pycocotools_and_match_the_dataset(dataset: Path, tmp
                 if cls == "towel_corner":
                     points = np.array(ann["keypoints"]).reshape(-1, 3)
                     found = item.keypoints("cam0", cls)
-                    assert ann["num_keypoints"] == len(found) == 4
-                    assert np.allclose(points[:, :2], found, atol=0.01) and (points[:, 2] == 2).all()
+                    n = len(found)
+                    assert ann["num_keypoints"] == n and len(points) == 4  # padded to the expected count
+                    keypoints_seen += n
+                    assert np.allclose(points[:n, :2], np.asarray(found).reshape(-1, 2), atol=0.01)
+                    assert (points[:n, 2] == 2).all()
+                    assert (points[n:] == 0).all()  # the rest not labelled (visibility 0)
     labelled = {item.pair_id for item in ds.filter(labelled=True)}
     assert seen == labelled and len(labelled) == LABELLED  # unlabelled pairs are left out
+    assert keypoints_seen > 0
 
 
 def test_splits_are_by_pair_and_follow_the_seed(dataset: Path, tmp_path: Path) -> None:

@@ -1,15 +1,12 @@
-"""Automatic exposure and threshold picking, against the simulator's ground truth.
+"""Calibration on pooled pairs, judged on held-out scenes against the simulator's ground truth.
 
-The yardstick is the hand-tuned ``[labels]`` of deploy/rigs/sim.toml: on
-simulated scenes of every task, labels from the thresholds calibration picks
-must be as good as labels from the hand-tuned ones (within 0.02 IoU, mean
-per class), both measured against the scenes' ground-truth masks.
+Calibration never sees ground truth; every check here labels scenes it
+did not calibrate on and scores the labels against the truth.
 """
 
 from __future__ import annotations
 
 import argparse
-import re
 import shutil
 import subprocess
 import sys
@@ -32,272 +29,229 @@ from luvd.labelling.calibrate import (
     calibrate,
     capture_sweep,
     labels_section,
+    load_pairs,
     load_sweep,
-    load_sweep_dir,
     parse_hints,
     render_report,
-    save_sweep,
+    save_sweeps,
     update_rig_text,
     write_labels,
 )
 from luvd.labelling.hdr import fuse
 from luvd.sim.harness import SimRig
-from luvd.sim.scene import PAINTS, Scene, generate_scene, render
+from luvd.sim.pairs import write_sim_pairs
+from luvd.sim.scene import DEFAULT_PAINTS, generate_scene, render
 
 cv2.setNumThreads(1)
 
 REPO = Path(__file__).resolve().parents[2]
 SIM_RIG = REPO / "deploy" / "rigs" / "sim.toml"
-EXPOSURES = (100.0, 80.0, 60.0, 40.0, 20.0)  # the sim rig's uv_exposures; the sim camera maps 100 to 1.0
-TASKS = ("towel", "cables", "needles", "mixed")
-SEEDS = (0, 1, 2)
 W, H = 640, 360
-#: OpenCV hue of each simulated paint's glow (see luvd.sim.scene.PAINT_GLOW).
-GLOW_HUE = {"red": 4, "yellow": 30, "green": 79, "blue": 121}
+HINTS = ["towel=yellow", "towel_corner=pink:keypoints", "cable=green", "needle=red"]
+#: OpenCV hue of each simulated paint's glow.
+GLOW_HUE = {"red": 6, "yellow": 30, "green": 78, "pink": 160}
 
 
-def sweep_of(scene: Scene, *, exposures: tuple[float, ...] = EXPOSURES, gain: float = 1.0, uv: float = 1.0) -> Sweep:
-    rng = np.random.default_rng(scene.seed)
-    std = render(scene, white=1.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
-    frames = tuple(
-        render(scene, white=0.0, uv=uv, ambient=0.02, exposure=e / 100, gain=gain, noise=2.0, rng=rng) for e in exposures
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """Three calibration pairs, and eight held-out scenes of every task, of the simulated rig."""
+    cal = tmp_path_factory.mktemp("calibration")
+    held = tmp_path_factory.mktemp("held-out")
+    write_sim_pairs(cal, scenes=3, first_seed=100, tasks=("mixed",), width=W, height=H, workers=1)
+    write_sim_pairs(held, scenes=8, first_seed=5000, tasks=("mixed", "towel", "cables", "needles"),
+                    width=W, height=H, workers=1)
+    return cal, held
+
+
+@pytest.fixture(scope="module")
+def pooled(folders: tuple[Path, Path]) -> Calibration:
+    hints, kinds = parse_hints(HINTS)
+    return calibrate(load_pairs(folders[0]), None, hints, kinds=kinds)
+
+
+@pytest.fixture(scope="module")
+def of_rig(folders: tuple[Path, Path]) -> Calibration:
+    """A calibration of the sim rig's own classes, as ``--config`` gives them."""
+    return calibrate(load_pairs(folders[0]), load_rig(SIM_RIG).labels, leave_one_out=False)
+
+
+def held_out_iou(labels: LabelConfig, held: Path) -> dict[str, float]:
+    """Pooled IoU per class over the held-out pairs, against their ground truth."""
+    from luvd.sim.pairs import GT_IDS
+
+    lab = Labeller(labels, labels.leak_for("cam0"))
+    inter = {c: 0 for c in labels.classes}
+    union = {c: 0 for c in labels.classes}
+    for sweep in load_pairs(held):
+        ids = cv2.imread(str(held / f"{sweep.source}_gt.png"), cv2.IMREAD_UNCHANGED)
+        got = lab.label(fuse(sweep.uv, [float(e) for e in sweep.exposures], labels.hdr), sweep.std).classes
+        for cls in labels.classes:
+            truth = (ids == GT_IDS[cls]) | ((ids == GT_IDS["towel_corner"]) if cls == "towel" else False)
+            pred = got[cls].mask > 0
+            inter[cls] += int((truth & pred).sum())
+            union[cls] += int((truth | pred).sum())
+    return {c: inter[c] / union[c] for c in labels.classes if union[c]}
+
+
+def test_pooled_rules_label_scenes_they_never_saw(pooled: Calibration, folders: tuple[Path, Path]) -> None:
+    iou = held_out_iou(pooled.labels, folders[1])
+    assert iou["towel"] > 0.98 and iou["towel_corner"] > 0.95 and iou["cable"] > 0.93
+    assert iou["needle"] > 0.85  # 1-2 pixels wide at 640x360: edges are most of a needle
+
+
+def test_pooling_beats_single_scene_calibration(pooled: Calibration, folders: tuple[Path, Path]) -> None:
+    """Rules from three pooled scenes label held-out scenes better than those from one, whichever one."""
+    hints, kinds = parse_hints(HINTS)
+    pairs = load_pairs(folders[0])
+    pooled_iou = held_out_iou(pooled.labels, folders[1])
+    singles = []
+    for sweep in pairs:
+        try:
+            single = calibrate(sweep, None, hints, kinds=kinds).labels
+        except CalibrationError:
+            singles.append(0.0)  # a scene that lacks a paint cannot calibrate it at all
+            continue
+        singles.append(float(np.mean(list(held_out_iou(single, folders[1]).values()))))
+    pooled_mean = float(np.mean(list(pooled_iou.values())))
+    assert pooled_mean > float(np.mean(singles))  # than one scene picked at random
+    assert pooled_mean > min(singles) + 0.005  # and than the worst by a clear margin
+
+
+def test_every_rule_is_measured(pooled: Calibration) -> None:
+    assert set(pooled.picks) == {"towel", "towel_corner", "cable", "needle"}
+    for cls, pick in pooled.picks.items():
+        assert abs(pick.peak.hue - GLOW_HUE[DEFAULT_PAINTS[cls]]) <= 3, cls
+        assert 0.45 <= pick.cut <= 0.7 and pick.peak_v > pick.brightest_other_v
+        assert pick.peak_v < pick.dimmest_part_v
+    # thin needles are cut above half their peak: the blur keeps them from their full glow
+    assert pooled.picks["needle"].cut > pooled.picks["towel"].cut
+    assert pooled.blur_sigma is not None and 0.3 < pooled.blur_sigma < 1.3
+    assert pooled.picks["towel_corner"].on == "towel" and pooled.picks["needle"].on is None
+    assert pooled.labels.classes["towel_corner"].kind == "keypoints"
+    ratio = pooled.leak.ratio
+    assert 0.05 < ratio[0] < 0.25 and ratio[1] < ratio[0]  # the lamps leak violet: most in blue
+    assert pooled.expected_iou is not None and all(v is not None and v > 0.8 for v in pooled.expected_iou.values())
+
+
+def test_one_pair_gives_no_leave_one_out_estimate(folders: tuple[Path, Path]) -> None:
+    hints, kinds = parse_hints(HINTS)
+    cal = calibrate(load_pairs(folders[0])[:1], None, hints, kinds=kinds)
+    assert cal.expected_iou is None
+    assert not any("expected IoU" in line for line in cal.summary())
+
+
+def test_a_paint_in_no_pair_is_an_error_naming_the_class(folders: tuple[Path, Path]) -> None:
+    hints, kinds = parse_hints([*HINTS, "marker=blue:keypoints"])
+    with pytest.raises(CalibrationError, match=r"class 'marker': no blue paint .* Nothing was written"):
+        calibrate(load_pairs(folders[0]), None, hints, kinds=kinds)
+
+
+def test_missing_paint_exits_non_zero_from_the_command(folders: tuple[Path, Path]) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "luvd", "calibrate", "--dir", str(folders[0]), "--class", "cable=green",
+         "--class", "marker=blue:keypoints", "--no-leave-one-out"],
+        check=False, capture_output=True, text=True, timeout=120, cwd=REPO,
     )
-    return Sweep(std, frames, exposures, source=f"{scene.task}/{scene.seed}")
+    assert proc.returncode == 1
+    assert "class 'marker'" in proc.stderr and "Traceback" not in proc.stderr
+    assert "[labels" not in proc.stdout  # no thresholds it could not measure
 
 
-def iou(mask: np.ndarray, truth: np.ndarray) -> float:
-    got = mask > 0
-    union = int((got | truth).sum())
-    return int((got & truth).sum()) / union if union else 1.0
+def test_without_classes_every_paint_is_named_by_colour_and_brighteners_are_not_paint(folders: tuple[Path, Path]) -> None:
+    cal = calibrate(load_pairs(folders[0]), None, leave_one_out=False)
+    assert set(cal.picks) == {"red", "yellow", "green", "pink"}
+    assert cal.brightener_px > 0 and "brighteners" in "\n".join(cal.summary())
+    assert not any("blue" in w or " 11" in w for w in cal.warnings)  # white cloth's blue glow is no unclaimed paint
 
 
-@pytest.fixture(scope="module")
-def hand() -> LabelConfig:
-    return load_rig(SIM_RIG).labels
+def test_without_config_no_simulator_class_appears(folders: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    assert run_cli("--dir", str(folders[0]), "--class", "cable=green", "--no-leave-one-out") == 0
+    labels = tomllib.loads(capsys.readouterr().out)["labels"]
+    assert set(labels["classes"]) == {"cable"}
+    assert set(labels["leak"]) == {"cam0"}
 
 
-@pytest.fixture(scope="module")
-def mixed(hand: LabelConfig) -> Calibration:
-    return calibrate(sweep_of(generate_scene("mixed", 0, W, H)), hand)
+def test_a_hint_declares_a_keypoint_class(folders: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    assert run_cli("--dir", str(folders[0]), "--class", "corner=pink:keypoints", "--no-leave-one-out",
+                   "--camera", "top") == 0
+    labels = LabelConfig.model_validate(tomllib.loads(capsys.readouterr().out)["labels"])
+    assert labels.classes["corner"].kind == "keypoints" and labels.classes["corner"].cleanup.fill_holes
+    assert set(labels.leak) == {"top"}
 
 
-@pytest.fixture(scope="module", params=["labeller", "picked"])
-def ious(request: pytest.FixtureRequest, hand: LabelConfig) -> dict[str, list[tuple[float, float]]]:
-    """class -> (auto IoU, hand IoU) per scene, each scene calibrated from its own sweep.
-
-    Both rule sets label the image the thresholds were picked on: the sweep
-    fused as the sim rig's labeller fuses it (``hdr = "best"``), or the
-    picked exposure alone.
-    """
-    out: dict[str, list[tuple[float, float]]] = {}
-    hand_labeller = Labeller(hand)
-    for task in TASKS:
-        for seed in SEEDS:
-            scene = generate_scene(task, seed, W, H)
-            cal = calibrate(sweep_of(scene), hand, on=request.param)
-            auto = Labeller(cal.labels).label(cal.uv).classes
-            ref = hand_labeller.label(cal.uv).classes
-            for cls, truth in scene.masks.items():
-                out.setdefault(cls, []).append((iou(auto[cls].mask, truth), iou(ref[cls].mask, truth)))
-    return out
-
-
-# -- accuracy ------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("cls", sorted(PAINTS))
-def test_auto_thresholds_label_as_well_as_the_hand_tuned_ones(cls: str, ious: dict[str, list[tuple[float, float]]]) -> None:
-    pairs = np.array(ious[cls])
-    auto, ref = pairs[:, 0].mean(), pairs[:, 1].mean()
-    assert len(pairs) >= 2 * len(SEEDS)  # its own task and mixed
-    assert auto >= ref - 0.02, f"{cls}: auto IoU {auto:.4f} vs hand-tuned {ref:.4f}"
-    assert auto >= 0.95, f"{cls}: auto IoU {auto:.4f}"
-
-
-def test_one_calibration_fits_every_scene(mixed: Calibration, hand: LabelConfig) -> None:
-    """The rig runs one label config for every scene: the one picked on a mixed scene."""
-    auto, ref = Labeller(mixed.labels), Labeller(hand)
-    got: dict[str, list[float]] = {}
-    for task in TASKS:
-        scene = generate_scene(task, 7, W, H)
-        sweep = sweep_of(scene)
-        uv = fuse(sweep.uv, [float(e) for e in EXPOSURES], hand.hdr)
-        a, r = auto.label(uv).classes, ref.label(uv).classes
-        for cls, truth in scene.masks.items():
-            got.setdefault(cls, []).append(iou(a[cls].mask, truth) - iou(r[cls].mask, truth))
-    for cls, diffs in got.items():
-        assert np.mean(diffs) >= -0.02, f"{cls}: {diffs}"
-
-
-def test_each_paint_is_matched_to_its_class_and_hue(mixed: Calibration, hand: LabelConfig) -> None:
-    assert set(mixed.picks) == set(hand.classes)
-    for cls, pick in mixed.picks.items():
-        assert pick.matched_by == "config"
-        assert abs(pick.peak.hue - GLOW_HUE[PAINTS[cls]]) <= 2
-    needle = mixed.picks["needle"]
-    assert needle.h[0] > needle.h[1], "red must wrap through 180"
-    # Kind, expected count and cleanup come from the existing config.
-    for cls, old in hand.classes.items():
-        new = mixed.labels.classes[cls]
-        assert (new.kind, new.expected_count, new.cleanup, new.roi) == (old.kind, old.expected_count, old.cleanup, old.roi)
-    assert mixed.labels.hdr == hand.hdr
-    assert not mixed.warnings
-
-
-def test_lookalike_blocks_and_white_cloth_are_not_labelled(hand: LabelConfig) -> None:
-    """Blocks coloured like a glow do not fluoresce; white cloth glows blue but dim."""
-    for seed in SEEDS:
-        scene = generate_scene("mixed", seed, W, H)
-        cal = calibrate(sweep_of(scene), hand)
-        labels = Labeller(cal.labels).label(cal.uv).classes
-        anything = np.zeros((H, W), bool)
-        for label in labels.values():
-            anything |= label.mask > 0
-        for region in ("red_block", "yellow_block", "green_block", "blue_block", "white_cloth", "dark_object"):
-            pixels = scene.regions[region]
-            if pixels.any():
-                assert (anything & pixels).sum() <= 0.002 * pixels.sum(), f"seed {seed}: {region} labelled"
-
-
-# -- exposure ------------------------------------------------------------------
-
-
-def test_exposure_pick_prefers_the_brightest_unclipped_frame(mixed: Calibration) -> None:
-    best = mixed.exposure
-    assert best.exposure in (100.0, 80.0)
-    assert best.saturated <= 0.05
-    for s in mixed.scores:
-        if s.exposure is not None and s.exposure < best.exposure:
-            assert s.gap < best.gap and s.score < best.score
-
-
-def test_thresholds_are_picked_on_what_the_labeller_sees(hand: LabelConfig) -> None:
-    sweep = sweep_of(generate_scene("mixed", 0, W, H))
-    fused = calibrate(sweep, hand)
-    assert np.array_equal(fused.uv, fuse(sweep.uv, list(EXPOSURES), "best"))
-    assert "best fusion" in fused.uv_described
-    picked = calibrate(sweep, hand, on="picked")
-    assert picked.uv is sweep.uv[picked.exposure.index]
-    short_first = sweep_of(generate_scene("mixed", 0, W, H), exposures=(40.0, 100.0, 80.0))
-    first = calibrate(short_first, hand.model_copy(update={"hdr": "first"}))
-    assert first.uv is short_first.uv[0]
-    assert first.exposure.exposure != 40.0  # so the labeller's first exposure is not the best one
-    assert any('hdr = "first"' in w and "put it first" in w for w in first.warnings)
-
-
-def test_an_overexposed_frame_is_not_picked(hand: LabelConfig) -> None:
-    scene = generate_scene("towel", 0, W, H)
-    # At gain 2 the 100 and 80 frames clip the blue paint badly.
-    cal = calibrate(sweep_of(scene, gain=2.0, exposures=(100.0, 80.0, 40.0)), hand)
-    clipped = {s.exposure: s.saturated for s in cal.scores}
-    assert clipped[100.0] > 0.2
-    assert cal.exposure.exposure == 40.0
-    assert iou(Labeller(cal.labels).label(cal.uv).classes["towel_corner"].mask, scene.masks["towel_corner"]) > 0.95
-
-
-def test_a_short_sweep_still_calibrates_where_hand_thresholds_fail(hand: LabelConfig) -> None:
-    scene = generate_scene("towel", 1, W, H)
-    cal = calibrate(sweep_of(scene, exposures=(40.0, 20.0)), hand)
-    truth = scene.masks["towel_corner"]
-    assert iou(Labeller(cal.labels).label(cal.uv).classes["towel_corner"].mask, truth) > 0.95
-    assert iou(Labeller(hand).label(cal.uv).classes["towel_corner"].mask, truth) < 0.5  # V >= 150 is too high here
-    assert any("longest exposure" in w for w in cal.warnings)
-
-
-# -- classes -------------------------------------------------------------------
-
-
-def test_without_classes_peaks_are_named_by_colour() -> None:
-    cal = calibrate(sweep_of(generate_scene("mixed", 1, W, H)), LabelConfig())
-    assert set(cal.picks) == {"red", "yellow", "green", "blue"}
-    assert all(p.matched_by == "new" for p in cal.picks.values())
-    assert all(c.kind == "mask" for c in cal.labels.classes.values())
-
-
-def test_hints_name_classes_and_win_over_nearest_hue(hand: LabelConfig) -> None:
-    sweep = sweep_of(generate_scene("mixed", 2, W, H))
-    cal = calibrate(sweep, LabelConfig(), parse_hints(["pin=red", "wire=79"]))
-    hues = {n: p.peak.hue for n, p in cal.picks.items()}
-    assert set(hues) == {"pin", "wire"} and abs(hues["pin"] - GLOW_HUE["red"]) <= 2 and hues["wire"] == 79
-    assert any(re.search(r"glow at hue 12[0-3] \(blue, \d+ px\) matches no class", w) for w in cal.warnings)
-    # A hint overrides the config's own hue for a class it names: cable on the blue paint.
-    cal = calibrate(sweep, hand, {"cable": 118.0})
-    assert abs(cal.picks["cable"].peak.hue - GLOW_HUE["blue"]) <= 2 and cal.picks["cable"].matched_by == "hint"
-
-
-def test_a_class_with_no_paint_in_view_keeps_its_thresholds(hand: LabelConfig) -> None:
-    cal = calibrate(sweep_of(generate_scene("cables", 0, W, H)), hand)
-    assert set(cal.picks) == {"cable"}
-    for cls in ("towel", "towel_corner", "needle"):
-        assert cal.labels.classes[cls] == hand.classes[cls]
-        assert any(cls in w and "kept its thresholds" in w for w in cal.warnings)
-
-
-@pytest.mark.parametrize(
-    ("item", "words"),
-    [("needle", "NAME=COLOUR"), ("needle=mauve", "OpenCV hue"), ("bad name=red", "not a valid class name"), ("x=200", "0-180")],
-)
+@pytest.mark.parametrize("item,words", [
+    ("needle", "NAME=COLOUR"), ("needle=", "NAME=COLOUR"), ("=red", "NAME=COLOUR"), ("bad name=red", "valid class name"),
+    ("needle=chartreuse", "one of"), ("needle=200", "OpenCV hue"), ("needle=red:blob", "mask or keypoints"),
+])
 def test_bad_hints_say_what_is_wrong(item: str, words: str) -> None:
     with pytest.raises(CalibrationError, match=words):
         parse_hints([item])
 
 
-# -- TOML ----------------------------------------------------------------------
+def test_pairs_taken_with_other_exposures_are_not_pooled(folders: tuple[Path, Path]) -> None:
+    pairs = load_pairs(folders[0])
+    other = Sweep(pairs[1].std, pairs[1].uv[:2], (100.0, 80.0), source="other")
+    with pytest.raises(CalibrationError, match="differ"):
+        calibrate([pairs[0], other])
+
+
+# -- the rig file ----------------------------------------------------------------
 
 
 def comment_lines(text: str) -> list[str]:
     return [line.strip() for line in text.splitlines() if line.strip().startswith("#")]
 
 
-def test_written_config_loads_and_keeps_everything_else(tmp_path: Path, mixed: Calibration) -> None:
+def test_written_config_loads_and_keeps_everything_else(tmp_path: Path, of_rig: Calibration) -> None:
     path = tmp_path / "rig.toml"
     shutil.copy(SIM_RIG, path)
     before = path.read_text()
-    write_labels(path, mixed)
+    write_labels(path, of_rig)
     after = path.read_text()
     rig = load_rig(path)
-    assert rig.labels == mixed.labels
+    for name in of_rig.picks:
+        assert rig.labels.classes[name] == of_rig.labels.classes[name]
+    assert rig.labels.leak["cam0"] == of_rig.leak
     assert set(comment_lines(before)) <= set(comment_lines(after)), "a comment was lost"
     old, new = tomllib.loads(before), tomllib.loads(after)
     assert {k: v for k, v in old.items() if k != "labels"} == {k: v for k, v in new.items() if k != "labels"}
-    # Only the ranges lines of the calibrated classes changed.
-    changed = [line for line in after.splitlines() if line not in before.splitlines()]
-    assert len(changed) == len(mixed.picks) and all(line.startswith("ranges = ") for line in changed)
-    # Calibrating again rewrites the same lines, not new ones.
-    write_labels(path, mixed)
+    write_labels(path, of_rig)  # calibrating again rewrites the same lines, not new ones
     assert path.read_text() == after
 
 
-def test_a_rig_without_labels_gets_whole_classes(tmp_path: Path, mixed: Calibration) -> None:
+def test_a_rig_without_labels_gets_whole_classes(tmp_path: Path, pooled: Calibration) -> None:
     text = SIM_RIG.read_text()
-    bare = text[: text.index("[labels]")]
+    bare = text[: text.index("# Colour rules")]
     path = tmp_path / "rig.toml"
     path.write_text(bare)
-    write_labels(path, mixed)
-    assert load_rig(path).labels.classes == mixed.labels.classes
+    write_labels(path, pooled)
+    assert load_rig(path).labels.classes == pooled.labels.classes
     assert path.read_text().startswith(bare.rstrip("\n"))
 
 
-def test_symlinked_rig_file_is_edited_where_it_lives(tmp_path: Path, mixed: Calibration) -> None:
+def test_symlinked_rig_file_is_edited_where_it_lives(tmp_path: Path, of_rig: Calibration) -> None:
     real = tmp_path / "real.toml"
     shutil.copy(SIM_RIG, real)
     link = tmp_path / "link.toml"
     link.symlink_to(real)
-    write_labels(link, mixed)
-    assert link.is_symlink() and load_rig(real).labels == mixed.labels
+    write_labels(link, of_rig)
+    assert link.is_symlink() and load_rig(real).labels.leak["cam0"] == of_rig.leak
 
 
-def test_labels_section_is_the_section_alone(mixed: Calibration) -> None:
-    text = labels_section(SIM_RIG.read_text(), mixed)
-    data = tomllib.loads(text)
-    assert set(data) == {"labels"}
-    assert LabelConfig.model_validate(data["labels"]) == mixed.labels
+def test_labels_section_is_the_section_alone(of_rig: Calibration) -> None:
+    for text in (SIM_RIG.read_text(), ""):
+        data = tomllib.loads(labels_section(text, of_rig))
+        assert set(data) == {"labels"}
+        got = LabelConfig.model_validate(data["labels"])
+        assert {n: got.classes[n] for n in of_rig.picks} == {n: of_rig.labels.classes[n] for n in of_rig.picks}
 
 
-def test_a_config_from_another_file_is_refused(mixed: Calibration) -> None:
+def test_a_config_from_another_file_is_refused(folders: tuple[Path, Path]) -> None:
+    base = load_rig(SIM_RIG).labels
+    cal = calibrate(load_pairs(folders[0]), base, leave_one_out=False)
     text = SIM_RIG.read_text().replace("expected_count = 4", "expected_count = 5")
     with pytest.raises(CalibrationError, match="towel_corner"):
-        update_rig_text(text, mixed)
+        update_rig_text(text, cal)
 
 
 # -- files and the command -----------------------------------------------------
@@ -313,47 +267,66 @@ def run_cli(*argv: str) -> int:
     return int(asyncio.run(args.run(args)) or 0)
 
 
-@pytest.fixture(scope="module")
-def saved(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    directory = tmp_path_factory.mktemp("sweep")
-    save_sweep(sweep_of(generate_scene("mixed", 0, W, H), exposures=(100.0, 80.0, 60.0)), directory)
-    return directory
+def test_file_names_with_numbers_are_not_exposures(tmp_path: Path, folders: tuple[Path, Path]) -> None:
+    pairs = load_pairs(folders[0])
+    for name in ("0000", "scene_12", "7"):
+        shutil.copy(folders[0] / f"{pairs[0].source}_std.png", tmp_path / f"{name}_std.png")
+        shutil.copy(folders[0] / f"{pairs[0].source}_uv_100.png", tmp_path / f"{name}_uv.png")
+    for e in (100, 80, 60):
+        shutil.copy(folders[0] / f"{pairs[1].source}_uv_{e}.png", tmp_path / f"take_3_uv_{e}.png")
+    shutil.copy(folders[0] / f"{pairs[1].source}_std.png", tmp_path / "take_3_std.png")
+    (tmp_path / "notes_2.txt").write_text("ignored")
+    got = {s.source: s.exposures for s in load_pairs(tmp_path)}
+    assert got == {"0000": (None,), "7": (None,), "scene_12": (None,), "take_3": (100.0, 80.0, 60.0)}
 
 
-def test_saved_sweep_round_trips(saved: Path, mixed: Calibration) -> None:
-    sweep = load_sweep_dir(saved)
-    assert sweep.exposures == (100.0, 80.0, 60.0)
-    cal = calibrate(sweep, load_rig(SIM_RIG).labels)
-    assert cal.labels == mixed.labels
+def test_an_incomplete_pair_folder_says_what_is_missing(tmp_path: Path, folders: tuple[Path, Path]) -> None:
+    shutil.copy(next(folders[0].glob("*_std.png")), tmp_path / "a_std.png")
+    shutil.copy(next(folders[0].glob("*_uv_100.png")), tmp_path / "b_uv.png")
+    with pytest.raises(CalibrationError) as err:
+        load_pairs(tmp_path)
+    assert "'a' has a_std.png but no a_uv.png" in str(err.value) and "'b' has UV images but no b_std.png" in str(err.value)
 
 
-def test_command_from_files_prints_toml_and_saves_a_report(
-    saved: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_saved_pairs_round_trip(tmp_path: Path, folders: tuple[Path, Path]) -> None:
+    pairs = load_pairs(folders[0])
+    save_sweeps(pairs, tmp_path)
+    again = load_pairs(tmp_path)
+    assert [s.exposures for s in again] == [s.exposures for s in pairs]
+    assert all(np.array_equal(a.std, b.std) for a, b in zip(again, pairs))
+
+
+def test_command_prints_toml_and_saves_a_report(tmp_path: Path, folders: tuple[Path, Path],
+                                                capsys: pytest.CaptureFixture[str]) -> None:
     report = tmp_path / "report.png"
     rig = tmp_path / "rig.toml"
     shutil.copy(SIM_RIG, rig)
-    uv = [str(saved / f"uv_{e}.png") for e in (100, 80, 60)]
-    argv = ["--config", str(rig), "--std", str(saved / "std.png"), "--report", str(report)]
-    assert run_cli(*argv, *(x for u in uv for x in ("--uv", u))) == 0
+    assert run_cli("--config", str(rig), "--dir", str(folders[0]), "--report", str(report), "--no-leave-one-out") == 0
     out = capsys.readouterr().out
     labels = LabelConfig.model_validate(tomllib.loads(out)["labels"])
     assert set(labels.classes) == {"towel", "towel_corner", "cable", "needle"}
-    assert "<- picked" in out
+    assert "<- picked" in out and "lens blur" in out
     image = cv2.imread(str(report))
     assert image is not None and image.shape == (2 * H, 2 * W, 3)
     assert rig.read_text() == SIM_RIG.read_text()  # without --write, nothing is written
 
 
-def test_command_writes_the_config_in_place(saved: Path, tmp_path: Path) -> None:
+def test_command_writes_the_config_in_place(tmp_path: Path, folders: tuple[Path, Path]) -> None:
     path = tmp_path / "rig.toml"
     shutil.copy(SIM_RIG, path)
-    assert run_cli("--config", str(path), "--dir", str(saved), "--write", "--class", "needle=red") == 0
-    assert load_rig(path).labels.classes["needle"].ranges[0].h[0] > 150
+    assert run_cli("--config", str(path), "--dir", str(folders[0]), "--write", "--class", "needle=red",
+                   "--no-leave-one-out") == 0
+    needle = load_rig(path).labels.classes["needle"]
+    assert needle.ranges[0].h[0] > 170 and needle.cut is not None  # red alone: not the pink dots' peak beside it
 
 
-def test_report_shows_every_panel(mixed: Calibration) -> None:
-    image = render_report(mixed)
+def test_pairs_from_files_need_a_live_rig_for_pairs(folders: tuple[Path, Path]) -> None:
+    with pytest.raises(CalibrationError, match="--pairs asks a live rig"):
+        run_cli("--dir", str(folders[0]), "--pairs", "3", "--class", "cable=green")
+
+
+def test_report_shows_every_panel(pooled: Calibration) -> None:
+    image = render_report(pooled)
     assert image.shape == (2 * H, 2 * W, 3)
     hist = image[H:, :W]
     for hue in GLOW_HUE.values():  # a bar in each paint's colour
@@ -364,10 +337,17 @@ def test_report_shows_every_panel(mixed: Calibration) -> None:
 # -- bad input -----------------------------------------------------------------
 
 
-def test_no_glow_at_all_is_a_clear_error(hand: LabelConfig) -> None:
+def dark_sweep() -> Sweep:
     scene = generate_scene("mixed", 0, W, H)
+    rng = np.random.default_rng(0)
+    std = render(scene, white=1.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
+    uv = render(scene, white=0.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
+    return Sweep(std, (uv,), (100.0,))
+
+
+def test_no_glow_at_all_is_a_clear_error() -> None:
     with pytest.raises(NoGlowError, match="UV lamp on"):
-        calibrate(sweep_of(scene, uv=0.0), hand)  # the UV lamp never came on
+        calibrate(dark_sweep())  # the UV lamp never came on
 
 
 def test_frames_of_different_sizes_are_refused() -> None:
@@ -378,32 +358,29 @@ def test_frames_of_different_sizes_are_refused() -> None:
         Sweep(std, (np.zeros((H, W), np.uint8),), (100.0,))
 
 
-def test_unreadable_files_are_clear_errors(tmp_path: Path, saved: Path) -> None:
+def test_unreadable_files_are_clear_errors(tmp_path: Path, folders: tuple[Path, Path]) -> None:
+    std = next(folders[0].glob("*_std.png"))
     junk = tmp_path / "uv_100.png"
     junk.write_bytes(b"not a png at all")
     with pytest.raises(CalibrationError, match="not an image"):
-        load_sweep(saved / "std.png", [junk])
+        load_sweep(std, [junk])
     with pytest.raises(CalibrationError, match="no such file"):
         load_sweep(tmp_path / "missing.png", [junk])
     with pytest.raises(CalibrationError, match="one per file"):
-        load_sweep(saved / "std.png", [saved / "uv_100.png"], [100.0, 80.0])
-    nameless = tmp_path / "frame.png"
-    shutil.copy(saved / "uv_80.png", nameless)
-    with pytest.raises(CalibrationError, match="no exposure in the name"):
-        load_sweep(saved / "std.png", [saved / "uv_100.png", nameless])
+        load_sweep(std, [junk], [100.0, 80.0])
     with pytest.raises(CalibrationError, match="no such directory"):
-        load_sweep_dir(tmp_path / "nowhere")
+        load_pairs(tmp_path / "nowhere")
 
 
-def test_a_dark_std_frame_is_a_clear_error(saved: Path) -> None:
-    sweep = load_sweep_dir(saved)
+def test_a_dark_std_frame_is_a_clear_error(folders: tuple[Path, Path]) -> None:
+    sweep = load_pairs(folders[0])[0]
     with pytest.raises(CalibrationError, match="std frame is too dark"):
         calibrate(Sweep(np.zeros_like(sweep.std), sweep.uv, sweep.exposures))
 
 
-def test_write_needs_a_config_file(saved: Path) -> None:
+def test_write_needs_a_config_file(folders: tuple[Path, Path]) -> None:
     with pytest.raises(CalibrationError, match="--write needs --config"):
-        run_cli("--dir", str(saved), "--write")
+        run_cli("--dir", str(folders[0]), "--write")
 
 
 def test_errors_reach_the_user_as_one_line_not_a_traceback(tmp_path: Path) -> None:
@@ -428,21 +405,18 @@ def test_errors_are_luvd_errors() -> None:
 async def test_live_rig_produces_a_config(tmp_path: Path) -> None:
     """Real Zenoh on loopback, real simulated plugs, the daemon in this process."""
     async with SimRig(daemon="task") as rig:
-        sweep = await capture_sweep(rig.cfg, timeout=10.0)
-        assert sweep.exposures == tuple(rig.cfg.cameras["cam0"].uv_exposures)
-        cal = calibrate(sweep, rig.cfg.labels)
-        assert set(cal.picks) == set(rig.cfg.labels.classes)
-        # Through the command, pooling two pairs, written into the rig file.
+        sweeps = await capture_sweep(rig.cfg, timeout=10.0, pairs=2)
+        assert len(sweeps) == 2 and sweeps[0].exposures == tuple(rig.cfg.cameras["cam0"].uv_exposures)
         path = tmp_path / "rig.toml"
         shutil.copy(rig.config_path, path)
-        code = await asyncio_run_cli("--config", str(path), "--write", "--pairs", "2", "--save", str(tmp_path / "sweep"))
+        hints = [x for h in HINTS for x in ("--class", h)]
+        code = await asyncio_run_cli("--config", str(path), "--write", "--pairs", "2", "--save", str(tmp_path / "pairs"),
+                                     "--no-leave-one-out", *hints)
         assert code == 0
     written = load_rig(path)
     assert set(written.labels.classes) == set(rig.cfg.labels.classes)
-    for cls, pick in cal.picks.items():
-        assert abs(pick.peak.hue - GLOW_HUE[PAINTS[cls]]) <= 2
-        assert written.labels.classes[cls].ranges[0].h == pick.h
-    assert load_sweep_dir(tmp_path / "sweep").std.shape == (2 * H, W, 3)  # two pairs, stacked
+    assert "cam0" in written.labels.leak
+    assert len(load_pairs(tmp_path / "pairs")) == 2
 
 
 async def asyncio_run_cli(*argv: str) -> int:

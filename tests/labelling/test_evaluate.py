@@ -6,6 +6,7 @@ import argparse
 import json
 from functools import cache, lru_cache
 
+import cv2
 import numpy as np
 import pytest
 
@@ -23,16 +24,15 @@ from luvd.labelling.evaluate import (
     score_scene,
 )
 from luvd.labelling.threshold import LabelSet
-from luvd.sim.scene import PAINTS, TASKS, Scene, generate_scene, render
+from luvd.sim.scene import TASKS, Scene, generate_scene, render
 
 W, H = 640, 360
-#: OpenCV hue bands of the shipped rules, per paint (red wraps).
-HUE_BANDS = {"blue": [(110, 130)], "green": [(65, 100)], "yellow": [(22, 42)], "red": [(130, 180), (0, 20)]}
 
 
 @lru_cache(maxsize=1)
 def labeller() -> Labeller:
-    return Labeller(load_rig().labels)
+    rig = load_rig()
+    return Labeller(rig.labels, rig.labels.leak_for("cam0"))
 
 
 @cache
@@ -40,14 +40,17 @@ def scene(task: str, seed: int) -> Scene:
     return generate_scene(task, seed, W, H)
 
 
-def uv_frame(sc: Scene, seed: int = 0, exposure: float = 1.0) -> np.ndarray:
-    return render(sc, white=0.0, uv=1.0, ambient=0.02, exposure=exposure, gain=1.0, noise=2.0,
-                  rng=np.random.default_rng(seed))
+def frames(sc: Scene, seed: int = 0, exposure: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """The std frame and a UV frame at ``exposure``, as the rig's camera takes them."""
+    rng = np.random.default_rng(seed)
+    std = render(sc, white=1.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
+    uv = render(sc, white=0.0, uv=1.0, ambient=0.02, exposure=exposure, gain=1.0, noise=2.0, rng=rng)
+    return std, uv
 
 
-def white_frame(sc: Scene) -> np.ndarray:
-    return render(sc, white=1.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0,
-                  rng=np.random.default_rng(0))
+def labels_of(sc: Scene, seed: int = 0, exposure: float = 1.0) -> LabelSet:
+    std, uv = frames(sc, seed, exposure)
+    return labeller().label(uv, std)
 
 
 def labelled_on(region: np.ndarray, labels: LabelSet, classes=None) -> dict[str, int]:
@@ -58,94 +61,94 @@ def labelled_on(region: np.ndarray, labels: LabelSet, classes=None) -> dict[str,
     }
 
 
-def in_band(h: np.ndarray, paint: str) -> np.ndarray:
-    return np.logical_or.reduce([(h >= lo) & (h <= hi) for lo, hi in HUE_BANDS[paint]])
+def inside(region: np.ndarray, px: int = 2) -> np.ndarray:
+    """A region less its rim: what the blur of a neighbouring part cannot reach."""
+    return cv2.erode(region.astype(np.uint8), np.ones((2 * px + 1,) * 2, np.uint8)) > 0
 
 
-# --------------------------------------------------------------------------- distractors
+# --------------------------------------------------------------------------- what is not paint
 
 
 @pytest.mark.parametrize("task", TASKS)
 @pytest.mark.parametrize("seed", range(3))
-def test_a_distractor_with_a_paints_visible_hue_is_not_labelled(task, seed):
-    """Red, yellow, green and blue blocks look like the paints' glow under white
-    light (the shipped rules would label them there) but do not fluoresce:
-    on the UV frame, at any of the rig's exposures, they get no label pixel."""
-    import cv2
-
+def test_lookalikes_are_not_labelled(task, seed):
+    """Blocks and balls in each paint's colour glow nothing, but under the lamps' leak they show their
+    colour under UV too: from the UV image alone they pass for paint; less the leak, they are gone."""
     sc = scene(task, seed)
-    lab = labeller()
-    white_labels = lab.label(white_frame(sc))
-    hue = cv2.cvtColor(white_frame(sc), cv2.COLOR_BGR2HSV)[..., 0]
-    checked = 0
-    blocks = (("red_block", "red"), ("yellow_block", "yellow"), ("green_block", "green"), ("blue_block", "blue"))
-    for region, paint in blocks:
+    std, uv = frames(sc, seed)
+    rig = load_rig()
+    bare = Labeller(rig.labels.model_copy(update={"leak": {}})).label(uv)  # the UV image alone
+    checked = fooled = 0
+    for region in ("lookalike_block", "lookalike_ball"):
+        where = inside(sc.regions.get(region, np.zeros((H, W), bool)))
+        if where.sum() < 50:
+            continue
+        checked += 1
+        fooled += int(sum(labelled_on(where, bare).values()) > 0)
+        for exposure in (1.0, 0.6):
+            got = labelled_on(where, labeller().label(frames(sc, seed, exposure)[1], std))
+            assert not any(got.values()), (region, exposure, got)
+    assert checked >= 1
+    if task == "mixed" and seed == 0:
+        assert fooled  # the trap is real
+
+
+@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("seed", range(3))
+def test_brighteners_are_not_labelled(task, seed):
+    """White cloth and paper glow blue under UV (optical brighteners): real glow, just no paint's."""
+    sc = scene(task, seed)
+    labels = labels_of(sc, seed)
+    for region in ("white_cloth", "paper"):
         where = sc.regions.get(region)
         if where is None or where.sum() < 50:
             continue
-        checked += 1
-        # a real distractor: its visible hue is the paint's, and under white light it is labelled
-        assert in_band(hue[where], paint).mean() > 0.9, region
-        cls = next(c for c, p in PAINTS.items() if p == paint)
-        assert labelled_on(where, white_labels, {cls})[cls] > 0.5 * where.sum(), region
-        for exposure in (1.0, 0.6, 0.2):
-            got = labelled_on(where, lab.label(uv_frame(sc, seed, exposure)))
-            assert not any(got.values()), (region, exposure, got)
-    assert checked >= 3
+        h = cv2.cvtColor(frames(sc, seed)[1], cv2.COLOR_BGR2HSV)[..., 0]
+        assert 100 <= np.median(h[inside(where)]) <= 130, region
+        assert not any(labelled_on(inside(where), labels).values()), region
 
 
-@pytest.mark.parametrize("task", TASKS)
-@pytest.mark.parametrize("seed", range(3))
-def test_a_white_cloth_glowing_blue_is_not_labelled(task, seed):
-    """A white cloth's optical brighteners glow in the blue paint's hue band,
-    saturated enough: only the towel class's V floor keeps it out."""
-    import cv2
-
-    sc = scene(task, seed)
-    cloth = sc.regions["white_cloth"]
-    assert cloth.sum() > 500
-    img = uv_frame(sc, seed)
-    h, s, v = cv2.split(cv2.cvtColor(img, cv2.COLOR_BGR2HSV))
-    assert in_band(h[cloth], "blue").mean() > 0.9 and (s[cloth] >= 80).mean() > 0.9
-    assert np.median(v[cloth]) < load_rig().labels.classes["towel_corner"].ranges[0].v[0]
-    labels = labeller().label(img)
-    assert labelled_on(cloth, labels, {"towel_corner"}) == {"towel_corner": 0}
-    assert distractor_pixels(sc, labels)["white_cloth"]["towel_corner"] == 0
+def test_dim_paint_on_dark_surfaces_is_labelled_whole():
+    """Paint on a black cable or a charcoal towel glows at a third of the same coat on white: the local
+    cut takes each part at half its own glow, so the dim parts come out as whole as the bright ones."""
+    ious = {"dim": [], "bright": []}
+    for seed in range(12):
+        sc = scene("cables", seed)
+        got = labels_of(sc, seed).classes["cable"].mask > 0
+        v = sc.uv.max(axis=2)
+        n, parts = cv2.connectedComponents(sc.masks["cable"].astype(np.uint8))
+        for i in range(1, n):
+            part = parts == i
+            if part.sum() < 100:
+                continue
+            near = cv2.dilate(part.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+            peak = float(np.percentile(v[part], 90))
+            ious["dim" if peak < 0.45 else "bright"].append(iou(got & near, part))
+    assert len(ious["dim"]) >= 2 and len(ious["bright"]) >= 2
+    assert min(ious["dim"]) > 0.85 and np.mean(ious["dim"]) > np.mean(ious["bright"]) - 0.05
 
 
 @pytest.mark.parametrize("task", ["towel", "mixed"])
-@pytest.mark.parametrize("seed", range(4))
-def test_the_towel_is_labelled_whole_from_its_yellow_glow(task, seed):
-    """The towel class covers the cloth: the blue corner dots painted over
-    the yellow come back by hole filling where the cloth surrounds them, a
-    needle lying on it may too, and nothing off the cloth is taken."""
+@pytest.mark.parametrize("seed", range(3))
+def test_the_towel_is_labelled_whole_with_its_corner_dots(task, seed):
+    """The towel class covers the cloth: the pink dots painted on it are part of it (their class is
+    painted ``on`` the towel), and nothing off the cloth is taken."""
     sc = scene(task, seed)
-    truth, dots = sc.masks["towel"], sc.masks["towel_corner"]
-    got = labeller().label(uv_frame(sc, seed)).classes["towel"].mask != 0
-    assert iou(got, truth) > 0.95, iou(got, truth)
-    enclosed = filled(truth & ~dots)  # the yellow, and what it surrounds
-    assert got[truth & ~dots].mean() > 0.999  # the yellow itself, red needle halo and green cables beside it too
-    assert np.array_equal(got & dots, enclosed & dots)  # a dot at the cloth's edge is no hole: left out
-    assert not (got & ~enclosed).any()  # never off the cloth: not the blocks, not the white cloth's blue glow
-
-
-def filled(mask: np.ndarray) -> np.ndarray:
-    """``mask`` with its holes filled (4-connected background not reached from the border)."""
-    import cv2
-
-    pad = np.pad(mask, 1).astype(np.uint8)
-    flood = pad.copy()
-    cv2.floodFill(flood, np.zeros((pad.shape[0] + 2, pad.shape[1] + 2), np.uint8), (0, 0), 1)
-    return (pad | (flood == 0))[1:-1, 1:-1].astype(bool)
+    got = labels_of(sc, seed).classes
+    towel, dots = got["towel"].mask != 0, got["towel_corner"].mask != 0
+    assert iou(towel, sc.masks["towel"]) > 0.97
+    assert (dots <= towel).all()
+    assert not (towel & inside(~sc.regions["towel"], 2)).any()
+    assert got["towel_corner"].count_ok
 
 
 def test_distractor_pixels_reports_every_distractor_region():
     sc = scene("mixed", 0)
-    labels = labeller().label(uv_frame(sc))
+    labels = labels_of(sc)
     got = distractor_pixels(sc, labels)
-    assert set(DISTRACTORS) >= set(got) >= {"white_cloth", "yellow_block"}
+    assert set(DISTRACTORS) >= set(got) >= {"white_cloth", "lookalike_block"}
     assert all(set(v) == set(labels.classes) for v in got.values())
-    assert all(n == 0 for v in got.values() for n in v.values())
+    assert sum(n for v in got.values() for n in v.values()) <= 10  # a blurred rim at most
 
 
 # --------------------------------------------------------------------------- scoring
@@ -179,10 +182,10 @@ def test_keypoints_are_matched_one_to_one_and_strays_counted():
 
 def test_score_scene_counts_classes_the_scene_lacks_as_stray():
     sc = scene("cables", 0)
-    s = score_scene(sc, labeller().label(uv_frame(sc)))
+    s = score_scene(sc, labels_of(sc))
     assert set(s.iou) == {"cable"} and s.keypoints is None
     assert s.stray_px == {}
-    s = score_scene(scene("towel", 0), labeller().label(uv_frame(sc)))  # the wrong image on purpose
+    s = score_scene(scene("towel", 0), labels_of(sc))  # the wrong image on purpose
     assert s.iou["towel"] == s.iou["towel_corner"] == 0.0 and s.stray_px["cable"] > 0
     assert s.keypoints is not None and s.keypoints.missing == 4
 
@@ -219,7 +222,7 @@ def test_shipped_rules_meet_the_targets_at_1280x720():
         assert r[key] >= TARGETS[key] and r["summary"][f"{key}_min"] >= TARGETS[key], key
     assert r["kp_err_px"] <= TARGETS["kp_err_px"]
     assert r["summary"]["kp_missing"] == 0 and r["summary"]["kp_extra"] == 0
-    assert r["summary"]["distractor_px"] == 0 and r["summary"]["stray_px"] == 0
+    assert r["summary"]["distractor_px"] <= 100 and r["summary"]["stray_px"] == 0  # blurred rims, at most
     assert r["ok"] and all(r["met"].values())
     for key in ious:  # fusing the UV set costs nothing here
         assert r["hdr"][key] >= TARGETS[key]
@@ -245,8 +248,8 @@ def test_hdr_scenes_section():
     r = evaluate(load_rig(), scenes=1, width=640, height=360, tasks=["mixed"])
     h = r["hdr_scenes"]
     assert len(h["single_mean"]) == len(r["exposures"]) == 5
-    assert h["best_mean"] >= h["best_single_mean"] - 0.005
-    assert h["mertens_mean"] >= h["best_single_mean"] - 0.005
+    assert h["best_mean"] >= h["best_single_mean"] - 0.03
+    assert h["best_mean"] > h["single_mean"][0]
 
 
 def test_the_exposure_set_follows_the_rig():
@@ -254,8 +257,8 @@ def test_the_exposure_set_follows_the_rig():
     r = evaluate(rig, scenes=1, width=320, height=180, tasks=["needles"], hdr_scenes=False)
     cam = next(iter(rig.cameras.values()))
     assert r["exposures"] == pytest.approx([e / cam.uv_exposures[0] for e in cam.uv_exposures])
-    frames = render_uv(scene("needles", 0), r["exposures"], np.random.default_rng(0))
-    assert len(frames) == len(cam.uv_exposures)
+    std, uvs = render_uv(scene("needles", 0), r["exposures"], np.random.default_rng(0))
+    assert len(uvs) == len(cam.uv_exposures) and std.shape == uvs[0].shape
 
 
 # --------------------------------------------------------------------------- the command

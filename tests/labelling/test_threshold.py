@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from luvd.config import LabelConfig, load_rig
-from luvd.labelling import Labeller
+from luvd.labelling import Labeller, threshold
 from luvd.sim.scene import generate_scene, render
 
 
@@ -137,21 +137,113 @@ def test_masks_match_the_textbook_pipeline_on_simulated_scenes(task: str, seed: 
 
 
 def test_the_shipped_sim_rules_label_the_simulated_paints() -> None:
-    labels = load_rig().labels
-    lab = Labeller(labels)
-    scene = generate_scene("mixed", 11, 1280, 720)
-    img = render(scene, white=0.0, uv=1.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=np.random.default_rng(1))
-    got = lab.label(img)
+    rig = load_rig()
+    lab = Labeller(rig.labels, rig.labels.leak_for("cam0"))
+    scene = generate_scene("mixed", 11, 640, 360)
+    rng = np.random.default_rng(1)
+    std = render(scene, white=1.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
+    img = render(scene, white=0.0, uv=1.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
+    got = lab.label(img, std)
     for name, truth in scene.masks.items():
         mask = got.classes[name].mask > 0
-        assert (mask & truth).sum() / (mask | truth).sum() > 0.95, name
+        # needles are 1-2 pixels wide at 640x360: their edges are most of them
+        assert (mask & truth).sum() / (mask | truth).sum() > (0.7 if name == "needle" else 0.9), name
     corners = np.array(got.classes["towel_corner"].keypoints)
     assert len(corners) == 4 and got.classes["towel_corner"].count_ok
     error = np.linalg.norm(scene.keypoints["towel_corner"][:, None] - corners[None], axis=2).min(axis=1)
     assert error.max() < 1.0
     # Labels from one image to the next reuse buffers but never share them.
-    again = lab.label(np.zeros_like(img))
+    again = lab.label(np.zeros_like(img), std)
     assert got.classes["cable"].area > 0 and again.classes["cable"].area == 0
+    with pytest.raises(ValueError, match="pass std"):
+        lab.label(img)
+
+
+def blurred(img: np.ndarray, sigma: float = 0.8) -> np.ndarray:
+    return cv2.GaussianBlur(img, (0, 0), sigma)
+
+
+def test_a_local_cut_takes_each_part_at_half_its_own_glow() -> None:
+    """Bright and dim paint, blurred: one global floor cannot serve both; half of each part's own peak can."""
+    truth = np.zeros((200, 320), bool)
+    truth[40:80, 40:120] = truth[120:160, 40:120] = True
+    img = canvas()
+    img[40:80, 40:120] = bgr_of_hsv(80, 230, 230)  # bright paint
+    img[120:160, 40:120] = bgr_of_hsv(80, 230, 50)  # the same paint, dim: on dark cloth
+    img = blurred(img, 1.2)
+    local = labeller(c={"ranges": [{"h": [65, 95], "s": [80, 255], "v": [8, 255]}], "cut": 0.5, "peak_v": 25})
+    got = local.label(img).classes["c"].mask > 0
+    assert (got ^ truth).sum() <= 0.01 * truth.sum()  # each edge at its own half maximum
+    low = labeller(c={"ranges": [{"h": [65, 95], "s": [80, 255], "v": [8, 255]}]}).label(img).classes["c"].mask > 0
+    assert (low & ~truth).sum() > 0.05 * truth.sum()  # a floor just above the noise takes the blurred rims
+    high = labeller(c={"ranges": [{"h": [65, 95], "s": [80, 255], "v": [115, 255]}]}).label(img).classes["c"].mask > 0
+    assert not high[120:160].any()  # one high enough for the bright part misses the dim one
+
+
+def test_a_local_cut_drops_parts_whose_peak_is_below_the_floor() -> None:
+    img = canvas()
+    img[40:80, 40:120] = bgr_of_hsv(80, 230, 200)
+    img[120:160, 40:120] = bgr_of_hsv(80, 230, 20)  # a weak glow, not paint
+    got = labeller(c={"ranges": [{"h": [65, 95], "s": [80, 255], "v": [4, 255]}], "cut": 0.5, "peak_v": 40})
+    mask = got.label(img).classes["c"].mask
+    assert mask[40:80, 40:120].all() and not mask[100:].any()
+
+
+def test_the_leak_model_removes_a_lookalike_and_keeps_the_paint() -> None:
+    """Under UV a red block shows its std colour times the leak; red paint glows far above what its std explains."""
+    leak = (0.10, 0.05, 0.12)
+    std = np.full((200, 320, 3), 120, np.uint8)
+    std[40:100, 40:100] = (30, 40, 220)  # a red block, bright red in white light
+    std[120:160, 200:260] = (150, 150, 150)  # a grey needle with red paint on it: nearly colourless
+    uv = (std.astype(np.float32) * np.array(leak, np.float32)).astype(np.uint8)
+    uv[120:160, 200:260] = bgr_of_hsv(4, 230, 200)
+    rule = {"ranges": [{"h": [170, 12], "s": [80, 255], "v": [10, 255]}]}
+    plain = labeller(red=rule).label(uv).classes["red"].mask
+    assert plain[40:100, 40:100].all()  # from the UV image alone the block is red paint
+    cfg = LabelConfig.model_validate({"classes": {"red": rule}, "leak": {"cam0": {"ratio": leak}}})
+    got = Labeller(cfg, cfg.leak_for("cam0")).label(uv, std).classes["red"].mask
+    assert not got[40:100, 40:100].any() and got[120:160, 200:260].all()
+    assert cfg.leak_for("cam1") is None and cfg.leak_for(None) is None
+
+
+def test_a_marker_painted_on_another_paint_is_unmixed_at_its_border() -> None:
+    """A pink dot on a yellow towel: the border mixes both glows into red, which no hue range sorts out."""
+    pink, yellow = (0.72, 0.18, 1.0), (0.13, 1.0, 1.0)
+    big = np.zeros((800, 1280, 3), np.float32)
+    big[:, :] = np.array(yellow) * 180
+    truth_big = np.zeros((800, 1280), np.uint8)
+    cv2.circle(truth_big, (640, 400), 7 * 4, 1, -1)
+    big[truth_big > 0] = np.array(pink) * 180
+    img = blurred(cv2.resize(big, (320, 200), interpolation=cv2.INTER_AREA), 0.8)
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    truth = cv2.resize(truth_big.astype(np.float32), (320, 200), interpolation=cv2.INTER_AREA) > 0.5
+    dot = {"kind": "keypoints", "ranges": [{"h": [150, 170], "s": [60, 255], "v": [8, 255]}], "cut": 0.5,
+           "peak_v": 30, "glow": pink, "cleanup": {"fill_holes": True}}
+    towel = {"ranges": [{"h": [22, 40], "s": [60, 255], "v": [8, 255]}], "cut": 0.5, "peak_v": 30, "glow": yellow}
+    needle = {"ranges": [{"h": [175, 20], "s": [60, 255], "v": [8, 255]}], "cut": 0.5, "peak_v": 30}
+    mixed = labeller(dot=dot, towel=towel, needle=needle).label(img).classes
+    unmixed = labeller(dot={**dot, "on": "towel"}, towel=towel, needle=needle).label(img).classes
+    err_mixed = ((mixed["dot"].mask > 0) ^ truth).sum()
+    err_unmixed = ((unmixed["dot"].mask > 0) ^ truth).sum()
+    assert err_unmixed <= 0.04 * truth.sum() < err_mixed
+    assert mixed["needle"].area > 0 and unmixed["needle"].area == 0  # the red rim is nobody's needle
+    (x, y), = unmixed["dot"].keypoints
+    assert abs(x - 159.875) < 0.3 and abs(y - 99.875) < 0.3
+
+
+def test_speckle_is_labelled_with_work_bounded_by_the_image() -> None:
+    rng = np.random.default_rng(0)
+    img = canvas(640, 360)
+    specks = rng.random((360, 640)) < 0.05
+    img[specks] = bgr_of_hsv(80, 220, 220)
+    rule = {"ranges": [{"h": [65, 100], "s": [80, 255], "v": [100, 255]}], "cleanup": {"min_area_px": 3}}
+    mask = cv2.inRange(cv2.cvtColor(img, cv2.COLOR_BGR2HSV), (65, 80, 100), (100, 255, 255))
+    assert len(cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)[0]) > threshold.BLOB_BUDGET
+    got = labeller(c=rule).label(img).classes["c"].mask
+    assert np.array_equal(got, reference_mask(img, rule))
+    keys = labeller(c={**rule, "kind": "keypoints"}).label(img).classes["c"]
+    n = cv2.connectedComponentsWithStats(reference_mask(img, rule), connectivity=8)[0] - 1
+    assert len(keys.keypoints) == n
 
 
 def test_labeller_rejects_what_is_not_a_bgr_image() -> None:

@@ -21,7 +21,7 @@ from luvd.learn.testset import (
     seeds,
     write_testset,
 )
-from luvd.sim.scene import PAINTS, generate_scene, paint_threshold, render
+from luvd.sim.scene import PAINTS, generate_scene, render
 from tests.dataset.helpers import make_labels, make_pair
 
 W, H = 128, 96
@@ -65,7 +65,7 @@ def test_labels_are_the_scenes_ground_truth(testset: Path) -> None:
 
 
 def test_images_are_unpainted(testset: Path) -> None:
-    """The std image is the unpainted render (plus read noise), not the tinted painted one; UV shows no paint glow."""
+    """The std image is the unpainted render (plus noise), not the tinted painted one; UV shows no paint glow."""
     clean = {"white": 1.0, "uv": 0.0, "ambient": 0.02, "exposure": 1.0, "gain": 1.0, "noise": 0.0}
     to_unpainted, to_painted = [], []
     glow_test, glow_painted = 0, 0
@@ -75,16 +75,17 @@ def test_images_are_unpainted(testset: Path) -> None:
         uv = item.uv(CAMERA)[0]
         plain = render(scene, **clean, rng=np.random.default_rng(0)).astype(np.float32)
         tinted = render(painted, **clean, rng=np.random.default_rng(0)).astype(np.float32)
-        uv_painted = render(painted, white=0.0, uv=1.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0,
-                            rng=np.random.default_rng(0))
+        dark = {"white": 0.0, "uv": 1.0, "ambient": 0.02, "exposure": 1.0, "gain": 1.0, "noise": 0.0}
+        uv_plain = render(scene, **dark, rng=np.random.default_rng(0)).astype(np.int32)
+        uv_painted = render(painted, **dark, rng=np.random.default_rng(0)).astype(np.int32)
         for cls, mask in scene.masks.items():
             to_unpainted.append(np.abs(std - plain)[mask])
             to_painted.append(np.abs(std - tinted)[mask])
-            glow_test += int((paint_threshold(uv, PAINTS[cls]) & mask).sum())
-            glow_painted += int((paint_threshold(uv_painted, PAINTS[cls]) & mask).sum())
+            glow_test += int(((uv.astype(np.int32) - uv_plain).max(axis=2)[mask] > 25).sum())
+            glow_painted += int(((uv_painted - uv_plain).max(axis=2)[mask] > 25).sum())
     err_plain = float(np.concatenate(to_unpainted).mean())
     err_tint = float(np.concatenate(to_painted).mean())
-    assert err_plain < 2.0  # read noise alone: sigma 2 gives a mean |error| of 1.6
+    assert err_plain < 3.0  # noise alone: read sigma 2 and shot noise give a mean |error| of about 2
     assert err_tint > err_plain + 0.5
     assert glow_test == 0
     assert glow_painted > 1000  # the same scenes painted would glow

@@ -1,4 +1,4 @@
-"""The synthetic LUV scenes: layout, ground truth and the camera model."""
+"""The synthetic LUV scenes: geometry and ground truth, materials, light, lens and sensor."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from luvd.cameras.base import Frame
-from luvd.config import load_rig
-from luvd.photometry import look
-from luvd.sim.scene import HSV_RANGES, PAINTS, TASKS, K, Scene, generate_scene, paint_threshold, render
+from luvd.sim.scene import CLASS_KINDS, DEFAULT_PAINTS, TASKS, K, Scene, generate_scene, render
+from luvd.sim.scene.optics import LEAK, _field, _vignette
+from luvd.sim.scene.paints import NAMED_GLOWS, substrate_gain
+from luvd.sim.scene.raster import Canvas, Disc, Stroke
 
 W, H = 640, 360
 CLASSES = {
@@ -20,8 +20,6 @@ CLASSES = {
     "needles": {"needle"},
     "mixed": {"towel", "towel_corner", "cable", "needle"},
 }
-ALLOWED_HUES = {"towel": {"yellow"}, "towel_corner": {"green", "blue"}, "cable": {"red", "green"}, "needle": {"red"}}
-BLOCKS = ("red_block", "yellow_block", "green_block", "blue_block")
 
 
 @lru_cache(maxsize=None)
@@ -29,36 +27,31 @@ def scene(task: str, seed: int, painted: bool = True) -> Scene:
     return generate_scene(task, seed, W, H, painted=painted)
 
 
-def frame(sc: Scene, *, white=0.0, uv=0.0, ambient=0.03, exposure=1.0, gain=1.0, noise=2.0, seed=0):
-    return render(
-        sc, white=white, uv=uv, ambient=ambient, exposure=exposure, gain=gain, noise=noise,
-        rng=np.random.default_rng(seed),
-    )
+def frame(sc: Scene, *, white=0.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, seed=0):
+    return render(sc, white=white, uv=uv, ambient=ambient, exposure=exposure, gain=gain, noise=noise,
+                  rng=np.random.default_rng(seed))
 
 
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    return float((a & b).sum() / max((a | b).sum(), 1))
+def hsv(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
 
 
-def look_of(image: np.ndarray) -> float:
-    """The mean luma the sequencer judges a frame's lighting by."""
-    return look(Frame(image, 0.0, 0.0, 0)).level
+def interior(mask: np.ndarray, px: int = 3) -> np.ndarray:
+    """A region's pixels at least ``px`` away from its edge: out of reach of the blur."""
+    return cv2.erode(mask.astype(np.uint8), np.ones((2 * px + 1,) * 2, np.uint8)) > 0
 
 
-# --------------------------------------------------------------------------- layout
+# --------------------------------------------------------------------------- layout and truth
 
 
 @pytest.mark.parametrize("task", TASKS)
 def test_same_seed_same_scene(task):
-    a = generate_scene(task, 7, W, H)
-    b = generate_scene(task, 7, W, H)
-    assert np.array_equal(a.white, b.white)
-    assert np.array_equal(a.uv, b.uv)
+    a, b = generate_scene(task, 7, W, H), generate_scene(task, 7, W, H)
+    assert np.array_equal(a.white, b.white) and np.array_equal(a.uv, b.uv)
     assert a.masks.keys() == b.masks.keys()
     for k in a.masks:
         assert np.array_equal(a.masks[k], b.masks[k])
         assert np.array_equal(a.keypoints[k], b.keypoints[k])
-    assert a.paint_hue == b.paint_hue
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -73,382 +66,289 @@ def test_layers_are_float_images_and_read_only():
     for layer in (sc.white, sc.uv):
         assert layer.shape == (H, W, 3) and layer.dtype == np.float32
         assert not layer.flags.writeable
-    assert 0.0 <= sc.white.min() and sc.white.max() <= 1.0
-    assert sc.uv.min() >= 0.0
+    assert sc.white.min() >= 0.0 and sc.uv.min() >= 0.0
     with pytest.raises(ValueError):
         sc.white[0, 0, 0] = 1.0
 
 
 @pytest.mark.parametrize("task", TASKS)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_every_task_has_paint_of_the_right_kind(task, seed):
+def test_every_task_has_its_classes_and_every_trap(task, seed):
     sc = scene(task, seed)
-    assert set(sc.masks) == CLASSES[task]
-    assert set(sc.paint_hue) == CLASSES[task]
-    assert set(sc.keypoints) == CLASSES[task]
+    assert set(sc.masks) == CLASSES[task] == set(sc.keypoints) == set(sc.paint_hue)
     for cls, m in sc.masks.items():
-        assert m.shape == (H, W) and m.dtype == bool
-        assert m.sum() > 30, cls
-        assert sc.paint_hue[cls] in ALLOWED_HUES[cls]
-        assert sc.keypoints[cls].dtype == np.float32 and sc.keypoints[cls].shape[1] == 2
-    if task == "mixed":  # each class its own colour, so one threshold per class
-        assert len(set(sc.paint_hue.values())) == 4
-    # every scene carries the distractors
-    for kind in (*BLOCKS, "white_cloth", "dark_object"):
-        assert sc.regions[kind].sum() > 100, kind
+        assert m.shape == (H, W) and m.dtype == bool and m.sum() > 30, cls
+        assert sc.paint_hue[cls] == DEFAULT_PAINTS[cls]
+    for kind in ("lookalike_block", "lookalike_ball", "white_cloth", "dark_object"):
+        assert sc.regions[kind].sum() > 50, kind
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_cables_and_needles_are_thin(seed):
-    for task, cls, dt_limit, width_limit in (("cables", "cable", 3.3, 4.5), ("needles", "needle", 2.3, 3.0)):
-        m = scene(task, seed).masks[cls].astype(np.uint8)
-        dt = cv2.distanceTransform(m, cv2.DIST_L2, 5)
-        assert np.percentile(dt[m > 0], 99) <= dt_limit, (task, seed)
-        contours, _ = cv2.findContours(m, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
-        perimeter = sum(cv2.arcLength(c, True) for c in contours)
-        assert 2 * m.sum() / perimeter <= width_limit, (task, seed)  # mean stroke width
+def test_paints_and_classes_are_configurable_per_rig():
+    sc = generate_scene("mixed", 3, W, H, paints={"towel_corner": "yellow", "cable": 95, "needle": "red"})
+    assert set(sc.masks) == {"towel_corner", "cable", "needle"}  # the towel is there, unpainted
+    assert sc.regions["towel"].sum() > 1000
+    uv = hsv(frame(sc, uv=1.0, noise=0.0))
+    towel_only = interior(sc.regions["towel"], 4) & ~cv2.dilate(sc.masks["towel_corner"].astype(np.uint8),
+                                                                np.ones((9, 9), np.uint8)).astype(bool)
+    corner = interior(sc.masks["towel_corner"], 2)
+    assert uv[..., 2][corner].mean() > 4 * uv[..., 2][towel_only].mean()  # only the dots glow
+    assert 22 <= np.median(uv[..., 0][corner]) <= 38  # yellow
+    cable = interior(sc.masks["cable"], 1)
+    assert abs(int(np.median(uv[..., 0][cable])) - 95) <= 4  # a hue, not a name
+    with pytest.raises(ValueError, match="cannot paint"):
+        generate_scene("mixed", 3, W, H, paints={"rope": "red"})
+    with pytest.raises(ValueError, match="unknown paint colour"):
+        generate_scene("mixed", 3, W, H, paints={"cable": "teal"})
 
 
-def test_cables_are_long_and_some_loop():
-    loops = 0
-    for seed in range(6):
-        m = scene("cables", seed).masks["cable"].astype(np.uint8)
-        assert m.sum() > 600
-        # a loop encloses background: the mask has a hole
-        _, hierarchy = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-        loops += int((hierarchy[0][:, 3] >= 0).any())
-    assert loops >= 3
+def test_truth_is_the_pixels_more_than_half_covered():
+    canvas = Canvas(40, 60)
+    dot = canvas.claim(Disc((20.3, 15.7), 6.2), "dot")
+    line = canvas.claim(Stroke(np.array([[2.0, 30.0], [55.0, 35.0]]), 2.5), "line")
+    canvas.coverage()
+    for c in (dot, line):
+        assert c.cover is not None and set(np.unique(c.cover * 16)) <= set(range(17))
+    # A disc's coverage sums to its area and is centred on its centre, to a hundredth of a pixel.
+    assert dot.cover.sum() == pytest.approx(np.pi * 6.2**2, rel=0.05)
+    ys, xs = np.nonzero(dot.cover)
+    wts = dot.cover[ys, xs]
+    assert (xs * wts).sum() / wts.sum() + dot.box[0] == pytest.approx(20.3, abs=0.05)
+    assert (ys * wts).sum() / wts.sum() + dot.box[1] == pytest.approx(15.7, abs=0.05)
 
 
-@pytest.mark.parametrize("task", ["towel", "mixed"])
-@pytest.mark.parametrize("seed", range(4))
-def test_towel_has_four_corner_keypoints_on_the_towel(task, seed):
-    sc = scene(task, seed)
-    kp = sc.keypoints["towel_corner"]
-    assert kp.shape == (4, 2)
-    assert (kp[:, 0] >= 0).all() and (kp[:, 0] < W).all()
-    assert (kp[:, 1] >= 0).all() and (kp[:, 1] < H).all()
-    xi, yi = np.round(kp).astype(int).T
-    assert sc.regions["towel"][yi, xi].all()
-    assert sc.masks["towel_corner"][yi, xi].all()  # each keypoint sits in its paint dot
-    n, _ = cv2.connectedComponents(sc.masks["towel_corner"].astype(np.uint8))
-    assert n - 1 == 4  # one small dot per corner
-    assert sc.masks["towel_corner"].sum() < 0.02 * sc.regions["towel"].sum()
-    # the towel is large and the corners spread over it
-    assert sc.regions["towel"].sum() > 0.1 * W * H
-    assert np.ptp(kp[:, 0]) > 0.25 * W and np.ptp(kp[:, 1]) > 0.25 * H
+def test_occlusion_is_exact():
+    """A part covers what lies under it: no pixel is truth for two classes, but the dots on the towel."""
+    for seed in range(4):
+        sc = scene("mixed", seed)
+        towel = sc.masks["towel"] & ~sc.masks["towel_corner"]
+        for a, b in (("cable", "needle"), ("cable", "towel_corner"), ("needle", "towel_corner")):
+            assert not (sc.masks[a] & sc.masks[b]).any(), (seed, a, b)
+        assert not (sc.masks["cable"] & towel).any() and not (sc.masks["needle"] & towel).any()
+        assert (sc.masks["towel_corner"] <= sc.masks["towel"]).all()  # the dots lie on the painted cloth
 
 
-@pytest.mark.parametrize("task", ["towel", "mixed"])
-@pytest.mark.parametrize("seed", range(4))
-def test_the_whole_towel_is_painted_yellow_with_blue_dots_on_top(task, seed):
-    sc = scene(task, seed)
-    towel, dots = sc.masks["towel"], sc.masks["towel_corner"]
-    assert sc.paint_hue["towel"] == "yellow"
-    assert np.array_equal(towel, sc.regions["towel"])  # all the cloth that shows, dots included
-    uv = frame(sc, uv=1.0, seed=seed)
-    yellow, blue = paint_threshold(uv, "yellow"), paint_threshold(uv, "blue")
-    body = towel & ~dots
-    assert yellow[body].mean() > 0.99 and blue[dots].mean() > 0.7  # the top coat is what glows
-    assert (yellow & dots).sum() < 0.1 * dots.sum()
-    assert not (yellow & ~towel).any()  # no yellow glow off the cloth: not the blocks, not the table
-    hsv = cv2.cvtColor(uv, cv2.COLOR_BGR2HSV)
-    assert 25 <= np.median(hsv[..., 0][body]) <= 35 and np.percentile(hsv[..., 1][body], 5) > 150
-
-
-def test_painted_and_unpainted_share_the_layout():
-    for task in TASKS:
-        p, u = scene(task, 3), scene(task, 3, painted=False)
-        assert p.painted and not u.painted
-        for k in p.masks:
-            assert np.array_equal(p.masks[k], u.masks[k])
-            assert np.array_equal(p.keypoints[k], u.keypoints[k])
-        for k in p.regions:
-            assert np.array_equal(p.regions[k], u.regions[k])
-        paint = np.logical_or.reduce(list(p.masks.values()))
-        assert np.array_equal(p.white[~paint], u.white[~paint])  # white layers differ only by the tint
-
-
-# --------------------------------------------------------------------------- lighting
-
-
-@pytest.mark.parametrize("task", TASKS)
-def test_paint_is_nearly_invisible_under_white_light(task):
-    for seed in range(2):
-        p, u = scene(task, seed), scene(task, seed, painted=False)
-        fp = frame(p, white=1.0, noise=0.0).astype(np.int16)
-        fu = frame(u, white=1.0, noise=0.0).astype(np.int16)
-        for cls, m in p.masks.items():
-            diff = np.abs(fp - fu)[m].mean()
-            assert 0.3 < diff < 6.0, (task, seed, cls, diff)  # a faint tint, a few levels
-        paint = np.logical_or.reduce(list(p.masks.values()))
-        assert not np.abs(fp - fu)[~paint].any()
-
-
-def _threshold_scenes():
-    for task in ("cables", "needles", "mixed"):
-        for seed in range(5):
-            yield task, seed
-
-
-@pytest.mark.parametrize(("task", "seed"), list(_threshold_scenes()))
-def test_hsv_threshold_on_uv_frame_recovers_paint(task, seed):
-    sc = scene(task, seed)
-    uv = frame(sc, uv=1.0, seed=seed)
-    for cls in ("cable", "needle"):
-        if cls in sc.masks:
-            got = paint_threshold(uv, sc.paint_hue[cls])
-            assert iou(got, sc.masks[cls]) >= 0.7, (task, seed, cls)
-
-
-@pytest.mark.parametrize("seed", range(4))
-def test_hsv_threshold_finds_towel_corners(seed):
-    for task in ("towel", "mixed"):
-        sc = scene(task, seed)
-        got = paint_threshold(frame(sc, uv=1.0, seed=seed), sc.paint_hue["towel_corner"])
-        assert iou(got, sc.masks["towel_corner"]) >= 0.7, (task, seed)
-        n, _, _, centroids = cv2.connectedComponentsWithStats(got.astype(np.uint8))
+def test_keypoint_markers_are_blobs_of_paint_centred_on_their_keypoints():
+    for seed in range(3):
+        sc = scene("towel", seed)
+        n, labels, _, centroids = cv2.connectedComponentsWithStats(sc.masks["towel_corner"].astype(np.uint8))
         assert n - 1 == 4
-        kp = sc.keypoints["towel_corner"]
-        d = np.linalg.norm(centroids[1:, None, :] - kp[None], axis=2).min(axis=0)
-        assert (d < 1.5).all(), (task, seed, d)
+        for x, y in sc.keypoints["towel_corner"]:
+            d = np.hypot(centroids[1:, 0] - x, centroids[1:, 1] - y)
+            assert d.min() < 0.5
 
 
-def test_threshold_ranges_follow_luv():
-    (red_lo, red_hi), (red2_lo, red2_hi) = HSV_RANGES["red"]
-    assert red_lo[0] == 0 and red_hi[0] == 20 and red2_lo[0] == 130 and red2_hi[0] == 180
-    assert HSV_RANGES["green"][0][0][0] == 65 and HSV_RANGES["green"][0][1][0] == 100
-    assert HSV_RANGES["blue"][0][0][0] == 110 and HSV_RANGES["blue"][0][1][0] == 130
-    for ranges in HSV_RANGES.values():
-        for lo, _ in ranges:
-            assert lo[1] >= 80 and lo[2] >= 100
-    # LUV had no yellow: its band keeps clear of red's and green's
-    ((y_lo, y_hi),) = HSV_RANGES["yellow"]
-    assert red_hi[0] < y_lo[0] <= 25 and 35 <= y_hi[0] < HSV_RANGES["green"][0][0][0]
-    assert set(PAINTS.values()) == set(HSV_RANGES)
+def test_needles_are_thin_and_cables_long():
+    for seed in range(4):
+        needle = scene("needles", seed).masks["needle"].astype(np.uint8)
+        contours, _ = cv2.findContours(needle, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+        width = 2 * needle.sum() / sum(cv2.arcLength(c, True) for c in contours)
+        assert 0.8 <= width <= 3.0
+        assert scene("cables", seed).masks["cable"].sum() > 600
 
 
-@pytest.mark.parametrize("task", ["cables", "needles", "mixed"])
-def test_threshold_ignores_distractors(task):
-    # red and green paint: the look-alike blocks stay dark, the white cloth glows blue
-    for seed in range(5):
-        sc = scene(task, seed)
-        uv = frame(sc, uv=1.0, seed=seed)
-        for cls, hue in sc.paint_hue.items():
-            if hue == "blue":
-                continue
-            got = paint_threshold(uv, hue)
-            for kind in (*BLOCKS, "white_cloth", "dark_object", "table"):
-                region = sc.regions[kind]
-                assert (got & region).sum() <= 0.002 * max(region.sum(), 1), (task, seed, cls, kind)
-            paint_of_hue = np.logical_or.reduce([sc.masks[c] for c, h in sc.paint_hue.items() if h == hue])
-            assert (got & ~paint_of_hue).sum() <= 10
-
-
-def test_blue_paint_is_brighter_than_blue_glowing_white_cloth():
-    sc = scene("mixed", 0)
-    assert sc.paint_hue["towel_corner"] == "blue"
-    uv = frame(sc, uv=1.0)
-    got = paint_threshold(uv, "blue")
-    assert (got & sc.regions["white_cloth"]).sum() == 0
-    hsv = cv2.cvtColor(uv, cv2.COLOR_BGR2HSV)
-    cloth_v = np.percentile(hsv[..., 2][sc.regions["white_cloth"]], 99)
-    paint_v = np.percentile(hsv[..., 2][sc.masks["towel_corner"]], 5)
-    assert paint_v > cloth_v + 40
-
-
-@pytest.mark.parametrize("task", TASKS)
-def test_unpainted_scene_has_no_paint_glow(task):
-    for seed in range(3):
-        u = scene(task, seed, painted=False)
-        uv = frame(u, uv=1.0, seed=seed)
-        for cls, hue in u.paint_hue.items():
-            got = paint_threshold(uv, hue)
-            assert got.sum() <= 0.01 * u.masks[cls].sum(), (task, seed, cls)
-
-
-def test_materials_under_uv():
-    sc = scene("cables", 0, painted=False)
-    white = frame(sc, white=1.0, noise=0.0)
-    uv = frame(sc, uv=1.0, noise=0.0)
-    hsv_w = cv2.cvtColor(white, cv2.COLOR_BGR2HSV)
-    hsv_u = cv2.cvtColor(uv, cv2.COLOR_BGR2HSV)
-    cloth, red, dark, table = (sc.regions[k] for k in ("white_cloth", "red_block", "dark_object", "table"))
-    # the white cloth is white in daylight and glows blue under UV
-    assert hsv_w[..., 2][cloth].mean() > 180 and hsv_w[..., 1][cloth].mean() < 40
-    assert 105 <= np.median(hsv_u[..., 0][cloth]) <= 125
-    assert hsv_u[..., 2][cloth].mean() > 3 * hsv_u[..., 2][table].mean()
-    # the red block is bright red in daylight and stays dark under UV
-    assert hsv_w[..., 2][red].mean() > 150 and np.median(hsv_w[..., 0][red]) <= 10
-    assert hsv_u[..., 2][red].mean() < 25
-    # dark objects glow, but only weakly
-    dark_v = hsv_u[..., 2][dark].mean()
-    assert 4 < dark_v < 30
-    assert hsv_w[..., 2][dark].mean() < 30
-
-
-def test_paint_glows_bright_and_saturated():
-    sc = scene("mixed", 1)
-    hsv = cv2.cvtColor(frame(sc, uv=1.0), cv2.COLOR_BGR2HSV)
-    for cls, m in sc.masks.items():
-        assert np.percentile(hsv[..., 1][m], 5) > 150, cls
-        assert np.percentile(hsv[..., 2][m], 5) > 150, cls
-
-
-@pytest.mark.parametrize("task", ["towel", "mixed"])
-def test_a_painted_towel_leaves_uv_frames_darker_than_white_light(task):
-    # The simulated rig's sequencer would take a brighter UV frame for white light left on.
-    limit = load_rig().capture.verify.uv_max_white_ratio
+def test_some_parts_are_partly_covered():
+    covered = 0
     for seed in range(8):
-        sc = scene(task, seed)
-        white = look_of(frame(sc, white=1.0, ambient=0.02))
-        uv = look_of(frame(sc, uv=1.0, ambient=0.02))
-        assert uv < 0.95 * limit * white, (task, seed, uv / white)
+        sc = scene("cables", seed)
+        if "occluder" in sc.regions:
+            near = cv2.dilate(sc.regions["occluder"].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+            covered += int((near & sc.masks["cable"]).any())
+    assert covered >= 2
 
 
-@pytest.mark.parametrize("task", TASKS)
-def test_frame_statistics(task):
+def test_unpainted_scenes_share_the_layout_and_glow_nowhere_on_their_parts():
+    p, u = scene("mixed", 2), scene("mixed", 2, painted=False)
+    for k in p.masks:
+        assert np.array_equal(p.masks[k], u.masks[k])
+    for cls, m in u.masks.items():
+        inside = interior(m, 1) if interior(m, 1).sum() > 20 else m  # a thin needle has no interior
+        assert (u.uv[inside].max(axis=1) < 0.3).all(), cls  # only the lamp's leak, reflected
+        assert (p.uv[inside].max(axis=1) > 0.15).mean() > 0.9, cls
+
+
+def test_paint_is_nearly_invisible_under_white_light():
+    p, u = scene("mixed", 1), scene("mixed", 1, painted=False)
+    a, b = frame(p, white=1.0, noise=0.0), frame(u, white=1.0, noise=0.0)
+    for cls, m in p.masks.items():
+        diff = np.abs(a[m].astype(int) - b[m].astype(int)).mean()
+        assert diff < 8, cls
+
+
+# --------------------------------------------------------------------------- materials and light
+
+
+def test_lookalikes_show_their_colour_only_by_the_leak():
+    """An inert object in a paint's colour: under UV only the leak (and the room) light it, in proportion."""
     for seed in range(3):
-        sc = scene(task, seed)
-        white = frame(sc, white=1.0, ambient=0.02)
-        uv = frame(sc, uv=1.0, ambient=0.02)
-        dark = frame(sc, ambient=0.02)
-        assert 100 < white.mean() < 160, white.mean()
-        assert (white == 255).mean() < 0.01  # highlights not clipped
-        # away from the painted towel (which glows all over) UV frames are dim
-        off = ~sc.regions["towel"] if "towel" in sc.regions else np.ones((H, W), bool)
-        assert 6 < uv[off].mean() < 40 and uv[off].mean() < white[off].mean() / 4
-        assert dark.mean() < 8
+        sc = scene("mixed", seed)
+        for kind in ("lookalike_block", "lookalike_ball"):
+            inside = interior(sc.regions[kind], 3)
+            ratio = sc.uv[inside] / np.maximum(sc.white[inside], 1e-3)
+            assert np.median(ratio[:, 0]) == pytest.approx(LEAK[0] * sc.optics.uv_power, rel=0.6)
+            uv = frame(sc, uv=1.0, noise=0.0)
+            assert hsv(uv)[..., 2][inside].mean() > 6  # visible: not black
+            std = frame(sc, white=1.0, noise=0.0)
+            assert hsv(std)[..., 1][inside].mean() > 100  # and saturated in its own colour under white light
+
+
+def test_white_cloth_and_paper_glow_blue():
+    sc = scene("cables", 0, painted=False)
+    uv, std = hsv(frame(sc, uv=1.0, noise=0.0)), hsv(frame(sc, white=1.0, noise=0.0))
+    for kind in [k for k in ("white_cloth", "paper") if k in sc.regions]:
+        inside = interior(sc.regions[kind], 3)
+        assert std[..., 2][inside].mean() > 160 and std[..., 1][inside].mean() < 40
+        assert 105 <= np.median(uv[..., 0][inside]) <= 125
+        assert uv[..., 2][inside].mean() > 3 * uv[..., 2][interior(sc.regions["table"], 3)].mean()
+
+
+def test_paint_on_a_dark_surface_glows_dimly():
+    assert substrate_gain(np.array([0.05, 0.05, 0.05])) < 0.4 * substrate_gain(np.array([0.9, 0.9, 0.9]))
+    dims = []
+    for seed in range(12):
+        sc = scene("cables", seed)
+        v = sc.uv.max(axis=2)
+        n, labels = cv2.connectedComponents(sc.masks["cable"].astype(np.uint8))
+        for i in range(1, n):
+            part = interior(labels == i, 1)
+            if part.sum() > 20:
+                dims.append(float(np.median(v[part])))
+    assert min(dims) < 0.5 * max(dims)
+
+
+def test_the_uv_lamps_light_unevenly_and_the_lens_vignettes():
+    sc = scene("mixed", 0)
+    field = _field(sc.optics.uv_lamps, W, H)
+    assert field.max() / field.min() > 1.2
+    vig = _vignette(0.7, W, H)
+    assert vig[H // 2, W // 2] == pytest.approx(1.0, abs=0.01)
+    assert vig[0, 0] == pytest.approx(0.7, abs=0.02)
+
+
+def test_exposure_varies_from_scene_to_scene():
+    powers = {round(generate_scene("needles", s, 96, 64).optics.uv_power, 3) for s in range(10)}
+    assert max(powers) / min(powers) > 1.2
+
+
+def test_the_lens_turns_an_edge_into_a_ramp_whose_middle_is_the_outline():
+    sc = scene("towel", 0)
+    glow = sc.uv.max(axis=2)
+    m = sc.masks["towel"]
+    edge = m & ~interior(m, 1)
+    inner, outer = interior(m, 4), interior(~m, 4)
+    plateau = np.median(glow[inner])
+    # on the outline: neither the glow inside nor the dark outside, but about half way
+    assert 0.25 * plateau < np.median(glow[edge]) < 0.85 * plateau
+    assert np.median(glow[outer]) < 0.2 * plateau
 
 
 # --------------------------------------------------------------------------- camera model
 
 
 def test_render_output():
-    sc = scene("towel", 0)
-    f = frame(sc, white=0.5, uv=0.5)
+    f = frame(scene("towel", 0), white=0.5, uv=0.5)
     assert f.shape == (H, W, 3) and f.dtype == np.uint8
 
 
+def test_k_gives_a_well_exposed_white_frame():
+    for task in TASKS:
+        f = frame(scene(task, 0), white=1.0, noise=0.0)
+        assert 60 < f.mean() < 170 and (f == 255).mean() < 0.01
+
+
 def test_exposure_and_gain_are_linear_until_saturation():
-    sc = scene("mixed", 0)
-    base = frame(sc, white=0.6, uv=0.4, noise=0.0).astype(np.float64)
-    for kw in ({"exposure": 2.0}, {"gain": 2.0}, {"exposure": 1.5, "gain": 1.5}):
-        k = kw.get("exposure", 1.0) * kw.get("gain", 1.0)
-        f = frame(sc, white=0.6, uv=0.4, noise=0.0, **kw).astype(np.float64)
-        ok = f < 250
-        assert ok.mean() > 0.3
-        assert np.abs(f[ok] - k * base[ok]).max() <= 0.5 * k + 0.5 + 1e-9
-        assert (f[~ok] >= 250).all()
-        # clipped at 255, no wrap-around
-        sat = k * base >= 256
-        assert sat.any() and (f[sat] == 255).all()
-    # a quarter of the exposure is a quarter of the brightness
-    q = frame(sc, white=0.6, uv=0.4, noise=0.0, exposure=0.25).astype(np.float64)
-    ok = base < 250
-    assert np.abs(4 * q[ok] - base[ok]).max() <= 2.5
+    sc = scene("cables", 1)
+    a = frame(sc, white=1.0, exposure=0.5, noise=0.0).astype(float)
+    b = frame(sc, white=1.0, exposure=0.25, gain=2.0, noise=0.0).astype(float)
+    c = frame(sc, white=1.0, exposure=1.0, noise=0.0).astype(float)
+    ok = c < 250
+    assert np.abs(a - b).max() <= 1
+    assert np.abs(2 * a[ok] - c[ok]).mean() < 1.0
 
 
 def test_mixed_lighting_is_the_sum_of_both_lamps():
-    sc = scene("cables", 2)
-    both = frame(sc, white=0.3, uv=0.7, ambient=0.0, noise=0.0).astype(np.int16)
-    w = frame(sc, white=0.3, ambient=0.0, noise=0.0).astype(np.int16)
-    u = frame(sc, uv=0.7, ambient=0.0, noise=0.0).astype(np.int16)
-    assert np.abs(both - (w + u)).max() <= 1
-    # ambient light is always there
-    dark = frame(sc, ambient=0.05, noise=0.0)
-    assert dark.mean() > 2 and frame(sc, ambient=0.0, noise=0.0).max() == 0
+    sc = scene("mixed", 0)
+    both = frame(sc, white=0.4, uv=0.6, noise=0.0).astype(float)
+    parts = frame(sc, white=0.4, noise=0.0, ambient=0.02).astype(float) + frame(sc, uv=0.6, noise=0.0, ambient=0.0)
+    assert np.abs(both - parts)[both < 250].mean() < 1.0
 
 
-def test_k_gives_a_well_exposed_white_frame():
-    sc = scene("towel", 1, painted=False)
-    expected = K * (1.0 + 0.02) * sc.white.mean()
-    assert abs(frame(sc, white=1.0, ambient=0.02, noise=0.0).mean() - expected) < 1.0
-
-
-@pytest.mark.parametrize("gain", [1.0, 3.0])
-def test_noise_std_scales_with_gain(gain):
-    sc = scene("towel", 0)
-    kw = dict(white=1.0, exposure=1.0 / gain, gain=gain, noise=2.0)  # same signal at either gain
-    a = frame(sc, seed=1, **kw).astype(np.float64)
-    b = frame(sc, seed=2, **kw).astype(np.float64)
-    clean = frame(sc, white=1.0, noise=0.0).astype(np.float64)
-    ok = (clean > 30) & (clean < 220)
-    std = (a - b)[ok].std() / np.sqrt(2)
-    assert abs(std - 2.0 * gain) < 0.15 * 2.0 * gain + 0.3, std
-    assert abs((a - clean)[ok].mean()) < 0.2  # zero-mean
-    assert not np.array_equal(a, b)
+@pytest.mark.parametrize("gain", [1.0, 2.0, 4.0])
+def test_noise_grows_with_gain_and_with_the_signal(gain):
+    sc = scene("cables", 0)
+    clean = frame(sc, white=1.0 / gain, noise=0.0, gain=gain).astype(float)
+    noisy = frame(sc, white=1.0 / gain, noise=2.0, gain=gain, seed=3).astype(float)
+    d = noisy - clean
+    dark, bright = (clean > 10) & (clean < 60), (clean > 150) & (clean < 230)
+    assert d[bright].std() > d[dark].std()  # shot noise: brighter is noisier
+    read = 2.0 * gain
+    expected = np.sqrt(read**2 + 0.032 * gain * clean[bright].mean())
+    assert d[bright].std() == pytest.approx(expected, rel=0.25)
 
 
 def test_noise_is_reproducible_from_the_generator():
-    sc = scene("needles", 0)
+    sc = scene("mixed", 0)
     assert np.array_equal(frame(sc, uv=1.0, seed=5), frame(sc, uv=1.0, seed=5))
+    assert not np.array_equal(frame(sc, uv=1.0, seed=5), frame(sc, uv=1.0, seed=6))
 
 
-def test_render_rejects_bad_arguments():
-    sc = scene("towel", 0)
-    for bad in ({"exposure": -1.0}, {"gain": float("nan")}, {"white": -0.1}, {"noise": float("inf")}):
-        with pytest.raises(ValueError):
-            frame(sc, **bad)
-
-
-def test_generate_rejects_bad_arguments():
-    with pytest.raises(ValueError):
-        generate_scene("sock", 0, W, H)
-    with pytest.raises(ValueError):
-        generate_scene("towel", 0, 32, 32)
+def test_render_and_generate_reject_bad_arguments():
+    sc = scene("mixed", 0)
+    with pytest.raises(ValueError, match="exposure"):
+        render(sc, white=1.0, uv=0.0, ambient=0.0, exposure=-1.0, gain=1.0, noise=0.0, rng=np.random.default_rng())
+    with pytest.raises(ValueError, match="task"):
+        generate_scene("sponges", 0, W, H)
+    with pytest.raises(ValueError, match="64x64"):
+        generate_scene("mixed", 0, 32, 32)
+    with pytest.raises(ValueError, match="glow_range"):
+        generate_scene("mixed", 0, W, H, glow_range=(2.0, 1.0))
 
 
 def test_other_sizes_work():
-    sc = generate_scene("mixed", 0, 320, 240)
-    assert sc.white.shape == (240, 320, 3)
-    assert all(m.any() for m in sc.masks.values())
-    f = render(sc, white=0.0, uv=1.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=np.random.default_rng(0))
-    assert f.shape == (240, 320, 3)
+    for w, h in ((320, 180), (1280, 720)):
+        sc = generate_scene("mixed", 4, w, h)
+        assert sc.white.shape == (h, w, 3)
+        assert all(m.shape == (h, w) for m in sc.masks.values())
 
 
-# --------------------------------------------------------------------------- shifting
+def test_glow_range_scenes_span_weak_and_strong_paint():
+    sc = generate_scene("cables", 2, W, H, glow_range=(0.5, 4.0))
+    v = sc.uv.max(axis=2)
+    n, labels = cv2.connectedComponents(sc.masks["cable"].astype(np.uint8))
+    peaks = [float(v[labels == i].max()) for i in range(1, n) if (labels == i).sum() > 20]
+    assert max(peaks) / min(peaks) > 2.0
 
 
-@pytest.mark.parametrize(("dx", "dy"), [(5, -3), (-4, 6), (0, 0)])
+# --------------------------------------------------------------------------- moving
+
+
+@pytest.mark.parametrize("dx,dy", [(6, 4), (-6, -4), (6, -4)])
 def test_shifted_moves_objects_masks_and_keypoints(dx, dy):
-    sc = scene("mixed", 2)
-    sh = sc.shifted(dx, dy)
-    assert sh.task == sc.task and sh.seed == sc.seed and sh.paint_hue == sc.paint_hue
-    m = 10  # compare away from the borders
-    src = (slice(m, H - m), slice(m, W - m))
-    dst = (slice(m + dy, H - m + dy), slice(m + dx, W - m + dx))
-    for cls in sc.masks:
-        assert np.array_equal(sh.masks[cls][dst], sc.masks[cls][src])
-        assert np.allclose(sh.keypoints[cls], sc.keypoints[cls] + np.array([dx, dy], np.float32))
-    moved = sc.regions["table"][src] == 0  # objects move with their pixels
-    assert np.array_equal(sh.white[dst][moved], sc.white[src][moved])
-    # the table stays put where nothing covers it before or after
-    bare = sc.regions["table"] & sh.regions["table"]
-    assert np.array_equal(sh.white[bare], sc.white[bare])
-    # and the moved paint still thresholds to the moved ground truth
-    uv = frame(sh, uv=1.0)
-    for cls in ("cable", "needle"):
-        assert iou(paint_threshold(uv, sh.paint_hue[cls]), sh.masks[cls]) >= 0.7
-    if dx or dy:
-        assert not np.array_equal(sh.white, sc.white)
-    else:
-        assert np.array_equal(sh.white, sc.white) and np.allclose(sh.uv, sc.uv)
+    sc = scene("mixed", 0)
+    moved = sc.shifted(dx, dy)
+    for cls, m in sc.masks.items():
+        expect = np.zeros_like(m)
+        src = m[max(0, -dy) : H - max(0, dy), max(0, -dx) : W - max(0, dx)]
+        expect[max(0, dy) : H - max(0, -dy), max(0, dx) : W - max(0, -dx)] = src
+        assert np.array_equal(moved.masks[cls], expect)
+        assert np.allclose(moved.keypoints[cls], sc.keypoints[cls] + (dx, dy))
+    # the table stays: where nothing lies before or after, the frame is unchanged
+    bare = interior(sc.regions["table"] & moved.regions["table"], 3)
+    assert np.allclose(moved.white[bare], sc.white[bare], atol=0.02)
+    assert not np.allclose(moved.white, sc.white)
 
 
-def test_shifts_are_cached_and_compose():
-    sc = scene("cables", 3)
-    assert sc.shifted(2, 1) is sc.shifted(2, 1)
+def test_shifts_are_cached_and_unpainted_stays_unpainted():
+    sc = scene("mixed", 1)
+    assert sc.shifted(6, 4) is sc.shifted(6, 4)
     assert sc.shifted(0, 0) is sc
-    twice, once = sc.shifted(2, 0).shifted(3, -1), sc.shifted(5, -1)
-    inner = (slice(10, H - 10), slice(10, W - 10))
-    assert np.array_equal(twice.masks["cable"][inner], once.masks["cable"][inner])
-    assert np.allclose(twice.white[inner], once.white[inner])
-    assert np.allclose(twice.uv[inner], once.uv[inner], atol=1e-5)
+    u = scene("mixed", 1, painted=False).shifted(6, 4)
+    for cls, m in u.masks.items():
+        assert (u.uv[m].max(axis=1) < 0.3).all(), cls
 
 
-def test_shifted_unpainted_stays_unpainted():
-    u = scene("cables", 1, painted=False).shifted(3, 3)
-    assert not u.painted
-    got = paint_threshold(frame(u, uv=1.0), u.paint_hue["cable"])
-    assert got.sum() <= 0.01 * u.masks["cable"].sum()
+def test_named_paints_have_the_hues_the_docs_give():
+    hues = {name: int(hsv(np.uint8([[np.array(g) / max(g) * 200]]))[0, 0, 0]) for name, g in NAMED_GLOWS.items()}
+    assert abs(hues["red"] - 6) <= 3 and abs(hues["yellow"] - 30) <= 3 and abs(hues["green"] - 78) <= 3
+    assert abs(hues["pink"] - 160) <= 3 and abs(hues["blue"] - 121) <= 3
+    assert set(CLASS_KINDS) == set(DEFAULT_PAINTS)
+    assert K > 0

@@ -12,14 +12,13 @@ from pathlib import Path
 
 import cv2
 
-from ...config import RigConfig, load_rig
-from ...config.load import EMBEDDED_SIM
+from ...config import LabelConfig, RigConfig, load_rig
 from .errors import CalibrationError
 from .hues import COLOUR_HUES, parse_hints
 from .live import capture_sweep
 from .report import save_report
 from .rigfile import labels_section, write_labels
-from .sweep import Sweep, load_sweep, load_sweep_dir, save_sweep
+from .sweep import Sweep, load_pairs, load_sweep, save_sweeps
 from .thresholds import calibrate
 
 __all__ = ["add_command", "run"]
@@ -29,31 +28,34 @@ def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     """Register ``luvd calibrate`` on the CLI's subparsers."""
     s = sub.add_parser(
         "calibrate",
-        help="pick the UV exposure and each paint's HSV thresholds automatically",
+        help="pick the UV exposure, the camera's leak model and each paint's HSV rules automatically",
         description=(
-            "Without --std/--dir, ask the running daemon of --config for a pair (its UV exposures are the sweep). "
-            "With --std and --uv (once per exposure; exposures from --exposure or from file names like uv_80.png), "
-            "or --dir DIR holding std.png and uv_<exposure>.png, calibrate from files. Prints the [labels] TOML, "
-            "or rewrites the rig file in place with --write."
+            "Without --std/--dir, ask the running daemon of --config for --pairs pairs (move the scene between them). "
+            "With --dir DIR, calibrate on every pair of a pair folder (NAME_std.png with NAME_uv.png or "
+            "NAME_uv_<exposure>.png; see docs/configuration.md); with --std and --uv, on one pair. Pairs are pooled. "
+            "Prints the [labels] TOML, or rewrites the rig file in place with --write."
         ),
     )
-    s.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
-    s.add_argument("--camera", help="camera to calibrate (default: the rig's first)")
-    s.add_argument("--robot", default="calibrate", help="robot name for the capture request (default calibrate)")
-    s.add_argument("--pairs", type=int, default=1, help="pairs to capture and pool (default 1)")
+    s.add_argument("--config", type=Path, help="rig TOML file whose classes to calibrate (default: none; --class names them)")
+    s.add_argument("--camera", help="camera whose leak model to write (default: the rig's first, or cam0)")
+    s.add_argument("--robot", default="calibrate", help="robot name for the capture requests (default calibrate)")
+    s.add_argument("--pairs", type=int, default=None, help="pairs to capture from a live rig and pool (default 3)")
     s.add_argument("--timeout", type=float, default=10.0, help="seconds per capture (default 10)")
-    s.add_argument("--std", type=Path, help="saved std frame (PNG)")
-    s.add_argument("--uv", type=Path, action="append", default=[], help="saved UV frame (PNG), once per exposure")
+    s.add_argument("--std", type=Path, help="one saved std frame (PNG)")
+    s.add_argument("--uv", type=Path, action="append", default=[], help="its UV frame (PNG), once per exposure")
     s.add_argument("--exposure", type=float, action="append", default=[], help="exposure of each --uv, in order")
-    s.add_argument("--dir", type=Path, help="directory with std.png and uv_<exposure>.png")
-    s.add_argument("--class", dest="hints", action="append", default=[], metavar="NAME=COLOUR",
-                   help=f"class NAME wears COLOUR paint ({', '.join(COLOUR_HUES)} or an OpenCV hue); repeatable")
+    s.add_argument("--dir", type=Path, help="a pair folder: every pair in it is pooled")
+    s.add_argument("--class", dest="hints", action="append", default=[], metavar="NAME=COLOUR[:keypoints]",
+                   help=f"calibrate class NAME, which wears COLOUR paint ({', '.join(COLOUR_HUES)} or an OpenCV hue); "
+                   "a mask unless :keypoints follows; repeatable. Without any, the classes of --config")
     s.add_argument("--on", choices=["labeller", "picked"], default="labeller",
                    help="pick thresholds on what the labeller sees under [labels] hdr (default), "
                    "or on the picked exposure alone (a rig that will capture only that one)")
+    s.add_argument("--no-leave-one-out", dest="loo", action="store_false",
+                   help="skip the leave-one-out estimate of the IoU the rules will get (one calibration per pair)")
     s.add_argument("--write", action="store_true", help="rewrite --config's [labels] in place, comments kept")
     s.add_argument("--report", type=Path, metavar="PATH.png", help="save a report image")
-    s.add_argument("--save", type=Path, metavar="DIR", help="save the sweep used, to calibrate again offline")
+    s.add_argument("--save", type=Path, metavar="DIR", help="save the pairs used as a pair folder, to calibrate again offline")
     s.set_defaults(run=run)
 
 
@@ -61,15 +63,19 @@ async def run(args: argparse.Namespace) -> int:
     """``luvd calibrate``: see :func:`add_command` for the flags."""
     cv2.setNumThreads(1)
     if args.write and args.config is None:
-        raise CalibrationError("--write needs --config FILE: the embedded simulated rig is not yours to rewrite")
-    if args.pairs < 1:
-        raise CalibrationError(f"--pairs must be at least 1, got {args.pairs}")
-    hints = parse_hints(args.hints)
-    cfg = load_rig(args.config)
-    sweep = await _sweep_from_args(args, cfg)
+        raise CalibrationError("--write needs --config FILE: there is no rig file to rewrite")
+    hints, kinds = parse_hints(args.hints)
+    cfg = load_rig(args.config) if args.config is not None else None
+    if cfg is None and not hints and args.dir is None and args.std is None:
+        cfg = load_rig(None)  # a live capture needs a rig: the embedded simulated one
+    base = cfg.labels if cfg is not None and args.config is not None else LabelConfig()
+    camera = args.camera or (next(iter(cfg.cameras)) if cfg is not None and cfg.cameras else "cam0")
+    sweeps = await _sweeps_from_args(args, cfg, camera)
     if args.save is not None:
-        save_sweep(sweep, args.save)
-    cal = await asyncio.to_thread(lambda: calibrate(sweep, cfg.labels, hints, on=args.on))
+        save_sweeps(sweeps, args.save)
+    cal = await asyncio.to_thread(
+        lambda: calibrate(sweeps, base, hints, kinds=kinds, on=args.on, camera=camera, leave_one_out=args.loo)
+    )
     for line in cal.warnings:
         print(f"luvd calibrate: warning: {line}", file=sys.stderr)
     if args.report is not None:
@@ -79,20 +85,27 @@ async def run(args: argparse.Namespace) -> int:
         path = write_labels(args.config, cal)
         print(f"{summary}\n# wrote [labels] of {path}")
     else:
-        text = (args.config or EMBEDDED_SIM).read_text(encoding="utf-8")
+        text = args.config.read_text(encoding="utf-8") if args.config is not None else ""
         print(f"{summary}\n{labels_section(text, cal)}", end="")
     return 0
 
 
-async def _sweep_from_args(args: argparse.Namespace, cfg: RigConfig) -> Sweep:
+async def _sweeps_from_args(args: argparse.Namespace, cfg: RigConfig | None, camera: str) -> list[Sweep]:
+    files = args.dir is not None or args.std is not None or bool(args.uv)
+    if files and args.pairs is not None:
+        raise CalibrationError("--pairs asks a live rig for pairs; with files, put every pair in one --dir pair folder")
     if args.dir is not None:
         if args.std is not None or args.uv:
             raise CalibrationError("give either --dir or --std/--uv, not both")
-        return load_sweep_dir(args.dir)
+        return load_pairs(args.dir)
     if args.std is not None or args.uv:
         if args.std is None:
             raise CalibrationError("--uv needs --std: the std frame tells reflection from glow")
-        return load_sweep(args.std, args.uv, args.exposure)
+        return [load_sweep(args.std, args.uv, args.exposure)]
     if args.exposure:
         raise CalibrationError("--exposure only applies to --uv files; a live rig reports its own exposures")
-    return await capture_sweep(cfg, camera=args.camera, robot=args.robot, timeout=args.timeout, pairs=args.pairs)
+    pairs = 3 if args.pairs is None else args.pairs
+    if pairs < 1:
+        raise CalibrationError(f"--pairs must be at least 1, got {pairs}")
+    assert cfg is not None
+    return await capture_sweep(cfg, camera=camera, robot=args.robot, timeout=args.timeout, pairs=pairs)

@@ -10,9 +10,6 @@ import asyncio
 import time
 from typing import TYPE_CHECKING
 
-import cv2
-import numpy as np
-
 from ... import protocol
 from ...config import RigConfig
 from .errors import CalibrationError
@@ -26,11 +23,11 @@ __all__ = ["capture_sweep"]
 
 async def capture_sweep(
     cfg: RigConfig, *, camera: str | None = None, robot: str = "calibrate", timeout: float = 10.0, pairs: int = 1
-) -> Sweep:
-    """A sweep from a running daemon: its UV exposures are the sweep.
+) -> list[Sweep]:
+    """Sweeps from a running daemon, one per pair: each pair's UV exposures are its sweep.
 
-    With ``pairs`` > 1 the pairs are stacked, so statistics pool over them
-    (move the scene between them, if a robot can, to see more paint).
+    Calibration pools the pairs; move the scene between them, if a robot
+    can, so they show more paint and more of what is not paint.
     """
     from clients.robot import RigClient
 
@@ -49,7 +46,10 @@ async def capture_sweep(
         for n in range(pairs):
             result = await client.capture(robot, meta={"purpose": "calibrate", "n": n}, cameras=[cam], timeout=timeout)
             got.append(await _pair_shot(inbox, result.pair_id, cam, timeout))
-    return _stack([s.std for s in got], [s.uv for s in got], [s.uv_exposures for s in got], f"rig {cfg.rig!r} camera {cam!r}")
+    return [
+        Sweep(s.std, tuple(s.uv), tuple(float(e) for e in s.uv_exposures), source=f"{cfg.rig}-{cam}-{n}")
+        for n, s in enumerate(got)
+    ]
 
 
 async def _pair_shot(inbox: Inbox[Message], pair_id: str, camera: str, timeout: float) -> protocol.CameraShot:
@@ -66,11 +66,3 @@ async def _pair_shot(inbox: Inbox[Message], pair_id: str, camera: str, timeout: 
         pair = protocol.PairMessage.decode(msg.payload.to_bytes())
         if pair.pair_id == pair_id:
             return pair.cameras[camera]
-
-
-def _stack(stds: list[np.ndarray], uvs: list[list[np.ndarray]], exposures: list[list[float]], source: str) -> Sweep:
-    if any(list(e) != list(exposures[0]) for e in exposures):
-        raise CalibrationError(f"{source}: the pairs have different UV exposures; calibrate them separately")
-    std = cv2.vconcat(stds) if len(stds) > 1 else stds[0]
-    uv = tuple(cv2.vconcat([u[i] for u in uvs]) if len(uvs) > 1 else uvs[0][i] for i in range(len(uvs[0])))
-    return Sweep(std, uv, tuple(float(e) for e in exposures[0]), source=source)

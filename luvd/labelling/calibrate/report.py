@@ -44,7 +44,7 @@ def _histogram_panel(cal: Calibration, w: int, h: int) -> np.ndarray:
         spans = [(lo, HUE_BINS - 1), (0, hi)] if lo > hi else [(lo, hi)]
         for a, b in spans:
             cv2.rectangle(panel, (int(a * bin_w), y), (int((b + 1) * bin_w) - 1, y + 3), _hue_bgr(pick.peak.hue), -1)
-        text = f"{name}: h [{lo},{hi}] s>={pick.s_floor} v>={pick.v_floor}"
+        text = f"{name}: h [{lo},{hi}] s>={pick.s_floor} cut {pick.cut:.2f} peak>={pick.peak_v}"
         _text(panel, text, (4, bottom + 7 * n + 18 + 16 * k), 0.4)
     title = f"hue of paint (colour) and dimmer glow (grey), log; {cal.uv_described}"
     _text(panel, title, (4, 16), 0.4)
@@ -62,7 +62,7 @@ def _text(image: np.ndarray, text: str, at: tuple[int, int], size: float = 0.5) 
 def _overlay_panel(cal: Calibration) -> np.ndarray:
     """The std frame, dimmed, with every class's mask in its paint's colour."""
     out = (cal.std // 2).astype(np.uint8)
-    labels = Labeller(cal.labels).label(cal.uv)
+    labels = Labeller(cal.labels, cal.labels.leak_for(cal.camera)).label(cal.uv, cal.std)
     for name, label in labels.classes.items():
         pick = cal.picks.get(name)
         colour = _hue_bgr(pick.peak.hue) if pick is not None else (255, 255, 255)

@@ -1,7 +1,8 @@
 """The calibrated thresholds written into a rig file in place, with tomlkit.
 
 A rig file is hand-written and commented: only the calibrated classes'
-``ranges`` lines may change, and the result must still load as the same rig.
+rules and the camera's leak model may change, and the result must still
+load as the same rig.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import tomlkit
 from tomlkit.exceptions import TOMLKitError
 from tomlkit.items import Table
 
-from ...config import LabelClass, RigConfig, validate
+from ...config import LabelClass, LabelConfig, RigConfig, validate
 from .errors import CalibrationError
 from .thresholds import Calibration, ClassPick
 
@@ -33,6 +34,10 @@ def _range_line(pick: ClassPick) -> str:
 
 def _range_item(pick: ClassPick) -> Any:
     return tomlkit.parse(_range_line(pick))["ranges"]
+
+
+#: The keys a calibration writes into a class's table, besides ``ranges``.
+_PICKED = ("cut", "peak_v", "peak_radius_px", "glow", "on")
 
 
 def _new_class_table(cfg: LabelClass, pick: ClassPick) -> Table:
@@ -80,17 +85,34 @@ def update_rig_text(text: str, cal: Calibration, source: str = "<rig>") -> str:
         labels["classes"] = classes
     for name, pick in cal.picks.items():
         table = classes.get(name)
+        picked = cal.labels.classes[name]
         if table is None:
-            classes[name] = _new_class_table(cal.labels.classes[name], pick)
+            classes[name] = _new_class_table(picked, pick)
             continue
         for stale in ("min_s", "min_v"):
             if stale in table:
                 del table[stale]
         table["ranges"] = _range_item(pick)
+        for key in _PICKED:
+            value = getattr(picked, key)
+            if value is None:
+                if key in table:
+                    del table[key]
+            else:
+                table[key] = list(value) if isinstance(value, tuple) else value
+    leak = labels.get("leak")
+    if leak is None:
+        leak = tomlkit.table(is_super_table=True)
+        labels["leak"] = leak
+    model = tomlkit.table()
+    model.add(tomlkit.comment("luvd calibrate: what inert surfaces show under UV, per std level (B, G, R)"))
+    model["ratio"] = list(cal.leak.ratio)
+    leak[cal.camera] = model
     new = tomlkit.dumps(doc)
-    rig = validate(RigConfig, tomllib.loads(new), source)
+    parsed = tomllib.loads(new)
+    got = validate(RigConfig, parsed, source).labels if "rig" in parsed else validate(LabelConfig, parsed["labels"], source)
     for name in cal.picks:
-        if rig.labels.classes[name] != cal.labels.classes[name]:
+        if got.classes[name] != cal.labels.classes[name]:
             raise CalibrationError(
                 f"{source}: [labels.classes.{name}] differs from the config the calibration started from; "
                 "calibrate with this file as --config"
@@ -99,7 +121,7 @@ def update_rig_text(text: str, cal: Calibration, source: str = "<rig>") -> str:
 
 
 def labels_section(text: str, cal: Calibration) -> str:
-    """The ``[labels]`` section the calibration would write, as TOML."""
+    """The ``[labels]`` section the calibration would write into the rig file ``text`` (or a new one: ""), as TOML."""
     doc = tomlkit.parse(update_rig_text(text, cal))
     out = tomlkit.document()
     out["labels"] = doc["labels"]

@@ -1,8 +1,10 @@
-"""The frames calibration works on: a sweep, and its PNG files in and out.
+"""The frames calibration works on: one sweep per pair, and their PNG files in and out.
 
 A sweep is checked once, when it is made, so the analysis can trust its
-shapes; saved as ``std.png`` and ``uv_<exposure>.png`` it can be
-calibrated again offline.
+shapes. Pairs are read from and saved as a pair folder
+(:mod:`luvd.labelling.pairfolder`), so a saved set can be calibrated again
+offline; a folder of the older single-sweep layout (``std.png`` and
+``uv_<exposure>.png``) still reads as one pair.
 """
 
 from __future__ import annotations
@@ -12,12 +14,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from ..pairfolder import PairFolderError, read_image, scan
+from ..pairfolder import write_png as pairfolder_write_png
 from .errors import CalibrationError
 
-__all__ = ["Sweep", "load_sweep", "load_sweep_dir", "save_sweep", "write_png"]
+__all__ = ["Sweep", "load_pairs", "load_sweep", "save_sweeps", "write_png"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,16 +63,10 @@ def _size(image: np.ndarray) -> str:
 
 def _read_png(path: Path) -> np.ndarray:
     """An image file as 8-bit BGR, or a message that says what is wrong with it."""
-    if not path.is_file():
-        raise CalibrationError(f"{path}: no such file")
     try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot read it: {exc.strerror}") from None
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if image is None:
-        raise CalibrationError(f"{path}: not an image OpenCV can decode (expected a PNG)")
-    return image
+        return read_image(path)
+    except PairFolderError as exc:
+        raise CalibrationError(str(exc)) from None
 
 
 _EXPOSURE_IN_NAME = re.compile(r"(\d+(?:\.\d+)?)(?!.*\d)")
@@ -103,34 +100,44 @@ def load_sweep(std: Path, uv: Sequence[Path], exposures: Sequence[float] | None 
     return Sweep(_read_png(std), tuple(_read_png(p) for p in uv), tuple(exp), source=str(std.parent))
 
 
-def load_sweep_dir(directory: Path) -> Sweep:
-    """A sweep saved as ``DIR/std.png`` and ``DIR/uv_<exposure>.png`` (what ``--save`` writes)."""
+def load_pairs(directory: Path) -> list[Sweep]:
+    """Every pair of a pair folder as a sweep, or the one sweep of an older ``std.png`` + ``uv_*.png`` folder."""
     if not directory.is_dir():
         raise CalibrationError(f"{directory}: no such directory")
-    uv = sorted(directory.glob("uv_*.png"), key=lambda p: -(_exposure_from_name(p) or 0.0))
-    if not uv:
-        raise CalibrationError(f"{directory}: no uv_<exposure>.png files")
-    return load_sweep(directory / "std.png", uv)
+    if (directory / "std.png").is_file():
+        uv = sorted(directory.glob("uv_*.png"), key=lambda p: -(_exposure_from_name(p) or 0.0))
+        if not uv:
+            raise CalibrationError(f"{directory}: std.png but no uv_<exposure>.png files")
+        return [load_sweep(directory / "std.png", uv)]
+    try:
+        pairs = scan(directory)
+        sweeps = []
+        for pf in pairs:
+            std, uvs = pf.read()
+            sweeps.append(Sweep(std, tuple(uvs), pf.exposures, source=pf.name))
+    except PairFolderError as exc:
+        raise CalibrationError(str(exc)) from None
+    return sweeps
 
 
-def save_sweep(sweep: Sweep, directory: Path) -> list[Path]:
-    """Write a sweep as ``std.png`` and ``uv_<exposure>.png``, to calibrate again offline."""
+def save_sweeps(sweeps: list[Sweep], directory: Path) -> list[Path]:
+    """Write the sweeps as a pair folder (``pairN_std.png``, ``pairN_uv_<exposure>.png``), to calibrate again offline."""
     directory.mkdir(parents=True, exist_ok=True)
-    out = [directory / "std.png"]
-    write_png(out[0], sweep.std)
-    for i, (image, e) in enumerate(zip(sweep.uv, sweep.exposures)):
-        path = directory / f"uv_{e:g}.png" if e is not None else directory / f"uv_frame{i}.png"
-        write_png(path, image)
-        out.append(path)
+    out = []
+    for n, sweep in enumerate(sweeps):
+        name = f"pair{n}"
+        out.append(directory / f"{name}_std.png")
+        write_png(out[-1], sweep.std)
+        for image, e in zip(sweep.uv, sweep.exposures):
+            path = directory / (f"{name}_uv_{e:g}.png" if e is not None and len(sweep.uv) > 1 else f"{name}_uv.png")
+            write_png(path, image)
+            out.append(path)
     return out
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
     """Encode ``image`` as PNG and write it to ``path``, or a message that says why not."""
-    ok, data = cv2.imencode(".png", image)
-    if not ok:
-        raise CalibrationError(f"{path}: could not encode the image as PNG")
     try:
-        path.write_bytes(data.tobytes())
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot write it: {exc.strerror}") from None
+        pairfolder_write_png(path, image)
+    except PairFolderError as exc:
+        raise CalibrationError(str(exc)) from None
