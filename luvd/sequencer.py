@@ -676,11 +676,12 @@ class Sequencer:
             async for item in frames:
                 gain = ratio(std, item, ignore=glow)
                 steady = prev is not None and gain >= lit_gain and abs(ratio(prev, item, ignore=glow) - 1.0) <= tol
-                # UV still on (a slow UV relay) makes the paint brighter than the rest: wait until it is
-                # gone, or at least no longer fading (a scene that moved never matches again).
+                # UV still on (a slow UV relay) makes the paint brighter than the rest: wait until it is gone.
+                # A scene that moved never matches again: after half the timeout, steady frames are judged.
                 uv_gone = not glow.any() or abs(ratio(std, item, ignore=~glow) / max(gain, 1e-6) - 1.0) <= tol
                 uv_steady = prev is not None and abs(ratio(prev, item, ignore=~glow) - 1.0) <= tol / 2
-                if (abs(gain - 1.0) <= tol or steady) and (uv_gone or uv_steady):
+                late = item.t_start > t_white + timeout / 2
+                if (abs(gain - 1.0) <= tol or steady) and (uv_gone or (uv_steady and late)):
                     score = motion(std, item, gain=gain, threshold=self.verify.motion_threshold, ignore=glow)
                     if score > self.verify.motion_fraction:
                         raise SceneMoved(

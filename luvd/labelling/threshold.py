@@ -277,7 +277,7 @@ def _painted_on(
     cv2.bitwise_and(strong, candidate, dst=strong)
     zone = cv2.dilate(cv2.morphologyEx(strong, cv2.MORPH_OPEN, _OPEN_2), rule.peak_kernel)
     share = cv2.transform(glow, rule.unmix)
-    peak = cv2.dilate(cv2.bitwise_and(share, share, mask=candidate), rule.peak_kernel)
+    peak = local_peak(cv2.bitwise_and(share, share, mask=candidate), rule.peak_kernel)
     keep = cv2.compare(share, cv2.convertScaleAbs(peak, alpha=cfg.cut), cv2.CMP_GE)
     cv2.bitwise_and(keep, zone, dst=keep)
     mixed = candidate.copy()
@@ -288,6 +288,18 @@ def _painted_on(
         _, bright = cv2.threshold(peak, cfg.peak_v - 1, 255, cv2.THRESH_BINARY)
         cv2.bitwise_and(keep, bright, dst=keep)
     return keep, zone
+
+
+def local_peak(glow: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """The brightest glow around each pixel, of the glow lightly smoothed.
+
+    A maximum over a window of raw pixels is lifted by their noise (the
+    largest of some eighty noisy values lies two or three deviations above
+    their mean), which would cut every part higher than its profile asks;
+    a 3 x 3 smoothing first takes most of that out and barely lowers a
+    part's ridge. Calibration models exactly this peak.
+    """
+    return cv2.dilate(cv2.GaussianBlur(glow, (3, 3), 0), kernel)
 
 
 def _true_value(v: np.ndarray, over: Over) -> np.ndarray:
@@ -311,7 +323,7 @@ def _local_cut(rule: _Rule, mask: np.ndarray, v: np.ndarray) -> np.ndarray:
     cfg = rule.cfg
     assert cfg.cut is not None
     glow = cv2.bitwise_and(v, v, mask=mask)
-    peak = cv2.dilate(glow, rule.peak_kernel)
+    peak = local_peak(glow, rule.peak_kernel)
     level = cv2.convertScaleAbs(peak, alpha=cfg.cut) if v.dtype == np.uint8 else cv2.multiply(peak, cfg.cut)
     keep = cv2.compare(glow, level, cv2.CMP_GE)
     cv2.bitwise_and(keep, mask, dst=keep)

@@ -139,19 +139,24 @@ def test_masks_match_the_textbook_pipeline_on_simulated_scenes(task: str, seed: 
 def test_the_shipped_sim_rules_label_the_simulated_paints() -> None:
     rig = load_rig()
     lab = Labeller(rig.labels, rig.labels.leak_for("cam0"))
-    scene = generate_scene("mixed", 11, 640, 360)
-    rng = np.random.default_rng(1)
-    std = render(scene, white=1.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
-    img = render(scene, white=0.0, uv=1.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
-    got = lab.label(img, std)
-    for name, truth in scene.masks.items():
-        mask = got.classes[name].mask > 0
-        # needles are 1-2 pixels wide at 640x360: their edges are most of them
-        assert (mask & truth).sum() / (mask | truth).sum() > (0.7 if name == "needle" else 0.9), name
-    corners = np.array(got.classes["towel_corner"].keypoints)
-    assert len(corners) == 4 and got.classes["towel_corner"].count_ok
-    error = np.linalg.norm(scene.keypoints["towel_corner"][:, None] - corners[None], axis=2).min(axis=1)
-    assert error.max() < 1.0
+    inter: dict[str, int] = {}
+    union: dict[str, int] = {}
+    for seed in (11, 12, 13):
+        scene = generate_scene("mixed", seed, 640, 360)
+        rng = np.random.default_rng(seed)
+        std = render(scene, white=1.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
+        img = render(scene, white=0.0, uv=1.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
+        got = lab.label(img, std)
+        for name, truth in scene.masks.items():
+            mask = got.classes[name].mask > 0
+            inter[name] = inter.get(name, 0) + int((mask & truth).sum())
+            union[name] = union.get(name, 0) + int((mask | truth).sum())
+        corners = np.array(got.classes["towel_corner"].keypoints)
+        assert len(corners) == 4 and got.classes["towel_corner"].count_ok
+        error = np.linalg.norm(scene.keypoints["towel_corner"][:, None] - corners[None], axis=2).min(axis=1)
+        assert error.max() < 1.0
+    for name in inter:  # needles are 1-2 pixels wide at 640x360: their edges are most of them
+        assert inter[name] / union[name] > (0.75 if name == "needle" else 0.93), name
     # Labels from one image to the next reuse buffers but never share them.
     again = lab.label(np.zeros_like(img), std)
     assert got.classes["cable"].area > 0 and again.classes["cable"].area == 0

@@ -15,8 +15,9 @@ Both are measured, and the cut follows from a model of the camera:
   each blur, and the measured one gives the blur;
 - *the widths*: each part's mean width, twice its area over its outline;
 - *the cut*: the one with which the model camera, looking at lines of those
-  widths at every sub-pixel offset, labels exactly the pixels more than
-  half covered, or as nearly as any cut does.
+  widths at every sub-pixel offset, and taking the local peak as the
+  labeller does (:func:`luvd.labelling.threshold.local_peak`), labels
+  exactly the pixels more than half covered, or as nearly as any cut does.
 """
 
 from __future__ import annotations
@@ -144,7 +145,8 @@ def _errors(width: float, sigma: float) -> np.ndarray:
     for off in _OFFSETS:
         cover, v = _line(width, off, sigma)
         truth = cover > 0.5
-        peak = np.array([v[max(0, i - PEAK_RADIUS): i + PEAK_RADIUS + 1].max() for i in range(len(v))])
+        smooth = np.convolve(v, (0.25, 0.5, 0.25), mode="same")  # the labeller's 3 x 3 smoothing, across the line
+        peak = np.array([smooth[max(0, i - PEAK_RADIUS): i + PEAK_RADIUS + 1].max() for i in range(len(v))])
         for j, c in enumerate(_CUTS):
             out[j] += np.count_nonzero((v >= c * peak) & (peak > 0) != truth)
     return out / len(_OFFSETS)

@@ -21,7 +21,7 @@ MATCH_MAX = 30
 ATTACH_MAX = 12
 #: Hue levels added on both sides of a class's spread, and the least half
 #: width of an interval: hue is noisy at the dim edges of a part.
-HUE_MARGIN = 3
+HUE_MARGIN = 5
 HUE_HALF_MIN = 8
 
 

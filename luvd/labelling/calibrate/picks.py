@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from ...config import Cleanup, HsvRange, LabelClass
+from ..threshold import local_peak
 from .blur import edge_slopes, part_widths
 from .glow import GlowModel, PairGlow
 from .peaks import HuePeak, hue_interval, hue_mask
@@ -85,8 +86,8 @@ class ClassPick:
 
 
 def _local_peak(v: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    kernel = np.ones((2 * PEAK_RADIUS + 1,) * 2, np.uint8)
-    return cv2.dilate(np.where(mask, v, 0).astype(np.uint8), kernel)
+    """The labeller's local peak (:func:`luvd.labelling.threshold.local_peak`) of ``v`` where ``mask``."""
+    return local_peak(np.where(mask, v, 0).astype(np.uint8), np.ones((2 * PEAK_RADIUS + 1,) * 2, np.uint8))
 
 
 def _floor(paint: np.ndarray, other: np.ndarray, lo: int) -> tuple[int, int]:
@@ -164,8 +165,9 @@ def pick_class(
     s_paint = np.concatenate([p.s[m] for p, m in zip(model.pairs, masks)])
     s_other = np.concatenate([p.s[ib & ~m & (p.v > model.level)] for p, ib, m in zip(model.pairs, in_bands, masks)])
     s_floor, _ = _floor(s_paint, s_other, S_FLOOR_MIN)
-    # Edges are dim, so their saturation is noisy: never cut into the paint's own spread.
-    s_floor = max(S_FLOOR_MIN, min(s_floor, int(np.percentile(s_paint, 1)) - 10))
+    # Edges are dim, and a part's border mixes in what lies beside it (the blue of a white cloth under a
+    # needle): its saturation falls there. Never cut into the paint's own spread, nor above half its median.
+    s_floor = max(S_FLOOR_MIN, min(s_floor, int(np.percentile(s_paint, 1)) - 10, int(0.55 * np.median(s_paint))))
 
     # The peak floor: dimmest part against the brightest other glow of this hue and saturation.
     min_area = max(4, int(0.25 * np.percentile(np.concatenate([p.areas for p in parts]), 5)))
@@ -203,11 +205,17 @@ def pick_class(
     return pick, masks, warnings
 
 
-def min_area_of(masks: Sequence[np.ndarray]) -> int:
-    """A blob-size floor for a new class: a quarter of its small parts' size, at least 4 pixels."""
+def min_area_of(masks: Sequence[np.ndarray], kind: str = "mask") -> int:
+    """A blob-size floor for a new class, at least 4 pixels.
+
+    A mask class keeps pieces down to a twelfth of its small parts' size
+    (the tip of a needle that a block covers is still needle); a keypoint
+    class drops blobs under a quarter of it, since every blob is a keypoint.
+    """
     areas = []
     for m in masks:
         n, _, stats, _ = cv2.connectedComponentsWithStats(m.view(np.uint8), connectivity=8)
         areas.append(stats[1:, cv2.CC_STAT_AREA])
     a = np.concatenate(areas) if areas else np.zeros(0)
-    return max(4, int(0.25 * np.percentile(a, 5))) if a.size else 4
+    share = 0.25 if kind == "keypoints" else 1 / 12
+    return max(4, int(share * np.percentile(a, 5))) if a.size else 4

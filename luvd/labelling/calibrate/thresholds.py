@@ -223,7 +223,7 @@ def _fit(
         )
     classes: dict[str, LabelClass] = dict(base.classes)
     for name, pick in picks.items():
-        classes[name] = pick.label_class(base.classes.get(name), min_area_of(masks[name]))
+        classes[name] = pick.label_class(base.classes.get(name), min_area_of(masks[name], pick.kind))
     labels = LabelConfig.model_validate({
         "hdr": base.hdr,
         "classes": {n: c.model_dump() for n, c in classes.items()},
