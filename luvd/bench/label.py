@@ -9,8 +9,9 @@
   call for on the same pair: the leak subtraction (one matrix transform of
   the std image and one subtraction), one HSV conversion, one
   three-channel ``inRange`` per configured range (a hue range that wraps
-  through red counts as two, as OpenCV needs), one maximum filter per class
-  with a local cut, and one transform per class painted on another. No
+  through red counts as two, as OpenCV needs), one local peak (a 3 x 3
+  smoothing and a maximum filter) per class with a local cut, and one
+  transform per class painted on another. No
   cleanup, no blobs, no statistics. ``floor_ms_720p_uv_only`` is the older,
   smaller floor (HSV and ``inRange`` alone) of a rule set without a leak
   model or local cuts, for comparison.
@@ -74,7 +75,11 @@ def pair_images(width: int, height: int, *, seed: int = 7, paints: dict[str, str
 
 
 def floor_ops(cfg: LabelConfig, leak: LeakModel | None) -> Callable[[np.ndarray, np.ndarray], None]:
-    """The primitive floor for ``cfg``: leak subtraction, HSV, one 3-channel inRange per range, one max filter per cut."""
+    """The primitive floor for ``cfg``: leak subtraction, HSV, one 3-channel inRange per range, one local peak per cut.
+
+    A local peak is a 3 x 3 smoothing and a maximum filter
+    (:func:`luvd.labelling.threshold.local_peak`): what a cut is relative to.
+    """
     boxes: list[tuple[tuple[int, int, int], tuple[int, int, int]]] = []
     kernels = []
     unmix = []
@@ -98,7 +103,7 @@ def floor_ops(cfg: LabelConfig, leak: LeakModel | None) -> Callable[[np.ndarray,
         for lo, hi in boxes:
             cv2.inRange(hsv, lo, hi)
         for k in kernels:
-            cv2.dilate(v, k)
+            cv2.dilate(cv2.GaussianBlur(v, (3, 3), 0), k)
         for m in unmix:
             cv2.transform(image, m)
 

@@ -276,17 +276,27 @@ def _painted_on(
     _, strong = cv2.threshold(v, max(cfg.peak_v, 1) - 1, 255, cv2.THRESH_BINARY)
     cv2.bitwise_and(strong, candidate, dst=strong)
     zone = cv2.dilate(cv2.morphologyEx(strong, cv2.MORPH_OPEN, _OPEN_2), rule.peak_kernel)
-    share = cv2.transform(glow, rule.unmix)
-    peak = local_peak(cv2.bitwise_and(share, share, mask=candidate), rule.peak_kernel)
-    keep = cv2.compare(share, cv2.convertScaleAbs(peak, alpha=cfg.cut), cv2.CMP_GE)
-    cv2.bitwise_and(keep, zone, dst=keep)
-    mixed = candidate.copy()
-    for band in rule.mix_bands:
-        cv2.bitwise_or(mixed, cv2.inRange(h, band.lo, band.hi), dst=mixed)
-    cv2.bitwise_and(keep, mixed, dst=keep)
-    if cfg.peak_v > 0:
-        _, bright = cv2.threshold(peak, cfg.peak_v - 1, 255, cv2.THRESH_BINARY)
-        cv2.bitwise_and(keep, bright, dst=keep)
+    keep = np.zeros_like(zone)
+    # Markers are small: unmix only around each of them (the whole image if there are too many).
+    outlines, _ = cv2.findContours(zone, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    pad = cfg.peak_radius_px + 2
+    hgt, wid = zone.shape
+    boxes = [(0, 0, wid, hgt)] if len(outlines) > BLOB_BUDGET // 4 else [cv2.boundingRect(c) for c in outlines]
+    for x, y, w, hh in boxes:
+        x0, y0 = max(0, x - pad), max(0, y - pad)
+        sl = (slice(y0, min(hgt, y + hh + pad)), slice(x0, min(wid, x + w + pad)))
+        share = cv2.transform(glow[sl], rule.unmix)
+        cand = candidate[sl]
+        peak = local_peak(cv2.bitwise_and(share, share, mask=cand), rule.peak_kernel)
+        part = cv2.compare(share, cv2.convertScaleAbs(peak, alpha=cfg.cut), cv2.CMP_GE)
+        cv2.bitwise_and(part, zone[sl], dst=part)
+        mixed = cand.copy()
+        for band in rule.mix_bands:
+            cv2.bitwise_or(mixed, cv2.inRange(h[sl], band.lo, band.hi), dst=mixed)
+        cv2.bitwise_and(part, mixed, dst=part)
+        if cfg.peak_v > 0:
+            cv2.bitwise_and(part, cv2.compare(peak, float(cfg.peak_v), cv2.CMP_GE), dst=part)
+        cv2.bitwise_or(keep[sl], part, dst=keep[sl])
     return keep, zone
 
 
