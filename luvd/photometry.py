@@ -97,5 +97,5 @@ def glowing(uv: Look, std: Look | None = None, *, factor: float = 3.0) -> np.nda
     mask = uv.thumb > factor * level
     if std is not None and std.thumb.shape == uv.thumb.shape:
         r = uv.thumb / np.maximum(std.thumb, 2.0)
-        mask |= (uv.thumb > 1.5 * level) & (r > factor * max(float(np.median(r)), 1e-3))
+        mask |= (uv.thumb > 0.75 * level) & (r > factor * max(float(np.median(r)), 1e-3))
     return cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)

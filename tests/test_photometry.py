@@ -7,7 +7,7 @@ import pytest
 
 from luvd.cameras.base import Frame
 from luvd.config.capture import VerifyConfig
-from luvd.photometry import SATURATED, THUMB_WIDTH, Look, look, motion, ratio
+from luvd.photometry import SATURATED, THUMB_WIDTH, Look, glowing, look, motion, ratio
 from luvd.sim import scene as scenes
 
 #: The verifier's defaults: a pixel moved if it changed this many levels, and
@@ -182,3 +182,16 @@ def test_motion_skips_saturated_pixels() -> None:
     assert motion(a, grey(np.minimum(b, 255)), gain=2.0, threshold=THRESHOLD) == pytest.approx(0.0, abs=1e-3)
     white = grey(np.full((90, THUMB_WIDTH), 255))
     assert motion(white, white, gain=1.0, threshold=THRESHOLD) == 0.0  # nothing left to compare
+
+
+def test_glow_is_judged_against_reflectance_given_the_std_frame() -> None:
+    """The lamps' leak lights a white table under UV: dim paint on a dark part is no brighter than the
+    table, but far brighter than its reflectance explains."""
+    std = np.full((90, 160), 200.0)
+    std[40:50, 40:60] = 20.0  # a dark cable
+    uv = std * 0.1  # the leak: a tenth of what each surface reflects
+    uv[40:50, 40:60] = 22.0  # paint on the dark cable: as bright as the table, ten times its leak
+    uv_look, std_look = grey(uv), grey(std)
+    assert not glowing(uv_look)[45, 50]  # by brightness alone, nothing glows
+    mask = glowing(uv_look, std_look)
+    assert mask[45, 50] and not mask[10, 10]
