@@ -157,7 +157,7 @@ class Message:
     kind: zenoh.SampleKind
 
     @classmethod
-    def of(cls, sample: zenoh.Sample) -> "Message":
+    def of(cls, sample: zenoh.Sample) -> Message:
         return cls(str(sample.key_expr), Payload(sample.payload.to_bytes()), sample.kind)
 
 

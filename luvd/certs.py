@@ -89,7 +89,7 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
     leave the router towards it.
     """
     r = f"luv/{protocol.validate_name('rig', rig)}"
-    adv = lambda key: f"{key}/@adv/**"  # noqa: E731 - the retention caches beside a key
+    adv = lambda key: f"{key}/@adv/**"
     pairs, labels = f"{r}/pair/*/*", f"{r}/label/*/*"
     everything = [f"{r}/**", adv(f"{r}/**"), f"{r}/@daemon", f"{r}/@worker/**"]
     rules: list[dict[str, Any]] = [
@@ -205,7 +205,7 @@ def _san(hosts: Iterable[str]) -> list[x509.GeneralName]:
 
 def make_ca(cn: str, days: int) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
     key = ec.generate_private_key(ec.SECP256R1())
-    now = dt.datetime.now(dt.timezone.utc)
+    now = dt.datetime.now(dt.UTC)
     cert = (
         x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(_name(cn)).public_key(key.public_key())
         .serial_number(x509.random_serial_number()).not_valid_before(now - dt.timedelta(minutes=5))
@@ -224,7 +224,7 @@ def make_leaf(ca_key: ec.EllipticCurvePrivateKey, ca: x509.Certificate, cn: str,
               days: int) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
     """A certificate for ``cn``, good for both ends of a TLS link; ``hosts`` are the names it serves under."""
     key = ec.generate_private_key(ec.SECP256R1())
-    now = dt.datetime.now(dt.timezone.utc)
+    now = dt.datetime.now(dt.UTC)
     builder = (
         x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(ca.subject).public_key(key.public_key())
         .serial_number(x509.random_serial_number()).not_valid_before(now - dt.timedelta(minutes=5))

@@ -94,13 +94,13 @@ def _parser() -> argparse.ArgumentParser:
     from clients.store import add_command as add_store
     from clients.viewer import add_command as add_view
 
+    from .certs import add_command as add_certs
     from .dataset.info import add_command as add_dataset
     from .export import add_command as add_export
     from .labelling.calibrate import add_command as add_calibrate
     from .labelling.evaluate import add_command as add_eval_labels
     from .learn.commands import add_eval, add_train, deferred
     from .learn.testset import add_command as add_testset
-    from .certs import add_command as add_certs
     from .router import add_command as add_router
     from .sim.pairs import add_command as add_sim_pairs
 

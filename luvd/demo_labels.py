@@ -88,7 +88,7 @@ async def worker_process(rig: SimRig, bus: Bus, kind: str, name: str, *args: str
     (``label`` runs a ``labeller``). Workers declare their token after their
     subscriptions, so once it shows, no pair is missed.
     """
-    log = open(rig.world_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed below
+    log = open(rig.world_dir / f"{name}.log", "ab")  # noqa: SIM115, ASYNC230 - the child's log, closed below
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "luvd", kind, "--config", str(rig.config_path), "--name", name, *args,
         stdout=log, stderr=asyncio.subprocess.STDOUT,

@@ -16,7 +16,7 @@ import time
 from collections.abc import Sequence
 from typing import Literal
 
-from .errors import LightingNotVerified, LightsUnavailable
+from .errors import LightingNotVerified
 from .lights.base import Light
 
 log = logging.getLogger(__name__)
@@ -114,10 +114,7 @@ class LightController:
         """
         want_uv = self.state == "uv"
         want_white = self.state == "white"
-        try:
-            states = await asyncio.gather(*(light.state() for light in self.all))
-        except LightsUnavailable:
-            raise
+        states = await asyncio.gather(*(light.state() for light in self.all))
         for light, on in zip(self.all, states):
             want = want_uv if light.role == "uv" else want_white
             if on != want:

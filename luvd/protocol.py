@@ -363,7 +363,7 @@ def _unpack_message(data: object, what: str) -> dict[Any, Any]:
     return obj
 
 
-def _open_message(data: object, what: str, where: str) -> "_Fields":
+def _open_message(data: object, what: str, where: str) -> _Fields:
     """Unpack a message from the daemon and check its version, for field access."""
     m = _unpack_message(data, what)
     _check_version(m, ProtocolError, what)

@@ -37,7 +37,7 @@ class RouterError(LuvdError):
 def zenoh_reason(exc: zenoh.ZError) -> str:
     """Zenoh's words for a bad config, without its Rust debug wrapping and source paths."""
     text = re.sub(r" at /\S+\.rs:\d+\.?$", "", str(exc).strip())
-    found = re.search(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), column: (\d+)', text, re.S)
+    found = re.search(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), column: (\d+)', text, re.DOTALL)
     return f"line {found.group(2)}, column {found.group(3)}: {found.group(1)}" if found else text
 
 

@@ -45,7 +45,7 @@ class Ticket:
     t_dequeued: float | None = None
     #: Called at once, in the resolving call, with the finished ticket: the
     #: daemon answers the robot from here without another trip round the loop.
-    on_done: Callable[["Ticket"], None] | None = field(default=None, repr=False)
+    on_done: Callable[[Ticket], None] | None = field(default=None, repr=False)
     #: Whatever the capture loop wants to keep with the ticket (the pair).
     outcome: Any = field(default=None, repr=False)
     #: The failure of the last attempt, named if the deadline then passes.

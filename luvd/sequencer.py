@@ -317,9 +317,9 @@ class Sequencer:
         failure = f"camera {feed.name!r}: light or exposure did not settle within {timeout:.2f} s"
         async with aclosing(_frames(feed, after, timeout, lambda _: failure)) as frames:
             async for cur in frames:
-                if prev is not None and abs(ratio(prev, cur) - 1.0) <= tol:
-                    if unlike is None or abs(ratio(unlike, cur) - 1.0) > tol:
-                        return cur
+                settled = prev is not None and abs(ratio(prev, cur) - 1.0) <= tol
+                if settled and (unlike is None or abs(ratio(unlike, cur) - 1.0) > tol):
+                    return cur
                 prev = cur
         raise AssertionError("unreachable: _frames ends by raising")
 

@@ -199,7 +199,7 @@ def test_the_shipped_router_tls_config_is_what_luvd_certs_makes_for_the_command_
     command = shipped.read_text().splitlines()[1].removeprefix("//").split()
     assert command[:4] == ["luvd", "certs", "--out", "DIR"]
     out = subprocess.run([sys.executable, "-m", "luvd", "certs", "--out", str(tmp_path), *command[4:]],
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, timeout=60, check=False)
     assert out.returncode == 0, out.stderr
     assert "made the CA" in out.stdout and "robot-arm1" in out.stdout
     assert _body(tmp_path / "router.json5") == _body(shipped)

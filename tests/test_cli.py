@@ -53,7 +53,7 @@ async def test_sim_plug_command_serves_the_kasa_cli(tmp_path: Path) -> None:
 def test_demo_json_summary() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "luvd", "demo", "--robots", "2", "--pairs", "3", "--json"],
-        capture_output=True, text=True, timeout=240,
+        capture_output=True, text=True, timeout=240, check=False
     )
     assert out.returncode == 0, (json.loads(out.stdout).get("problems") if out.stdout else None, out.stderr[-3000:])
     summary = json.loads(out.stdout)
@@ -110,7 +110,7 @@ async def test_demo_with_view_serves_the_page_until_ctrl_c(tmp_path: Path) -> No
 
 def test_demo_with_a_missing_model_says_so(tmp_path: Path) -> None:
     out = subprocess.run([sys.executable, "-m", "luvd", "demo", "--model", str(tmp_path / "none.pt")],
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, timeout=60, check=False)
     assert out.returncode == 1
     assert "none.pt: no such file" in out.stderr and "Traceback" not in out.stderr
 
@@ -119,7 +119,8 @@ def test_bad_config_is_reported_without_traceback(tmp_path: Path) -> None:
     bad = tmp_path / "rig.toml"
     bad.write_text('rig = "x"\n[lights.uv]\nrole = "uvv"\nhost = "127.0.0.1"\n')
     out = subprocess.run(
-        [sys.executable, "-m", "luvd", "demo", "--config", str(bad)], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "luvd", "demo", "--config", str(bad)], capture_output=True, text=True, timeout=60,
+        check=False,
     )
     assert out.returncode == 2
     assert f"{bad}: lights.uv.role" in out.stderr

@@ -389,30 +389,28 @@ def lamp_history(rig: SimRig, role: str) -> list[tuple[float, bool]]:
 async def test_white_first_replies_only_once_white_is_back() -> None:
     # A robot moves as soon as it has its reply, so the closing white frame
     # (the one that proves nothing moved) must have been taken before.
-    async with SimRig(daemon="task", capture={"ordering": "white_first"}) as rig:
-        async with connect(rig) as bus:
-            client = RigClient(rig.cfg.rig, bus=bus)
-            for step in range(3):
-                t_sent = time.monotonic()
-                await client.capture("closer", meta={"step": step})
-                t_reply = time.monotonic()
-                uv, white = lamp_history(rig, "uv"), lamp_history(rig, "white")
-                uv_on = [t for t, on in uv if on and t > t_sent]
-                white_back = [t for t, on in white if on and t > t_sent]
-                assert len(uv_on) == 1, uv
-                assert len(white_back) == 1 and uv_on[0] < white_back[0] < t_reply, (white, t_reply)
-                assert not uv[-1][1]  # and UV is off again
+    async with SimRig(daemon="task", capture={"ordering": "white_first"}) as rig, connect(rig) as bus:
+        client = RigClient(rig.cfg.rig, bus=bus)
+        for step in range(3):
+            t_sent = time.monotonic()
+            await client.capture("closer", meta={"step": step})
+            t_reply = time.monotonic()
+            uv, white = lamp_history(rig, "uv"), lamp_history(rig, "white")
+            uv_on = [t for t, on in uv if on and t > t_sent]
+            white_back = [t for t, on in white if on and t > t_sent]
+            assert len(uv_on) == 1, uv
+            assert len(white_back) == 1 and uv_on[0] < white_back[0] < t_reply, (white, t_reply)
+            assert not uv[-1][1]  # and UV is off again
 
 
 async def test_alternate_ordering_saves_a_uv_switch_per_back_to_back_pair() -> None:
     async def uv_switch_ons(ordering: str) -> int:
-        async with SimRig(daemon="task", capture={"ordering": ordering, "coalesce": False}) as rig:
-            async with connect(rig) as bus:
-                client = RigClient(rig.cfg.rig, bus=bus)
-                t0 = time.monotonic()
-                results = await asyncio.gather(*(client.capture(f"bot{i}", timeout=30.0) for i in range(3)))
-                assert len({r.pair_id for r in results}) == 3
-                return sum(1 for t, on in lamp_history(rig, "uv") if on and t > t0)
+        async with SimRig(daemon="task", capture={"ordering": ordering, "coalesce": False}) as rig, connect(rig) as bus:
+            client = RigClient(rig.cfg.rig, bus=bus)
+            t0 = time.monotonic()
+            results = await asyncio.gather(*(client.capture(f"bot{i}", timeout=30.0) for i in range(3)))
+            assert len({r.pair_id for r in results}) == 3
+            return sum(1 for t, on in lamp_history(rig, "uv") if on and t > t0)
 
     # Three requests queued together, one cycle each: white-first switches UV
     # on for every cycle; alternate runs the middle one UV-first, then goes

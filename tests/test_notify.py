@@ -183,7 +183,7 @@ async def test_daemon_under_systemd(tmp_path: Path) -> None:
         env = {k: v for k, v in os.environ.items() if k not in ("WATCHDOG_PID", "NOTIFY_SOCKET", "WATCHDOG_USEC")}
         env.update(NOTIFY_SOCKET=str(tmp_path / "notify.sock"), WATCHDOG_USEC=str(watchdog_usec), PYTHONUNBUFFERED="1")
         listener = Listener(sock)
-        with open(tmp_path / "daemon.log", "wb") as log:
+        with open(tmp_path / "daemon.log", "wb") as log:  # noqa: ASYNC230 - the child's log
             proc = await asyncio.create_subprocess_exec(
                 sys.executable, "-m", "luvd", "serve", "--config", str(rig.config_path),
                 cwd=REPO, env=env, stdout=log, stderr=asyncio.subprocess.STDOUT,

@@ -13,7 +13,13 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from luvd import errors
-from luvd.errors import ERROR_CLASSES, WIRE_CODES, CaptureError, InvalidRequest, LuvdError
+from luvd.errors import (
+    ERROR_CLASSES,
+    WIRE_CODES,
+    CaptureError,
+    InvalidRequest,
+    LuvdError,
+)
 from luvd.protocol import (
     MAX_REQUEST_BYTES,
     PROTOCOL_VERSION,
@@ -153,7 +159,7 @@ KEY_BUILDERS = [
 @pytest.mark.parametrize(("builder", "args"), KEY_BUILDERS, ids=lambda x: getattr(x, "__name__", str(x)))
 def test_bad_names_never_reach_a_key(builder: Any, args: tuple[Any, ...], bad: str) -> None:
     good = builder(*["x" if a == "R" else a for a in args])
-    assert good.startswith("luv/x/") or good.startswith("luv/lab/")
+    assert good.startswith(("luv/x/", "luv/lab/"))
     with pytest.raises(InvalidRequest):
         builder(*[bad if a == "R" else a for a in args])
 
@@ -730,7 +736,7 @@ def test_pair_with_a_different_image_does_not_compare_equal() -> None:
 
 
 def test_coalesced_pairs_encode_each_shot_once(monkeypatch: pytest.MonkeyPatch) -> None:
-    import luvd.protocol as protocol
+    from luvd import protocol
 
     calls: list[str] = []
     real = protocol.encode_image
@@ -769,7 +775,7 @@ def test_numpy_scalars_are_encoded_as_floats() -> None:
 
 def test_messages_with_images_compare_by_identity() -> None:
     pair = make_pair()
-    assert pair == pair and pair != make_pair()
+    assert pair == pair and pair != make_pair()  # noqa: PLR0124 - reflexivity is what is tested
     assert pair != dataclasses.replace(pair)  # same fields, another message
     assert make_shot() != make_shot()
     assert make_live() != make_live()  # a field-wise == would raise on the arrays
@@ -827,8 +833,8 @@ def test_bad_pairs_raise_protocol_error(change: Any, fragment: str) -> None:
 
 
 def make_live(**changes: Any) -> LiveFrame:
-    fields: dict[str, Any] = dict(rig="lab", camera="cam0", seq=9, t=1_700_000_000.5, exposure=100.0, gain=20.0,
-                                  image=random_image((24, 32, 3)))
+    fields: dict[str, Any] = {"rig": "lab", "camera": "cam0", "seq": 9, "t": 1_700_000_000.5, "exposure": 100.0, "gain": 20.0,
+                                  "image": random_image((24, 32, 3))}
     fields.update(changes)
     return LiveFrame(**fields)
 
@@ -861,25 +867,25 @@ def test_live_frame_ignores_unknown_fields_rejects_unknown_v() -> None:
 
 
 def make_status(**changes: Any) -> Status:
-    fields: dict[str, Any] = dict(
-        rig="lab",
-        version="0.1.0",
-        state="capturing",
-        t=1_700_000_000.0,
-        uptime_s=12.5,
-        queue=QueueStatus(length=3, per_robot={"arm-1": 2, "arm-2": 1}),
-        lights={
+    fields: dict[str, Any] = {
+        "rig": "lab",
+        "version": "0.1.0",
+        "state": "capturing",
+        "t": 1_700_000_000.0,
+        "uptime_s": 12.5,
+        "queue": QueueStatus(length=3, per_robot={"arm-1": 2, "arm-2": 1}),
+        "lights": {
             "uv": LightStatus(role="uv", on=True, reachable=True, deadman=True),
             "white": LightStatus(role="white", on=None, reachable=False, deadman=None),
         },
-        cameras={"cam0": CameraStatus(ok=True, warnings=["white balance is not settable"])},
-        uv_on=True,
-        pairs_published=17,
-        errors={"SCENE_MOVED": 2},
-        last_cycle_ms=450.5,
-        pairs_per_robot={"arm-1": 12, "arm-2": 5},
-        verification_failures={"SCENE_MOVED": 3, "LIGHTING_NOT_VERIFIED": 1},
-    )
+        "cameras": {"cam0": CameraStatus(ok=True, warnings=["white balance is not settable"])},
+        "uv_on": True,
+        "pairs_published": 17,
+        "errors": {"SCENE_MOVED": 2},
+        "last_cycle_ms": 450.5,
+        "pairs_per_robot": {"arm-1": 12, "arm-2": 5},
+        "verification_failures": {"SCENE_MOVED": 3, "LIGHTING_NOT_VERIFIED": 1},
+    }
     fields.update(changes)
     return Status(**fields)
 

@@ -81,26 +81,29 @@ async def test_a_rig_through_the_router_captures_again_after_the_router_restarts
     port = free_port()
     config = router_file(tmp_path, port)
     via_router = {"mode": "client", "listen": [], "connect": [f"tcp/127.0.0.1:{port}"]}
-    async with router(config, port) as first:
-        async with SimRig(daemon="process", zenoh=via_router) as rig:
-            async with Bus(client_config(rig.cfg.zenoh)) as bus, RigClient(rig.cfg.rig, bus=bus) as robot:
-                pairs = bus.subscribe(protocol.pairs_selector(rig.cfg.rig), capacity=8, policy="block")
-                await robot.wait_for_daemon(timeout=HANG_S)
-                before = await robot.capture("routed-bot")
+    async with (
+        router(config, port) as first,
+        SimRig(daemon="process", zenoh=via_router) as rig,
+        Bus(client_config(rig.cfg.zenoh)) as bus,
+        RigClient(rig.cfg.rig, bus=bus) as robot,
+    ):
+        pairs = bus.subscribe(protocol.pairs_selector(rig.cfg.rig), capacity=8, policy="block")
+        await robot.wait_for_daemon(timeout=HANG_S)
+        before = await robot.capture("routed-bot")
+        got = await asyncio.wait_for(pairs.get(), HANG_S)
+        assert protocol.parse_pair_key(got.key_expr)[2] == before.reply.seq
+        first.send_signal(signal.SIGTERM)
+        assert await asyncio.wait_for(first.wait(), HANG_S) == 0
+        async with router(config, port):
+            # Nobody reconnects by hand: the daemon's, the robot's and this
+            # subscriber's sessions redial the router by themselves.
+            await robot.wait_for_daemon(timeout=HANG_S)
+            after = await robot.capture("routed-bot")
+            assert after.reply.seq > before.reply.seq
+            while True:
                 got = await asyncio.wait_for(pairs.get(), HANG_S)
-                assert protocol.parse_pair_key(got.key_expr)[2] == before.reply.seq
-                first.send_signal(signal.SIGTERM)
-                assert await asyncio.wait_for(first.wait(), HANG_S) == 0
-                async with router(config, port):
-                    # Nobody reconnects by hand: the daemon's, the robot's and this
-                    # subscriber's sessions redial the router by themselves.
-                    await robot.wait_for_daemon(timeout=HANG_S)
-                    after = await robot.capture("routed-bot")
-                    assert after.reply.seq > before.reply.seq
-                    while True:
-                        got = await asyncio.wait_for(pairs.get(), HANG_S)
-                        if protocol.parse_pair_key(got.key_expr)[2] == after.reply.seq:
-                            break
+                if protocol.parse_pair_key(got.key_expr)[2] == after.reply.seq:
+                    break
 
 
 async def test_under_systemd_the_router_says_ready_once_it_listens_and_stopping_at_the_end(tmp_path: Path) -> None:

@@ -57,7 +57,7 @@ async def test_an_unreachable_uv_plug_is_named_and_the_command_fails(tmp_path: P
         cfg = rig.cfg.model_copy(deep=True)
         name = next(n for n, c in cfg.lights.items() if c.role == "uv")
         cfg.lights[name] = cfg.lights[name].model_copy(update={"port": free_port(), "timeout_s": 0.5})  # nobody there
-        code, out, err = await luvd("uv-off", "--config", str(write_rig(cfg, tmp_path / "rig.toml")))
+        code, _out, err = await luvd("uv-off", "--config", str(write_rig(cfg, tmp_path / "rig.toml")))
     assert code == 1
     assert f"{name}:" in err and "could not switch UV off" in err and "countdown" in err, err
 

@@ -118,26 +118,25 @@ async def measure_luvd(cfg: RigConfig, pairs: int) -> dict[str, Any]:
     """
     from clients.robot import RigClient
 
-    async with SimRig(cfg, daemon="process", plugs="process") as rig:
-        async with Bus(client_config(rig.cfg.zenoh)) as bus:
-            watcher = PairWatcher(rig)
-            watch = asyncio.create_task(watcher.run(bus))
-            cycles, overheads, back_to_back, ids = [], [], [], set()
-            async with RigClient(rig.cfg.rig, client_config(rig.cfg.zenoh)) as client:
-                await client.wait_for_daemon()
-                ids.add((await client.capture("bench", timeout=10.0)).pair_id)  # warm-up
-                for _ in range(pairs):
-                    await asyncio.sleep(ROBOT_MOVE_S)  # the robot moving its objects
-                    result = await client.capture("bench", timeout=10.0)
-                    cycles.append(result.timings["cycle_ms"] / 1e3)
-                    overheads.append(result.round_trip_ms - result.timings["cycle_ms"])
-                    ids.add(result.pair_id)
-                for _ in range(pairs):
-                    result = await client.capture("bench", timeout=10.0)
-                    back_to_back.append(result.timings["cycle_ms"] / 1e3)
-                    ids.add(result.pair_id)
-            await _drain(watcher, 2 * pairs + 1)
-            watch.cancel()
+    async with SimRig(cfg, daemon="process", plugs="process") as rig, Bus(client_config(rig.cfg.zenoh)) as bus:
+        watcher = PairWatcher(rig)
+        watch = asyncio.create_task(watcher.run(bus))
+        cycles, overheads, back_to_back, ids = [], [], [], set()
+        async with RigClient(rig.cfg.rig, client_config(rig.cfg.zenoh)) as client:
+            await client.wait_for_daemon()
+            ids.add((await client.capture("bench", timeout=10.0)).pair_id)  # warm-up
+            for _ in range(pairs):
+                await asyncio.sleep(ROBOT_MOVE_S)  # the robot moving its objects
+                result = await client.capture("bench", timeout=10.0)
+                cycles.append(result.timings["cycle_ms"] / 1e3)
+                overheads.append(result.round_trip_ms - result.timings["cycle_ms"])
+                ids.add(result.pair_id)
+            for _ in range(pairs):
+                result = await client.capture("bench", timeout=10.0)
+                back_to_back.append(result.timings["cycle_ms"] / 1e3)
+                ids.add(result.pair_id)
+        await _drain(watcher, 2 * pairs + 1)
+        watch.cancel()
     unverified = sum(1 for p in watcher.pairs.values() if p.robot == "bench" and p.pair_id not in ids)
     return {
         "cycle_s": statistics.median(cycles),
@@ -247,32 +246,34 @@ async def measure_throughput(cfg: RigConfig, *, robots: int, pairs: int, coalesc
     """Pairs per second for several robots capturing back to back."""
     from clients.robot import RigClient
 
-    async with SimRig(cfg, daemon="process", plugs="process", capture={"coalesce": coalesce}) as rig:
-        async with Bus(client_config(rig.cfg.zenoh)) as bus:
-            watcher = PairWatcher(rig)
-            watch = asyncio.create_task(watcher.run(bus))
-            ids: set[str] = set()
-            changes0 = (await rig.status()).light_changes
-            clients = [RigClient(rig.cfg.rig, client_config(rig.cfg.zenoh)) for _ in range(robots)]
+    async with (
+        SimRig(cfg, daemon="process", plugs="process", capture={"coalesce": coalesce}) as rig,
+        Bus(client_config(rig.cfg.zenoh)) as bus,
+    ):
+        watcher = PairWatcher(rig)
+        watch = asyncio.create_task(watcher.run(bus))
+        ids: set[str] = set()
+        changes0 = (await rig.status()).light_changes
+        clients = [RigClient(rig.cfg.rig, client_config(rig.cfg.zenoh)) for _ in range(robots)]
+        for c in clients:
+            await c.__aenter__()
+        try:
+            await clients[0].wait_for_daemon()
+
+            async def loop(i: int) -> None:
+                for _ in range(pairs):
+                    result = await clients[i].capture(f"robot{i}", timeout=30.0)
+                    ids.add(result.pair_id)
+
+            t0 = time.monotonic()
+            await asyncio.gather(*(loop(i) for i in range(robots)))
+            elapsed = time.monotonic() - t0
+        finally:
             for c in clients:
-                await c.__aenter__()
-            try:
-                await clients[0].wait_for_daemon()
-
-                async def loop(i: int) -> None:
-                    for _ in range(pairs):
-                        result = await clients[i].capture(f"robot{i}", timeout=30.0)
-                        ids.add(result.pair_id)
-
-                t0 = time.monotonic()
-                await asyncio.gather(*(loop(i) for i in range(robots)))
-                elapsed = time.monotonic() - t0
-            finally:
-                for c in clients:
-                    await c.__aexit__(None, None, None)
-            await _drain(watcher, robots * pairs)
-            watch.cancel()
-            changes = (await rig.status()).light_changes - changes0
+                await c.__aexit__(None, None, None)
+        await _drain(watcher, robots * pairs)
+        watch.cancel()
+        changes = (await rig.status()).light_changes - changes0
     unverified = sum(1 for pid in watcher.pairs if pid not in ids) + len(watcher.audit_failures)
     return {
         "pairs_per_s": robots * pairs / elapsed,

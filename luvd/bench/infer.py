@@ -179,17 +179,20 @@ async def publish_frames(bus: Bus, rig: str, camera: str, image: np.ndarray, *, 
 async def measure_latency(cfg: RigConfig, predictor: Any, image: np.ndarray, *, frames: int, rate: float,
                           seq0: int = 0, camera: str = "cam0") -> dict[str, Any]:
     """Frame-to-prediction latency over loopback Zenoh, and what the ring skipped, at ``rate`` frames/s."""
-    async with Bus(cfg.zenoh) as bus, received(bus, protocol.pred_key(cfg.rig, camera)) as got:
-        async with running_worker(cfg, predictor, camera=camera) as worker:
-            await wait_running(bus, cfg.rig, worker.name)
-            skipped0 = worker.status().frames_skipped
-            t0 = time.monotonic()
-            await publish_frames(bus, cfg.rig, camera, image, seq0=seq0, frames=frames, rate=rate)
-            last = seq0 + frames - 1
-            # The newest frame is always predicted in the end: that is what the ring is for.
-            preds = await got.until(lambda ps: any(p.seq == last for p in ps), f"prediction of frame {last}", WAIT_S)
-            elapsed = time.monotonic() - t0
-            status = worker.status()
+    async with (
+        Bus(cfg.zenoh) as bus,
+        received(bus, protocol.pred_key(cfg.rig, camera)) as got,
+        running_worker(cfg, predictor, camera=camera) as worker,
+    ):
+        await wait_running(bus, cfg.rig, worker.name)
+        skipped0 = worker.status().frames_skipped
+        t0 = time.monotonic()
+        await publish_frames(bus, cfg.rig, camera, image, seq0=seq0, frames=frames, rate=rate)
+        last = seq0 + frames - 1
+        # The newest frame is always predicted in the end: that is what the ring is for.
+        preds = await got.until(lambda ps: any(p.seq == last for p in ps), f"prediction of frame {last}", WAIT_S)
+        elapsed = time.monotonic() - t0
+        status = worker.status()
     latencies = [(t_recv - pred.t) * 1e3 for (t_recv, _), pred in zip(got.items, preds)]
     return {
         "frames": frames,

@@ -39,6 +39,7 @@ import platform
 import statistics
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -132,10 +133,10 @@ def measure(cfg: RigConfig, *, repeats: int) -> dict[str, Any]:
     # Interleave the measurements, size by size, so that all see the same load on a shared machine.
     for name, (w, h) in SIZES.items():
         std, image = pair_images(w, h)
-        out[f"ms_{name}"] = round(median_ms(lambda: labeller.label(image, std), repeats=repeats), 3)
-        out[f"floor_ms_{name}"] = round(median_ms(lambda: floor(image, std), repeats=repeats), 3)
+        out[f"ms_{name}"] = round(median_ms(partial(labeller.label, image, std), repeats=repeats), 3)
+        out[f"floor_ms_{name}"] = round(median_ms(partial(floor, image, std), repeats=repeats), 3)
         if name == "720p":
-            out["floor_ms_720p_uv_only"] = round(median_ms(lambda: plain(image, std), repeats=repeats), 3)
+            out["floor_ms_720p_uv_only"] = round(median_ms(partial(plain, image, std), repeats=repeats), 3)
     out["paper_ms"] = PAPER_MS
     out["speedup_vs_paper"] = round(PAPER_MS / out["ms_720p"], 1)
     out["over_floor_720p"] = round(out["ms_720p"] / out["floor_ms_720p"], 2)
@@ -176,9 +177,8 @@ def measure_hard(*, repeats: int, width: int = 1280, height: int = 720) -> dict[
     ms, floors = [], []
     for std, uvs in held:
         image = fuser.fuse(uvs, exposures)
-        over = fuser.over
-        ms.append(median_ms(lambda: labeller.label(image, std, over=over), repeats=repeats))
-        floors.append(median_ms(lambda: floor(image, std), repeats=repeats))
+        ms.append(median_ms(partial(labeller.label, image, std, over=fuser.over), repeats=repeats))
+        floors.append(median_ms(partial(floor, image, std), repeats=repeats))
     hard_ms, hard_floor = statistics.median(ms), statistics.median(floors)
     return {
         "hard_ms_720p": round(hard_ms, 3), "hard_floor_ms_720p": round(hard_floor, 3),

@@ -20,7 +20,6 @@ the dataset side is cheap next to it (a PNG decode and one warp per crop).
 from __future__ import annotations
 
 import argparse
-
 import json
 import os
 import platform

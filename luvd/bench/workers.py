@@ -21,7 +21,7 @@ import tempfile
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import zenoh
@@ -70,7 +70,7 @@ class Workers:
         """The end of these workers' logs: the bench's temporary directory goes when it fails."""
         return "".join(f"\n--- {n} ---\n{self.log(n).read_text(errors='replace')[-1500:]}" for n in names)
 
-    async def __aenter__(self) -> Workers:
+    async def __aenter__(self) -> Self:
         try:
             for name in self.names:
                 with self.log(name).open("ab") as log:

@@ -8,7 +8,6 @@ from pydantic import Field, model_validator
 
 from .base import Section, invalid
 
-
 #: A simulated paint: a named colour, or an OpenCV hue.
 PaintColour = Literal["red", "orange", "yellow", "green", "blue", "pink"] | Annotated[float, Field(ge=0, le=180)]
 
@@ -56,7 +55,7 @@ class CameraConfig(Section):
     sim: SimCameraConfig = Field(default_factory=SimCameraConfig)
 
     @model_validator(mode="after")
-    def _opencv_has_device(self) -> "CameraConfig":
+    def _opencv_has_device(self) -> CameraConfig:
         if self.driver == "opencv" and not self.device.strip():
             raise invalid("device", 'the opencv driver needs a device, e.g. "/dev/video0", "0" or "frames/%04d.png"')
         return self

@@ -26,7 +26,7 @@ class LightConfig(Section):
     password: str | None = None
 
     @model_validator(mode="after")
-    def _credentials_pair(self) -> "LightConfig":
+    def _credentials_pair(self) -> LightConfig:
         if (self.username is None) != (self.password is None):
             raise invalid("username", "set both username and password, or neither")
         if self.encryption == "klap" and self.username is None:

@@ -27,7 +27,7 @@ class RigConfig(Section):
     sim: SimConfig = Field(default_factory=SimConfig)
 
     @model_validator(mode="after")
-    def _rig_is_complete(self) -> "RigConfig":
+    def _rig_is_complete(self) -> RigConfig:
         roles = {light.role for light in self.lights.values()}
         missing = {"uv", "white"} - roles
         if missing:

@@ -25,7 +25,7 @@ class SimConfig(Section):
     led_ramp_ms: float = Field(default=10.0, ge=0, le=1000)
 
     @model_validator(mode="after")
-    def _latency_range(self) -> "SimConfig":
+    def _latency_range(self) -> SimConfig:
         for key in ("relay_latency_ms", "uv_relay_latency_ms"):
             value = getattr(self, key)
             if value is not None and not 0 <= value[0] <= value[1]:

@@ -34,8 +34,8 @@ from .errors import DatasetError, DatasetLockedError, NotADatasetError, write_er
 from .files import (
     append_durably,
     commit_many,
-    make_dirs,
     fsync_dir,
+    make_dirs,
     remove_files,
     write_atomic,
 )

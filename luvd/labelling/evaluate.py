@@ -37,8 +37,8 @@ import cv2
 import numpy as np
 
 from ..config import RigConfig, load_rig
-from ..errors import LuvdError
 from ..config.labels import LabelConfig, LeakModel
+from ..errors import LuvdError
 from ..sim.scene import TASKS, Scene, generate_scene, render
 from .folder_eval import parse_gt_classes, score_folder
 from .hdr import Fuser

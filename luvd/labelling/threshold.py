@@ -250,7 +250,7 @@ def _mixing_arc(cfg: LabelClass, under: LabelClass) -> tuple[_HueBand, ...]:
     a, b = _centre(cfg.ranges[0].h), _centre(under.ranges[0].h)
     d = (b - a + 90) % 180 - 90
     lo, hi = (a, a + d) if d > 0 else (a + d, a)
-    lo, hi = int(math.floor(lo)) % 180, int(math.ceil(hi)) % 180
+    lo, hi = math.floor(lo) % 180, math.ceil(hi) % 180
     return (_HueBand(lo, hi),) if lo <= hi else (_HueBand(lo, 180), _HueBand(0, hi))
 
 
@@ -486,7 +486,7 @@ def _blobs_by_components(
     mask: np.ndarray, cfg: LabelClass
 ) -> tuple[np.ndarray, list[tuple[float, float]], tuple[int, int, int, int] | None]:
     """:func:`_blobs` for speckle: one connected-components pass, whatever the number of blobs."""
-    n, labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
+    _n, labels, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
     keep = stats[:, cv2.CC_STAT_AREA] >= max(cfg.cleanup.min_area_px, 1)
     keep[0] = False
     lut = np.where(keep, 255, 0).astype(np.uint8)

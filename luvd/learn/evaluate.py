@@ -57,9 +57,9 @@ __all__ = [
     "ClassScore",
     "EvalError",
     "Scores",
-    "run",
     "blob_centres",
     "evaluate",
+    "run",
 ]
 
 #: The issue's targets for a model trained from 500 simulated pairs: (class, minimum micro IoU).

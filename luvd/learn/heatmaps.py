@@ -28,7 +28,7 @@ def render(points: Sequence[tuple[float, float]], shape: tuple[int, int], sigma:
         return out
     radius = max(1, int(np.ceil(3 * sigma)))
     for x, y in points:
-        cx, cy = int(round(x)), int(round(y))
+        cx, cy = round(x), round(y)
         x0, x1 = max(0, cx - radius), min(w, cx + radius + 1)
         y0, y1 = max(0, cy - radius), min(h, cy + radius + 1)
         if x0 >= x1 or y0 >= y1:

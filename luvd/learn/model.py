@@ -206,7 +206,7 @@ class Model:
             body = torch.load(path, map_location="cpu", weights_only=True)
         except FileNotFoundError:
             raise ModelError(f"{path}: no such model file; train one with 'luvd train DATASET --out {path}'") from None
-        except Exception as exc:  # torch raises many kinds for a file that is not a model
+        except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a file that is not a model
             raise ModelError(f"{path}: not a luvd model file ({type(exc).__name__}: {exc})") from None
         if not isinstance(body, dict) or body.get("format") != FORMAT:
             raise ModelError(f"{path}: not a luvd model file (no format {FORMAT!r})")

@@ -46,14 +46,30 @@ from typing import Any
 import numpy as np
 import torch
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from torch.nn import functional as F
 
 from .. import __version__
 from ..dataset import split
 from ..errors import LuvdError
 from . import heatmaps
-from .data import Augment, ClassSpec, DatasetSummary, LuvSamples, NoLabelledPairsError, open_labelled, summarize, task_classes
+from .data import (
+    Augment,
+    ClassSpec,
+    DatasetSummary,
+    LuvSamples,
+    NoLabelledPairsError,
+    open_labelled,
+    summarize,
+    task_classes,
+)
 from .losses import SEG_BCE_WEIGHT, loss_for
 from .model import TASKS, Model, Task, bf16_supported, fast_cpu
 
@@ -382,7 +398,7 @@ def _load_checkpoint(path: Path, identity: dict[str, Any]) -> dict[str, Any]:
         raise ResumeError(f"{path}: no checkpoint to resume from; run without --resume to start afresh")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds for a damaged file
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a damaged file
         raise ResumeError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc}); delete it or run without --resume") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CKPT_FORMAT or ckpt.get("v") != CKPT_VERSION:
         raise ResumeError(f"{path}: not a luvd training checkpoint (v{CKPT_VERSION}); run without --resume")
@@ -452,7 +468,7 @@ def _run(
     show_progress: bool,
 ) -> TrainResult:
     bf16 = cfg.bf16 and bf16_supported()
-    common = dict(camera=summary.camera, task=cfg.task, classes=classes, size=cfg.size, seed=cfg.seed, sigma=cfg.sigma)
+    common = {"camera": summary.camera, "task": cfg.task, "classes": classes, "size": cfg.size, "seed": cfg.seed, "sigma": cfg.sigma}
     train_samples = LuvSamples(train_ds, train=True, augment=cfg.augment, repeats=cfg.repeats, cache_mb=cfg.cache_mb, **common)
     val_samples = LuvSamples(val_ds, train=False, cache_mb=cfg.cache_mb / 4, **common)
     loss_fn = loss_for(cfg.task, bce_weight=cfg.bce_weight)

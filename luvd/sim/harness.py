@@ -165,7 +165,7 @@ class SimRig:
     async def _start_plug_processes(self) -> None:
         for name, light in self.cfg.lights.items():
             latency = self.cfg.sim.latency_s(light.role)
-            log = open(self.world_dir / f"plug-{name}.log", "ab")
+            log = open(self.world_dir / f"plug-{name}.log", "ab")  # noqa: SIM115, ASYNC230 - the plug's log, closed in close()
             proc = await asyncio.create_subprocess_exec(
                 sys.executable, "-m", "luvd", "sim-plug",
                 "--host", light.host, "--port", str(light.port), "--alias", name,
@@ -206,7 +206,7 @@ class SimRig:
 
     async def start_daemon(self) -> None:
         if self.mode == "process":
-            self._log = open(self.log_path, "ab")
+            self._log = open(self.log_path, "ab")  # noqa: SIM115, ASYNC230 - the daemon's log, closed in close()
             self.process = await asyncio.create_subprocess_exec(
                 sys.executable,
                 "-m",

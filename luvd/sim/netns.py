@@ -35,7 +35,7 @@ class NetnsError(LuvdError):
 
 def _ip(*args: str) -> None:
     try:
-        out = subprocess.run([IP, *args], capture_output=True, text=True, timeout=30)
+        out = subprocess.run([IP, *args], capture_output=True, text=True, timeout=30, check=False)
     except subprocess.TimeoutExpired:
         raise NetnsError(f"ip {' '.join(args)}: no answer within 30 s") from None
     if out.returncode != 0:

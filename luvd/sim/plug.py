@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Literal, TypeAlias
+from typing import Any, Literal, Self, TypeAlias
 
 from .world import LampWriter, default_world_dir, lamp_file
 
@@ -340,7 +340,7 @@ class SimPlug:
         if previous != mode:
             log.info("sim plug %s: fault %s -> %s", self.alias, previous, mode)
 
-    async def __aenter__(self) -> SimPlug:
+    async def __aenter__(self) -> Self:
         await self.start()
         return self
 

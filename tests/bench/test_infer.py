@@ -17,8 +17,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from clients.infer import Predictor  # noqa: E402
-from luvd.bench.infer import (  # noqa: E402
+from clients.infer import Predictor
+from luvd.bench.infer import (
     HEIGHT,
     WIDTH,
     bench_model,
@@ -28,7 +28,7 @@ from luvd.bench.infer import (  # noqa: E402
     percentile,
     targets,
 )
-from luvd.sim.harness import sim_rig_config  # noqa: E402
+from luvd.sim.harness import sim_rig_config
 
 
 def test_the_bench_model_is_the_deployed_unet_and_frames_are_640x360() -> None:

@@ -16,7 +16,15 @@ import pytest
 from rich.progress import Progress
 
 from luvd.bench.cycle import BENCH_SIM, bench_rig
-from luvd.bench.store import HEIGHT, SCENES, WIDTH, Sample, measure_store, samples, targets
+from luvd.bench.store import (
+    HEIGHT,
+    SCENES,
+    WIDTH,
+    Sample,
+    measure_store,
+    samples,
+    targets,
+)
 from luvd.dataset import open_dataset
 
 

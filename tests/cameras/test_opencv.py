@@ -9,6 +9,7 @@ image.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
 import statistics
 import sys
@@ -103,7 +104,7 @@ async def test_video_frames_come_in_order_paced_at_fps_then_end(tmp_path: Path) 
         # The running index of a first open is the frame's place in the file.
         assert position(frame) == frame.index
         assert frame.t_start == pytest.approx(frame.t_end - period)
-    pairs = list(zip(frames, frames[1:]))
+    pairs = list(itertools.pairwise(frames))
     assert all(b.index > a.index and b.t_end > a.t_end for a, b in pairs)
     spacing = [(b.t_end - a.t_end) / (b.index - a.index) for a, b in pairs]
     assert 0.5 * period <= statistics.median(spacing) <= 2.0 * period

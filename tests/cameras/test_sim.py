@@ -9,6 +9,7 @@ how long a read took, so the tests hold on a busy machine.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import threading
 import time
@@ -107,7 +108,7 @@ async def test_frames_come_on_a_regular_clock(rig: Rig) -> None:
     for f, r in zip(frames, received):
         assert f.t_end == pytest.approx(f.t_start + PERIOD, abs=1e-6)
         assert r >= f.t_end  # no frame can be read before its exposure is over
-    steps = list(zip(frames, frames[1:]))
+    steps = list(itertools.pairwise(frames))
     assert all(b.index > a.index for a, b in steps)
     for a, b in steps:
         # A regular grid: the spacing is one period per index step.
@@ -266,7 +267,7 @@ async def test_a_stalled_sensor_thread_still_delivers_the_frames_it_missed(rig: 
         # Hold the driver's lock as a stalled process would: the sensor's
         # clock runs on, its thread cannot hand frames over.
         with cam._cond:
-            time.sleep(0.3)
+            time.sleep(0.3)  # noqa: ASYNC251 - holding the camera's lock is the point
         t_read = time.monotonic()
         frames = [await cam.next_frame(1.0) for _ in range(5)]
         lost = cam.dropped - dropped

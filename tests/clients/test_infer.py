@@ -29,7 +29,7 @@ import zenoh
 
 torch = pytest.importorskip("torch")
 
-from clients.infer import (  # noqa: E402
+from clients.infer import (
     InferError,
     InferSettings,
     InferWorker,
@@ -41,14 +41,14 @@ from clients.infer import (  # noqa: E402
     model_hash,
     settings_from,
 )
-from luvd import protocol  # noqa: E402
-from luvd.bus import Bus  # noqa: E402
-from luvd.config import RigConfig  # noqa: E402
-from luvd.learn.model import Model  # noqa: E402
-from luvd.sim.harness import sim_rig_config, write_rig  # noqa: E402
-from tests.support import HANG_S, H, W, cable_mask, subscription  # noqa: E402
-from tests.support import label_message as label  # noqa: E402
-from tests.support import pair_message as pair  # noqa: E402
+from luvd import protocol
+from luvd.bus import Bus
+from luvd.config import RigConfig
+from luvd.learn.model import Model
+from luvd.sim.harness import sim_rig_config, write_rig
+from tests.support import HANG_S, H, W, cable_mask, subscription
+from tests.support import label_message as label
+from tests.support import pair_message as pair
 
 REPO = Path(__file__).resolve().parents[2]
 PERIOD = 0.2
@@ -229,7 +229,7 @@ def test_infer_command_registers_its_flags(cfg: RigConfig, tmp_path: Path) -> No
 
 def test_importing_the_client_imports_no_torch() -> None:
     code = "import sys, clients.infer; sys.exit(any(m == 'torch' or m.startswith('luvd.learn') for m in sys.modules))"
-    assert subprocess.run([sys.executable, "-c", code], cwd=REPO).returncode == 0
+    assert subprocess.run([sys.executable, "-c", code], cwd=REPO, check=False).returncode == 0
 
 
 # -- on the bus ------------------------------------------------------------------------------

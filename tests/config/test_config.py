@@ -23,9 +23,9 @@ from luvd.config import (
     EMBEDDED_SIM,
     NAME_PATTERN,
     CameraConfig,
+    CaptureConfig,
     LabelClass,
     LabelConfig,
-    CaptureConfig,
     LightConfig,
     PublishConfig,
     RigConfig,
@@ -505,7 +505,7 @@ def _run_luvd(*args: str) -> subprocess.CompletedProcess[str]:
         env=env,
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=60, check=False
     )
 
 

@@ -37,8 +37,10 @@ def test_a_parent_that_cannot_be_synced_fails_the_commit_and_leaves_no_file(tmp_
     directory = tmp_path / "a"
     directory.mkdir()
     gone = tmp_path / "vanished"
-    with ThreadPoolExecutor(threads) if threads else contextlib.nullcontext() as pool:
-        with pytest.raises(DatasetWriteError, match="vanished"):
-            commit_many([(directory, {"x.png": b"x", "y.json": b"{}"})], executor=pool, new_dirs_in=[gone])
+    with (
+        ThreadPoolExecutor(threads) if threads else contextlib.nullcontext() as pool,
+        pytest.raises(DatasetWriteError, match="vanished"),
+    ):
+        commit_many([(directory, {"x.png": b"x", "y.json": b"{}"})], executor=pool, new_dirs_in=[gone])
     assert list(directory.iterdir()) == []
     assert not any(p.name.startswith(TEMP_PREFIX) for p in tmp_path.rglob("*"))

@@ -146,7 +146,7 @@ class Lab:
                                         "--out", str(self.tmp / "dataset"), stderr=self._log("store"))
 
     def _log(self, name: str) -> Any:
-        return open(self.tmp / f"{name}.log", "ab")  # noqa: SIM115 - the child holds it
+        return open(self.tmp / f"{name}.log", "ab")
 
     async def script(self, host: str, code: str, *args: str, timeout: float = UP_S + 60) -> Any:
         path = self.tmp / f"{host}-{abs(hash(code))}.py"

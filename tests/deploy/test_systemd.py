@@ -55,7 +55,7 @@ def test_every_unit_the_issue_names_is_there() -> None:
 @pytest.mark.parametrize("unit", UNITS, ids=lambda u: u.name)
 def test_systemd_analyze_verify_finds_nothing_to_say(unit: Path, tmp_path: Path) -> None:
     path = as_installed(unit, tmp_path)
-    out = subprocess.run([ANALYZE, "verify", "--man=no", str(path)], capture_output=True, text=True, timeout=60)
+    out = subprocess.run([ANALYZE, "verify", "--man=no", str(path)], capture_output=True, text=True, timeout=60, check=False)
     assert out.returncode == 0 and not (out.stdout + out.stderr).strip(), out.stdout + out.stderr
 
 
@@ -64,7 +64,7 @@ def test_systemd_analyze_verify_finds_nothing_to_say(unit: Path, tmp_path: Path)
 def test_each_unit_is_hardened(unit: Path, tmp_path: Path) -> None:
     path = as_installed(unit, tmp_path)
     out = subprocess.run([ANALYZE, "security", "--offline=yes", "--no-pager", str(path)],
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, timeout=60, check=False)
     level = re.search(r"Overall exposure level for \S+: ([0-9.]+)", out.stdout)
     assert level is not None, out.stdout[-2000:] + out.stderr
     assert float(level.group(1)) <= 2.5, out.stdout[-3000:]  # systemd calls up to 3.9 "OK"

@@ -155,8 +155,8 @@ def test_the_shipped_sim_rules_label_the_simulated_paints() -> None:
         assert len(corners) == 4 and got.classes["towel_corner"].count_ok
         error = np.linalg.norm(scene.keypoints["towel_corner"][:, None] - corners[None], axis=2).min(axis=1)
         assert error.max() < 1.0
-    for name in inter:  # needles are 1-2 pixels wide at 640x360: their edges are most of them
-        assert inter[name] / union[name] > (0.75 if name == "needle" else 0.93), name
+    for name, common in inter.items():  # needles are 1-2 pixels wide at 640x360: their edges are most of them
+        assert common / union[name] > (0.75 if name == "needle" else 0.93), name
     # Labels from one image to the next reuse buffers but never share them.
     again = lab.label(np.zeros_like(img), std)
     assert got.classes["cable"].area > 0 and again.classes["cable"].area == 0

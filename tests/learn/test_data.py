@@ -160,7 +160,7 @@ def _is_window_of(crop: np.ndarray, source: np.ndarray) -> bool:
 
 def test_exact_crops_copy_source_pixels_and_the_rest_get_soft_targets(dataset: Path) -> None:
     rng = np.random.default_rng(7)
-    strong = dict(rotate_deg=30.0, scale=(0.7, 1.4), translate=0.2, flip=0.5, brightness=0.0, focus=0.5, paint_cast=0.0)
+    strong = {"rotate_deg": 30.0, "scale": (0.7, 1.4), "translate": 0.2, "flip": 0.5, "brightness": 0.0, "focus": 0.5, "paint_cast": 0.0}
     for _ in range(50):
         m = draw_affine(rng, (64, 64), 32, Augment(**strong, exact=1.0), centre=tuple(rng.uniform(0, 63, 2)))
         assert abs(m[0, 0]) == 1.0 and m[1, 1] == 1.0 and m[0, 1] == m[1, 0] == 0.0
@@ -259,7 +259,7 @@ def test_paint_casts_touch_only_labelled_pixels_and_stay_within_their_amount() -
 
 
 def test_training_crops_get_paint_casts_on_labelled_pixels_only(dataset: Path) -> None:
-    still = dict(rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=0.0, brightness=0.0, focus=0.0, exact=1.0)
+    still = {"rotate_deg": 0.0, "scale": (1.0, 1.0), "translate": 0.0, "flip": 0.0, "brightness": 0.0, "focus": 0.0, "exact": 1.0}
     plain = samples(dataset, size=64, augment=Augment(**still, paint_cast=0.0))
     cast = samples(dataset, size=64, augment=Augment(**still, paint_cast=0.1))
     changed = 0

@@ -15,7 +15,14 @@ from luvd.dataset import DatasetWriter, open_dataset
 from luvd.errors import LuvdError
 from luvd.learn import heatmaps
 from luvd.learn.commands import add_eval
-from luvd.learn.evaluate import PAPER, TARGETS, EvalError, Scores, blob_centres, evaluate
+from luvd.learn.evaluate import (
+    PAPER,
+    TARGETS,
+    EvalError,
+    Scores,
+    blob_centres,
+    evaluate,
+)
 from luvd.learn.model import Model
 from luvd.learn.testset import CAMERA, write_testset
 from tests.dataset.helpers import make_labels, make_pair

@@ -78,7 +78,7 @@ def test_images_are_unpainted(testset: Path) -> None:
         dark = {"white": 0.0, "uv": 1.0, "ambient": 0.02, "exposure": 1.0, "gain": 1.0, "noise": 0.0}
         uv_plain = render(scene, **dark, rng=np.random.default_rng(0)).astype(np.int32)
         uv_painted = render(painted, **dark, rng=np.random.default_rng(0)).astype(np.int32)
-        for cls, mask in scene.masks.items():
+        for mask in scene.masks.values():
             to_unpainted.append(np.abs(std - plain)[mask])
             to_painted.append(np.abs(std - tinted)[mask])
             glow_test += int(((uv.astype(np.int32) - uv_plain).max(axis=2)[mask] > 25).sum())
@@ -92,22 +92,22 @@ def test_images_are_unpainted(testset: Path) -> None:
 
 
 def test_seeds_are_disjoint_from_training() -> None:
-    training = range(0, 1 << 30)  # every seed a demo robot can draw (randrange(2**30))
+    training = range(1 << 30)  # every seed a demo robot can draw (randrange(2**30))
     test = seeds(200, exclude=training)
     assert test.start == DEFAULT_FIRST_SEED and len(test) == 200
-    assert not set(test) & set(range(0, 500)) and test.start >= training.stop
-    assert seeds(5, 1000, exclude=range(0, 1000)) == range(1000, 1005)
+    assert not set(test) & set(range(500)) and test.start >= training.stop
+    assert seeds(5, 1000, exclude=range(1000)) == range(1000, 1005)
     with pytest.raises(HeldOutError, match=r"overlap .* at 998\.\.999; pick --seed 1000"):
-        seeds(5, 998, exclude=range(0, 1000))
+        seeds(5, 998, exclude=range(1000))
     with pytest.raises(HeldOutError, match="at least 1 pair"):
         seeds(0)
 
 
 def test_written_seeds_avoid_the_excluded_range(tmp_path: Path) -> None:
     with pytest.raises(HeldOutError, match="overlap"):
-        write_testset(tmp_path / "bad", pairs=3, first_seed=10, width=W, height=H, exclude=range(0, 11))
+        write_testset(tmp_path / "bad", pairs=3, first_seed=10, width=W, height=H, exclude=range(11))
     assert not (tmp_path / "bad").exists()  # refused before anything was written
-    summary = write_testset(tmp_path / "ok", pairs=3, first_seed=11, width=W, height=H, exclude=range(0, 11))
+    summary = write_testset(tmp_path / "ok", pairs=3, first_seed=11, width=W, height=H, exclude=range(11))
     assert summary["seeds"] == [11, 13]
     got = sorted(item.meta["meta"]["seed"] for item in open_dataset(tmp_path / "ok"))
     assert got == [11, 12, 13]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import json
 from pathlib import Path
 
@@ -12,10 +13,10 @@ import pytest
 import torch
 
 from luvd.dataset import open_dataset, split
+from luvd.learn.commands import add_train
 from luvd.learn.data import ClassMissingError, NoLabelledPairsError, UnknownTaskError
 from luvd.learn.losses import SEG_BCE_WEIGHT
 from luvd.learn.model import Model
-from luvd.learn.commands import add_train
 from luvd.learn.train import (
     CUT_GRID,
     SPLIT,
@@ -32,7 +33,7 @@ from luvd.learn.train import (
 from tests.learn import THRESHOLD_HASH, write_dataset
 
 #: A small, quick network: 64x64 crops, depth 3, base 8.
-SMALL = dict(size=64, batch=4, depth=3, base=8, lr=1e-2)
+SMALL = {"size": 64, "batch": 4, "depth": 3, "base": 8, "lr": 1e-2}
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +78,7 @@ def test_keypoint_training_finds_the_points_to_a_pixel(dataset: Path, tmp_path: 
 
 
 def test_resume_continues_exactly_where_the_checkpoint_left_off(dataset: Path, tmp_path: Path) -> None:
-    tiny = dict(depth=2, base=4, epochs=3)
+    tiny = {"depth": 2, "base": 4, "epochs": 3}
     whole = train(config(dataset, tmp_path / "whole.pt", **tiny), show_progress=False)
     out = tmp_path / "parts.pt"
     first = train(config(dataset, out, stop_after=1, **tiny), show_progress=False)
@@ -165,7 +166,7 @@ def test_the_schedule_warms_up_then_decays_to_zero() -> None:
         opt.step()
         sched.step()
     assert lrs[0] == pytest.approx(0.1) and max(lrs) == pytest.approx(1.0) and lrs.index(max(lrs)) == 9
-    assert lrs[-1] < 0.01 and all(a >= b for a, b in zip(lrs[9:], lrs[10:]))
+    assert lrs[-1] < 0.01 and all(a >= b for a, b in itertools.pairwise(lrs))
 
 
 def test_the_command_line_defaults_are_the_training_defaults(tmp_path: Path) -> None:

@@ -163,34 +163,38 @@ async def test_probe_deadman_clears_a_stale_rule(plug: SimPlug, light: KasaLight
 
 async def test_plug_without_countdown_still_switches(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.INFO, logger="luvd.lights.kasa")
-    async with NoCountdownPlug(port=0, world_dir=tmp_path, relay_latency_s=FAST) as plug:
-        async with KasaLight("uv-old", light_config(plug.port)) as lt:
-            await lt.set(True, deadman_s=5)
-            assert plug.relay_on is True
-            assert await lt.state() is True
-            assert lt.supports_deadman is False
-            warnings = kasa_warnings(caplog)
-            assert any("'uv-old'" in m and "countdown" in m for m in warnings), warnings
+    async with (
+        NoCountdownPlug(port=0, world_dir=tmp_path, relay_latency_s=FAST) as plug,
+        KasaLight("uv-old", light_config(plug.port)) as lt,
+    ):
+        await lt.set(True, deadman_s=5)
+        assert plug.relay_on is True
+        assert await lt.state() is True
+        assert lt.supports_deadman is False
+        warnings = kasa_warnings(caplog)
+        assert any("'uv-old'" in m and "countdown" in m for m in warnings), warnings
 
-            # Known now: later switch-ons do not ask again, and still work.
-            await lt.set(False)
-            await lt.set(True, deadman_s=5)
-            assert plug.relay_on is True
-            await lt.set(False)
-            assert plug.relay_on is False
-            assert len([m for m in kasa_warnings(caplog) if "countdown" in m]) == 1, "warn once, not per switch"
+        # Known now: later switch-ons do not ask again, and still work.
+        await lt.set(False)
+        await lt.set(True, deadman_s=5)
+        assert plug.relay_on is True
+        await lt.set(False)
+        assert plug.relay_on is False
+        assert len([m for m in kasa_warnings(caplog) if "countdown" in m]) == 1, "warn once, not per switch"
 
-            assert await lt.probe_deadman() is False
-            assert lt.supports_deadman is False
+        assert await lt.probe_deadman() is False
+        assert lt.supports_deadman is False
 
 
 async def test_probe_deadman_on_a_plug_without_countdown(tmp_path: Path) -> None:
-    async with NoCountdownPlug(port=0, world_dir=tmp_path, relay_latency_s=FAST) as plug:
-        async with KasaLight("uv-old", light_config(plug.port)) as lt:
-            assert await lt.probe_deadman() is False
-            assert lt.supports_deadman is False
-            await lt.set(True, deadman_s=5)  # must not even try to arm
-            assert plug.relay_on is True
+    async with (
+        NoCountdownPlug(port=0, world_dir=tmp_path, relay_latency_s=FAST) as plug,
+        KasaLight("uv-old", light_config(plug.port)) as lt,
+    ):
+        assert await lt.probe_deadman() is False
+        assert lt.supports_deadman is False
+        await lt.set(True, deadman_s=5)  # must not even try to arm
+        assert plug.relay_on is True
 
 
 # -- faults ------------------------------------------------------------------

@@ -9,6 +9,7 @@ it does not share.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import logging
 import os
@@ -23,7 +24,16 @@ import kasa
 import pytest
 from kasa.transports.xortransport import XorEncryption
 
-from luvd.sim.plug import ERR_METHOD, ERR_MODULE, ERR_NO_ENTRY, ERR_TABLE_FULL, SimPlug, run_plug, xor_decrypt, xor_encrypt
+from luvd.sim.plug import (
+    ERR_METHOD,
+    ERR_MODULE,
+    ERR_NO_ENTRY,
+    ERR_TABLE_FULL,
+    SimPlug,
+    run_plug,
+    xor_decrypt,
+    xor_encrypt,
+)
 from luvd.sim.world import LampReader, Transition, lamp_file
 
 LATENCY = (0.040, 0.080)
@@ -210,7 +220,7 @@ async def test_last_command_wins(tmp_path: Path) -> None:
         assert trs[-1].on is False
         assert LampReader(plug.lamp_path).state().output_at(trs[-1].t + 1.0) < 1e-6
         # The scenario did happen: some commands were clamped behind earlier ones.
-        assert any(a.t == b.t for a, b in zip(trs, trs[1:]))
+        assert any(a.t == b.t for a, b in itertools.pairwise(trs))
         assert not plug.relay_on
 
 

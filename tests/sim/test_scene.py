@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import cv2
 import numpy as np
 import pytest
 
-from luvd.sim.scene import CLASS_KINDS, DEFAULT_PAINTS, TASKS, K, Scene, generate_scene, render
+from luvd.sim.scene import (
+    CLASS_KINDS,
+    DEFAULT_PAINTS,
+    TASKS,
+    K,
+    Scene,
+    generate_scene,
+    render,
+)
 from luvd.sim.scene.optics import LEAK, _field, _vignette
 from luvd.sim.scene.paints import NAMED_GLOWS, substrate_gain
 from luvd.sim.scene.raster import Canvas, Disc, Stroke
@@ -22,7 +30,7 @@ CLASSES = {
 }
 
 
-@lru_cache(maxsize=None)
+@cache
 def scene(task: str, seed: int, painted: bool = True) -> Scene:
     return generate_scene(task, seed, W, H, painted=painted)
 
@@ -130,7 +138,7 @@ def test_occlusion_is_exact():
 def test_keypoint_markers_are_blobs_of_paint_centred_on_their_keypoints():
     for seed in range(3):
         sc = scene("towel", seed)
-        n, labels, _, centroids = cv2.connectedComponentsWithStats(sc.masks["towel_corner"].astype(np.uint8))
+        n, _labels, _, centroids = cv2.connectedComponentsWithStats(sc.masks["towel_corner"].astype(np.uint8))
         assert n - 1 == 4
         for x, y in sc.keypoints["towel_corner"]:
             d = np.hypot(centroids[1:, 0] - x, centroids[1:, 1] - y)

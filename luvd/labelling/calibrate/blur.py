@@ -45,7 +45,7 @@ SLOPES_MIN = 40
 
 
 def _kernel(sigma: float) -> np.ndarray:
-    r = max(1, int(math.ceil(4 * sigma)))
+    r = max(1, math.ceil(4 * sigma))
     k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
     return k / k.sum()
 

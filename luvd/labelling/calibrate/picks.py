@@ -188,11 +188,11 @@ def pick_class(
             f"class {name!r}: its dimmest part peaks at V {dimmest:.0f}, no brighter than other glow of its hue "
             f"(V {brightest:.0f}); thin coats or dark surfaces may be lost, or other glow labelled"
         )
-        peak_v = int(round(brightest)) + 1
+        peak_v = round(brightest) + 1
     else:
         # Just clear of the other glow: paint on a dark surface may glow at a third of what these pairs show.
         clear = max(1.5 * brightest, brightest + 3 * model.sigma)
-        peak_v = int(round(min(clear, math.sqrt(max(dimmest, 1.0) * max(brightest, noise, 1.0)))))
+        peak_v = round(min(clear, math.sqrt(max(dimmest, 1.0) * max(brightest, noise, 1.0))))
     peak_v = min(max(peak_v, noise + 1, 2), 254)
     slopes = np.concatenate([edge_slopes(v, m) for v, m in zip(values, masks)])
     widths, lengths = zip(*(part_widths(m, min_area) for m in masks))
@@ -214,7 +214,7 @@ def min_area_of(masks: Sequence[np.ndarray], kind: str = "mask") -> int:
     """
     areas = []
     for m in masks:
-        n, _, stats, _ = cv2.connectedComponentsWithStats(m.view(np.uint8), connectivity=8)
+        _n, _, stats, _ = cv2.connectedComponentsWithStats(m.view(np.uint8), connectivity=8)
         areas.append(stats[1:, cv2.CC_STAT_AREA])
     a = np.concatenate(areas) if areas else np.zeros(0)
     share = 0.25 if kind == "keypoints" else 1 / 12

@@ -21,8 +21,8 @@ import numpy as np
 from ...config import LabelClass, LabelConfig, LeakModel
 from ..hdr import fuse
 from ..threshold import Labeller
-from .errors import CalibrationError, NoGlowError
 from .blur import best_cut, sigma_from_slopes
+from .errors import CalibrationError, NoGlowError
 from .exposure import ExposureScore, score_exposures
 from .glow import GlowModel, analyse
 from .hues import HUE_BINS

@@ -30,10 +30,10 @@ PAINTS = DEFAULT_PAINTS
 __all__ = [
     "CLASS_KINDS",
     "DEFAULT_PAINTS",
-    "K",
     "NAMED_GLOWS",
     "PAINTS",
     "TASKS",
+    "K",
     "Optics",
     "Paint",
     "Scene",

@@ -30,7 +30,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .paints import BRIGHTENER_GLOW, DARK_GLOW, TINT_ALPHA, Paint, lookalike_reflectance, substrate_gain
+from .paints import (
+    BRIGHTENER_GLOW,
+    DARK_GLOW,
+    TINT_ALPHA,
+    Paint,
+    lookalike_reflectance,
+    substrate_gain,
+)
 from .raster import Canvas, Claim, Disc, Polygon, Shape, Stroke
 
 __all__ = ["TASKS", "Layout", "lay_out"]

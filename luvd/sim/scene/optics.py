@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["K", "SHOT", "Optics", "draw_optics", "expose", "render"]
+__all__ = ["SHOT", "K", "Optics", "draw_optics", "expose", "render"]
 
 #: Camera response: digital levels per unit of (lamp output x reflectance)
 #: at exposure = gain = 1. A white-lit frame averages ~120 levels and a

@@ -28,8 +28,8 @@ import numpy as np
 __all__ = [
     "BRIGHTENER_GLOW",
     "CLASS_KINDS",
-    "DEFAULT_PAINTS",
     "DARK_GLOW",
+    "DEFAULT_PAINTS",
     "NAMED_GLOWS",
     "Paint",
     "lookalike_reflectance",
@@ -85,7 +85,7 @@ class Paint:
         return (b, g, r)
 
 
-def glow_of(colour: str | float | int) -> tuple[str, tuple[float, float, float]]:
+def glow_of(colour: str | float) -> tuple[str, tuple[float, float, float]]:
     """A paint's name and glow from a colour name or an OpenCV hue (0-180)."""
     if isinstance(colour, str):
         key = colour.strip().lower()

@@ -195,7 +195,7 @@ async def test_a_label_that_overtakes_its_pair_is_laid_over_it_when_the_pair_com
 
 
 async def test_workers_are_listed_alive_then_gone_and_the_list_stays_bounded(cfg: RigConfig) -> None:
-    async with online(cfg) as (daemon, hub, box):
+    async with online(cfg) as (daemon, _hub, box):
         tokens = [daemon.liveliness_token(protocol.worker_token_key(cfg.rig, protocol.STORE_KIND, f"s{i}"))
                   for i in range(MAX_WORKERS + 6)]
 

@@ -24,16 +24,16 @@ import pytest_asyncio
 
 torch = pytest.importorskip("torch")
 
-from clients.robot import RigClient  # noqa: E402
-from clients.viewer.command import viewing  # noqa: E402
-from clients.viewer.hub import ViewerHub, ViewerSettings  # noqa: E402
-from clients.viewer.previews import Palette  # noqa: E402
-from luvd.bus import Bus, client_config  # noqa: E402
-from luvd.config import RigConfig  # noqa: E402
-from luvd.demo_labels import worker_process  # noqa: E402
-from luvd.learn.model import Model  # noqa: E402
-from luvd.sim.harness import SimRig, free_port, sim_rig_config, write_rig  # noqa: E402
-from tests.support import HANG_S  # noqa: E402
+from clients.robot import RigClient
+from clients.viewer.command import viewing
+from clients.viewer.hub import ViewerHub, ViewerSettings
+from clients.viewer.previews import Palette
+from luvd.bus import Bus, client_config
+from luvd.config import RigConfig
+from luvd.demo_labels import worker_process
+from luvd.learn.model import Model
+from luvd.sim.harness import SimRig, free_port, sim_rig_config, write_rig
+from tests.support import HANG_S
 
 pytestmark = [pytest.mark.asyncio(loop_scope="module"), pytest.mark.slow]
 
