@@ -49,8 +49,9 @@ from rich.console import Console
 
 from ..config import LabelConfig, LeakModel, RigConfig, load_rig
 from ..labelling import Labeller
+from ..labelling.evaluate import render_uv
 from ..labelling.hdr import Fuser
-from ..sim.scene import generate_scene, render
+from ..sim.scene import generate_scene
 from .cpu import cpu_info
 
 PAPER_MS = 178.0
@@ -65,14 +66,10 @@ FLOOR_RATIO = 1.3
 TARGET_CLASSES = ("towel_corner", "cable", "needle")
 
 
-def pair_images(width: int, height: int, *, seed: int = 7, paints: dict[str, str] | None = None,
-                task: str = "mixed") -> tuple[np.ndarray, np.ndarray]:
-    """The std frame and a UV frame of a scene at the sim's nominal exposure."""
-    scene = generate_scene(task, seed, width, height, paints=paints)
-    rng = np.random.default_rng(seed)
-    look = {"ambient": 0.02, "gain": 1.0, "noise": 2.0, "rng": rng}
-    std = render(scene, white=1.0, uv=0.0, exposure=1.0, **look)
-    return std, render(scene, white=0.0, uv=1.0, exposure=1.0, **look)
+def pair_images(width: int, height: int, *, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    """The std frame and a UV frame of a mixed scene at the sim's nominal exposure."""
+    std, (uv,) = render_uv(generate_scene("mixed", seed, width, height), [1.0], np.random.default_rng(seed))
+    return std, uv
 
 
 def floor_ops(cfg: LabelConfig, leak: LeakModel | None) -> Callable[[np.ndarray, np.ndarray], None]:
@@ -162,10 +159,7 @@ def measure_hard(*, repeats: int, width: int = 1280, height: int = 720) -> dict[
     sweeps, held = [], []
     for i in range(6):
         scene = generate_scene(("mixed", "cables", "needles")[i % 3], 31000 + i, width, height, paints=HARD_PAINTS)
-        rng = np.random.default_rng(i)
-        look = {"ambient": 0.02, "gain": 1.0, "noise": 2.0, "rng": rng}
-        std = render(scene, white=1.0, uv=0.0, exposure=1.0, **look)
-        uvs = [render(scene, white=0.0, uv=1.0, exposure=e / 100.0, **look) for e in exposures]
+        std, uvs = render_uv(scene, [e / 100.0 for e in exposures], np.random.default_rng(i))
         if i % 2 == 0:
             sweeps.append(Sweep(std, tuple(uvs), exposures, source=f"hard{i}"))
         else:

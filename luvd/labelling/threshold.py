@@ -228,20 +228,20 @@ def _compile(name: str, cfg: LabelClass, labels: LabelConfig) -> _Rule:
         open_kernel=np.ones((c.open_px, c.open_px), np.uint8) if c.open_px > 1 else None,
         close_kernel=np.ones((c.close_px, c.close_px), np.uint8) if c.close_px > 1 else None,
         peak_kernel=None if cfg.cut is None else np.ones((2 * cfg.peak_radius_px + 1,) * 2, np.uint8),
-        unmix=None if cfg.on is None else _unmixing(cfg, labels.classes[cfg.on]),
+        unmix=None if cfg.on is None else unmixing(cfg.glow, labels.classes[cfg.on].glow),
         mix_bands=() if cfg.on is None else _mixing_arc(cfg, labels.classes[cfg.on]),
     )
 
 
-def _unmixing(cfg: LabelClass, under: LabelClass) -> np.ndarray:
-    """The row that reads a pixel's share of ``cfg``'s glow where it may mix with ``under``'s.
+def unmixing(glow: tuple[float, float, float] | None, under: tuple[float, float, float] | None) -> np.ndarray:
+    """The 1 x 3 row that reads a pixel's share of the ``glow`` colour where it may mix with ``under``.
 
-    Least squares on the two colours: a pixel that is pure ``cfg`` paint
+    Least squares on the two colours: a pixel that is pure ``glow`` paint
     reads its V, one that is pure ``under`` paint reads 0, and a border
     pixel reads its share of the first.
     """
-    assert cfg.glow is not None and under.glow is not None
-    colours = np.array([cfg.glow, under.glow], np.float64).T  # 3 x 2
+    assert glow is not None and under is not None
+    colours = np.array([glow, under], np.float64).T  # 3 x 2
     return np.linalg.pinv(colours)[0].astype(np.float32).reshape(1, 3)
 
 

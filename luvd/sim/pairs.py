@@ -30,6 +30,7 @@ from rich.progress import Progress
 
 from ..config import CameraConfig, load_rig
 from ..errors import LuvdError
+from ..labelling.pairfolder import write_png
 from .scene import CLASS_KINDS, TASKS, generate_scene, resolve_paints
 from .shots import camera_frames
 
@@ -58,28 +59,21 @@ def _one(job: tuple[Path, str, int, int, int, CameraConfig, Mapping[str, Any] | 
     scene = generate_scene(task, seed, width, height, paints=paints)
     std, uvs = camera_frames(scene, camera, np.random.default_rng([seed, 0x5A1E5]))
     name = f"{task}{seed}"
-    _write(out / f"{name}_std.png", std)
+    write_png(out / f"{name}_std.png", std)
     if len(uvs) == 1:
-        _write(out / f"{name}_uv.png", uvs[0])
+        write_png(out / f"{name}_uv.png", uvs[0])
     else:
         for e, image in zip(camera.uv_exposures, uvs):
-            _write(out / f"{name}_uv_{e:g}.png", image)
+            write_png(out / f"{name}_uv_{e:g}.png", image)
     ids = np.zeros((height, width), np.uint8)
     for cls in CLASS_KINDS:  # the dots last: they lie on the towel
         if cls in scene.masks:
             ids[scene.masks[cls]] = GT_IDS[cls]
-    _write(out / f"{name}_gt.png", ids)
+    write_png(out / f"{name}_gt.png", ids)
     kp = {cls: [[round(float(x), 3), round(float(y), 3)] for x, y in pts] for cls, pts in scene.keypoints.items()
           if cls == "towel_corner"}
     (out / f"{name}_kp.json").write_text(json.dumps(kp))
     return name, list(scene.masks)
-
-
-def _write(path: Path, image: np.ndarray) -> None:
-    ok, data = cv2.imencode(".png", image)
-    if not ok:
-        raise SimPairsError(f"{path}: could not encode the image as PNG")
-    path.write_bytes(data.tobytes())
 
 
 def write_sim_pairs(

@@ -22,7 +22,7 @@ import numpy as np
 from .errors import CalibrationError, NoGlowError
 from .sweep import Sweep
 
-__all__ = ["ExposureScore", "paint_level", "score_exposures"]
+__all__ = ["ExposureScore", "HsvPlanes", "paint_level", "score_exposures"]
 
 #: Glow this unsaturated has no trustworthy hue.
 S_GLOW = 64
@@ -39,8 +39,27 @@ LEVEL_RATIO = 1.8
 SATURATION_PENALTY = 2.0
 
 
+class HsvPlanes:
+    """The H, S and V planes of an ``hsv`` image, for the dataclasses that hold one."""
+
+    __slots__ = ()
+    hsv: np.ndarray
+
+    @property
+    def h(self) -> np.ndarray:
+        return self.hsv[..., 0]
+
+    @property
+    def s(self) -> np.ndarray:
+        return self.hsv[..., 1]
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.hsv[..., 2]
+
+
 @dataclass(frozen=True, slots=True, eq=False)
-class _Frame:
+class _Frame(HsvPlanes):
     """What one UV frame shows, pixel by pixel, before any threshold is chosen."""
 
     hsv: np.ndarray
@@ -59,18 +78,6 @@ class _Frame:
     glow_of: np.ndarray
     #: The frame whose ``paint`` this frame was given (the sweep's reference); None: itself.
     judge: _Frame | None = None
-
-    @property
-    def h(self) -> np.ndarray:
-        return self.hsv[..., 0]
-
-    @property
-    def s(self) -> np.ndarray:
-        return self.hsv[..., 1]
-
-    @property
-    def v(self) -> np.ndarray:
-        return self.hsv[..., 2]
 
 
 def leak_ratio(std: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

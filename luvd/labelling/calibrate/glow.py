@@ -29,7 +29,14 @@ import numpy as np
 
 from ...config import LabelConfig, LeakModel
 from ..threshold import Labeller
-from .exposure import FLUOR_MIN, FLUOR_SIGMAS, S_GLOW, leak_ratio, paint_level
+from .exposure import (
+    FLUOR_MIN,
+    FLUOR_SIGMAS,
+    S_GLOW,
+    HsvPlanes,
+    leak_ratio,
+    paint_level,
+)
 
 __all__ = ["BRIGHTENER_HUES", "GlowModel", "PairGlow", "analyse"]
 
@@ -45,7 +52,7 @@ WEAK_GLOW_RATIO = 8.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class PairGlow:
+class PairGlow(HsvPlanes):
     """One calibration pair, as the labeller will see it and as calibration judges it."""
 
     name: str
@@ -59,18 +66,6 @@ class PairGlow:
     brightener: np.ndarray
     #: Fluorescent, not a brightener, saturated enough for a hue, at paint level.
     paint: np.ndarray
-
-    @property
-    def h(self) -> np.ndarray:
-        return self.hsv[..., 0]
-
-    @property
-    def s(self) -> np.ndarray:
-        return self.hsv[..., 1]
-
-    @property
-    def v(self) -> np.ndarray:
-        return self.hsv[..., 2]
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -20,7 +20,7 @@ import numpy as np
 
 from ...config import LabelClass, LabelConfig, LeakModel
 from ..hdr import fuse
-from ..threshold import Labeller
+from ..threshold import Labeller, unmixing
 from .blur import best_cut, sigma_from_slopes
 from .errors import CalibrationError, NoGlowError
 from .exposure import ExposureScore, score_exposures
@@ -209,7 +209,7 @@ def _fit(
     markers = {n: m for n, m in masks.items() if picks[n].kind == "keypoints"}
     for name, partner in _painted_on(markers, masks).items():
         own, how = asg.classes[name]
-        unmix = _unmixing(picks[name].glow, picks[partner].glow)
+        unmix = unmixing(picks[name].glow, picks[partner].glow)
         pick, m, more = pick_class(name, picks[name].kind, how, own, peaks, model, unmix=unmix, on=partner)
         picks[name], masks[name] = pick, m
         warnings += more
@@ -274,11 +274,6 @@ def _painted_on(markers: Mapping[str, list[np.ndarray]], masks: Mapping[str, lis
         if best is not None:
             out[name] = best[1]
     return {n: p for n, p in out.items() if out.get(p) != n}  # two classes cannot each lie on the other
-
-
-def _unmixing(glow: tuple[float, float, float], under: tuple[float, float, float]) -> np.ndarray:
-    colours = np.array([glow, under], np.float64).T
-    return np.linalg.pinv(colours)[0].astype(np.float32).reshape(1, 3)
 
 
 def _leave_one_out(

@@ -411,8 +411,10 @@ def _table_texture(rng: np.random.Generator, b: _Builder) -> np.ndarray:
 
 
 def materials(layout: Layout, paints: dict[str, Paint], painted: bool,
-              coats: dict[int, float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The surfaces as images: (objects' reflectance, objects' glow, objects' coverage, table reflectance, table glow).
+              coats: dict[int, float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The surfaces as images: (objects' reflectance, objects' glow, objects' coverage, table reflectance).
+
+    The table glows nothing: under UV it only reflects the lamps' leak.
 
     Reflectance and glow are coverage-weighted sums over the objects, so a
     pixel on an edge mixes what is on both sides of it, as a sensor pixel
@@ -454,5 +456,4 @@ def materials(layout: Layout, paints: dict[str, Paint], painted: bool,
     for ch in range(3):
         table[..., ch] = layout.table_tex * colour[ch]
     np.clip(table, 0.0, 1.0, out=table)
-    table_glow = np.zeros((h, w, 3), _F32)
-    return refl, glow, np.minimum(cover, 1.0, out=cover), table, table_glow
+    return refl, glow, np.minimum(cover, 1.0, out=cover), table

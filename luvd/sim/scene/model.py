@@ -28,7 +28,6 @@ class _Surfaces:
     glow: np.ndarray
     cover: np.ndarray
     table: np.ndarray
-    table_glow: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,7 +86,7 @@ class Scene:
         cover = _shift(sf.cover, dx, dy, 0.0)
         bare = (1.0 - cover)[..., None]
         refl = _shift(sf.reflectance, dx, dy, 0.0) + bare * sf.table
-        glow = _shift(sf.glow, dx, dy, 0.0) + bare * sf.table_glow
+        glow = _shift(sf.glow, dx, dy, 0.0)
         white, uv = expose(refl, glow, self.optics)
         masks = {k: _shift(m, dx, dy, False) for k, m in self.masks.items()}
         regions = {k: _shift(m, dx, dy, False) for k, m in self.regions.items() if k != "table"}
@@ -121,7 +120,7 @@ def _freeze(scene: Scene) -> Scene:
     arrays = [scene.white, scene.uv, *scene.masks.values(), *scene.keypoints.values(), *scene.regions.values()]
     if scene._surfaces is not None:
         sf = scene._surfaces
-        arrays += [sf.reflectance, sf.glow, sf.cover, sf.table, sf.table_glow]
+        arrays += [sf.reflectance, sf.glow, sf.cover, sf.table]
     for a in arrays:
         a.flags.writeable = False
     return scene
@@ -162,31 +161,32 @@ def generate_scene(
     layout = lay_out(task, seed, w, h, chosen)
     layout.canvas.coverage()
     coats = None if glow_range is None else _hdr_coats(layout, glow_range, (task, int(seed), w, h))
-    refl, glow, cover, table, table_glow = materials(layout, chosen, painted, coats)
+    refl, glow, cover, table = materials(layout, chosen, painted, coats)
     optics = draw_optics(np.random.default_rng([zlib.crc32(b"optics"), int(seed) % (1 << 64), w, h]), w, h)
     bare = (1.0 - cover)[..., None]
-    white, uv = expose(refl + bare * table, glow + bare * table_glow, optics)
-    masks, regions = _truth(layout)
+    white, uv = expose(refl + bare * table, glow, optics)
+    masks, regions = _truth(layout, cover)
     return _freeze(Scene(
         task=task, seed=int(seed), painted=bool(painted), white=white, uv=uv, masks=masks,
         keypoints=layout.keypoints, paint_hue={c: chosen[c].name for c in layout.classes}, regions=regions,
         paints={c: chosen[c] for c in layout.classes}, optics=optics,
-        _surfaces=_Surfaces(refl, glow, cover, table, table_glow),
+        _surfaces=_Surfaces(refl, glow, cover, table),
     ))
 
 
-def _truth(layout: Layout) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Per class the pixels more than half covered by its visible paint; per kind of object, likewise."""
+def _truth(layout: Layout, cover: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Per class the pixels more than half covered by its visible paint; per kind of object, likewise.
+
+    ``cover`` is every object's coverage together (from :func:`~.layout.materials`): the table is the rest.
+    """
     h, w = layout.canvas.h, layout.canvas.w
     by_class: dict[str, np.ndarray] = {c: np.zeros((h, w), _F32) for c in layout.classes}
     by_kind: dict[str, np.ndarray] = {}
-    covered = np.zeros((h, w), _F32)
     for sf in layout.surfaces:
         cl = sf.claim
         if cl.empty or cl.cover is None:
             continue
         sl = cl.slices
-        covered[sl] += cl.cover
         by_kind.setdefault(sf.region, np.zeros((h, w), _F32))[sl] += cl.cover
         if sf.cls is not None and sf.cls in by_class:
             by_class[sf.cls][sl] += cl.cover
@@ -194,7 +194,7 @@ def _truth(layout: Layout) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]
                 by_class["towel"][sl] += cl.cover  # the dots lie on the painted cloth
     masks = {c: m > 0.5 for c, m in by_class.items()}
     regions = {k: m > 0.5 for k, m in by_kind.items()}
-    regions["table"] = covered <= 0.5
+    regions["table"] = cover <= 0.5
     return masks, regions
 
 
