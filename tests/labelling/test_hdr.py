@@ -1,7 +1,8 @@
-"""HDR fusion of a pair's UV exposures: semantics, errors, speed and label quality."""
+"""HDR fusion of a pair's UV exposures: semantics, errors, the bench and label quality."""
 
 from __future__ import annotations
 
+import math
 from functools import cache
 
 import cv2
@@ -185,10 +186,18 @@ def test_fusion_beats_single_exposures_over_many_scenes():
     assert r["mertens_mean"] > r["single_mean"][0] + 0.02
 
 
-# --------------------------------------------------------------------------- speed
+# --------------------------------------------------------------------------- bench
 
 
-def test_best_is_much_faster_than_mertens():
-    t = bench_hdr(640, 360, repeats=3)
+def test_bench_hdr_times_both_methods_and_restores_opencv_threads():
+    """How much faster ``best`` is lives in ``luvd bench label``; here only
+    that the bench measures both methods and leaves OpenCV as it found it."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        t = bench_hdr(320, 180, repeats=2)
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(before)
     assert set(t) == {"hdr_best_ms", "hdr_mertens_ms"}
-    assert t["hdr_best_ms"] * 5 < t["hdr_mertens_ms"]
+    assert all(math.isfinite(v) and v > 0 for v in t.values())

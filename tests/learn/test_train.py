@@ -166,7 +166,7 @@ def test_the_schedule_warms_up_then_decays_to_zero() -> None:
         opt.step()
         sched.step()
     assert lrs[0] == pytest.approx(0.1) and max(lrs) == pytest.approx(1.0) and lrs.index(max(lrs)) == 9
-    assert lrs[-1] < 0.01 and all(a >= b for a, b in itertools.pairwise(lrs))
+    assert lrs[-1] < 0.01 and all(a >= b for a, b in itertools.pairwise(lrs[9:]))
 
 
 def test_the_command_line_defaults_are_the_training_defaults(tmp_path: Path) -> None:
