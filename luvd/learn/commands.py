@@ -15,6 +15,7 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 from ..errors import LuvdError
+from . import recipe
 
 Run = Callable[[argparse.Namespace], Awaitable[int]]
 
@@ -58,18 +59,21 @@ def add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg
     p.add_argument("--out", type=Path, required=True, help="the model file to write (its card goes beside it)")
     p.add_argument("--epochs", type=int, default=None, help="epochs (default 30, or what fits --minutes)")
     p.add_argument("--minutes", type=float, default=None, help="time budget: the run is planned to end within it")
-    p.add_argument("--size", type=int, default=256, help="training crop side in pixels, native resolution (default 256)")
-    p.add_argument("--batch", type=int, default=8, help="crops per step (default 8)")
-    p.add_argument("--depth", type=int, default=4, help="U-Net levels (default 4)")
-    p.add_argument("--base", type=int, default=16, help="U-Net channels at full resolution (default 16)")
-    p.add_argument("--lr", type=float, default=3e-3, help="peak AdamW learning rate (default 3e-3)")
+    p.add_argument("--size", type=int, default=recipe.CROP_PX,
+                   help=f"training crop side in pixels, native resolution (default {recipe.CROP_PX})")
+    p.add_argument("--batch", type=int, default=recipe.BATCH, help=f"crops per step (default {recipe.BATCH})")
+    p.add_argument("--depth", type=int, default=recipe.DEPTH, help=f"U-Net levels (default {recipe.DEPTH})")
+    p.add_argument("--base", type=int, default=recipe.BASE,
+                   help=f"U-Net channels at full resolution (default {recipe.BASE})")
+    p.add_argument("--lr", type=float, default=recipe.LR, help=f"peak AdamW learning rate (default {recipe.LR:g})")
     p.add_argument("--bce-weight", type=float, default=0.03,
                    help="weight of the BCE term beside Dice in the mask loss (default 0.03: at 1, a broad class"
                         " such as a towel drowns the thin ones)")
     p.add_argument("--seed", type=int, default=0, help="seed of the split, the initial weights and every draw (default 0)")
     p.add_argument("--camera", default=None, help="camera whose images to learn (default: the first of the first pair)")
     p.add_argument("--classes", default=None, help="comma-separated classes to learn (default: all the task can)")
-    p.add_argument("--repeats", type=int, default=1, help="crops of each pair per epoch (default 1)")
+    p.add_argument("--repeats", type=int, default=recipe.REPEATS,
+                   help=f"crops of each pair per epoch (default {recipe.REPEATS})")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (default 0)")
     p.add_argument("--cache-mb", type=float, default=2048.0,
                    help="decoded images and labels kept in memory, per process (default 2048; 0 decodes every time)")

@@ -36,7 +36,7 @@ import torch
 
 from ..dataset import Dataset, Item, NotADatasetError, open_dataset
 from ..errors import LuvdError
-from . import heatmaps
+from . import heatmaps, recipe
 from .model import TASKS, Task, to_input
 
 Kind = Literal["mask", "keypoints"]
@@ -230,7 +230,7 @@ class Augment:
     translate: float = 0.1
     flip: float = 0.5
     brightness: float = 0.2
-    focus: float = 0.5
+    focus: float = recipe.FOCUS
     exact: float = 0.5
     paint_cast: float = 0.06
 

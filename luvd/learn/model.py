@@ -2,9 +2,9 @@
 
 Plain torch, because torchvision's PyPI build is a CUDA one that does not
 import beside the CPU torch, and timm or segmentation-models-pytorch pull
-a multi-GB CUDA torch (../shared/FACTS.md). A U-Net of base width 16 and
-depth 4 has about 1.9 M parameters and runs a 640x360 frame in about
-45 ms on this CPU with ``channels_last`` and bf16 autocast.
+a multi-GB CUDA torch. The default U-Net (:mod:`luvd.learn.recipe`: base
+width 8, depth 4) has about 0.49 M parameters and runs a 640x360 frame in
+about 60 ms in fp32 on 2 AVX2 cores; base 16 has 1.9 M and takes 150 ms.
 
 One output channel per class: a mask's logit for ``seg`` models, a
 keypoint heatmap's logit for ``keypoints`` models. The file is one
@@ -28,6 +28,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from ..errors import LuvdError
+from . import recipe
 
 Task = Literal["seg", "keypoints"]
 TASKS: Final = ("seg", "keypoints")
@@ -65,7 +66,8 @@ class UNet(nn.Module):
     ``N x out_channels x H x W``.
     """
 
-    def __init__(self, in_channels: int = 3, out_channels: int = 1, *, depth: int = 4, base: int = 16) -> None:
+    def __init__(self, in_channels: int = 3, out_channels: int = 1, *, depth: int = recipe.DEPTH,
+                 base: int = recipe.BASE) -> None:
         super().__init__()
         if not 1 <= depth <= 6:
             raise ValueError(f"depth must be 1 to 6, got {depth}")
@@ -152,7 +154,7 @@ class Model:
     card: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def new(cls, task: Task, classes: list[str], *, depth: int = 4, base: int = 16,
+    def new(cls, task: Task, classes: list[str], *, depth: int = recipe.DEPTH, base: int = recipe.BASE,
             card: dict[str, Any] | None = None) -> Model:
         if task not in TASKS:
             raise ModelError(f"task must be one of {TASKS}, got {task!r}")

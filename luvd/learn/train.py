@@ -1,9 +1,10 @@
 """``luvd train DATASET --task seg|keypoints --out model.pt``: a U-Net from LUV labels, on the CPU.
 
-The loop is plain torch, shaped by the machine it runs on (../shared/FACTS.md):
-``channels_last`` with bf16 autocast is 3-4x faster than fp32 on this CPU, so
-both are on by default; ``torch.set_num_threads`` uses every core, and samples
-are native-resolution crops (``--size``) so a step stays well under a second.
+The loop is plain torch, shaped by the CPUs it runs on: ``channels_last``
+always, and bf16 autocast where the CPU has bf16 units (3-4x faster than
+fp32 with AMX); ``torch.set_num_threads`` uses every core. Samples are
+native-resolution crops, small and centred on thin parts, from the defaults
+of :mod:`luvd.learn.recipe`, where the measurements behind them are.
 
 AdamW with a linear warm-up and a cosine decay to zero, planned over every
 step of the run. With ``--minutes`` the plan is cut to the epochs that fit,
@@ -59,7 +60,7 @@ from torch.nn import functional as F
 from .. import __version__
 from ..dataset import split
 from ..errors import LuvdError
-from . import heatmaps
+from . import heatmaps, recipe
 from .data import (
     Augment,
     ClassSpec,
@@ -98,11 +99,11 @@ class TrainConfig:
     out: Path
     epochs: int | None = None
     minutes: float | None = None
-    size: int = 256
-    batch: int = 8
-    depth: int = 4
-    base: int = 16
-    lr: float = 3e-3
+    size: int = recipe.CROP_PX
+    batch: int = recipe.BATCH
+    depth: int = recipe.DEPTH
+    base: int = recipe.BASE
+    lr: float = recipe.LR
     weight_decay: float = 1e-4
     warmup: float = 0.05
     bce_weight: float = SEG_BCE_WEIGHT
@@ -113,7 +114,7 @@ class TrainConfig:
     seed: int = 0
     camera: str | None = None
     classes: list[str] | None = None
-    repeats: int = 1
+    repeats: int = recipe.REPEATS
     sigma: float = heatmaps.DEFAULT_SIGMA
     augment: Augment = field(default_factory=Augment)
     bf16: bool = True
