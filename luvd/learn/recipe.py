@@ -13,12 +13,14 @@ trains in fp32:
   and in the same minutes it learns more (towel 0.92 against 0.72).
 - The hard classes are thin: needles 1.3-2.2 px wide at 640x360, cables
   about 3 px. Small crops centred on them teach more per step than large
-  crops that are mostly table. 56 crops of 96 px hold the pixels of 8
-  crops of 256. With 85 % of crops centred on a thin part, needles went
-  from 0.56 to 0.68 and cables from 0.68 to 0.74 in the same time (128 px
-  crops, 75 % centred: 0.66 and 0.72). The towel, which uniform crops
-  serve, paid for it: 0.89, against 0.94 with the 128 px crops.
-- Seven crops per pair make an epoch as long as before (52 steps on 416
+  crops that are mostly table. 32 crops of 128 px hold the pixels of 8
+  crops of 256; with three in four centred on a thin part, needles went
+  from 0.56 to 0.66 and cables from 0.68 to 0.72 in the same time, and
+  the towel from 0.92 to 0.94.
+- Smaller crops, more of them centred (96 px, 85 %), gained another 0.01
+  to 0.02 on cables and needles on two datasets, but cost the towel, which
+  uniform crops serve, 0.06 to 0.07 (0.85 and 0.89 against 0.92 and 0.94).
+- Four crops per pair make an epoch as long as before (52 steps on 416
   pairs), so validation keeps costing a few percent of the run.
 """
 
@@ -31,12 +33,12 @@ BASE: Final = 8
 #: U-Net levels (halvings).
 DEPTH: Final = 4
 #: Training crop side, in native pixels.
-CROP_PX: Final = 96
+CROP_PX: Final = 128
 #: Crops per optimizer step.
-BATCH: Final = 56
+BATCH: Final = 32
 #: Crops of each pair per epoch.
-REPEATS: Final = 7
+REPEATS: Final = 4
 #: Peak AdamW learning rate.
 LR: Final = 3e-3
 #: The fraction of crops centred on a pixel of a thin class (or a keypoint).
-FOCUS: Final = 0.85
+FOCUS: Final = 0.75

@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from luvd.dataset import open_dataset, split
+from luvd.learn import recipe
 from luvd.learn.commands import add_train
 from luvd.learn.data import ClassMissingError, NoLabelledPairsError, UnknownTaskError
 from luvd.learn.losses import SEG_BCE_WEIGHT
@@ -170,12 +171,15 @@ def test_the_schedule_warms_up_then_decays_to_zero() -> None:
 
 
 def test_the_command_line_defaults_are_the_training_defaults(tmp_path: Path) -> None:
-    # luvd.learn.commands may not import torch, so it spells the defaults out.
+    # luvd.learn.commands may not import torch, so both read luvd.learn.recipe.
     parser = argparse.ArgumentParser(prog="luvd")
     add_train(parser.add_subparsers())
     args = parser.parse_args(["train", str(tmp_path), "--task", "seg", "--out", str(tmp_path / "m.pt")])
     got, want = config_from_args(args), TrainConfig(dataset=tmp_path, task="seg", out=tmp_path / "m.pt")
     assert got == want and got.bce_weight == SEG_BCE_WEIGHT
+    assert (got.base, got.depth, got.size, got.batch, got.repeats) == (
+        recipe.BASE, recipe.DEPTH, recipe.CROP_PX, recipe.BATCH, recipe.REPEATS)
+    assert got.augment.focus == recipe.FOCUS and got.size % 2**got.depth == 0
 
 
 def test_the_command_trains_and_prints_the_card(dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
