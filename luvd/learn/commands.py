@@ -57,7 +57,7 @@ def add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg
     p.add_argument("dataset", type=Path, metavar="DATASET", help="the dataset directory written by luvd store")
     p.add_argument("--task", required=True, choices=("seg", "keypoints"), help="seg: one mask per class; keypoints: one heatmap per keypoint class")
     p.add_argument("--out", type=Path, required=True, help="the model file to write (its card goes beside it)")
-    p.add_argument("--epochs", type=int, default=None, help="epochs (default 30, or what fits --minutes)")
+    p.add_argument("--epochs", type=int, default=None, help=f"epochs (default {recipe.EPOCHS}, or what fits --minutes)")
     p.add_argument("--minutes", type=float, default=None, help="time budget: the run is planned to end within it")
     p.add_argument("--size", type=int, default=recipe.CROP_PX,
                    help=f"training crop side in pixels, native resolution (default {recipe.CROP_PX})")
@@ -66,9 +66,9 @@ def add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg
     p.add_argument("--base", type=int, default=recipe.BASE,
                    help=f"U-Net channels at full resolution (default {recipe.BASE})")
     p.add_argument("--lr", type=float, default=recipe.LR, help=f"peak AdamW learning rate (default {recipe.LR:g})")
-    p.add_argument("--bce-weight", type=float, default=0.03,
-                   help="weight of the BCE term beside Dice in the mask loss (default 0.03: at 1, a broad class"
-                        " such as a towel drowns the thin ones)")
+    p.add_argument("--bce-weight", type=float, default=recipe.BCE_WEIGHT,
+                   help=f"weight of the BCE term beside Dice in the mask loss (default {recipe.BCE_WEIGHT:g}: at 1, a"
+                        " broad class such as a towel drowns the thin ones)")
     p.add_argument("--seed", type=int, default=0, help="seed of the split, the initial weights and every draw (default 0)")
     p.add_argument("--camera", default=None, help="camera whose images to learn (default: the first of the first pair)")
     p.add_argument("--classes", default=None, help="comma-separated classes to learn (default: all the task can)")

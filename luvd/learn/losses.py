@@ -14,6 +14,8 @@ from collections.abc import Callable
 import torch
 from torch.nn import functional as F
 
+from . import recipe
+
 
 def dice_loss(logits: torch.Tensor, target: torch.Tensor, *, smooth: float = 1.0) -> torch.Tensor:
     """``1 - soft Dice`` per class over the whole batch, averaged over classes.
@@ -32,14 +34,8 @@ def dice_loss(logits: torch.Tensor, target: torch.Tensor, *, smooth: float = 1.0
     return (1.0 - (2.0 * inter + smooth) / (total + smooth)).mean()
 
 
-#: Training's default weight of the BCE term beside Dice. BCE's gradient
-#: grows with the number of pixels a model is unsure of, and a towel covers
-#: a quarter of a frame: at weight 1 its BCE outweighed the other classes'
-#: whole loss in the shared layers, and a model that learnt towels beside
-#: cables and needles scored 0.73 and 0.39 on them (0.88 and 0.75 without
-#: the towel, same data and steps). Dice weighs every class alike; at 0.03
-#: BCE still keeps early training off the all-background answer.
-SEG_BCE_WEIGHT = 0.03
+#: Training's default weight of the BCE term beside Dice (why: :data:`luvd.learn.recipe.BCE_WEIGHT`).
+SEG_BCE_WEIGHT = recipe.BCE_WEIGHT
 
 
 def bce_dice_loss(

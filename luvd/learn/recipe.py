@@ -1,8 +1,9 @@
 """The training recipe's defaults, in one place that does not import torch.
 
-``luvd train``'s flags, :class:`luvd.learn.train.TrainConfig` and
-:class:`luvd.learn.data.Augment` read them, so the three cannot drift
-apart, and the CLI shows its defaults without loading torch.
+``luvd train``'s flags, :class:`luvd.learn.train.TrainConfig`,
+:class:`luvd.learn.data.Augment` and :mod:`luvd.learn.losses` read them,
+so they cannot drift apart, and the CLI shows its defaults without
+loading torch.
 
 Why these values, measured with the README's recipe (500 demo pairs, a
 14-minute budget, the 200-scene test set) on a 2-core AVX2 CPU, which
@@ -42,3 +43,13 @@ REPEATS: Final = 4
 LR: Final = 3e-3
 #: The fraction of crops centred on a pixel of a thin class (or a keypoint).
 FOCUS: Final = 0.75
+#: The weight of the mask loss's BCE term beside Dice. BCE's gradient
+#: grows with the number of pixels a model is unsure of, and a towel covers
+#: a quarter of a frame: at weight 1 its BCE outweighed the other classes'
+#: whole loss in the shared layers, and a model that learnt towels beside
+#: cables and needles scored 0.73 and 0.39 on them (0.88 and 0.75 without
+#: the towel, same data and steps). Dice weighs every class alike; at 0.03
+#: BCE still keeps early training off the all-background answer.
+BCE_WEIGHT: Final = 0.03
+#: Epochs of a run given neither ``--epochs`` nor ``--minutes``.
+EPOCHS: Final = 30

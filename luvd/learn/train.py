@@ -127,7 +127,7 @@ class TrainConfig:
     stop_after: int | None = None
 
     #: Epochs when neither ``epochs`` nor ``minutes`` is given.
-    DEFAULT_EPOCHS = 30
+    DEFAULT_EPOCHS = recipe.EPOCHS
     #: Epoch cap of a run bounded by ``minutes`` alone.
     MAX_EPOCHS = 10_000
 
