@@ -408,8 +408,9 @@ class InferWorker:
         await asyncio.to_thread(self.predictor.warm_up, cam.height, cam.width)
         async with contextlib.AsyncExitStack() as stack:
             bus = await stack.enter_async_context(reaching(self.zenoh_cfg))
-            preds = bus.publisher(protocol.pred_key(self.rig, self.camera), express=True,
-                                  congestion=zenoh.CongestionControl.DROP)
+            preds = bus.publisher(
+                protocol.pred_key(self.rig, self.camera), express=True, congestion=zenoh.CongestionControl.DROP
+            )
             # A ring of one: whatever waits is the newest frame, never a backlog.
             self._frames = bus.subscribe(protocol.live_key(self.rig, self.camera), capacity=1, policy="ring")
             tasks = [
@@ -425,9 +426,16 @@ class InferWorker:
                     asyncio.create_task(self._take_labels(bus, labels), name="labels"),
                 ]
             bus.liveliness_token(protocol.worker_token_key(self.rig, KIND, self.name))
-            log.info("infer %r on rig %r camera %r: model %s (%s, %s), threshold %g", self.name, self.rig,
-                     self.camera, self.predictor.name, self.predictor.hash, self.predictor.task,
-                     self.settings.threshold)
+            log.info(
+                "infer %r on rig %r camera %r: model %s (%s, %s), threshold %g",
+                self.name,
+                self.rig,
+                self.camera,
+                self.predictor.name,
+                self.predictor.hash,
+                self.predictor.task,
+                self.settings.threshold,
+            )
             stack.push_async_callback(cancel_all, tasks)
             await until_stopped(stop, tasks, error=InferError, what="infer")
             self.state = "stopping"
@@ -482,7 +490,9 @@ class InferWorker:
         self._last_infer_ms = infer_ms
         return pred
 
-    def pred_message(self, frame: protocol.LiveFrame, probs: np.ndarray, infer_ms: float, t0: float) -> protocol.PredMessage:
+    def pred_message(
+        self, frame: protocol.LiveFrame, probs: np.ndarray, infer_ms: float, t0: float
+    ) -> protocol.PredMessage:
         """The wire form of one frame's probabilities: masks, keypoints and scores per class."""
         skipped = 0
         if self._last_seq is not None and frame.seq > self._last_seq:
@@ -497,13 +507,25 @@ class InferWorker:
 
                 found = peaks(probs[i], threshold=self.settings.threshold, min_distance=self.settings.min_distance)
                 keypoints = tuple(found[: protocol.MAX_PRED_KEYPOINTS])
-            classes[name] = protocol.PredClass.from_mask(masks[i], score=float(probs[i].max(initial=0.0)),
-                                                         keypoints=keypoints)
+            classes[name] = protocol.PredClass.from_mask(
+                masks[i], score=float(probs[i].max(initial=0.0)), keypoints=keypoints
+            )
         return protocol.PredMessage(
-            rig=self.rig, camera=frame.camera, seq=frame.seq, t=frame.t, t_pred=time.time(), worker=self.name,
-            model=self.predictor.name, model_hash=self.predictor.hash, task=self.predictor.task,
-            threshold=self.settings.threshold, shape=(int(probs.shape[1]), int(probs.shape[2])), classes=classes,
-            infer_ms=infer_ms, total_ms=(time.perf_counter() - t0) * 1e3, skipped=skipped,
+            rig=self.rig,
+            camera=frame.camera,
+            seq=frame.seq,
+            t=frame.t,
+            t_pred=time.time(),
+            worker=self.name,
+            model=self.predictor.name,
+            model_hash=self.predictor.hash,
+            task=self.predictor.task,
+            threshold=self.settings.threshold,
+            shape=(int(probs.shape[1]), int(probs.shape[2])),
+            classes=classes,
+            infer_ms=infer_ms,
+            total_ms=(time.perf_counter() - t0) * 1e3,
+            skipped=skipped,
         )
 
     # -- pairs and labels ----------------------------------------------------
@@ -570,7 +592,9 @@ class InferWorker:
             if labels is None:
                 continue
             if labels.shape != masks.shape[1:]:
-                raise protocol.ProtocolError(f"camera {cam}: labels are {labels.shape}, its std image {masks.shape[1:]}")
+                raise protocol.ProtocolError(
+                    f"camera {cam}: labels are {labels.shape}, its std image {masks.shape[1:]}"
+                )
             cameras[cam] = {
                 name: iou(masks[i], labels.classes[name].mask())
                 for i, name in enumerate(self.predictor.classes)
@@ -579,9 +603,18 @@ class InferWorker:
         if not cameras:
             raise protocol.ProtocolError(f"the label of pair {label.robot}/{label.seq} has none of its cameras")
         return protocol.PredQuality(
-            pair_id=label.pair_id, seq=label.seq, rig=self.rig, robot=label.robot, worker=self.name,
-            model=self.predictor.name, model_hash=self.predictor.hash, threshold=self.settings.threshold,
-            threshold_hash=label.threshold_hash, t=time.time(), infer_ms=prediction.infer_ms, cameras=cameras,
+            pair_id=label.pair_id,
+            seq=label.seq,
+            rig=self.rig,
+            robot=label.robot,
+            worker=self.name,
+            model=self.predictor.name,
+            model_hash=self.predictor.hash,
+            threshold=self.settings.threshold,
+            threshold_hash=label.threshold_hash,
+            t=time.time(),
+            infer_ms=prediction.infer_ms,
+            cameras=cameras,
             miou=mean([v for ious in cameras.values() for v in ious.values()]),
         )
 
@@ -616,14 +649,31 @@ class InferWorker:
         skipped = self._frames.dropped if self._frames is not None else 0
         ious, miou = self.quality.means()
         return protocol.InferStatus(
-            rig=self.rig, worker=self.name, version=__version__, state=self.state, t=time.time(),
-            uptime_s=time.monotonic() - self._t0, camera=self.camera, model=self.predictor.name,
-            model_hash=self.predictor.hash, task=self.predictor.task, threshold=self.settings.threshold,
-            frames_received=c.frames_got + skipped, frames_predicted=c.frames_predicted, frames_skipped=skipped,
-            pairs_received=c.pairs_received, labels_received=c.labels_received,
-            quality_published=c.quality_published, unmatched=self.matcher.unmatched, malformed=c.malformed,
-            failed=c.failed, last_infer_ms=self._last_infer_ms, iou=ious, miou=miou,
-            quality_n=len(self.quality.per_pair), quality_window=self.quality.window,
+            rig=self.rig,
+            worker=self.name,
+            version=__version__,
+            state=self.state,
+            t=time.time(),
+            uptime_s=time.monotonic() - self._t0,
+            camera=self.camera,
+            model=self.predictor.name,
+            model_hash=self.predictor.hash,
+            task=self.predictor.task,
+            threshold=self.settings.threshold,
+            frames_received=c.frames_got + skipped,
+            frames_predicted=c.frames_predicted,
+            frames_skipped=skipped,
+            pairs_received=c.pairs_received,
+            labels_received=c.labels_received,
+            quality_published=c.quality_published,
+            unmatched=self.matcher.unmatched,
+            malformed=c.malformed,
+            failed=c.failed,
+            last_infer_ms=self._last_infer_ms,
+            iou=ious,
+            miou=miou,
+            quality_n=len(self.quality.per_pair),
+            quality_window=self.quality.window,
         )
 
 
@@ -636,12 +686,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
     p.add_argument("--camera", default=None, help="the camera whose live stream to follow (default: the rig's first)")
     p.add_argument("--name", default=None, help="this worker's name, [A-Za-z0-9_-]{1,64} (default: the camera's)")
-    p.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
-                   help=f"probability above which a pixel is in a mask (default {DEFAULT_THRESHOLD:g}, where"
-                        " a seg model's per-class cuts, chosen on its validation split, already sit)")
+    p.add_argument(
+        "--threshold",
+        type=float,
+        default=DEFAULT_THRESHOLD,
+        help=f"probability above which a pixel is in a mask (default {DEFAULT_THRESHOLD:g}, where"
+        " a seg model's per-class cuts, chosen on its validation split, already sit)",
+    )
     p.add_argument("--no-quality", action="store_true", help="do not predict on pairs nor compare with their labels")
-    p.add_argument("--status-period", type=float, default=None,
-                   help="seconds between status messages (default: the rig's publish.status_period_s)")
+    p.add_argument(
+        "--status-period",
+        type=float,
+        default=None,
+        help="seconds between status messages (default: the rig's publish.status_period_s)",
+    )
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -656,8 +714,13 @@ def settings_from(args: argparse.Namespace, cfg: RigConfig) -> InferSettings:
     if camera is None:
         raise InferError(f"rig {cfg.rig!r} has no camera")
     period = args.status_period if args.status_period is not None else cfg.publish.status_period_s
-    return InferSettings(name=args.name or camera, camera=camera, threshold=args.threshold,
-                         status_period_s=period, quality=not args.no_quality)
+    return InferSettings(
+        name=args.name or camera,
+        camera=camera,
+        threshold=args.threshold,
+        status_period_s=period,
+        quality=not args.no_quality,
+    )
 
 
 async def run(args: argparse.Namespace) -> int:
@@ -667,6 +730,8 @@ async def run(args: argparse.Namespace) -> int:
     try:
         predictor = await asyncio.to_thread(Predictor.load, args.model)
     except ImportError as exc:
-        raise InferError(f"luvd infer needs torch: install the 'train' extra (pip install 'luvd[train]') ({exc})") from None
+        raise InferError(
+            f"luvd infer needs torch: install the 'train' extra (pip install 'luvd[train]') ({exc})"
+        ) from None
     await run_until_signalled(InferWorker(cfg, settings, predictor).run)
     return 0

@@ -384,8 +384,7 @@ class LabellerWorker:
                 protocol.pairs_selector(self.rig), capacity=self.settings.inbox + self.settings.window, policy="ring"
             )
             bus.liveliness_token(self._token_key)
-            log.info("labeller %r on rig %r: hdr %s, thresholds %s", self.name, self.rig, self.hdr,
-                     self.threshold_hash)
+            log.info("labeller %r on rig %r: hdr %s, thresholds %s", self.name, self.rig, self.hdr, self.threshold_hash)
             intake = [
                 asyncio.create_task(self._take_pairs(bus, self._pairs), name="pairs"),
                 asyncio.create_task(self._take_labels(labels), name="labels"),
@@ -442,8 +441,11 @@ class LabellerWorker:
         if last is None or ours or seq - last <= 1:
             return range(0)
         if seq - last > self.settings.window + 1:
-            log.info("pair seq jumped from %d to %d: a new daemon run, or a gap wider than the window (not fetched)",
-                     last, seq)
+            log.info(
+                "pair seq jumped from %d to %d: a new daemon run, or a gap wider than the window (not fetched)",
+                last,
+                seq,
+            )
             return range(0)
         return range(last + 1, seq)
 
@@ -455,8 +457,11 @@ class LabellerWorker:
         owns are fetched (every worker recovers its own share).
         """
         try:
-            log.warning("pairs %d..%d went by unseen (a broken link?); fetching them from the retention windows",
-                        seqs.start, seqs.stop - 1)
+            log.warning(
+                "pairs %d..%d went by unseen (a broken link?); fetching them from the retention windows",
+                seqs.start,
+                seqs.stop - 1,
+            )
             for seq in seqs:
                 for message in await bus.fetch_retained(f"luv/{self.rig}/label/*/{seq}", timeout=RECOVER_TIMEOUT_S):
                     self.on_label(message.key_expr, message.payload.to_bytes())
@@ -706,20 +711,34 @@ def default_name() -> str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
     p.add_argument("--name", default=None, help="this worker's name, [A-Za-z0-9_-]{1,64} (default: host-pid)")
-    p.add_argument("--inbox", type=int, default=DEFAULT_INBOX,
-                   help=f"owned pairs that may wait to be labelled; more drops the oldest (default {DEFAULT_INBOX})")
-    p.add_argument("--window", type=int, default=DEFAULT_WINDOW,
-                   help=f"other workers' pairs kept for takeover (default {DEFAULT_WINDOW})")
-    p.add_argument("--window-s", type=float, default=DEFAULT_WINDOW_S,
-                   help=f"seconds they are kept (default {DEFAULT_WINDOW_S:g})")
-    p.add_argument("--status-period", type=float, default=None,
-                   help="seconds between status messages (default: the rig's publish.status_period_s)")
+    p.add_argument(
+        "--inbox",
+        type=int,
+        default=DEFAULT_INBOX,
+        help=f"owned pairs that may wait to be labelled; more drops the oldest (default {DEFAULT_INBOX})",
+    )
+    p.add_argument(
+        "--window",
+        type=int,
+        default=DEFAULT_WINDOW,
+        help=f"other workers' pairs kept for takeover (default {DEFAULT_WINDOW})",
+    )
+    p.add_argument(
+        "--window-s", type=float, default=DEFAULT_WINDOW_S, help=f"seconds they are kept (default {DEFAULT_WINDOW_S:g})"
+    )
+    p.add_argument(
+        "--status-period",
+        type=float,
+        default=None,
+        help="seconds between status messages (default: the rig's publish.status_period_s)",
+    )
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Register ``luvd label``: the bus worker, or with ``--dir`` the offline labeller of a pair folder."""
     p = sub.add_parser(
-        "label", help="label pairs as they are published, sharing the work with other labellers; or a pair folder (--dir)",
+        "label",
+        help="label pairs as they are published, sharing the work with other labellers; or a pair folder (--dir)",
         description="Without --dir, a labeller worker on the rig's bus. With --dir DIR --out OUT, label every pair of "
         "a pair folder (NAME_std.png with NAME_uv.png or NAME_uv_<exposure>.png) with the rig's [labels] and write "
         "OUT/NAME_<class>.png and OUT/NAME_labels.json.",
@@ -727,7 +746,9 @@ def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     add_arguments(p)
     p.add_argument("--dir", type=Path, default=None, help="a pair folder to label offline (then --out is needed)")
     p.add_argument("--out", type=Path, default=None, help="where --dir's labels go")
-    p.add_argument("--camera", default=None, help="camera whose leak model to use with --dir (default: the rig's first)")
+    p.add_argument(
+        "--camera", default=None, help="camera whose leak model to use with --dir (default: the rig's first)"
+    )
     p.add_argument("--workers", type=int, default=None, help="processes for --dir (default: one per core)")
     p.add_argument("--json", action="store_true", help="with --dir, print the summary as JSON")
     p.set_defaults(run=run)
@@ -766,6 +787,8 @@ async def _label_folder(args: argparse.Namespace, cfg: RigConfig) -> int:
         print(json.dumps(summary, indent=2))
     else:
         leak = f"camera {camera}'s leak model" if summary["leak"] else "the UV images alone (no leak model)"
-        print(f"labelled {summary['pairs']} pairs of {summary['dir']} into {summary['out']} with {leak}, "
-              f"{summary['workers']} workers, {summary['elapsed_s']} s (label {summary['label_ms_p50']} ms p50)")
+        print(
+            f"labelled {summary['pairs']} pairs of {summary['dir']} into {summary['out']} with {leak}, "
+            f"{summary['workers']} workers, {summary['elapsed_s']} s (label {summary['label_ms_p50']} ms p50)"
+        )
     return 0

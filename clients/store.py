@@ -233,7 +233,11 @@ class GapTracker:
 
     def _new_run(self, retention: protocol.RetentionStatus) -> list[int]:
         """The daemon restarted: what was missing of the old run died with its cache."""
-        lost = [self._lose(seq) for seq in sorted(self._suspects) if not self._settled(seq)] if self._run is not None else []
+        lost = (
+            [self._lose(seq) for seq in sorted(self._suspects) if not self._settled(seq)]
+            if self._run is not None
+            else []
+        )
         self._run = retention.seq_start
         self._lost = set()
         self._suspects = {}
@@ -321,7 +325,9 @@ def _kind_of(key: str) -> str:
 
 def _check_key(what: str, msg: protocol.PairMessage | protocol.LabelMessage, rig: str, robot: str, seq: int) -> None:
     if (msg.rig, msg.robot, msg.seq) != (rig, robot, seq):
-        raise protocol.ProtocolError(f"{what} {msg.rig}/{msg.robot}/{msg.seq} arrived on the key of {rig}/{robot}/{seq}")
+        raise protocol.ProtocolError(
+            f"{what} {msg.rig}/{msg.robot}/{msg.seq} arrived on the key of {rig}/{robot}/{seq}"
+        )
 
 
 def disk_state(exc: DatasetError) -> str:
@@ -368,7 +374,9 @@ class StoreSettings:
         if self.queue < 1:
             raise StoreError(f"queue must be at least 1, got {self.queue}")
         if self.wait_s < 0 or self.wait_s >= 4.0:
-            raise StoreError(f"wait_s must be from 0 to under 4 s (Zenoh closes a link blocked for 5 s), got {self.wait_s}")
+            raise StoreError(
+                f"wait_s must be from 0 to under 4 s (Zenoh closes a link blocked for 5 s), got {self.wait_s}"
+            )
         for key in ("retry_s", "status_period_s", "fetch_timeout_s"):
             if not getattr(self, key) > 0:
                 raise StoreError(f"{key} must be positive, got {getattr(self, key)}")
@@ -440,8 +448,13 @@ class StoreWorker:
             bus.advanced_subscriber(protocol.pairs_selector(self.rig), gate.offer, history=True)
             bus.liveliness_token(protocol.worker_token_key(self.rig, KIND, self.name))
             self.state, self.disk = "running", "ok"
-            log.info("store %r on rig %r writing %s (%d pairs there already)", self.name, self.rig, self.out,
-                     len(self._gaps.present))
+            log.info(
+                "store %r on rig %r writing %s (%d pairs there already)",
+                self.name,
+                self.rig,
+                self.out,
+                len(self._gaps.present),
+            )
             work = asyncio.create_task(self._write(sink), name="write")
             watch = asyncio.create_task(self._watch(bus, daemon), name="gaps")
             stack.push_async_callback(cancel_all, [work, watch])
@@ -613,8 +626,10 @@ class StoreWorker:
                 continue  # nothing could be written; the gate is full anyway
             fetch, lost = self._gaps.check(status.retention, time.monotonic())
             if lost:
-                log.warning("pairs lost beyond the retention window (seq %s): not in the dataset, no longer retained",
-                            _spans(lost))
+                log.warning(
+                    "pairs lost beyond the retention window (seq %s): not in the dataset, no longer retained",
+                    _spans(lost),
+                )
             for seq in fetch:
                 if not await self._fetch_pair(bus, seq):
                     break
@@ -752,14 +767,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
     p.add_argument("--out", type=Path, required=True, help="the dataset directory (created, or resumed)")
     p.add_argument("--name", default="store", help="this writer's name, [A-Za-z0-9_-]{1,64} (default: store)")
-    p.add_argument("--queue", type=int, default=DEFAULT_QUEUE,
-                   help=f"messages held for writing at most; bounds memory (default {DEFAULT_QUEUE})")
-    p.add_argument("--wait", type=float, default=DEFAULT_WAIT_S,
-                   help=f"seconds an arrival may hold up the bus for room (default {DEFAULT_WAIT_S:g})")
-    p.add_argument("--retry", type=float, default=DEFAULT_RETRY_S,
-                   help=f"seconds between retries while the disk refuses writes (default {DEFAULT_RETRY_S:g})")
-    p.add_argument("--status-period", type=float, default=None,
-                   help="seconds between status messages (default: the rig's publish.status_period_s)")
+    p.add_argument(
+        "--queue",
+        type=int,
+        default=DEFAULT_QUEUE,
+        help=f"messages held for writing at most; bounds memory (default {DEFAULT_QUEUE})",
+    )
+    p.add_argument(
+        "--wait",
+        type=float,
+        default=DEFAULT_WAIT_S,
+        help=f"seconds an arrival may hold up the bus for room (default {DEFAULT_WAIT_S:g})",
+    )
+    p.add_argument(
+        "--retry",
+        type=float,
+        default=DEFAULT_RETRY_S,
+        help=f"seconds between retries while the disk refuses writes (default {DEFAULT_RETRY_S:g})",
+    )
+    p.add_argument(
+        "--status-period",
+        type=float,
+        default=None,
+        help="seconds between status messages (default: the rig's publish.status_period_s)",
+    )
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -771,8 +802,9 @@ def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
 
 def settings_from(args: argparse.Namespace, cfg: RigConfig) -> StoreSettings:
     period = args.status_period if args.status_period is not None else cfg.publish.status_period_s
-    return StoreSettings(out=args.out, name=args.name, queue=args.queue, wait_s=args.wait, retry_s=args.retry,
-                         status_period_s=period)
+    return StoreSettings(
+        out=args.out, name=args.name, queue=args.queue, wait_s=args.wait, retry_s=args.retry, status_period_s=period
+    )
 
 
 async def run(args: argparse.Namespace) -> int:

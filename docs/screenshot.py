@@ -31,8 +31,19 @@ async def main() -> int:
     args = p.parse_args()
     port = free_port()
     demo = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "luvd", "demo", "--view", str(port), "--model", str(args.model),
-        "--pairs", str(args.pairs), "--json", stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE,
+        sys.executable,
+        "-m",
+        "luvd",
+        "demo",
+        "--view",
+        str(port),
+        "--model",
+        str(args.model),
+        "--pairs",
+        str(args.pairs),
+        "--json",
+        stdout=asyncio.subprocess.DEVNULL,
+        stderr=asyncio.subprocess.PIPE,
     )
     try:
         assert demo.stderr is not None

@@ -355,7 +355,9 @@ class Bus:
         priority: zenoh.Priority = zenoh.Priority.DATA,
     ) -> RetainingPublisher:
         """A :class:`RetainingPublisher` on this session, undeclared when the bus closes."""
-        pub = RetainingPublisher(self.session, limit=limit, max_bytes=max_bytes, congestion=congestion, priority=priority)
+        pub = RetainingPublisher(
+            self.session, limit=limit, max_bytes=max_bytes, congestion=congestion, priority=priority
+        )
         self._declared.append(pub)
         return pub
 
@@ -398,9 +400,11 @@ class Bus:
         wildcard never matches one, so name them in ``key``.
         """
         inbox = self._inbox(capacity, "ring", Message.of)
-        self._declared.append(self.session.liveliness().declare_subscriber(
-            key, zenoh.handlers.Callback(inbox.feed, indirect=False), history=True
-        ))
+        self._declared.append(
+            self.session.liveliness().declare_subscriber(
+                key, zenoh.handlers.Callback(inbox.feed, indirect=False), history=True
+            )
+        )
         return inbox
 
     def liveliness_token(self, key: str) -> zenoh.LivelinessToken:

@@ -77,8 +77,13 @@ class Party:
 
 
 def _rule(rule_id: str, messages: Sequence[str], flows: Sequence[str], keys: Sequence[str]) -> dict[str, Any]:
-    return {"id": rule_id, "permission": "allow", "messages": list(messages), "flows": list(flows),
-            "key_exprs": list(keys)}
+    return {
+        "id": rule_id,
+        "permission": "allow",
+        "messages": list(messages),
+        "flows": list(flows),
+        "key_exprs": list(keys),
+    }
 
 
 def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
@@ -89,14 +94,21 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
     leave the router towards it.
     """
     r = f"luv/{protocol.validate_name('rig', rig)}"
-    adv = lambda key: f"{key}/@adv/**"
+
+    def adv(key: str) -> str:
+        return f"{key}/@adv/**"
+
     pairs, labels = f"{r}/pair/*/*", f"{r}/label/*/*"
     everything = [f"{r}/**", adv(f"{r}/**"), f"{r}/@daemon", f"{r}/@worker/**"]
     rules: list[dict[str, Any]] = [
         # Declaring interest carries no data, and every party's reads are
         # gated by what may leave the router towards it.
-        _rule("read-intents", ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
-              ["ingress", "egress"], everything),
+        _rule(
+            "read-intents",
+            ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+            ["ingress", "egress"],
+            everything,
+        ),
         _rule("see-who-is-alive", ["liveliness_token", "reply"], ["egress"], [f"{r}/@daemon", f"{r}/@worker/**"]),
         # Advanced subscribers find publishers' caches by their tokens (declared
         # by the daemon and labellers only, below), and ask them.
@@ -123,28 +135,47 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             own = [
                 _rule(f"{p}-capture", ["query"], ["ingress"], [f"{r}/capture"]),
                 _rule(f"{p}-answered", ["reply"], ["egress"], [f"{r}/capture"]),
-                _rule(f"{p}-own", ["put"], ["egress"], [f"{r}/pair/{party.name}/*", f"{r}/label/{party.name}/*",
-                                                       f"{r}/status"]),
+                _rule(
+                    f"{p}-own",
+                    ["put"],
+                    ["egress"],
+                    [f"{r}/pair/{party.name}/*", f"{r}/label/{party.name}/*", f"{r}/status"],
+                ),
             ]
         elif party.role == "labeller":
             own = [
                 _rule(f"{p}-read", ["put", "reply"], ["egress"], [pairs, adv(pairs), labels, adv(labels)]),
-                _rule(f"{p}-publish", ["put"], ["ingress"], [labels, adv(labels), f"{r}/worker/labeller/{party.name}/status"]),
+                _rule(
+                    f"{p}-publish",
+                    ["put"],
+                    ["ingress"],
+                    [labels, adv(labels), f"{r}/worker/labeller/{party.name}/status"],
+                ),
                 _rule(f"{p}-serve", ["declare_queryable", "reply"], ["ingress"], [labels, adv(labels)]),
                 _rule(f"{p}-asked", ["query"], ["egress"], [adv(labels)]),
-                _rule(f"{p}-alive", ["liveliness_token"], ["ingress"], [f"{r}/@worker/labeller/{party.name}", adv(labels)]),
+                _rule(
+                    f"{p}-alive", ["liveliness_token"], ["ingress"], [f"{r}/@worker/labeller/{party.name}", adv(labels)]
+                ),
             ]
         elif party.role == "store":
             own = [
-                _rule(f"{p}-read", ["put", "reply"], ["egress"], [pairs, adv(pairs), labels, adv(labels), f"{r}/status"]),
+                _rule(
+                    f"{p}-read", ["put", "reply"], ["egress"], [pairs, adv(pairs), labels, adv(labels), f"{r}/status"]
+                ),
                 _rule(f"{p}-publish", ["put"], ["ingress"], [f"{r}/worker/store/{party.name}/status"]),
                 _rule(f"{p}-alive", ["liveliness_token"], ["ingress"], [f"{r}/@worker/store/{party.name}"]),
             ]
         elif party.role == "infer":
             own = [
-                _rule(f"{p}-read", ["put", "reply"], ["egress"], [f"{r}/live/*", pairs, adv(pairs), labels, adv(labels)]),
-                _rule(f"{p}-publish", ["put"], ["ingress"], [f"{r}/pred/*", f"{r}/pred/quality/*/*",
-                                                            f"{r}/worker/infer/{party.name}/status"]),
+                _rule(
+                    f"{p}-read", ["put", "reply"], ["egress"], [f"{r}/live/*", pairs, adv(pairs), labels, adv(labels)]
+                ),
+                _rule(
+                    f"{p}-publish",
+                    ["put"],
+                    ["ingress"],
+                    [f"{r}/pred/*", f"{r}/pred/quality/*/*", f"{r}/worker/infer/{party.name}/status"],
+                ),
                 _rule(f"{p}-alive", ["liveliness_token"], ["ingress"], [f"{r}/@worker/infer/{party.name}"]),
             ]
         elif party.role == "viewer":
@@ -156,14 +187,19 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             continue  # a router is the one enforcing
         rules += own
         subjects.append({"id": p, "cert_common_names": [p]})
-        policies.append({"id": f"{p}-policy", "subjects": [p], "rules": ["read-intents", "see-who-is-alive",
-                                                                       "find-caches", "see-caches",
-                                                                       *(x["id"] for x in own)]})
+        policies.append(
+            {
+                "id": f"{p}-policy",
+                "subjects": [p],
+                "rules": ["read-intents", "see-who-is-alive", "find-caches", "see-caches", *(x["id"] for x in own)],
+            }
+        )
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 
-def router_config(rig: str, listen: Sequence[str], ca: Path, cert: Path, key: Path,
-                  parties: Iterable[Party]) -> dict[str, Any]:
+def router_config(
+    rig: str, listen: Sequence[str], ca: Path, cert: Path, key: Path, parties: Iterable[Party]
+) -> dict[str, Any]:
     """The router's whole Zenoh config: mutual TLS on ``listen``, scouting off, access control."""
     return {
         "mode": "router",
@@ -190,7 +226,9 @@ def router_config(rig: str, listen: Sequence[str], ca: Path, cert: Path, key: Pa
 
 
 def _name(cn: str) -> x509.Name:
-    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "luvd"), x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+    return x509.Name(
+        [x509.NameAttribute(NameOID.ORGANIZATION_NAME, "luvd"), x509.NameAttribute(NameOID.COMMON_NAME, cn)]
+    )
 
 
 def _san(hosts: Iterable[str]) -> list[x509.GeneralName]:
@@ -207,34 +245,66 @@ def make_ca(cn: str, days: int) -> tuple[ec.EllipticCurvePrivateKey, x509.Certif
     key = ec.generate_private_key(ec.SECP256R1())
     now = dt.datetime.now(dt.UTC)
     cert = (
-        x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(_name(cn)).public_key(key.public_key())
-        .serial_number(x509.random_serial_number()).not_valid_before(now - dt.timedelta(minutes=5))
+        x509.CertificateBuilder()
+        .subject_name(_name(cn))
+        .issuer_name(_name(cn))
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - dt.timedelta(minutes=5))
         .not_valid_after(now + dt.timedelta(days=days))
         .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-        .add_extension(x509.KeyUsage(digital_signature=False, content_commitment=False, key_encipherment=False,
-                                     data_encipherment=False, key_agreement=False, key_cert_sign=True,
-                                     crl_sign=True, encipher_only=False, decipher_only=False), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=False,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=True,
+                crl_sign=True,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
         .sign(key, hashes.SHA256())
     )
     return key, cert
 
 
-def make_leaf(ca_key: ec.EllipticCurvePrivateKey, ca: x509.Certificate, cn: str, *, hosts: Sequence[str] = (),
-              days: int) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
+def make_leaf(
+    ca_key: ec.EllipticCurvePrivateKey, ca: x509.Certificate, cn: str, *, hosts: Sequence[str] = (), days: int
+) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
     """A certificate for ``cn``, good for both ends of a TLS link; ``hosts`` are the names it serves under."""
     key = ec.generate_private_key(ec.SECP256R1())
     now = dt.datetime.now(dt.UTC)
     builder = (
-        x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(ca.subject).public_key(key.public_key())
-        .serial_number(x509.random_serial_number()).not_valid_before(now - dt.timedelta(minutes=5))
+        x509.CertificateBuilder()
+        .subject_name(_name(cn))
+        .issuer_name(ca.subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - dt.timedelta(minutes=5))
         .not_valid_after(now + dt.timedelta(days=days))
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-        .add_extension(x509.KeyUsage(digital_signature=True, content_commitment=False, key_encipherment=False,
-                                     data_encipherment=False, key_agreement=False, key_cert_sign=False,
-                                     crl_sign=False, encipher_only=False, decipher_only=False), critical=True)
-        .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
-                       critical=False)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=False,
+                crl_sign=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .add_extension(
+            x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False
+        )
         .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
     )
     if hosts:
@@ -252,15 +322,19 @@ def _write(path: Path, data: bytes, *, private: bool) -> None:
 
 
 def _key_pem(key: ec.EllipticCurvePrivateKey) -> bytes:
-    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
+    return key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
 
 
 def _load_ca(out: Path) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate] | None:
     key_path, cert_path = out / "ca.key", out / "ca.pem"
     if not key_path.exists():
         if cert_path.exists():
-            raise CertsError(f"{cert_path} is there but not its key {key_path}: put the key back to add parties, "
-                             "or use a new --out for a new CA (every certificate must then be replaced)")
+            raise CertsError(
+                f"{cert_path} is there but not its key {key_path}: put the key back to add parties, "
+                "or use a new --out for a new CA (every certificate must then be replaced)"
+            )
         return None
     if not cert_path.exists():
         raise CertsError(f"{key_path} is there but not {cert_path}: put the CA certificate back")
@@ -283,8 +357,16 @@ class Issued:
     new_ca: bool
 
 
-def issue(out: Path, *, rig: str, router_hosts: Sequence[str], parties: Sequence[Party],
-          listen: Sequence[str] | None = None, days: int = DEFAULT_DAYS, install_dir: Path | None = None) -> Issued:
+def issue(
+    out: Path,
+    *,
+    rig: str,
+    router_hosts: Sequence[str],
+    parties: Sequence[Party],
+    listen: Sequence[str] | None = None,
+    days: int = DEFAULT_DAYS,
+    install_dir: Path | None = None,
+) -> Issued:
     """Write the CA (kept if ``out`` has one), every party's certificate and key, and ``router.json5``.
 
     ``install_dir`` is where the files will lie on the router's host, for
@@ -310,15 +392,25 @@ def issue(out: Path, *, rig: str, router_hosts: Sequence[str], parties: Sequence
         files[party.cn] = (cert_path, key_path)
     endpoints = list(listen) if listen else [f"tls/{_bracket(router_hosts[0])}:{DEFAULT_PORT}"]
     where = install_dir if install_dir is not None else out.resolve()
-    config = router_config(rig, endpoints, where / "ca.pem", where / f"{router.cn}.pem", where / f"{router.cn}.key",
-                           parties)
+    config = router_config(
+        rig, endpoints, where / "ca.pem", where / f"{router.cn}.pem", where / f"{router.cn}.key", parties
+    )
     config_path = out / "router.json5"
-    made_with = " ".join(["luvd certs --out DIR", f"--rig {rig}", *(f"--router-host {h}" for h in router_hosts),
-                          *(f"--listen {e}" for e in (listen or ())), f"--install-dir {where}",
-                          *(f"--{p.role} {p.name}" for p in parties)])
-    header = (f"// The router of rig {rig!r}: mutual TLS and access control, made by\n//   {made_with}\n"
-              f"// Run it with: luvd router --config {where / 'router.json5'}\n"
-              "// Change the parties by running luvd certs again, not by hand: the rules follow the certificates.\n")
+    made_with = " ".join(
+        [
+            "luvd certs --out DIR",
+            f"--rig {rig}",
+            *(f"--router-host {h}" for h in router_hosts),
+            *(f"--listen {e}" for e in (listen or ())),
+            f"--install-dir {where}",
+            *(f"--{p.role} {p.name}" for p in parties),
+        ]
+    )
+    header = (
+        f"// The router of rig {rig!r}: mutual TLS and access control, made by\n//   {made_with}\n"
+        f"// Run it with: luvd router --config {where / 'router.json5'}\n"
+        "// Change the parties by running luvd certs again, not by hand: the rules follow the certificates.\n"
+    )
     _write(config_path, (header + json.dumps(config, indent=2) + "\n").encode(), private=False)
     return Issued(out / "ca.pem", config_path, files, loaded is None)
 
@@ -336,16 +428,34 @@ def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     p = sub.add_parser("certs", help="make a CA, per-party certificates and the router's TLS and access-control config")
     p.add_argument("--out", type=Path, required=True, help="directory for the files (an existing CA there is kept)")
     p.add_argument("--rig", required=True, help="the rig's name, as in its rig file")
-    p.add_argument("--router-host", action="append", default=[], required=True,
-                   help="an address clients dial the router at (repeatable; the first makes the listen endpoint)")
-    p.add_argument("--listen", action="append", default=None,
-                   help=f"router listen endpoint (repeatable; default tls/<first router host>:{DEFAULT_PORT})")
+    p.add_argument(
+        "--router-host",
+        action="append",
+        default=[],
+        required=True,
+        help="an address clients dial the router at (repeatable; the first makes the listen endpoint)",
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        help=f"router listen endpoint (repeatable; default tls/<first router host>:{DEFAULT_PORT})",
+    )
     for role in ROLES:
-        p.add_argument(f"--{role}", action="append", default=[], metavar="NAME",
-                       help=f"a {role} to make a certificate for (repeatable)")
+        p.add_argument(
+            f"--{role}",
+            action="append",
+            default=[],
+            metavar="NAME",
+            help=f"a {role} to make a certificate for (repeatable)",
+        )
     p.add_argument("--days", type=int, default=DEFAULT_DAYS, help=f"validity in days (default {DEFAULT_DAYS})")
-    p.add_argument("--install-dir", type=Path, default=None,
-                   help="where the files will lie on the router's host, for the paths in router.json5 (default: --out)")
+    p.add_argument(
+        "--install-dir",
+        type=Path,
+        default=None,
+        help="where the files will lie on the router's host, for the paths in router.json5 (default: --out)",
+    )
     p.set_defaults(run=run)
 
 
@@ -353,12 +463,23 @@ async def run(args: argparse.Namespace) -> int:
     parties = [Party(role, name) for role in ROLES for name in getattr(args, role)]
     if not parties:
         raise CertsError("name at least one party, e.g. --daemon bench1 --robot arm1 --labeller lab1")
-    done = issue(args.out, rig=args.rig, router_hosts=args.router_host, parties=parties, listen=args.listen,
-                 days=args.days, install_dir=args.install_dir)
-    print(f"{'made' if done.new_ca else 'kept'} the CA: {done.ca} (its key, ca.key, signs new parties: keep it offline)")
+    done = issue(
+        args.out,
+        rig=args.rig,
+        router_hosts=args.router_host,
+        parties=parties,
+        listen=args.listen,
+        days=args.days,
+        install_dir=args.install_dir,
+    )
+    print(
+        f"{'made' if done.new_ca else 'kept'} the CA: {done.ca} (its key, ca.key, signs new parties: keep it offline)"
+    )
     for cn, (cert, key) in done.files.items():
         print(f"  {cn}: {cert} {key}")
     print(f"router config: {done.router_config}")
-    print("each party's rig file: [zenoh] mode = \"client\", connect = [\"tls/<router>:port\"], and "
-          "[zenoh.tls] root_ca = ca.pem, certificate = <cn>.pem, private_key = <cn>.key, mtls = true")
+    print(
+        'each party\'s rig file: [zenoh] mode = "client", connect = ["tls/<router>:port"], and '
+        "[zenoh.tls] root_ca = ca.pem, certificate = <cn>.pem, private_key = <cn>.key, mtls = true"
+    )
     return 0

@@ -64,7 +64,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--timeout", type=float, default=5.0)
     s.set_defaults(run=_status)
 
-    s = sub.add_parser("uv-off", help="switch every UV plug of the rig off and read it back (the daemon unit's ExecStopPost)")
+    s = sub.add_parser(
+        "uv-off", help="switch every UV plug of the rig off and read it back (the daemon unit's ExecStopPost)"
+    )
     s.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
     s.set_defaults(run=_uv_off)
 
@@ -83,10 +85,19 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--pairs", type=int, default=10, help="pairs per robot (default 10)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.add_argument("--out", type=Path, help="dataset directory to write (default: a new temporary directory)")
-    s.add_argument("--view", type=int, default=None, metavar="PORT",
-                   help="also serve the rig as a web page on 127.0.0.1:PORT (luvd view), and keep it up until Ctrl-C")
-    s.add_argument("--model", type=Path, default=None,
-                   help="run live inference with this model file (from luvd train), for the page's overlay")
+    s.add_argument(
+        "--view",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="also serve the rig as a web page on 127.0.0.1:PORT (luvd view), and keep it up until Ctrl-C",
+    )
+    s.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="run live inference with this model file (from luvd train), for the page's overlay",
+    )
     s.set_defaults(run=_demo)
 
     from clients.infer import add_command as add_infer
@@ -127,22 +138,34 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--out", type=Path, default=Path("bench-cycle.json"), help="where to write the JSON")
     b.set_defaults(run=_bench_cycle)
     b = bench.add_parser("label", help="labelling time per UV image against the bare OpenCV primitives")
-    b.add_argument("--config", type=Path, help="rig TOML file whose [labels] to time (default: the embedded simulated rig)")
+    b.add_argument(
+        "--config", type=Path, help="rig TOML file whose [labels] to time (default: the embedded simulated rig)"
+    )
     b.add_argument("--repeats", type=int, default=60, help="timed runs per figure (default 60)")
-    b.add_argument("--workers", type=int, default=2,
-                   help="also measure labelled pairs/s with 1 and N luvd label processes (default 2; 0 skips)")
+    b.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="also measure labelled pairs/s with 1 and N luvd label processes (default 2; 0 skips)",
+    )
     b.add_argument("--worker-pairs", type=int, default=150, help="pairs per worker run (default 150)")
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-label.json"), help="where to write the JSON")
     b.set_defaults(run=_bench_label)
     b = bench.add_parser("store", help="storage writer throughput and memory for 1280x720 pairs with labels")
     b.add_argument("--pairs", type=int, default=150, help="pairs per run (default 150)")
-    b.add_argument("--runs", type=int, default=3, help="runs with PNG on the wire, the median is the figure (default 3)")
-    b.add_argument("--dir", type=Path, help="where the bench datasets go, on the disk to measure (default: the temp dir)")
+    b.add_argument(
+        "--runs", type=int, default=3, help="runs with PNG on the wire, the median is the figure (default 3)"
+    )
+    b.add_argument(
+        "--dir", type=Path, help="where the bench datasets go, on the disk to measure (default: the temp dir)"
+    )
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-store.json"), help="where to write the JSON")
     b.set_defaults(run=_bench_store)
-    b = bench.add_parser("view", help="what luvd view and its browsers cost the rig: cycle time and CPU, with and without")
+    b = bench.add_parser(
+        "view", help="what luvd view and its browsers cost the rig: cycle time and CPU, with and without"
+    )
     b.add_argument("--pairs", type=int, default=20, help="captures per phase (default 20)")
     b.add_argument("--browsers", type=int, default=3, help="headless Chromium pages watching (default 3)")
     b.add_argument("--json", action="store_true", help="print the results as JSON")
@@ -227,7 +250,9 @@ async def _status(args: argparse.Namespace) -> int:
         try:
             sample = await asyncio.wait_for(inbox.get(), args.timeout)
         except TimeoutError:
-            raise LuvdError(f"no status from rig {cfg.rig!r} within {args.timeout:.0f} s; is the daemon running?") from None
+            raise LuvdError(
+                f"no status from rig {cfg.rig!r} within {args.timeout:.0f} s; is the daemon running?"
+            ) from None
         status = protocol.Status.decode(sample.payload.to_bytes())
     print(json.dumps(status.to_map(), indent=2, default=str))
     return 0
@@ -250,8 +275,15 @@ async def _sim_plug(args: argparse.Namespace) -> int:
 async def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    return await run_demo(load_rig(args.config), robots=args.robots, pairs=args.pairs, as_json=args.json, out=args.out,
-                          view_port=args.view, model=args.model)
+    return await run_demo(
+        load_rig(args.config),
+        robots=args.robots,
+        pairs=args.pairs,
+        as_json=args.json,
+        out=args.out,
+        view_port=args.view,
+        model=args.model,
+    )
 
 
 async def _bench_cycle(args: argparse.Namespace) -> int:
@@ -291,5 +323,11 @@ async def _bench_label(args: argparse.Namespace) -> int:
         raise LuvdError(f"luvd bench label: --workers must be 0 (skip) or 2 or more, got {args.workers}")
     if args.worker_pairs < 1:
         raise LuvdError(f"luvd bench label: --worker-pairs must be at least 1, got {args.worker_pairs}")
-    return await run_label_bench(config=args.config, repeats=args.repeats, as_json=args.json, out=args.out,
-                                 workers=args.workers, worker_pairs=args.worker_pairs)
+    return await run_label_bench(
+        config=args.config,
+        repeats=args.repeats,
+        as_json=args.json,
+        out=args.out,
+        workers=args.workers,
+        worker_pairs=args.worker_pairs,
+    )

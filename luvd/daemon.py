@@ -165,8 +165,8 @@ class Daemon:
             for light in self._lights:
                 await stack.enter_async_context(light)
             controller = LightController(
-                [l for l in self._lights if l.role == "uv"],
-                [l for l in self._lights if l.role == "white"],
+                [lamp for lamp in self._lights if lamp.role == "uv"],
+                [lamp for lamp in self._lights if lamp.role == "white"],
                 max_uv_s=self.cfg.capture.max_uv_s,
             )
             self._controller = controller
@@ -175,7 +175,9 @@ class Daemon:
             await self._probe_deadman()
 
             for name in self.cfg.cameras:
-                feed = CameraFeed(make_camera(self.cfg, name), delay_frames=self.cfg.cameras[name].sim.exposure_delay_frames)
+                feed = CameraFeed(
+                    make_camera(self.cfg, name), delay_frames=self.cfg.cameras[name].sim.exposure_delay_frames
+                )
                 self._feeds[name] = await stack.enter_async_context(feed)
                 wb = self.cfg.cameras[name].white_balance_k
                 if feed.ok and wb is not None:
@@ -420,7 +422,9 @@ class Daemon:
                     # A bug must cost one pair, not the daemon: nothing was
                     # published, so "not verified" is the honest answer.
                     log.exception("capture cycle failed unexpectedly")
-                    last_exc = LightingNotVerified(f"internal error during the cycle ({type(exc).__name__}); nothing was published")
+                    last_exc = LightingNotVerified(
+                        f"internal error during the cycle ({type(exc).__name__}); nothing was published"
+                    )
                     break
                 assert isinstance(exc, CaptureError)
                 last_exc = exc

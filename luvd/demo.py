@@ -155,11 +155,11 @@ async def run_demo(
             rngs = {n: random.Random(i) for i, n in enumerate(names)}
             loops = [asyncio.create_task(robot_loop(rig, n, pairs, stats[n], rngs[n], stop, scenes)) for n in names]
             with Live(_progress(stats, pairs, t0), console=console, refresh_per_second=4, transient=as_json) as live:
-                while not all(l.done() for l in loops):
+                while not all(loop.done() for loop in loops):
                     await asyncio.wait(loops, timeout=0.25)
                     live.update(_progress(stats, pairs, t0))
-            for l in loops:
-                l.result()
+            for loop in loops:
+                loop.result()
             # Let the last pairs arrive before judging.
             total = sum(s.pairs for s in stats.values())
             deadline = time.monotonic() + 10.0
@@ -189,7 +189,9 @@ async def run_demo(
         "cycle_s_p95": _pct([c for s in stats.values() for c in s.cycle_s], 95),
         "unverified_published": len(unverified),
         # Which, and why (the audit's words, or "no robot got it"): a failure seen once must be explainable.
-        "unverified_details": [u if ":" in u else f"{u}: published, but no robot got it in a reply" for u in unverified][:20],
+        "unverified_details": [
+            u if ":" in u else f"{u}: published, but no robot got it in a reply" for u in unverified
+        ][:20],
         "pairs_received": len(watcher.pairs),
         "verification_failures": sum(s.verification_failures for s in stats.values()),
         "toggles_per_pair": toggles_per_pair,
@@ -210,7 +212,10 @@ async def run_demo(
             (not uv_off, "UV was not off after the daemon stopped"),
             (total != robots * pairs, f"{total} of {robots * pairs} pairs captured"),
             (summary["labels"] < len(watcher.pairs), f"{summary['labels']} of {len(watcher.pairs)} pairs labelled"),
-            (summary["dataset_labelled"] < len(watcher.pairs), f"{summary['dataset_labelled']} labelled pairs in the dataset"),
+            (
+                summary["dataset_labelled"] < len(watcher.pairs),
+                f"{summary['dataset_labelled']} labelled pairs in the dataset",
+            ),
         )
         if failed
     ]
@@ -230,7 +235,10 @@ def _progress(stats: dict[str, RobotStats], pairs: int, t0: float) -> Table:
         table.add_column(col)
     for s in stats.values():
         table.add_row(
-            s.name, f"{s.pairs}/{pairs}", f"{_pct(s.cycle_s, 50) or 0:.3f}", str(s.verification_failures),
+            s.name,
+            f"{s.pairs}/{pairs}",
+            f"{_pct(s.cycle_s, 50) or 0:.3f}",
+            str(s.verification_failures),
             ", ".join(f"{k} {v}" for k, v in s.errors.items()) or "-",
         )
     return table
@@ -242,8 +250,12 @@ def _print_summary(console: Console, summary: dict[str, Any], unverified: list[s
         table.add_column(col)
     for name, r in summary["robots"].items():
         table.add_row(
-            name, str(r["pairs"]), f"{r['cycle_s_p50'] or 0:.3f}", f"{r['cycle_s_p95'] or 0:.3f}",
-            str(r["verification_failures"]), f"{r['toggles_per_pair']}",
+            name,
+            str(r["pairs"]),
+            f"{r['cycle_s_p50'] or 0:.3f}",
+            f"{r['cycle_s_p95'] or 0:.3f}",
+            str(r["verification_failures"]),
+            f"{r['toggles_per_pair']}",
         )
     console.print(table)
     console.print(

@@ -90,8 +90,17 @@ async def worker_process(rig: SimRig, bus: Bus, kind: str, name: str, *args: str
     """
     log = open(rig.world_dir / f"{name}.log", "ab")  # noqa: SIM115, ASYNC230 - the child's log, closed below
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "luvd", kind, "--config", str(rig.config_path), "--name", name, *args,
-        stdout=log, stderr=asyncio.subprocess.STDOUT,
+        sys.executable,
+        "-m",
+        "luvd",
+        kind,
+        "--config",
+        str(rig.config_path),
+        "--name",
+        name,
+        *args,
+        stdout=log,
+        stderr=asyncio.subprocess.STDOUT,
     )
     try:
         await _wait_for_token(bus, rig.cfg.rig, "labeller" if kind == "label" else kind, proc)
@@ -115,7 +124,9 @@ async def _wait_for_token(bus: Bus, rig: str, kind: str, proc: asyncio.subproces
             raise LuvdError(f"the {kind} worker did not join the bus within {WORKER_START_S:.0f} s")
 
 
-async def stored(bus: Bus, rig: str, name: str, pairs: int, timeout: float = LABELS_DRAIN_S) -> protocol.StoreStatus | None:
+async def stored(
+    bus: Bus, rig: str, name: str, pairs: int, timeout: float = LABELS_DRAIN_S
+) -> protocol.StoreStatus | None:
     """The store's first status that counts ``pairs`` pairs and labels written, or its last before ``timeout``."""
     inbox = bus.subscribe(protocol.worker_status_key(rig, protocol.STORE_KIND, name), capacity=4)
     deadline = time.monotonic() + timeout

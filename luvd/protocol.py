@@ -236,7 +236,9 @@ def pred_key(rig: str, camera: str) -> str:
 
 def worker_token_key(rig: str, kind: str, name: str) -> str:
     """The liveliness token of one worker (``kind`` e.g. ``labeller``)."""
-    return f"luv/{validate_name('rig', rig)}/@worker/{validate_name('worker kind', kind)}/{validate_name('worker', name)}"
+    return (
+        f"luv/{validate_name('rig', rig)}/@worker/{validate_name('worker kind', kind)}/{validate_name('worker', name)}"
+    )
 
 
 def labels_selector(rig: str, robot: str | None = None) -> str:
@@ -345,7 +347,9 @@ def _unpack_request(data: object) -> dict[Any, Any]:
     except Exception as exc:  # noqa: BLE001 - any parser failure is the sender's fault
         # msgpack raises ValueError, FormatError, StackError, ExtraData, ...;
         # the robot needs to know only that its bytes are not one msgpack map.
-        raise InvalidRequest(f"capture request is not valid msgpack ({type(exc).__name__}: {_show(str(exc), 120)})") from None
+        raise InvalidRequest(
+            f"capture request is not valid msgpack ({type(exc).__name__}: {_show(str(exc), 120)})"
+        ) from None
     if type(obj) is not dict:
         raise InvalidRequest(f"a capture request must be a msgpack map, {_got(obj)}")
     return obj
@@ -869,7 +873,9 @@ def encode_image(array: Image, enc: str) -> dict[str, Any]:
     :class:`EncodedImage` goes out as the PNG it is, or decompressed for ``raw``.
     """
     if enc not in IMAGE_ENCODINGS:
-        raise ValueError(f"image encoding must be one of {IMAGE_ENCODINGS}, got {enc!r} (JPEG is never used: it is lossy)")
+        raise ValueError(
+            f"image encoding must be one of {IMAGE_ENCODINGS}, got {enc!r} (JPEG is never used: it is lossy)"
+        )
     if isinstance(array, EncodedImage):
         if enc == "png":
             return {"enc": enc, "shape": list(array.shape), "dtype": array.dtype, "data": array.data}
@@ -1176,7 +1182,9 @@ class PairMessage:
             request_id=f.string("request_id"),
             t_request=f.number("t_request"),
             t_published=f.number("t_published"),
-            lights={name: {"role": _Fields(light, f"pair.lights.{name}").string("role")} for name, light in lights.items()},
+            lights={
+                name: {"role": _Fields(light, f"pair.lights.{name}").string("role")} for name, light in lights.items()
+            },
             cameras={
                 name: CameraShot._from_fields(_Fields(shot, f"pair.cameras.{name}"), pixels=pixels)
                 for name, shot in cameras.items()
@@ -1216,7 +1224,9 @@ class LiveFrame:
         _check_name("camera", self.camera, err, "field 'camera': ")
         _check_seq(self.seq, err, "field 'seq'")
         if self.lighting != "white":
-            raise err(f"field 'lighting' must be 'white' (the live stream never carries UV), got {_show(self.lighting)}")
+            raise err(
+                f"field 'lighting' must be 'white' (the live stream never carries UV), got {_show(self.lighting)}"
+            )
         _check_array(self.image, err)
 
     @property
@@ -1414,11 +1424,17 @@ class Status:
         errors = f.mapping("errors")
         # Optional: daemons before them sent neither.
         per_robot_pairs = f.mapping("pairs_per_robot") if f.get("pairs_per_robot", optional=True) is not None else {}
-        failures = f.mapping("verification_failures") if f.get("verification_failures", optional=True) is not None else {}
-        for mapping, path in ((per_robot, queue.path("per_robot")), (lights, f.path("lights")),
-                              (cameras, f.path("cameras")), (errors, f.path("errors")),
-                              (per_robot_pairs, f.path("pairs_per_robot")),
-                              (failures, f.path("verification_failures"))):
+        failures = (
+            f.mapping("verification_failures") if f.get("verification_failures", optional=True) is not None else {}
+        )
+        for mapping, path in (
+            (per_robot, queue.path("per_robot")),
+            (lights, f.path("lights")),
+            (cameras, f.path("cameras")),
+            (errors, f.path("errors")),
+            (per_robot_pairs, f.path("pairs_per_robot")),
+            (failures, f.path("verification_failures")),
+        ):
             for key in mapping:
                 _want_str(key, f"{path} key")
         light_fields = {name: _Fields(light, f"status.lights.{name}") for name, light in lights.items()}
@@ -1434,8 +1450,12 @@ class Status:
                 per_robot={robot: _want_int(n, f"status.queue.per_robot.{robot}") for robot, n in per_robot.items()},
             ),
             lights={
-                name: LightStatus(role=lf.string("role"), on=lf.opt_flag("on"), reachable=lf.flag("reachable"),
-                                  deadman=lf.opt_flag("deadman"))
+                name: LightStatus(
+                    role=lf.string("role"),
+                    on=lf.opt_flag("on"),
+                    reachable=lf.flag("reachable"),
+                    deadman=lf.opt_flag("deadman"),
+                )
                 for name, lf in light_fields.items()
             },
             cameras={
@@ -1447,7 +1467,9 @@ class Status:
             errors={code: _want_int(n, f"status.errors.{code}") for code, n in errors.items()},
             last_cycle_ms=f.opt_number("last_cycle_ms"),
             light_changes=f.opt_integer("light_changes") or 0,
-            retention=None if f.get("retention", optional=True) is None else RetentionStatus._from_fields(f.sub("retention")),
+            retention=None
+            if f.get("retention", optional=True) is None
+            else RetentionStatus._from_fields(f.sub("retention")),
             pairs_per_robot={r: _want_int(n, f"status.pairs_per_robot.{r}") for r, n in per_robot_pairs.items()},
             verification_failures={c: _want_int(n, f"status.verification_failures.{c}") for c, n in failures.items()},
         )
@@ -1610,7 +1632,9 @@ class ClassLabels:
             shape=shape,  # type: ignore[arg-type]
             mask_png=mask.get("data"),
             area=f.integer("area"),
-            bbox=None if bbox is None else tuple(_want_int(n, f"{f.path('bbox')}[{i}]") for i, n in enumerate(f.array("bbox"))),  # type: ignore[arg-type]
+            bbox=None
+            if bbox is None
+            else tuple(_want_int(n, f"{f.path('bbox')}[{i}]") for i, n in enumerate(f.array("bbox"))),  # type: ignore[arg-type]
             keypoints=tuple(_point(p, f"{f.path('keypoints')}[{i}]") for i, p in enumerate(keypoints)),
             contrast=f.number("contrast"),
             saturated=f.number("saturated"),
@@ -1663,7 +1687,9 @@ class CameraLabels:
         _check_names_map(classes, "class", f.path("classes"))
         return cls(
             shape=shape,  # type: ignore[arg-type]
-            classes={name: ClassLabels._from_fields(_Fields(c, f"{f.path('classes')}.{name}")) for name, c in classes.items()},
+            classes={
+                name: ClassLabels._from_fields(_Fields(c, f"{f.path('classes')}.{name}")) for name, c in classes.items()
+            },
             fuse_ms=f.number("fuse_ms"),
             label_ms=f.number("label_ms"),
         )
@@ -1751,7 +1777,9 @@ class LabelMessage:
             hdr=f.string("hdr"),
             t_labelled=f.number("t_labelled"),
             label_ms=f.number("label_ms"),
-            cameras={name: CameraLabels._from_fields(_Fields(cam, f"label.cameras.{name}")) for name, cam in cameras.items()},
+            cameras={
+                name: CameraLabels._from_fields(_Fields(cam, f"label.cameras.{name}")) for name, cam in cameras.items()
+            },
         )
 
 
@@ -1845,14 +1873,16 @@ class LabellerStatus:
             "peers": self.peers,
         }
         m.update({key: getattr(self, key) for key in _LABELLER_COUNTERS})
-        m.update({
-            "dropped": self.dropped,
-            "queued": self.queued,
-            "queue_limit": self.queue_limit,
-            "window": self.window,
-            "last_label_ms": None if self.last_label_ms is None else float(self.last_label_ms),
-            "recovered": self.recovered,
-        })
+        m.update(
+            {
+                "dropped": self.dropped,
+                "queued": self.queued,
+                "queue_limit": self.queue_limit,
+                "window": self.window,
+                "last_label_ms": None if self.last_label_ms is None else float(self.last_label_ms),
+                "recovered": self.recovered,
+            }
+        )
         return m
 
     def encode(self) -> bytes:
@@ -1895,8 +1925,17 @@ DISK_STATES: Final = ("ok", "full", "unwritable", "error")
 MAX_GAP_RANGES: Final = 16
 
 _STORE_COUNTERS: Final = (
-    "received_pairs", "received_labels", "written_pairs", "written_labels", "duplicates", "failed",
-    "queued", "deferred", "recovered", "gaps", "pairs_stored",
+    "received_pairs",
+    "received_labels",
+    "written_pairs",
+    "written_labels",
+    "duplicates",
+    "failed",
+    "queued",
+    "deferred",
+    "recovered",
+    "gaps",
+    "pairs_stored",
 )
 
 
@@ -1960,7 +1999,12 @@ class StoreStatus:
         if len(self.gap_ranges) > MAX_GAP_RANGES:
             raise err(f"field 'gap_ranges' holds at most {MAX_GAP_RANGES} ranges, got {len(self.gap_ranges)}")
         for i, span in enumerate(self.gap_ranges):
-            if type(span) is not tuple or len(span) != 2 or not all(type(n) is int and n >= 0 for n in span) or span[0] > span[1]:
+            if (
+                type(span) is not tuple
+                or len(span) != 2
+                or not all(type(n) is int and n >= 0 for n in span)
+                or span[0] > span[1]
+            ):
                 raise err(f"field 'gap_ranges'[{i}] must be [first, last] with 0 <= first <= last, {_got(span)}")
 
     def to_map(self) -> dict[str, Any]:
@@ -2257,7 +2301,9 @@ class PredMessage:
             task=f.string("task"),
             threshold=f.number("threshold"),
             shape=shape,  # type: ignore[arg-type]
-            classes={name: PredClass._from_fields(_Fields(c, f"{f.path('classes')}.{name}")) for name, c in classes.items()},
+            classes={
+                name: PredClass._from_fields(_Fields(c, f"{f.path('classes')}.{name}")) for name, c in classes.items()
+            },
             infer_ms=f.number("infer_ms"),
             total_ms=f.number("total_ms"),
             skipped=f.opt_integer("skipped") or 0,
@@ -2381,8 +2427,16 @@ class PredQuality:
 
 
 _INFER_COUNTERS: Final = (
-    "frames_received", "frames_predicted", "frames_skipped", "pairs_received", "labels_received",
-    "quality_published", "unmatched", "malformed", "failed", "quality_n",
+    "frames_received",
+    "frames_predicted",
+    "frames_skipped",
+    "pairs_received",
+    "labels_received",
+    "quality_published",
+    "unmatched",
+    "malformed",
+    "failed",
+    "quality_n",
 )
 
 
@@ -2466,12 +2520,14 @@ class InferStatus:
             "threshold": float(self.threshold),
         }
         m.update({key: getattr(self, key) for key in _INFER_COUNTERS})
-        m.update({
-            "last_infer_ms": None if self.last_infer_ms is None else float(self.last_infer_ms),
-            "iou": {name: None if iou is None else float(iou) for name, iou in self.iou.items()},
-            "miou": None if self.miou is None else float(self.miou),
-            "quality_window": self.quality_window,
-        })
+        m.update(
+            {
+                "last_infer_ms": None if self.last_infer_ms is None else float(self.last_infer_ms),
+                "iou": {name: None if iou is None else float(iou) for name, iou in self.iou.items()},
+                "miou": None if self.miou is None else float(self.miou),
+                "quality_window": self.quality_window,
+            }
+        )
         return m
 
     def encode(self) -> bytes:

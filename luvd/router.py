@@ -61,8 +61,10 @@ def load_router_config(path: Path) -> zenoh.Config:
     if multicast == "null":
         config.insert_json5("scouting/multicast/enabled", "false")
     elif multicast == "true":
-        log.warning("%s turns multicast scouting on: the router will find (and route to) any Zenoh session "
-                    "on this network", path)
+        log.warning(
+            "%s turns multicast scouting on: the router will find (and route to) any Zenoh session on this network",
+            path,
+        )
     return config
 
 

@@ -198,11 +198,7 @@ class Scheduler:
                 # active lately is already waiting: a lone robot never waits.
                 # Stop early when the first is answered meanwhile (it expired,
                 # or close() failed it): waiting on would only delay others.
-                while (
-                    not first.done
-                    and (delay := window_end - time.monotonic()) > 0
-                    and not self._everyone_waiting()
-                ):
+                while not first.done and (delay := window_end - time.monotonic()) > 0 and not self._everyone_waiting():
                     self._wakeup.clear()
                     try:
                         await asyncio.wait_for(self._wakeup.wait(), delay)

@@ -229,7 +229,11 @@ class Sequencer:
             self.feeds[n].delay_frames = cal.delay_frames
             log.info(
                 "camera %r calibrated: white %.1f, UV %.1f, dark %.1f, exposure delay %d frames",
-                n, cal.white, cal.uv, cal.dark, cal.delay_frames,
+                n,
+                cal.white,
+                cal.uv,
+                cal.dark,
+                cal.delay_frames,
             )
             if cal.uv >= self.verify.uv_max_white_ratio * cal.white * cal.white_gain[0]:
                 log.warning("camera %r: UV frames are nearly as bright as white ones; check the white plug", n)
@@ -345,9 +349,7 @@ class Sequencer:
             raise CameraUnavailable(f"camera(s) {', '.join(map(repr, missing))} unavailable")
         toggles0 = self.lights.toggles
         t_start = time.monotonic()
-        uv_first = self.lights.state == "uv" and all(
-            self.feeds[c].settings == self._uv_setting(c, 0) for c in cameras
-        )
+        uv_first = self.lights.state == "uv" and all(self.feeds[c].settings == self._uv_setting(c, 0) for c in cameras)
         try:
             async with asyncio.timeout_at(_loop_time(deadline)):
                 if uv_first:
@@ -390,10 +392,7 @@ class Sequencer:
         )
         series = await self._read_back_during(
             asyncio.gather(
-                *(
-                    self._uv_series(c, t_uv_cmd, changes[i].t_effect, std=stds[i])
-                    for i, c in enumerate(cameras)
-                )
+                *(self._uv_series(c, t_uv_cmd, changes[i].t_effect, std=stds[i]) for i, c in enumerate(cameras))
             )
         )
         t_uv = time.monotonic()
@@ -402,15 +401,15 @@ class Sequencer:
                 self.lights.to_white(), asyncio.gather(*(self._set_std(c) for c in cameras))
             )
             closing = await self._read_back_during(
-                asyncio.gather(
-                    *(self._closing(c, stds[i], series[i][0][0], t_white) for i, c in enumerate(cameras))
-                )
+                asyncio.gather(*(self._closing(c, stds[i], series[i][0][0], t_white) for i, c in enumerate(cameras)))
             )
             series = [(uv, max(score, closing[i]), pipelined) for i, (uv, score, pipelined) in enumerate(series)]
         shots = {c: self._shot(c, stds[i], *series[i]) for i, c in enumerate(cameras)}
         return shots, t_std, t_uv
 
-    async def _uv_then_white(self, cameras: Sequence[str], t_request: float) -> tuple[dict[str, CameraShot], float, float]:
+    async def _uv_then_white(
+        self, cameras: Sequence[str], t_request: float
+    ) -> tuple[dict[str, CameraShot], float, float]:
         timeout = self.cfg.settle_timeout_s
         # UV is on and every camera sits at the first UV exposure, settled.
         series = await asyncio.gather(
@@ -421,9 +420,7 @@ class Sequencer:
             self.lights.to_white(),
             asyncio.gather(*(self.feeds[c].set_exposure(*self._std(c)) for c in cameras)),
         )
-        stds = await self._read_back_during(
-            asyncio.gather(*(self._settled_std(c, t_white, timeout) for c in cameras))
-        )
+        stds = await self._read_back_during(asyncio.gather(*(self._settled_std(c, t_white, timeout) for c in cameras)))
         t_std = time.monotonic()
         shots = {c: self._shot(c, stds[i], *series[i]) for i, c in enumerate(cameras)}
         return shots, t_std, t_uv
@@ -554,7 +551,12 @@ class Sequencer:
             else:
                 log.info(
                     "camera %r: frame at %.3f for exposure %s has ratio %.3f, expected %.3f (effect %.3f)",
-                    name, got.t_start, settings[idx][0], ratio(settled_uv0, got), cal.uv_gain[idx], ch.t_effect,
+                    name,
+                    got.t_start,
+                    settings[idx][0],
+                    ratio(settled_uv0, got),
+                    cal.uv_gain[idx],
+                    ch.t_effect,
                 )
                 pipelined = False
                 break
@@ -696,7 +698,10 @@ class Sequencer:
         cal = self.calibration[name]
         white_ref = (std.level if std is not None else cal.white) * cal.white_gain[idx]
         dark_ref = cal.dark * cal.white_gain[idx]
-        return item.level <= self.verify.uv_max_white_ratio * white_ref and item.level >= self.verify.uv_min_dark_ratio * dark_ref
+        return (
+            item.level <= self.verify.uv_max_white_ratio * white_ref
+            and item.level >= self.verify.uv_min_dark_ratio * dark_ref
+        )
 
     def _shot(self, name: str, std: Look, uv: list[Look], score: float, pipelined: bool) -> CameraShot:
         cal = self.calibration[name]

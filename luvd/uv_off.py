@@ -63,7 +63,8 @@ async def uv_off(rig: RigConfig, *, deadline_s: float = DEADLINE_S) -> list[str]
             done.append(light.name)
     if failed:
         raise LightsUnavailable(
-            "could not switch UV off: " + "; ".join(failed)
+            "could not switch UV off: "
+            + "; ".join(failed)
             + (f" (off: {', '.join(done)})" if done else "")
             + ". A countdown rule the daemon armed, on a plug that takes them, still ends UV within max_uv_s"
         )

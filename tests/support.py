@@ -80,13 +80,26 @@ def pair_message(rig: str, seq: int, robot: str = "arm-1") -> protocol.PairMessa
     """A one-camera pair of random images, its ``pair_id`` made from ``seq``."""
     rng = np.random.default_rng(seq)
     shot = protocol.CameraShot(
-        std=rng.integers(0, 256, (H, W, 3), dtype=np.uint8), t_std=1.0, std_exposure=100.0, std_gain=1.0,
-        uv=[rng.integers(0, 256, (H, W, 3), dtype=np.uint8)], uv_exposures=[1.0], uv_gain=1.0, t_uv=[1.1],
+        std=rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
+        t_std=1.0,
+        std_exposure=100.0,
+        std_gain=1.0,
+        uv=[rng.integers(0, 256, (H, W, 3), dtype=np.uint8)],
+        uv_exposures=[1.0],
+        uv_gain=1.0,
+        t_uv=[1.1],
         verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
     )
     return protocol.PairMessage(
-        pair_id=f"{seq:032x}", seq=seq, rig=rig, robot=robot, request_id=f"{robot}:{seq}", t_request=time.time(),
-        t_published=time.time(), lights={"uv": {"role": "uv"}}, cameras={"cam0": shot},
+        pair_id=f"{seq:032x}",
+        seq=seq,
+        rig=rig,
+        robot=robot,
+        request_id=f"{robot}:{seq}",
+        t_request=time.time(),
+        t_published=time.time(),
+        lights={"uv": {"role": "uv"}},
+        cameras={"cam0": shot},
     )
 
 
@@ -101,7 +114,15 @@ def label_message(rig: str, seq: int, robot: str = "arm-1", pair_id: str | None 
     cable = protocol.ClassLabels.from_mask(cable_mask(), kind="mask", area=100, bbox=(20, 10, 10, 10))
     towel = protocol.ClassLabels.from_mask(np.zeros((H, W), np.uint8), kind="mask", area=0, bbox=None)
     return protocol.LabelMessage(
-        pair_id=pair_id or f"{seq:032x}", seq=seq, rig=rig, robot=robot, worker="w1", labeller_version=__version__,
-        threshold_hash="0" * 16, hdr="best", t_labelled=time.time(), label_ms=1.0,
+        pair_id=pair_id or f"{seq:032x}",
+        seq=seq,
+        rig=rig,
+        robot=robot,
+        worker="w1",
+        labeller_version=__version__,
+        threshold_hash="0" * 16,
+        hdr="best",
+        t_labelled=time.time(),
+        label_ms=1.0,
         cameras={"cam0": protocol.CameraLabels(shape=(H, W), classes={"cable": cable, "towel": towel})},
     )

@@ -46,7 +46,10 @@ def test_the_daemons_pool_size_decides_whether_a_raw_720p_pair_goes_through_shar
     # process: so each case runs in a process of its own, as the daemon does.
     child = subprocess.run(
         [sys.executable, "-c", _SHM_CHILD, str(free_port()), str(pool_mib)],
-        capture_output=True, text=True, timeout=HANG + 20, check=False
+        capture_output=True,
+        text=True,
+        timeout=HANG + 20,
+        check=False,
     )
     assert child.returncode == 0, child.stderr
     through_shm = json.loads(child.stdout)

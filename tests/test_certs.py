@@ -34,14 +34,27 @@ from luvd.sim.harness import SimRig, free_port, wait_for_port, write_rig
 from tests.support import HANG_S
 
 REPO = Path(__file__).resolve().parents[1]
-PARTIES = [Party("daemon", "sim"), Party("robot", "arm1"), Party("robot", "arm2"), Party("viewer", "v1"),
-           Party("labeller", "lab1"), Party("store", "st")]
+PARTIES = [
+    Party("daemon", "sim"),
+    Party("robot", "arm1"),
+    Party("robot", "arm2"),
+    Party("viewer", "v1"),
+    Party("labeller", "lab1"),
+    Party("store", "st"),
+]
 
 
 def test_issue_writes_a_ca_a_certificate_per_party_and_the_router_config(tmp_path: Path) -> None:
     done = issue(tmp_path, rig="sim", router_hosts=["10.77.0.1", "router.lab"], parties=PARTIES)
-    assert done.new_ca and set(done.files) == {"router-sim", "daemon-sim", "robot-arm1", "robot-arm2", "viewer-v1",
-                                              "labeller-lab1", "store-st"}
+    assert done.new_ca and set(done.files) == {
+        "router-sim",
+        "daemon-sim",
+        "robot-arm1",
+        "robot-arm2",
+        "viewer-v1",
+        "labeller-lab1",
+        "store-st",
+    }
     for cn, (cert_path, key_path) in done.files.items():
         cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
         assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == cn
@@ -67,8 +80,13 @@ def test_access_control_denies_by_default_and_has_a_policy_per_party() -> None:
     assert [p["subjects"] for p in acl["policies"]] == [[p.cn] for p in PARTIES]
     robot = next(r for r in acl["rules"] if r["id"] == "robot-arm1-own")
     assert robot["key_exprs"] == ["luv/sim/pair/arm1/*", "luv/sim/label/arm1/*", "luv/sim/status"]
-    assert not any(r["id"].startswith("viewer-v1") and "ingress" in r["flows"] and "put" in r["messages"]
-                   and r["key_exprs"] != ["luv/sim/@worker/viewer/v1"] for r in acl["rules"])
+    assert not any(
+        r["id"].startswith("viewer-v1")
+        and "ingress" in r["flows"]
+        and "put" in r["messages"]
+        and r["key_exprs"] != ["luv/sim/@worker/viewer/v1"]
+        for r in acl["rules"]
+    )
 
 
 @pytest.mark.parametrize(("role", "name", "fragment"), [("pilot", "x", "unknown role"), ("robot", "a b", "robot")])
@@ -94,19 +112,30 @@ def test_the_router_address_is_required(tmp_path: Path) -> None:
 
 def zenoh_of(done: Issued, cn: str, port: int) -> dict[str, Any]:
     cert, key = done.files[cn]
-    return {"mode": "client", "listen": [], "connect": [f"tls/127.0.0.1:{port}"],
-            "tls": {"root_ca": str(done.ca), "certificate": str(cert), "private_key": str(key), "mtls": True}}
+    return {
+        "mode": "client",
+        "listen": [],
+        "connect": [f"tls/127.0.0.1:{port}"],
+        "tls": {"root_ca": str(done.ca), "certificate": str(cert), "private_key": str(key), "mtls": True},
+    }
 
 
 @asynccontextmanager
 async def secured(tmp_path: Path) -> AsyncIterator[tuple[SimRig, Issued, int]]:
     """A router with the certificates' access control, and the daemon behind it as daemon-sim."""
     port = free_port()
-    done = issue(tmp_path / "pki", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES,
-                 listen=[f"tls/127.0.0.1:{port}"])
+    done = issue(
+        tmp_path / "pki", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES, listen=[f"tls/127.0.0.1:{port}"]
+    )
     router = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "luvd", "router", "--config", str(done.router_config),
-        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
+        sys.executable,
+        "-m",
+        "luvd",
+        "router",
+        "--config",
+        str(done.router_config),
+        stdout=asyncio.subprocess.DEVNULL,
+        stderr=asyncio.subprocess.DEVNULL,
     )
     try:
         await wait_for_port("127.0.0.1", port, timeout=HANG_S, procs=[router])
@@ -131,8 +160,10 @@ async def drain(inbox: Any, quiet_s: float = 2.0) -> list[str]:
 async def test_the_router_lets_each_certificate_do_its_role_and_nothing_else(tmp_path: Path) -> None:
     async with secured(tmp_path) as (rig, done, port):
         # The labeller runs on its own rig file: its own certificate.
-        lab_rig = write_rig(rig.cfg.model_copy(update={"zenoh": ZenohConfig(**zenoh_of(done, "labeller-lab1", port))}),
-                            tmp_path / "labeller.toml")
+        lab_rig = write_rig(
+            rig.cfg.model_copy(update={"zenoh": ZenohConfig(**zenoh_of(done, "labeller-lab1", port))}),
+            tmp_path / "labeller.toml",
+        )
         async with (
             Bus(ZenohConfig(**zenoh_of(done, "viewer-v1", port))) as viewer,
             Bus(ZenohConfig(**zenoh_of(done, "robot-arm1", port))) as arm,
@@ -145,14 +176,26 @@ async def test_the_router_lets_each_certificate_do_its_role_and_nothing_else(tmp
             own = other.subscribe(protocol.pairs_selector("sim"), capacity=16, policy="block")
             labels = viewer.subscribe(protocol.labels_selector("sim"), capacity=16, policy="block")
             proc = await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "luvd", "label", "--config", str(lab_rig), "--name", "lab1",
-                stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
+                sys.executable,
+                "-m",
+                "luvd",
+                "label",
+                "--config",
+                str(lab_rig),
+                "--name",
+                "lab1",
+                stdout=asyncio.subprocess.DEVNULL,
+                stderr=asyncio.subprocess.DEVNULL,
             )
             try:
                 await robot.wait_for_daemon(timeout=HANG_S)
                 deadline = time.monotonic() + 30.0  # the labeller's start-up: imports, then its subscriptions
-                while not any(r.ok is not None for r in await asyncio.to_thread(
-                        lambda: list(viewer.session.liveliness().get("luv/sim/@worker/labeller/lab1", timeout=0.5)))):
+                while not any(
+                    r.ok is not None
+                    for r in await asyncio.to_thread(
+                        lambda: list(viewer.session.liveliness().get("luv/sim/@worker/labeller/lab1", timeout=0.5))
+                    )
+                ):
                     assert proc.returncode is None, "the labeller exited"
                     assert time.monotonic() < deadline, "the labeller never joined"
                     await asyncio.sleep(0.2)  # retry pacing: its token shows once it has subscribed
@@ -185,8 +228,14 @@ async def test_the_router_lets_each_certificate_do_its_role_and_nothing_else(tmp
                 await proc.wait()
         # Without a certificate the router does not let a session in.
         with pytest.raises(RigUnreachable):
-            async with Bus(ZenohConfig(mode="client", connect=[f"tls/127.0.0.1:{port}"], connect_timeout_ms=2000,
-                                       tls={"root_ca": str(done.ca)})):
+            async with Bus(
+                ZenohConfig(
+                    mode="client",
+                    connect=[f"tls/127.0.0.1:{port}"],
+                    connect_timeout_ms=2000,
+                    tls={"root_ca": str(done.ca)},
+                )
+            ):
                 pass
 
 
@@ -198,8 +247,13 @@ def test_the_shipped_router_tls_config_is_what_luvd_certs_makes_for_the_command_
     shipped = REPO / "deploy" / "zenoh" / "router-tls.json5"
     command = shipped.read_text().splitlines()[1].removeprefix("//").split()
     assert command[:4] == ["luvd", "certs", "--out", "DIR"]
-    out = subprocess.run([sys.executable, "-m", "luvd", "certs", "--out", str(tmp_path), *command[4:]],
-                         capture_output=True, text=True, timeout=60, check=False)
+    out = subprocess.run(
+        [sys.executable, "-m", "luvd", "certs", "--out", str(tmp_path), *command[4:]],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert out.returncode == 0, out.stderr
     assert "made the CA" in out.stdout and "robot-arm1" in out.stdout
     assert _body(tmp_path / "router.json5") == _body(shipped)

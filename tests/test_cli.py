@@ -23,7 +23,10 @@ def run_kasa(port: int, *args: str) -> str:
     # --host and --type keep the kasa CLI from ever broadcasting discovery.
     out = subprocess.run(
         [str(KASA), "--host", "127.0.0.1", "--port", str(port), "--type", "plug", *args],
-        capture_output=True, text=True, timeout=60, check=True,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
     )
     return out.stdout
 
@@ -31,8 +34,17 @@ def run_kasa(port: int, *args: str) -> str:
 async def test_sim_plug_command_serves_the_kasa_cli(tmp_path: Path) -> None:
     port = free_port()
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "luvd", "sim-plug", "--port", str(port), "--world", str(tmp_path),
-        "--latency-ms", "1", "2",
+        sys.executable,
+        "-m",
+        "luvd",
+        "sim-plug",
+        "--port",
+        str(port),
+        "--world",
+        str(tmp_path),
+        "--latency-ms",
+        "1",
+        "2",
     )
     try:
         await wait_for_port("127.0.0.1", port, timeout=20)
@@ -53,7 +65,10 @@ async def test_sim_plug_command_serves_the_kasa_cli(tmp_path: Path) -> None:
 def test_demo_json_summary() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "luvd", "demo", "--robots", "2", "--pairs", "3", "--json"],
-        capture_output=True, text=True, timeout=240, check=False
+        capture_output=True,
+        text=True,
+        timeout=240,
+        check=False,
     )
     assert out.returncode == 0, (json.loads(out.stdout).get("problems") if out.stdout else None, out.stderr[-3000:])
     summary = json.loads(out.stdout)
@@ -84,8 +99,21 @@ def test_demo_json_summary() -> None:
 async def test_demo_with_view_serves_the_page_until_ctrl_c(tmp_path: Path) -> None:
     port = free_port()
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "luvd", "demo", "--robots", "1", "--pairs", "2", "--json", "--view", str(port),
-        "--out", str(tmp_path / "ds"), stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+        sys.executable,
+        "-m",
+        "luvd",
+        "demo",
+        "--robots",
+        "1",
+        "--pairs",
+        "2",
+        "--json",
+        "--view",
+        str(port),
+        "--out",
+        str(tmp_path / "ds"),
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
     )
     try:
         assert proc.stderr is not None and proc.stdout is not None
@@ -95,7 +123,8 @@ async def test_demo_with_view_serves_the_page_until_ctrl_c(tmp_path: Path) -> No
             assert line, f"the demo ended early: {seen[-2000:]}"
             seen += line
         page = await asyncio.to_thread(
-            lambda: urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode())
+            lambda: urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10).read().decode()
+        )
         assert "<title>luvd viewer</title>" in page
         proc.send_signal(signal.SIGINT)
         out, err = await asyncio.wait_for(proc.communicate(), 60)
@@ -109,8 +138,13 @@ async def test_demo_with_view_serves_the_page_until_ctrl_c(tmp_path: Path) -> No
 
 
 def test_demo_with_a_missing_model_says_so(tmp_path: Path) -> None:
-    out = subprocess.run([sys.executable, "-m", "luvd", "demo", "--model", str(tmp_path / "none.pt")],
-                         capture_output=True, text=True, timeout=60, check=False)
+    out = subprocess.run(
+        [sys.executable, "-m", "luvd", "demo", "--model", str(tmp_path / "none.pt")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert out.returncode == 1
     assert "none.pt: no such file" in out.stderr and "Traceback" not in out.stderr
 
@@ -119,7 +153,10 @@ def test_bad_config_is_reported_without_traceback(tmp_path: Path) -> None:
     bad = tmp_path / "rig.toml"
     bad.write_text('rig = "x"\n[lights.uv]\nrole = "uvv"\nhost = "127.0.0.1"\n')
     out = subprocess.run(
-        [sys.executable, "-m", "luvd", "demo", "--config", str(bad)], capture_output=True, text=True, timeout=60,
+        [sys.executable, "-m", "luvd", "demo", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
         check=False,
     )
     assert out.returncode == 2

@@ -94,7 +94,9 @@ def answer_of(replies: list[zenoh.Reply]) -> protocol.ErrorReply:
 
 
 def lamp_readers(cfg: RigConfig, rig: SimRig, role: str) -> list[LampReader]:
-    return [LampReader(lamp_file(rig.world_dir, light.host, light.port)) for light in cfg.lights_with_role(role).values()]
+    return [
+        LampReader(lamp_file(rig.world_dir, light.host, light.port)) for light in cfg.lights_with_role(role).values()
+    ]
 
 
 def frame_times(pair: protocol.PairMessage) -> list[float]:
@@ -147,7 +149,11 @@ MALFORMED: dict[str, tuple[Callable[[RigConfig], bytes | None], list[str], str |
     "robot-slash": (lambda cfg: pack({**GOOD, "robot": "a/b"}), ["invalid robot name", "'a/b'"], "bad-1"),
     "robot-star": (lambda cfg: pack({**GOOD, "robot": "*"}), ["invalid robot name", "'*'"], "bad-1"),
     "robot-65-chars": (lambda cfg: pack({**GOOD, "robot": "r" * 65}), ["invalid robot name", "1 to 64"], "bad-1"),
-    "unknown-field": (lambda cfg: pack({**GOOD, "deadline": 500}), ["unknown field 'deadline'", "deadline_ms"], "bad-1"),
+    "unknown-field": (
+        lambda cfg: pack({**GOOD, "deadline": 500}),
+        ["unknown field 'deadline'", "deadline_ms"],
+        "bad-1",
+    ),
     "meta-too-big": (
         lambda cfg: pack({**GOOD, "meta": {"blob": b"x" * (cfg.publish.max_meta_bytes + 1)}}),
         ["'meta'", "limit", "bytes"],
@@ -163,7 +169,13 @@ class TestSharedRig:
     async def test_capture_round_trip(self, rig: SimRig) -> None:
         cam = rig.cfg.cameras[CAM]
         verify = rig.cfg.capture.verify
-        meta = {"episode": 3, "task": "towel", "pose": [0.25, -2.5, 3], "nested": {"ok": True, "none": None}, "blob": b"\x00\xff"}
+        meta = {
+            "episode": 3,
+            "task": "towel",
+            "pose": [0.25, -2.5, 3],
+            "nested": {"ok": True, "none": None},
+            "blob": b"\x00\xff",
+        }
         async with connect(rig) as bus, subscription(bus, protocol.pairs_selector(rig.cfg.rig)) as pairs:
             result = await RigClient(rig.cfg.rig, bus=bus).capture("arm-1", meta=meta, timeout=10.0)
             assert isinstance(result, CaptureResult)
@@ -177,7 +189,12 @@ class TestSharedRig:
 
             key, pair = (await pairs_for(pairs, {reply.pair_id}))[reply.pair_id]
         assert key == reply.key
-        assert (pair.pair_id, pair.seq, pair.robot, pair.request_id) == (reply.pair_id, reply.seq, "arm-1", reply.request_id)
+        assert (pair.pair_id, pair.seq, pair.robot, pair.request_id) == (
+            reply.pair_id,
+            reply.seq,
+            "arm-1",
+            reply.request_id,
+        )
         assert pair.rig == rig.cfg.rig
         assert pair.meta == meta
         assert pair.coalesced_with == []
@@ -251,7 +268,9 @@ class TestSharedRig:
     async def test_daemon_keeps_serving_after_malformed_requests(self, rig: SimRig) -> None:
         async with connect(rig) as bus:
             key = protocol.capture_key(rig.cfg.rig)
-            burst = await asyncio.gather(*(bus.get(key, build(rig.cfg), timeout=5.0) for build, _, _ in MALFORMED.values()))
+            burst = await asyncio.gather(
+                *(bus.get(key, build(rig.cfg), timeout=5.0) for build, _, _ in MALFORMED.values())
+            )
             assert [answer_of(replies).code for replies in burst] == ["INVALID_REQUEST"] * len(MALFORMED)
             result = await RigClient(rig.cfg.rig, bus=bus).capture("after-junk")
         assert result.reply.robot == "after-junk"

@@ -11,8 +11,15 @@ from luvd.demo_labels import SceneLog
 def shot(t_std: float, exposure: float) -> protocol.CameraShot:
     image = np.zeros((4, 4, 3), np.uint8)
     return protocol.CameraShot(
-        std=image, t_std=t_std, std_exposure=exposure, std_gain=20.0, uv=[image], uv_exposures=[50.0],
-        uv_gain=20.0, t_uv=[t_std + 0.1], verify={"white_ratio": 1.0, "uv_ratio": 1.0, "motion": 0.0},
+        std=image,
+        t_std=t_std,
+        std_exposure=exposure,
+        std_gain=20.0,
+        uv=[image],
+        uv_exposures=[50.0],
+        uv_gain=20.0,
+        t_uv=[t_std + 0.1],
+        verify={"white_ratio": 1.0, "uv_ratio": 1.0, "motion": 0.0},
     )
 
 

@@ -56,7 +56,9 @@ class Rig:
         """Every pair the daemon publishes from now on, for every robot."""
         return self.bus.subscribe(protocol.pairs_selector(self.sim.cfg.rig), capacity=32)
 
-    async def status(self, pred: Callable[[protocol.Status], bool], what: str, timeout: float = 10.0) -> protocol.Status:
+    async def status(
+        self, pred: Callable[[protocol.Status], bool], what: str, timeout: float = 10.0
+    ) -> protocol.Status:
         """The first status message that satisfies ``pred``."""
         inbox = self.bus.subscribe(protocol.status_key(self.sim.cfg.rig), capacity=4)
         return await wait_status(inbox, pred, what, after=0.0, timeout=timeout)
@@ -284,9 +286,7 @@ async def test_a_uv_plug_that_ignores_commands_gets_lighting_not_verified_and_no
 
 async def test_motion_during_capture_is_caught_or_retried_cleanly(caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.INFO, logger="luvd.daemon")
-    async with sim_rig(
-        capture={"max_attempts": 2}, cameras={"cam0": {"sim": {"motion_during_capture": 1.0}}}
-    ) as rig:
+    async with sim_rig(capture={"max_attempts": 2}, cameras={"cam0": {"sim": {"motion_during_capture": 1.0}}}) as rig:
         pairs = rig.pairs()
         audit = LightingAudit(rig.sim.cfg, rig.sim.world_dir)
         outcomes: list[str] = []
@@ -318,7 +318,9 @@ async def test_a_still_scene_never_counts_as_moved(caplog: pytest.LogCaptureFixt
     assert scene_moved_attempts(caplog) == []
 
 
-async def test_a_robot_that_moves_the_scene_before_each_request_gets_clean_pairs(caplog: pytest.LogCaptureFixture) -> None:
+async def test_a_robot_that_moves_the_scene_before_each_request_gets_clean_pairs(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     caplog.set_level(logging.INFO, logger="luvd.daemon")
     async with sim_rig() as rig:
         pairs = rig.pairs()

@@ -130,8 +130,9 @@ async def test_same_state_is_a_no_op(rig: Rig, ctl: LightController) -> None:
         switch = getattr(ctl, f"to_{target}")
         t = await switch()
         toggles = ctl.toggles
-        flips = len(LampReader(rig.uv_plug.lamp_path).state().transitions), len(
-            LampReader(rig.white_plug.lamp_path).state().transitions
+        flips = (
+            len(LampReader(rig.uv_plug.lamp_path).state().transitions),
+            len(LampReader(rig.white_plug.lamp_path).state().transitions),
         )
         assert await switch() == t
         assert ctl.toggles == toggles and ctl.since == t and ctl.state == target

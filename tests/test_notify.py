@@ -185,8 +185,16 @@ async def test_daemon_under_systemd(tmp_path: Path) -> None:
         listener = Listener(sock)
         with open(tmp_path / "daemon.log", "wb") as log:  # noqa: ASYNC230 - the child's log
             proc = await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "luvd", "serve", "--config", str(rig.config_path),
-                cwd=REPO, env=env, stdout=log, stderr=asyncio.subprocess.STDOUT,
+                sys.executable,
+                "-m",
+                "luvd",
+                "serve",
+                "--config",
+                str(rig.config_path),
+                cwd=REPO,
+                env=env,
+                stdout=log,
+                stderr=asyncio.subprocess.STDOUT,
             )
         try:
             # The daemon may not listen yet: dial until it does.
@@ -266,7 +274,9 @@ async def test_no_watchdog_while_the_capture_loop_hangs(tmp_path: Path) -> None:
                     await client.wait_for_daemon(timeout=HANG)
                     stuck = asyncio.create_task(client.capture("stuck-bot", timeout=60.0))
                     while True:  # until the daemon says it is inside the cycle
-                        status = protocol.Status.decode((await asyncio.wait_for(statuses.get(), HANG)).payload.to_bytes())
+                        status = protocol.Status.decode(
+                            (await asyncio.wait_for(statuses.get(), HANG)).payload.to_bytes()
+                        )
                         if status.state == "capturing":
                             break
                     t_hung = time.monotonic()

@@ -54,7 +54,24 @@ from luvd.protocol import (
 
 LIMITS = {"max_meta_bytes": 4096, "max_deadline_ms": 120_000}
 
-BAD_NAMES = ["a/b", "*", "**", "$*", "a$*", "", "x" * 65, "robot$", "a b", " a", "rôbot", "ロボ", "a\n", "a.b", "a:b", "@daemon"]
+BAD_NAMES = [
+    "a/b",
+    "*",
+    "**",
+    "$*",
+    "a$*",
+    "",
+    "x" * 65,
+    "robot$",
+    "a b",
+    " a",
+    "rôbot",
+    "ロボ",
+    "a\n",
+    "a.b",
+    "a:b",
+    "@daemon",
+]
 
 
 def pack(obj: object) -> bytes:
@@ -324,7 +341,10 @@ scalars = (
 )
 msgpack_values = st.recursive(
     scalars,
-    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=8) | st.binary(max_size=4), children, max_size=4),
+    lambda children: (
+        st.lists(children, max_size=4)
+        | st.dictionaries(st.text(max_size=8) | st.binary(max_size=4), children, max_size=4)
+    ),
     max_leaves=12,
 )
 meta_values = st.recursive(
@@ -492,8 +512,14 @@ def random_image(shape: tuple[int, ...], dtype: Any = np.uint8) -> np.ndarray:
 @pytest.mark.parametrize("enc", ["raw", "png"])
 @pytest.mark.parametrize(
     ("shape", "dtype"),
-    [((36, 64, 3), np.uint8), ((36, 64), np.uint8), ((36, 64, 1), np.uint8), ((36, 64, 4), np.uint8),
-     ((36, 64, 3), np.uint16), ((36, 64), np.uint16)],
+    [
+        ((36, 64, 3), np.uint8),
+        ((36, 64), np.uint8),
+        ((36, 64, 1), np.uint8),
+        ((36, 64, 4), np.uint8),
+        ((36, 64, 3), np.uint16),
+        ((36, 64), np.uint16),
+    ],
 )
 def test_image_round_trip_is_exact(enc: str, shape: tuple[int, ...], dtype: Any) -> None:
     image = random_image(shape, dtype)
@@ -512,7 +538,9 @@ def test_image_round_trip_is_exact(enc: str, shape: tuple[int, ...], dtype: Any)
     st.tuples(st.integers(1, 17), st.integers(1, 17), st.sampled_from([None, 1, 3, 4])),
     st.data(),
 )
-def test_any_image_round_trips_exactly(enc: str, dtype: Any, dims: tuple[int, int, int | None], data: st.DataObject) -> None:
+def test_any_image_round_trips_exactly(
+    enc: str, dtype: Any, dims: tuple[int, int, int | None], data: st.DataObject
+) -> None:
     shape = dims[:2] if dims[2] is None else dims
     image = data.draw(arrays(dtype, shape))
     back = decode_image(msgpack.unpackb(pack(encode_image(image, enc))))
@@ -541,8 +569,14 @@ def test_no_lossy_or_unknown_encodings(enc: str) -> None:
 
 @pytest.mark.parametrize(
     "array",
-    [np.zeros((4, 4), np.float32), np.zeros((4, 4), np.int16), np.zeros((4, 4, 2), np.uint8),
-     np.zeros((4,), np.uint8), np.zeros((0, 4, 3), np.uint8), np.zeros((2, 2, 2, 2), np.uint8)],
+    [
+        np.zeros((4, 4), np.float32),
+        np.zeros((4, 4), np.int16),
+        np.zeros((4, 4, 2), np.uint8),
+        np.zeros((4,), np.uint8),
+        np.zeros((0, 4, 3), np.uint8),
+        np.zeros((2, 2, 2, 2), np.uint8),
+    ],
 )
 def test_encode_image_rejects_unsupported_arrays(array: np.ndarray) -> None:
     with pytest.raises(ProtocolError):
@@ -591,7 +625,13 @@ def png_map(image: np.ndarray, **changes: Any) -> dict[str, Any]:
         (png_map(random_image((6, 8, 3)), shape=[6, 8, 3], dtype="uint16"), "PNG decodes"),
         (png_map(random_image((6, 8), np.uint16), dtype="uint8"), "PNG decodes"),
         (image_map(enc="png"), "not a PNG"),
-        (png_map(random_image((6, 8, 3)), data=b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x00\x08\x00\x00\x00\x06garbage"), "decoded"),
+        (
+            png_map(
+                random_image((6, 8, 3)),
+                data=b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x00\x08\x00\x00\x00\x06garbage",
+            ),
+            "decoded",
+        ),
     ],
 )
 def test_decode_image_rejects_mismatches(wire: dict[str, Any], fragment: str) -> None:
@@ -624,7 +664,9 @@ def corrupt_header(data: bytes) -> bytes:
 @pytest.mark.parametrize(
     ("shape", "dtype"), [((6, 8, 3), np.uint8), ((6, 8), np.uint8), ((6, 8, 1), np.uint16), ((6, 8, 4), np.uint8)]
 )
-def test_a_png_kept_compressed_is_the_same_file_and_decodes_to_the_same_pixels(shape: tuple[int, ...], dtype: Any) -> None:
+def test_a_png_kept_compressed_is_the_same_file_and_decodes_to_the_same_pixels(
+    shape: tuple[int, ...], dtype: Any
+) -> None:
     array = random_image(shape, dtype)
     wire = encode_image(array, "png")
     image = png_still_compressed(wire)
@@ -702,8 +744,19 @@ def make_pair() -> PairMessage:
 
 
 def assert_pairs_equal(a: PairMessage, b: PairMessage) -> None:
-    for name in ("v", "pair_id", "seq", "rig", "robot", "request_id", "meta", "t_request", "t_published",
-                 "coalesced_with", "lights"):
+    for name in (
+        "v",
+        "pair_id",
+        "seq",
+        "rig",
+        "robot",
+        "request_id",
+        "meta",
+        "t_request",
+        "t_published",
+        "coalesced_with",
+        "lights",
+    ):
         assert getattr(a, name) == getattr(b, name), name
     assert a.cameras.keys() == b.cameras.keys()
     for cam in a.cameras:
@@ -713,7 +766,16 @@ def assert_pairs_equal(a: PairMessage, b: PairMessage) -> None:
         assert (x.uv_fused is None) == (y.uv_fused is None)
         if x.uv_fused is not None:
             assert np.array_equal(x.uv_fused, y.uv_fused) and x.uv_fused.dtype == y.uv_fused.dtype
-        for name in ("t_std", "std_exposure", "std_gain", "uv_exposures", "uv_gain", "t_uv", "white_balance_k", "verify"):
+        for name in (
+            "t_std",
+            "std_exposure",
+            "std_gain",
+            "uv_exposures",
+            "uv_gain",
+            "t_uv",
+            "white_balance_k",
+            "verify",
+        ):
             assert getattr(x, name) == getattr(y, name), name
 
 
@@ -747,8 +809,15 @@ def test_coalesced_pairs_encode_each_shot_once(monkeypatch: pytest.MonkeyPatch) 
 
     monkeypatch.setattr(protocol, "encode_image", counting)
     pair = make_pair()
-    twin = PairMessage(**{**{k: getattr(pair, k) for k in ("pair_id", "seq", "rig", "request_id", "t_request",
-                                                         "t_published", "lights", "cameras")}, "robot": "arm-2"})
+    twin = PairMessage(
+        **{
+            **{
+                k: getattr(pair, k)
+                for k in ("pair_id", "seq", "rig", "request_id", "t_request", "t_published", "lights", "cameras")
+            },
+            "robot": "arm-2",
+        }
+    )
     images = sum(1 + len(shot.uv) + (shot.uv_fused is not None) for shot in pair.cameras.values())
     first = pair.encode("png")
     twin.encode("png")
@@ -760,12 +829,25 @@ def test_coalesced_pairs_encode_each_shot_once(monkeypatch: pytest.MonkeyPatch) 
 
 def test_numpy_scalars_are_encoded_as_floats() -> None:
     shot = make_shot()
-    shot = CameraShot(**{**{k: getattr(shot, k) for k in ("std", "uv", "t_uv", "uv_fused", "white_balance_k")},
-                         "t_std": np.float64(1.5), "std_exposure": np.float32(100), "std_gain": np.int64(20),
-                         "uv_exposures": [np.float32(100.0), np.float32(60.0), np.float32(20.0)], "uv_gain": np.float32(2),
-                         "verify": {"white_ratio": np.float32(0.5), "uv_ratio": np.float64(0.25), "motion": np.float32(1)}})
-    pair = PairMessage(**{**{k: getattr(make_pair(), k) for k in ("pair_id", "seq", "rig", "robot", "request_id", "lights")},
-                          "t_request": np.float64(1.0), "t_published": np.float32(2.0), "cameras": {"cam0": shot}})
+    shot = CameraShot(
+        **{
+            **{k: getattr(shot, k) for k in ("std", "uv", "t_uv", "uv_fused", "white_balance_k")},
+            "t_std": np.float64(1.5),
+            "std_exposure": np.float32(100),
+            "std_gain": np.int64(20),
+            "uv_exposures": [np.float32(100.0), np.float32(60.0), np.float32(20.0)],
+            "uv_gain": np.float32(2),
+            "verify": {"white_ratio": np.float32(0.5), "uv_ratio": np.float64(0.25), "motion": np.float32(1)},
+        }
+    )
+    pair = PairMessage(
+        **{
+            **{k: getattr(make_pair(), k) for k in ("pair_id", "seq", "rig", "robot", "request_id", "lights")},
+            "t_request": np.float64(1.0),
+            "t_published": np.float32(2.0),
+            "cameras": {"cam0": shot},
+        }
+    )
     back = PairMessage.decode(pair.encode()).cameras["cam0"]
     assert back.verify == {"white_ratio": 0.5, "uv_ratio": 0.25, "motion": 1.0}
     assert back.uv_exposures == [100.0, 60.0, 20.0] and back.std_gain == 20.0
@@ -796,7 +878,12 @@ def test_pair_decoder_ignores_unknown_fields_but_not_unknown_v() -> None:
 
 def test_pair_optional_fields_may_be_absent() -> None:
     wire = make_pair().to_map()
-    del wire["meta"], wire["coalesced_with"], wire["cameras"]["cam0"]["uv_fused"], wire["cameras"]["cam0"]["white_balance_k"]
+    del (
+        wire["meta"],
+        wire["coalesced_with"],
+        wire["cameras"]["cam0"]["uv_fused"],
+        wire["cameras"]["cam0"]["white_balance_k"],
+    )
     back = PairMessage.decode(pack(wire))
     assert back.meta == {} and back.coalesced_with == [] and back.cameras["cam0"].uv_fused is None
 
@@ -833,8 +920,15 @@ def test_bad_pairs_raise_protocol_error(change: Any, fragment: str) -> None:
 
 
 def make_live(**changes: Any) -> LiveFrame:
-    fields: dict[str, Any] = {"rig": "lab", "camera": "cam0", "seq": 9, "t": 1_700_000_000.5, "exposure": 100.0, "gain": 20.0,
-                                  "image": random_image((24, 32, 3))}
+    fields: dict[str, Any] = {
+        "rig": "lab",
+        "camera": "cam0",
+        "seq": 9,
+        "t": 1_700_000_000.5,
+        "exposure": 100.0,
+        "gain": 20.0,
+        "image": random_image((24, 32, 3)),
+    }
     fields.update(changes)
     return LiveFrame(**fields)
 
@@ -844,7 +938,14 @@ def test_live_frame_round_trip(enc: str) -> None:
     frame = make_live()
     back = LiveFrame.decode(frame.encode(enc))
     assert (back.rig, back.camera, back.seq, back.t, back.lighting, back.exposure, back.gain) == (
-        "lab", "cam0", 9, 1_700_000_000.5, "white", 100.0, 20.0)
+        "lab",
+        "cam0",
+        9,
+        1_700_000_000.5,
+        "white",
+        100.0,
+        20.0,
+    )
     assert np.array_equal(back.image, frame.image)
     assert back.key == "luv/lab/live/cam0"
 
@@ -928,14 +1029,17 @@ DAEMON_DECODERS = [decode_reply, PairMessage.decode, LiveFrame.decode, Status.de
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.binary(max_size=200) | msgpack_values.map(pack) | msgpack_values.map(lambda v: pack({"v": 1, "ok": True, "x": v})))
+@given(
+    st.binary(max_size=200)
+    | msgpack_values.map(pack)
+    | msgpack_values.map(lambda v: pack({"v": 1, "ok": True, "x": v}))
+)
 def test_daemon_message_decoders_raise_only_protocol_error(data: bytes) -> None:
     for decoder in DAEMON_DECODERS:
         try:
             decoder(data)
         except ProtocolError:
             pass
-
 
 
 # ---------------------------------------------------------------- labels, labeller status
@@ -994,8 +1098,18 @@ def test_keys_parse_back() -> None:
 
 @pytest.mark.parametrize(
     "key",
-    ["luv/lab/pair/arm/007", "luv/lab/pair/arm/-1", "luv/lab/pair/arm/x", "luv/lab/pair/arm/", "luv/lab/pair/arm/1/2",
-     "luv/lab/label/arm/1", "luv/lab/pair/a*/1", f"luv/lab/pair/arm/{2**64}", "luv/lab/pair/arm/1 ", 7],
+    [
+        "luv/lab/pair/arm/007",
+        "luv/lab/pair/arm/-1",
+        "luv/lab/pair/arm/x",
+        "luv/lab/pair/arm/",
+        "luv/lab/pair/arm/1/2",
+        "luv/lab/label/arm/1",
+        "luv/lab/pair/a*/1",
+        f"luv/lab/pair/arm/{2**64}",
+        "luv/lab/pair/arm/1 ",
+        7,
+    ],
 )
 def test_malformed_pair_keys_raise_protocol_error(key: Any) -> None:
     with pytest.raises(ProtocolError, match="not a pair key"):
@@ -1003,7 +1117,12 @@ def test_malformed_pair_keys_raise_protocol_error(key: Any) -> None:
 
 
 def test_malformed_token_keys_raise_protocol_error() -> None:
-    for key in ["luv/lab/@worker/labeller", "luv/lab/@daemon", "luv/lab/@worker/labeller/a/b", "luv/lab/worker/labeller/a"]:
+    for key in [
+        "luv/lab/@worker/labeller",
+        "luv/lab/@daemon",
+        "luv/lab/@worker/labeller/a/b",
+        "luv/lab/worker/labeller/a",
+    ]:
         with pytest.raises(ProtocolError, match="worker token"):
             parse_worker_token_key(key)
 
@@ -1042,8 +1161,12 @@ def make_label(**changes: Any) -> LabelMessage:
         "t_labelled": 1_700_000_002.5,
         "label_ms": 7.25,
         "cameras": {
-            "cam0": CameraLabels(shape=(24, 32), classes={"cable": make_class(), "towel_corner": make_class("keypoints")},
-                                 fuse_ms=1.5, label_ms=2.5),
+            "cam0": CameraLabels(
+                shape=(24, 32),
+                classes={"cable": make_class(), "towel_corner": make_class("keypoints")},
+                fuse_ms=1.5,
+                label_ms=2.5,
+            ),
             "cam1": CameraLabels(shape=(24, 32), classes={"cable": make_class(empty=True)}, fuse_ms=0.0, label_ms=1.0),
         },
     }
@@ -1052,8 +1175,19 @@ def make_label(**changes: Any) -> LabelMessage:
 
 
 def assert_labels_equal(a: LabelMessage, b: LabelMessage) -> None:
-    for name in ("v", "pair_id", "seq", "rig", "robot", "worker", "labeller_version", "threshold_hash", "hdr",
-                 "t_labelled", "label_ms"):
+    for name in (
+        "v",
+        "pair_id",
+        "seq",
+        "rig",
+        "robot",
+        "worker",
+        "labeller_version",
+        "threshold_hash",
+        "hdr",
+        "t_labelled",
+        "label_ms",
+    ):
         assert getattr(a, name) == getattr(b, name), name
     assert a.cameras.keys() == b.cameras.keys()
     for cam in a.cameras:
@@ -1122,7 +1256,10 @@ def cable(w: dict[str, Any]) -> dict[str, Any]:
         (lambda w: cable(w)["mask"].update(shape=[24, 31]), "PNG is 24 x 32"),
         (lambda w: cable(w)["mask"].update(data=b"\x89PNG junk"), "not a PNG"),
         (lambda w: cable(w)["mask"].update(data="png"), "bin"),
-        (lambda w: cable(w)["mask"].update(data=encode_image(np.zeros((24, 32, 3), np.uint8), "png")["data"]), "greyscale"),
+        (
+            lambda w: cable(w)["mask"].update(data=encode_image(np.zeros((24, 32, 3), np.uint8), "png")["data"]),
+            "greyscale",
+        ),
         (lambda w: cable(w).update(area=-1), "area"),
         (lambda w: cable(w).update(area=24 * 32 + 1), "area"),
         (lambda w: cable(w).update(area=1.0), "area"),
@@ -1153,7 +1290,9 @@ def test_a_mask_with_other_values_is_refused_when_decompressed() -> None:
     grey = make_mask()
     grey[0, 0] = 128
     labels = ClassLabels.from_mask(grey, kind="mask", area=116, bbox=(0, 0, 31, 20))
-    back = LabelMessage.decode(make_label(cameras={"cam0": CameraLabels(shape=(24, 32), classes={"c": labels})}).encode())
+    back = LabelMessage.decode(
+        make_label(cameras={"cam0": CameraLabels(shape=(24, 32), classes={"c": labels})}).encode()
+    )
     with pytest.raises(ProtocolError, match="only 0 and 255"):
         back.cameras["cam0"].classes["c"].mask()
 
@@ -1166,9 +1305,25 @@ def test_from_mask_refuses_what_is_not_a_mask() -> None:
 
 def make_worker_status(**changes: Any) -> LabellerStatus:
     fields: dict[str, Any] = {
-        "rig": "lab", "worker": "w1", "version": "0.1.0", "state": "behind", "t": 1_700_000_000.0, "uptime_s": 3.5,
-        "peers": ["w1", "w2"], "received": 20, "owned": 11, "taken_over": 2, "labelled": 8, "skipped": 1, "failed": 1,
-        "behind": 1, "expired": 0, "dropped": {"behind": 1, "overflow": 3}, "queued": 0, "queue_limit": 4, "window": 9,
+        "rig": "lab",
+        "worker": "w1",
+        "version": "0.1.0",
+        "state": "behind",
+        "t": 1_700_000_000.0,
+        "uptime_s": 3.5,
+        "peers": ["w1", "w2"],
+        "received": 20,
+        "owned": 11,
+        "taken_over": 2,
+        "labelled": 8,
+        "skipped": 1,
+        "failed": 1,
+        "behind": 1,
+        "expired": 0,
+        "dropped": {"behind": 1, "overflow": 3},
+        "queued": 0,
+        "queue_limit": 4,
+        "window": 9,
         "last_label_ms": 6.5,
     }
     fields.update(changes)
@@ -1202,7 +1357,11 @@ def test_labeller_status_ignores_unknown_fields_rejects_bad_ones() -> None:
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.binary(max_size=200) | msgpack_values.map(pack) | msgpack_values.map(lambda v: pack({"v": 1, "cameras": {"c": v}})))
+@given(
+    st.binary(max_size=200)
+    | msgpack_values.map(pack)
+    | msgpack_values.map(lambda v: pack({"v": 1, "cameras": {"c": v}}))
+)
 def test_label_decoders_raise_only_protocol_error(data: bytes) -> None:
     for decoder in (LabelMessage.decode, LabellerStatus.decode):
         try:
@@ -1241,26 +1400,60 @@ def test_pred_keys() -> None:
 
 def make_pred(**changes: Any) -> PredMessage:
     fields: dict[str, Any] = {
-        "rig": "lab", "camera": "cam0", "seq": 17, "t": 1_700_000_000.25, "t_pred": 1_700_000_000.3, "worker": "cam0",
-        "model": "cable-v3", "model_hash": "0123456789abcdef", "task": "keypoints", "threshold": 0.5, "shape": (24, 32),
+        "rig": "lab",
+        "camera": "cam0",
+        "seq": 17,
+        "t": 1_700_000_000.25,
+        "t_pred": 1_700_000_000.3,
+        "worker": "cam0",
+        "model": "cable-v3",
+        "model_hash": "0123456789abcdef",
+        "task": "keypoints",
+        "threshold": 0.5,
+        "shape": (24, 32),
         "classes": {
             "cable": PredClass.from_mask(make_mask(), score=0.97),
-            "corner": PredClass.from_mask(np.zeros((24, 32), np.uint8), score=0.25, keypoints=((8.5, 5.5), (31.0, 0.0))),
+            "corner": PredClass.from_mask(
+                np.zeros((24, 32), np.uint8), score=0.25, keypoints=((8.5, 5.5), (31.0, 0.0))
+            ),
         },
-        "infer_ms": 34.5, "total_ms": 41.0, "skipped": 3,
+        "infer_ms": 34.5,
+        "total_ms": 41.0,
+        "skipped": 3,
     }
     fields.update(changes)
     return PredMessage(**fields)
 
 
 def assert_preds_equal(a: PredMessage, b: PredMessage) -> None:
-    for name in ("v", "rig", "camera", "seq", "t", "t_pred", "worker", "model", "model_hash", "task", "threshold",
-                 "shape", "infer_ms", "total_ms", "skipped"):
+    for name in (
+        "v",
+        "rig",
+        "camera",
+        "seq",
+        "t",
+        "t_pred",
+        "worker",
+        "model",
+        "model_hash",
+        "task",
+        "threshold",
+        "shape",
+        "infer_ms",
+        "total_ms",
+        "skipped",
+    ):
         assert getattr(a, name) == getattr(b, name), name
     assert a.classes.keys() == b.classes.keys()
     for name in a.classes:
         p, q = a.classes[name], b.classes[name]
-        assert (p.shape, p.mask_png, p.area, p.score, p.keypoints) == (q.shape, q.mask_png, q.area, q.score, q.keypoints)
+        assert (p.shape, p.mask_png, p.area, p.score, p.keypoints) == (
+            q.shape,
+            q.mask_png,
+            q.area,
+            q.score,
+            q.keypoints,
+        )
         assert np.array_equal(p.mask(), q.mask())
 
 
@@ -1320,7 +1513,10 @@ def pcable(w: dict[str, Any]) -> dict[str, Any]:
         (lambda w: pcable(w)["mask"].update(dtype="uint16"), "uint8"),
         (lambda w: pcable(w)["mask"].update(shape=[24, 31]), "PNG is 24 x 32"),
         (lambda w: pcable(w)["mask"].update(data=b"\x89PNG junk"), "not a PNG"),
-        (lambda w: pcable(w)["mask"].update(data=encode_image(np.zeros((24, 32, 3), np.uint8), "png")["data"]), "greyscale"),
+        (
+            lambda w: pcable(w)["mask"].update(data=encode_image(np.zeros((24, 32, 3), np.uint8), "png")["data"]),
+            "greyscale",
+        ),
         (lambda w: pcable(w).update(area=24 * 32 + 1), "area"),
         (lambda w: pcable(w).update(area=True), "area"),
         (lambda w: pcable(w).update(score=1.01), "score"),
@@ -1338,10 +1534,19 @@ def test_bad_preds_raise_protocol_error(change: Any, fragment: str) -> None:
 
 def make_quality(**changes: Any) -> PredQuality:
     fields: dict[str, Any] = {
-        "pair_id": "0123456789abcdef0123456789abcdef", "seq": 42, "rig": "lab", "robot": "arm-1", "worker": "cam0",
-        "model": "cable-v3", "model_hash": "0123456789abcdef", "threshold": 0.5, "threshold_hash": "e445a034a9ead41e",
-        "t": 1_700_000_003.0, "infer_ms": 70.5,
-        "cameras": {"cam0": {"cable": 0.8125, "towel": None}, "cam1": {"cable": 0.5}}, "miou": 0.65625,
+        "pair_id": "0123456789abcdef0123456789abcdef",
+        "seq": 42,
+        "rig": "lab",
+        "robot": "arm-1",
+        "worker": "cam0",
+        "model": "cable-v3",
+        "model_hash": "0123456789abcdef",
+        "threshold": 0.5,
+        "threshold_hash": "e445a034a9ead41e",
+        "t": 1_700_000_003.0,
+        "infer_ms": 70.5,
+        "cameras": {"cam0": {"cable": 0.8125, "towel": None}, "cam1": {"cable": 0.5}},
+        "miou": 0.65625,
     }
     fields.update(changes)
     return PredQuality(**fields)
@@ -1379,11 +1584,30 @@ def test_pred_quality_ignores_unknown_fields_rejects_bad_ones() -> None:
 
 def make_infer_status(**changes: Any) -> InferStatus:
     fields: dict[str, Any] = {
-        "rig": "lab", "worker": "cam0", "version": "0.1.0", "state": "running", "t": 1_700_000_000.0, "uptime_s": 12.5,
-        "camera": "cam0", "model": "cable-v3", "model_hash": "0123456789abcdef", "task": "seg", "threshold": 0.5,
-        "frames_received": 120, "frames_predicted": 100, "frames_skipped": 18, "pairs_received": 4,
-        "labels_received": 4, "quality_published": 3, "unmatched": 1, "malformed": 1, "failed": 1,
-        "last_infer_ms": 35.5, "iou": {"cable": 0.75, "towel": None}, "miou": 0.75, "quality_n": 3,
+        "rig": "lab",
+        "worker": "cam0",
+        "version": "0.1.0",
+        "state": "running",
+        "t": 1_700_000_000.0,
+        "uptime_s": 12.5,
+        "camera": "cam0",
+        "model": "cable-v3",
+        "model_hash": "0123456789abcdef",
+        "task": "seg",
+        "threshold": 0.5,
+        "frames_received": 120,
+        "frames_predicted": 100,
+        "frames_skipped": 18,
+        "pairs_received": 4,
+        "labels_received": 4,
+        "quality_published": 3,
+        "unmatched": 1,
+        "malformed": 1,
+        "failed": 1,
+        "last_infer_ms": 35.5,
+        "iou": {"cable": 0.75, "towel": None},
+        "miou": 0.75,
+        "quality_n": 3,
         "quality_window": 100,
     }
     fields.update(changes)
@@ -1417,8 +1641,12 @@ def test_infer_status_ignores_unknown_fields_rejects_bad_ones() -> None:
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.binary(max_size=200) | msgpack_values.map(pack) | msgpack_values.map(lambda v: pack({"v": 1, "classes": {"c": v}}))
-       | msgpack_values.map(lambda v: pack({"v": 1, "cameras": {"c": v}, "iou": v})))
+@given(
+    st.binary(max_size=200)
+    | msgpack_values.map(pack)
+    | msgpack_values.map(lambda v: pack({"v": 1, "classes": {"c": v}}))
+    | msgpack_values.map(lambda v: pack({"v": 1, "cameras": {"c": v}, "iou": v}))
+)
 def test_inference_decoders_raise_only_protocol_error(data: bytes) -> None:
     for decoder in (PredMessage.decode, PredQuality.decode, InferStatus.decode):
         try:

@@ -37,7 +37,9 @@ def test_the_shipped_router_config_loads_with_scouting_off() -> None:
     assert config.get_json("scouting/multicast/enabled") == "false"
 
 
-def test_scouting_left_out_is_off_and_asked_for_is_warned_about(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_scouting_left_out_is_off_and_asked_for_is_warned_about(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     assert load_router_config(router_file(tmp_path, 7447)).get_json("scouting/multicast/enabled") == "false"
     caplog.set_level(logging.WARNING, logger="luvd.router")
     loaded = load_router_config(router_file(tmp_path, 7447, "scouting: { multicast: { enabled: true } }"))
@@ -45,12 +47,15 @@ def test_scouting_left_out_is_off_and_asked_for_is_warned_about(tmp_path: Path, 
     assert "multicast scouting on" in caplog.text
 
 
-@pytest.mark.parametrize(("text", "fragment"), [
-    ('{ mode: "router", listn: {} }', "unknown field `listn`"),
-    ('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:7447"] } }', "mode: is \"peer\""),
-    ('{ mode: "router" }', "listen.endpoints: is empty"),
-    ("{ mode: ", "cannot read it"),
-])
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ('{ mode: "router", listn: {} }', "unknown field `listn`"),
+        ('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:7447"] } }', 'mode: is "peer"'),
+        ('{ mode: "router" }', "listen.endpoints: is empty"),
+        ("{ mode: ", "cannot read it"),
+    ],
+)
 def test_a_bad_file_is_named_with_the_key_and_the_fix(tmp_path: Path, text: str, fragment: str) -> None:
     path = tmp_path / "router.json5"
     path.write_text(text)
@@ -64,8 +69,14 @@ def test_a_bad_file_is_named_with_the_key_and_the_fix(tmp_path: Path, text: str,
 @asynccontextmanager
 async def router(config: Path, port: int) -> AsyncIterator[asyncio.subprocess.Process]:
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "luvd", "router", "--config", str(config),
-        stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE,
+        sys.executable,
+        "-m",
+        "luvd",
+        "router",
+        "--config",
+        str(config),
+        stdout=asyncio.subprocess.DEVNULL,
+        stderr=asyncio.subprocess.PIPE,
     )
     try:
         await wait_for_port("127.0.0.1", port, timeout=HANG_S, procs=[proc])
@@ -113,9 +124,15 @@ async def test_under_systemd_the_router_says_ready_once_it_listens_and_stopping_
     sock.settimeout(HANG_S)
     try:
         proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "luvd", "router", "--config", str(router_file(tmp_path, port)),
+            sys.executable,
+            "-m",
+            "luvd",
+            "router",
+            "--config",
+            str(router_file(tmp_path, port)),
             env={**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify.sock")},
-            stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
+            stdout=asyncio.subprocess.DEVNULL,
+            stderr=asyncio.subprocess.DEVNULL,
         )
         ready = (await asyncio.to_thread(sock.recv, 4096)).decode()
         assert "READY=1" in ready.split("\n")

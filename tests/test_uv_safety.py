@@ -163,7 +163,12 @@ async def test_sigkill_with_uv_on_leaves_it_to_the_plugs_countdown_then_a_new_da
         try:
             await device.turn_on()
             await device.protocol.query(
-                {"count_down": {"delete_all_rules": {}, "add_rule": {"enable": 1, "delay": 600, "act": 1, "name": "stale"}}}
+                {
+                    "count_down": {
+                        "delete_all_rules": {},
+                        "add_rule": {"enable": 1, "delay": 600, "act": 1, "name": "stale"},
+                    }
+                }
             )
         finally:
             await device.disconnect()

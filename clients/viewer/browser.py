@@ -19,11 +19,18 @@ from .hub import ViewerError
 CHROMIUM = os.environ.get("LUVD_CHROMIUM", "/usr/bin/chromium")
 #: No sandbox (root in containers), no GPU, and nothing that phones home.
 CHROMIUM_ARGS = (
-    "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
 )
-INSTALL_HINT = ("install Debian's chromium ('apt-get install -y --no-install-recommends chromium') "
-                "and Playwright (pip install 'luvd[dev]'); bash deploy/dev.sh test does both")
+INSTALL_HINT = (
+    "install Debian's chromium ('apt-get install -y --no-install-recommends chromium') "
+    "and Playwright (pip install 'luvd[dev]'); bash deploy/dev.sh test does both"
+)
 
 
 @contextlib.asynccontextmanager

@@ -27,21 +27,44 @@ def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     defaults = ViewerSettings()
     p = sub.add_parser("view", help="watch the rig in a browser: live frames, predictions, pairs, labels, health")
     p.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
-    p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"HTTP port (default {DEFAULT_PORT}; 0 picks a free one)")
-    p.add_argument("--host", default=DEFAULT_HOST,
-                   help=f"address to serve on (default {DEFAULT_HOST}; the page has no login, so think before widening it)")
-    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
-                   help="a DNS name browsers may reach the page by, besides IP addresses, localhost and this"
-                        " machine's name (repeatable); other names are refused, against DNS rebinding")
+    p.add_argument(
+        "--port", type=int, default=DEFAULT_PORT, help=f"HTTP port (default {DEFAULT_PORT}; 0 picks a free one)"
+    )
+    p.add_argument(
+        "--host",
+        default=DEFAULT_HOST,
+        help=f"address to serve on (default {DEFAULT_HOST}; the page has no login, so think before widening it)",
+    )
+    p.add_argument(
+        "--allow-host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a DNS name browsers may reach the page by, besides IP addresses, localhost and this"
+        " machine's name (repeatable); other names are refused, against DNS rebinding",
+    )
     p.add_argument("--name", default=defaults.name, help=f"this viewer's worker name (default {defaults.name!r})")
-    p.add_argument("--max-fps", type=float, default=defaults.max_fps,
-                   help=f"live previews per camera per second, at most (default {defaults.max_fps:g})")
-    p.add_argument("--preview-width", type=int, default=defaults.preview_width,
-                   help=f"width of the previews in pixels (default {defaults.preview_width})")
-    p.add_argument("--strip", type=int, default=defaults.strip,
-                   help=f"recent pairs in the strip (default {defaults.strip})")
-    p.add_argument("--jpeg-quality", type=int, default=defaults.jpeg_quality,
-                   help=f"JPEG quality of the previews, 1-100 (default {defaults.jpeg_quality})")
+    p.add_argument(
+        "--max-fps",
+        type=float,
+        default=defaults.max_fps,
+        help=f"live previews per camera per second, at most (default {defaults.max_fps:g})",
+    )
+    p.add_argument(
+        "--preview-width",
+        type=int,
+        default=defaults.preview_width,
+        help=f"width of the previews in pixels (default {defaults.preview_width})",
+    )
+    p.add_argument(
+        "--strip", type=int, default=defaults.strip, help=f"recent pairs in the strip (default {defaults.strip})"
+    )
+    p.add_argument(
+        "--jpeg-quality",
+        type=int,
+        default=defaults.jpeg_quality,
+        help=f"JPEG quality of the previews, 1-100 (default {defaults.jpeg_quality})",
+    )
     p.set_defaults(run=run)
 
 
@@ -55,8 +78,14 @@ class Viewer:
 
 
 @contextlib.asynccontextmanager
-async def viewing(cfg: RigConfig, settings: ViewerSettings | None = None, *, host: str = DEFAULT_HOST,
-                  port: int = DEFAULT_PORT, allow_hosts: Sequence[str] = ()) -> AsyncIterator[Viewer]:
+async def viewing(
+    cfg: RigConfig,
+    settings: ViewerSettings | None = None,
+    *,
+    host: str = DEFAULT_HOST,
+    port: int = DEFAULT_PORT,
+    allow_hosts: Sequence[str] = (),
+) -> AsyncIterator[Viewer]:
     """The page served and the rig watched for as long as the block runs (``port`` 0 picks a free one)."""
     hub = ViewerHub(cfg, settings)
     stop = asyncio.Event()
@@ -70,8 +99,13 @@ async def viewing(cfg: RigConfig, settings: ViewerSettings | None = None, *, hos
 
 
 def settings_from(args: argparse.Namespace) -> ViewerSettings:
-    return ViewerSettings(name=args.name, preview_width=args.preview_width, max_fps=args.max_fps,
-                          strip=args.strip, jpeg_quality=args.jpeg_quality)
+    return ViewerSettings(
+        name=args.name,
+        preview_width=args.preview_width,
+        max_fps=args.max_fps,
+        strip=args.strip,
+        jpeg_quality=args.jpeg_quality,
+    )
 
 
 async def run(args: argparse.Namespace) -> int:

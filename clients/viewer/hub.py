@@ -136,8 +136,9 @@ def _jsonable(value: Any) -> Any:
 class ViewerHub:
     """One rig, watched for any number of browsers; :meth:`run` serves until ``stop`` is set."""
 
-    def __init__(self, cfg: RigConfig, settings: ViewerSettings | None = None,
-                 zenoh_cfg: ZenohConfig | None = None) -> None:
+    def __init__(
+        self, cfg: RigConfig, settings: ViewerSettings | None = None, zenoh_cfg: ZenohConfig | None = None
+    ) -> None:
         self.cfg = cfg
         self.rig = cfg.rig
         self.settings = settings or ViewerSettings()
@@ -156,10 +157,16 @@ class ViewerHub:
         self._daemon_alive = False
         self._last_status: float | None = None
         self._rig_state = ""
-        self._send("hello", "hello", {
-            "rig": self.rig, "version": __version__, "strip": self.settings.strip,
-            "cameras": [{"name": n, "width": c.width, "height": c.height} for n, c in cfg.cameras.items()],
-        })
+        self._send(
+            "hello",
+            "hello",
+            {
+                "rig": self.rig,
+                "version": __version__,
+                "strip": self.settings.strip,
+                "cameras": [{"name": n, "width": c.width, "height": c.height} for n, c in cfg.cameras.items()],
+            },
+        )
         self._set_rig("connecting", f"dialling {', '.join(self.zenoh_cfg.connect) or 'the rig'}")
         self._send_workers()
 
@@ -203,8 +210,10 @@ class ViewerHub:
             for cam in self.cfg.cameras:
                 live = bus.subscribe(protocol.live_key(self.rig, cam), capacity=1, policy="ring")
                 pred = bus.subscribe(protocol.pred_key(self.rig, cam), capacity=1, policy="ring")
-                tasks += [asyncio.create_task(self._take(live, self._on_live, rate=cam), name=f"live-{cam}"),
-                          asyncio.create_task(self._take(pred, self._on_pred, rate=f"pred/{cam}"), name=f"pred-{cam}")]
+                tasks += [
+                    asyncio.create_task(self._take(live, self._on_live, rate=cam), name=f"live-{cam}"),
+                    asyncio.create_task(self._take(pred, self._on_pred, rate=f"pred/{cam}"), name=f"pred-{cam}"),
+                ]
             # Pairs are megabytes: a short ring, never "block" (the daemon must not wait for a viewer).
             pairs = bus.subscribe(protocol.pairs_selector(self.rig), capacity=2, policy="ring")
             labels = bus.subscribe(protocol.labels_selector(self.rig), capacity=16, policy="ring")
@@ -335,8 +344,15 @@ class ViewerHub:
         if message.key_expr != protocol.live_key(frame.rig, frame.camera) or frame.rig != self.rig:
             raise protocol.ProtocolError(f"a frame of {frame.rig}/{frame.camera} on {message.key_expr}")
         small = previews.fit(frame.image, self.settings.preview_width)
-        header = {"camera": frame.camera, "seq": frame.seq, "t": frame.t, "exposure": frame.exposure,
-                  "gain": frame.gain, "width": int(frame.image.shape[1]), "height": int(frame.image.shape[0])}
+        header = {
+            "camera": frame.camera,
+            "seq": frame.seq,
+            "t": frame.t,
+            "exposure": frame.exposure,
+            "gain": frame.gain,
+            "width": int(frame.image.shape[1]),
+            "height": int(frame.image.shape[0]),
+        }
         return header, [("frame", "image/jpeg", previews.jpeg(small, self.settings.jpeg_quality))]
 
     async def _on_pred(self, message: Message) -> None:
@@ -353,10 +369,23 @@ class ViewerHub:
         masks = {name: c.mask() for name, c in pred.classes.items()}
         points = {name: [(x * scale, y * scale) for x, y in c.keypoints] for name, c in pred.classes.items()}
         header = {
-            "camera": pred.camera, "seq": pred.seq, "t": pred.t, "latency_ms": 1e3 * (pred.t_pred - pred.t),
-            "infer_ms": pred.infer_ms, "worker": pred.worker, "model": pred.model, "task": pred.task,
-            "classes": {name: {"area": c.area, "score": c.score, "keypoints": len(c.keypoints),
-                               "colour": self.palette.css(name)} for name, c in pred.classes.items()},
+            "camera": pred.camera,
+            "seq": pred.seq,
+            "t": pred.t,
+            "latency_ms": 1e3 * (pred.t_pred - pred.t),
+            "infer_ms": pred.infer_ms,
+            "worker": pred.worker,
+            "model": pred.model,
+            "task": pred.task,
+            "classes": {
+                name: {
+                    "area": c.area,
+                    "score": c.score,
+                    "keypoints": len(c.keypoints),
+                    "colour": self.palette.css(name),
+                }
+                for name, c in pred.classes.items()
+            },
         }
         return header, [("overlay", "image/png", previews.overlay_png(self.palette, masks, size, points))]
 
@@ -399,17 +428,29 @@ class ViewerHub:
             uv_image = shot.uv_fused if shot.uv_fused is not None else shot.uv[0]
             uv = uv_image if isinstance(uv_image, np.ndarray) else uv_image.decode()
             stds[cam] = previews.fit(std, self.settings.preview_width)
-            header = {**common, "camera": cam, "t_std": shot.t_std, "uv_exposures": shot.uv_exposures,
-                      "motion": shot.verify.get("motion")}
-            per_camera[cam] = (header, [("std", "image/jpeg", previews.jpeg(stds[cam], q)),
-                                        ("uv", "image/jpeg", previews.jpeg(previews.fit(uv, self.settings.preview_width), q))])
+            header = {
+                **common,
+                "camera": cam,
+                "t_std": shot.t_std,
+                "uv_exposures": shot.uv_exposures,
+                "motion": shot.verify.get("motion"),
+            }
+            per_camera[cam] = (
+                header,
+                [
+                    ("std", "image/jpeg", previews.jpeg(stds[cam], q)),
+                    ("uv", "image/jpeg", previews.jpeg(previews.fit(uv, self.settings.preview_width), q)),
+                ],
+            )
         first = next(iter(stds))
         thumb = previews.jpeg(previews.fit(stds[first], self.settings.thumb_width), q)
         strip = {**common, "cameras": list(stds), "camera": first, "labelled": False, "classes": {}, "miou": None}
         return _Recent(strip, stds, thumb), per_camera
 
     def _send_strip(self, recent: _Recent) -> None:
-        self._send(f"{STRIP}{recent.header['pair_id']}", "strip", recent.header, [("thumb", "image/jpeg", recent.thumb)])
+        self._send(
+            f"{STRIP}{recent.header['pair_id']}", "strip", recent.header, [("thumb", "image/jpeg", recent.thumb)]
+        )
 
     async def _on_label(self, message: Message) -> None:
         label = protocol.LabelMessage.decode(message.payload.to_bytes())
@@ -448,10 +489,25 @@ class ViewerHub:
             if std is None:
                 continue
             masks = {name: c.mask() for name, c in labels.classes.items()}
-            classes = {name: {"area": c.area, "kind": c.kind, "keypoints": len(c.keypoints), "count_ok": c.count_ok,
-                              "colour": self.palette.css(name)} for name, c in labels.classes.items()}
-            header = {"robot": label.robot, "seq": label.seq, "pair_id": label.pair_id, "camera": cam,
-                      "worker": label.worker, "label_ms": label.label_ms, "classes": classes}
+            classes = {
+                name: {
+                    "area": c.area,
+                    "kind": c.kind,
+                    "keypoints": len(c.keypoints),
+                    "count_ok": c.count_ok,
+                    "colour": self.palette.css(name),
+                }
+                for name, c in labels.classes.items()
+            }
+            header = {
+                "robot": label.robot,
+                "seq": label.seq,
+                "pair_id": label.pair_id,
+                "camera": cam,
+                "worker": label.worker,
+                "label_ms": label.label_ms,
+                "classes": classes,
+            }
             blended = previews.blend(self.palette, std, masks)
             out[cam] = (header, [("label", "image/jpeg", previews.jpeg(blended, q))])
             if cam == recent.header["camera"]:
@@ -473,4 +529,3 @@ class ViewerHub:
             return
         recent.header = {**recent.header, "miou": quality.miou, "model": quality.model}
         self._send_strip(recent)
-

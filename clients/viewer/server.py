@@ -125,8 +125,9 @@ async def _close_sockets(app: web.Application) -> None:
 
     async def close(ws: web.WebSocketResponse) -> None:
         with contextlib.suppress(TimeoutError, ConnectionError):
-            await asyncio.wait_for(ws.close(code=WSCloseCode.GOING_AWAY, message=b"the viewer is stopping",
-                                            drain=False), CLOSE_S)
+            await asyncio.wait_for(
+                ws.close(code=WSCloseCode.GOING_AWAY, message=b"the viewer is stopping", drain=False), CLOSE_S
+            )
 
     await asyncio.gather(*(close(ws) for ws in list(app[_SOCKETS])))
 
@@ -147,8 +148,9 @@ async def serving(hub: ViewerHub, host: str, port: int, allow_hosts: Iterable[st
             raise ViewerError(f"cannot serve on {host}:{port}: {exc.strerror or exc}") from None
         bound = int(runner.addresses[0][1]) if runner.addresses else port
         if not _is_loopback(host):
-            log.warning("serving on %s: the page has no login, so anyone who reaches port %d can watch the rig",
-                        host, bound)
+            log.warning(
+                "serving on %s: the page has no login, so anyone who reaches port %d can watch the rig", host, bound
+            )
         yield bound
     finally:
         await runner.cleanup()

@@ -67,8 +67,10 @@ async def publisher(cfg: ZenohConfig, burst: int, paced: int, rate: float, size:
     body = os.urandom(size - _STAMP.size)
     async with reaching(cfg, timeout=WAIT_S) as bus:
         deadline = time.monotonic() + WAIT_S
-        while not any(r.ok is not None for r in await asyncio.to_thread(
-                lambda: list(bus.session.liveliness().get(token, timeout=0.5)))):
+        while not any(
+            r.ok is not None
+            for r in await asyncio.to_thread(lambda: list(bus.session.liveliness().get(token, timeout=0.5)))
+        ):
             if time.monotonic() > deadline:
                 raise TimeoutError("the subscriber never showed its token")
             await asyncio.sleep(0.1)  # retry pacing while the subscriber starts
@@ -93,8 +95,12 @@ async def subscriber(cfg: ZenohConfig, burst: int, paced: int) -> dict[str, Any]
     first = [a for a in arrivals if a[2] < burst]
     window = max(a[0] for a in first) - min(a[1] for a in first)
     latencies = [1e3 * (t_recv - t_sent) for t_recv, t_sent, seq in arrivals if seq >= burst]
-    return {"pairs_per_s": round(len(first) / window, 2), "latency_ms_p50": round(statistics.median(latencies), 3),
-            "latency_ms_p95": _pct(latencies, 95), "received": len(arrivals)}
+    return {
+        "pairs_per_s": round(len(first) / window, 2),
+        "latency_ms_p50": round(statistics.median(latencies), 3),
+        "latency_ms_p95": _pct(latencies, 95),
+        "received": len(arrivals),
+    }
 
 
 async def _role(argv: list[str]) -> None:
@@ -111,8 +117,9 @@ async def _role(argv: list[str]) -> None:
 # The scenarios.
 
 
-async def _pair_of_roles(launch: Any, pub: ZenohConfig, sub: ZenohConfig, burst: int, paced: int, rate: float,
-                         size: int) -> dict[str, Any]:
+async def _pair_of_roles(
+    launch: Any, pub: ZenohConfig, sub: ZenohConfig, burst: int, paced: int, rate: float, size: int
+) -> dict[str, Any]:
     """Run a subscriber and a publisher (``launch(role_argv)`` starts one) and return the subscriber's figures."""
     args = [str(burst), str(paced), str(rate), str(size)]
     procs = [await launch(["sub", sub.model_dump_json(), *args]), await launch(["pub", pub.model_dump_json(), *args])]
@@ -137,8 +144,9 @@ async def one_host(burst: int, paced: int, rate: float, size: int) -> dict[str, 
     daemon_side = ZenohConfig(listen=[f"tcp/127.0.0.1:{free_port()}"])
 
     async def launch(role_args: list[str]) -> asyncio.subprocess.Process:
-        return await asyncio.create_subprocess_exec(*_role_argv(role_args), stdout=asyncio.subprocess.PIPE,
-                                                    stderr=asyncio.subprocess.PIPE)
+        return await asyncio.create_subprocess_exec(
+            *_role_argv(role_args), stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE
+        )
 
     return await _pair_of_roles(launch, daemon_side, client_config(daemon_side), burst, paced, rate, size)
 
@@ -149,30 +157,55 @@ async def across_hosts(tls: bool, burst: int, paced: int, rate: float, size: int
     async with netns.Network(["router", "pub", "sub"], subnet=78) as net:
         router_ip = net.address("router")
         if tls:
-            pki = issue(tmp / "pki", rig=RIG, router_hosts=[router_ip], parties=[Party("daemon", RIG),
-                        Party("store", "bench")], listen=[f"tls/{router_ip}:7447"])
+            pki = issue(
+                tmp / "pki",
+                rig=RIG,
+                router_hosts=[router_ip],
+                parties=[Party("daemon", RIG), Party("store", "bench")],
+                listen=[f"tls/{router_ip}:7447"],
+            )
             config = pki.router_config
 
             def zenoh_of(cn: str) -> ZenohConfig:
                 cert, key = pki.files[cn]
-                return ZenohConfig(mode="client", connect=[f"tls/{router_ip}:7447"], shared_memory=False,
-                                   tls={"root_ca": str(pki.ca), "certificate": str(cert), "private_key": str(key),
-                                        "mtls": True})
+                return ZenohConfig(
+                    mode="client",
+                    connect=[f"tls/{router_ip}:7447"],
+                    shared_memory=False,
+                    tls={"root_ca": str(pki.ca), "certificate": str(cert), "private_key": str(key), "mtls": True},
+                )
 
             pub, sub = zenoh_of(f"daemon-{RIG}"), zenoh_of("store-bench")
         else:
             config = tmp / "router-tcp.json5"
-            config.write_text(json.dumps({"mode": "router", "listen": {"endpoints": [f"tcp/{router_ip}:7447"]},
-                                          "scouting": {"multicast": {"enabled": False}},
-                                          "transport": {"shared_memory": {"enabled": False}}}))
+            config.write_text(
+                json.dumps(
+                    {
+                        "mode": "router",
+                        "listen": {"endpoints": [f"tcp/{router_ip}:7447"]},
+                        "scouting": {"multicast": {"enabled": False}},
+                        "transport": {"shared_memory": {"enabled": False}},
+                    }
+                )
+            )
             pub = sub = ZenohConfig(mode="client", connect=[f"tcp/{router_ip}:7447"], shared_memory=False)
-        router = await net.run("router", sys.executable, "-m", "luvd", "router", "--config", str(config),
-                               stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL)
+        router = await net.run(
+            "router",
+            sys.executable,
+            "-m",
+            "luvd",
+            "router",
+            "--config",
+            str(config),
+            stdout=asyncio.subprocess.DEVNULL,
+            stderr=asyncio.subprocess.DEVNULL,
+        )
 
         async def launch(role_args: list[str]) -> asyncio.subprocess.Process:
             host = "pub" if role_args[0] == "pub" else "sub"
-            return await net.run(host, *_role_argv(role_args), stdout=asyncio.subprocess.PIPE,
-                                 stderr=asyncio.subprocess.PIPE)
+            return await net.run(
+                host, *_role_argv(role_args), stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE
+            )
 
         try:
             return await _pair_of_roles(launch, pub, sub, burst, paced, rate, size)

@@ -173,8 +173,15 @@ async def respond(cfg: ZenohConfig, rig: str) -> None:
                 continue
             zero = dict.fromkeys(protocol.TIMING_KEYS, 0.0)
             reply = protocol.CaptureReply(
-                request_id=request.request_id, robot=request.robot, pair_id=uuid.uuid4().hex, seq=1,
-                key=protocol.pair_key(rig, request.robot, 1), cameras=["cam0"], timings=zero, attempts=1, coalesced=1,
+                request_id=request.request_id,
+                robot=request.robot,
+                pair_id=uuid.uuid4().hex,
+                seq=1,
+                key=protocol.pair_key(rig, request.robot, 1),
+                cameras=["cam0"],
+                timings=zero,
+                attempts=1,
+                coalesced=1,
             )
             try:
                 query.reply(protocol.capture_key(rig), reply.encode())
@@ -188,7 +195,11 @@ async def measure_reply_floor(cfg: RigConfig, pairs: int) -> dict[str, Any]:
 
     daemon_side = cfg.zenoh.model_copy(update={"listen": [f"tcp/127.0.0.1:{free_port()}"], "connect": []})
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "luvd.bench.cycle", daemon_side.model_dump_json(), cfg.rig,
+        sys.executable,
+        "-m",
+        "luvd.bench.cycle",
+        daemon_side.model_dump_json(),
+        cfg.rig,
         stdout=asyncio.subprocess.PIPE,
     )
     try:
@@ -213,30 +224,30 @@ async def measure_original(cfg: RigConfig, cycles: int) -> float:
         name = next(iter(rig.cfg.cameras))
         cam_cfg = rig.cfg.cameras[name]
         lights = {n: KasaLight(n, c) for n, c in rig.cfg.lights.items()}
-        uv = [l for l in lights.values() if l.role == "uv"]
-        white = [l for l in lights.values() if l.role == "white"]
+        uv = [lamp for lamp in lights.values() if lamp.role == "uv"]
+        white = [lamp for lamp in lights.values() if lamp.role == "white"]
         camera = make_camera(rig.cfg, name)
         times = []
         async with camera:
             for light in lights.values():
                 await light.open()
             try:
-                await asyncio.gather(*(l.set(True) for l in white))
+                await asyncio.gather(*(lamp.set(True) for lamp in white))
                 for _ in range(cycles):
                     t0 = time.monotonic()
                     await camera.set_exposure(cam_cfg.std_exposure, cam_cfg.std_gain)
                     await asyncio.sleep(ORIGINAL_STD_WAIT_S)  # the schedule being measured
                     await camera.next_frame(1.0)
-                    await asyncio.gather(*(l.set(True) for l in uv), *(l.set(False) for l in white))
+                    await asyncio.gather(*(lamp.set(True) for lamp in uv), *(lamp.set(False) for lamp in white))
                     for exposure in cam_cfg.uv_exposures:
                         await camera.set_exposure(exposure, cam_cfg.uv_gain)
                         await asyncio.sleep(ORIGINAL_UV_WAIT_S[0])
                         await camera.next_frame(1.0)
                         await asyncio.sleep(ORIGINAL_UV_WAIT_S[1])
-                    await asyncio.gather(*(l.set(False) for l in uv), *(l.set(True) for l in white))
+                    await asyncio.gather(*(lamp.set(False) for lamp in uv), *(lamp.set(True) for lamp in white))
                     times.append(time.monotonic() - t0)
             finally:
-                await asyncio.gather(*(l.set(False) for l in uv), return_exceptions=True)
+                await asyncio.gather(*(lamp.set(False) for lamp in uv), return_exceptions=True)
                 for light in lights.values():
                     await light.close()
     return statistics.median(times)
@@ -345,8 +356,15 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
     if as_json:
         print(json.dumps(result, indent=2))
     else:
-        for key in ("cycle_s", "floor_s", "original_s", "overhead_ms_p50", "reply_floor_ms_p50", "coalesced_speedup",
-                    "unverified_published"):
+        for key in (
+            "cycle_s",
+            "floor_s",
+            "original_s",
+            "overhead_ms_p50",
+            "reply_floor_ms_p50",
+            "coalesced_speedup",
+            "unverified_published",
+        ):
             console.print(f"{key:>22}: {result[key]}")
         for target, ok in result["targets"].items():
             console.print(f"  {'PASS' if ok else 'MISS'}  {target}")

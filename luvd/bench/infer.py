@@ -74,7 +74,9 @@ def frame_image(width: int = WIDTH, height: int = HEIGHT, seed: int = 0) -> np.n
     return np.random.default_rng(seed).integers(0, 256, (height, width, 3), dtype=np.uint8)
 
 
-def fps(predict: Callable[[np.ndarray], object], image: np.ndarray, *, repeats: int = REPEATS, warmup: int = 3) -> dict[str, float]:
+def fps(
+    predict: Callable[[np.ndarray], object], image: np.ndarray, *, repeats: int = REPEATS, warmup: int = 3
+) -> dict[str, float]:
     """Frames per second of ``predict`` on ``image``, one frame at a time, and its median ms."""
     for _ in range(warmup):
         predict(image)
@@ -106,7 +108,9 @@ class Received:
         with contextlib.suppress(RuntimeError):  # the loop is gone
             self._loop.call_soon_threadsafe(self._news.set)
 
-    async def until(self, check: Callable[[list[protocol.PredMessage]], bool], what: str, timeout: float) -> list[protocol.PredMessage]:
+    async def until(
+        self, check: Callable[[list[protocol.PredMessage]], bool], what: str, timeout: float
+    ) -> list[protocol.PredMessage]:
         deadline = time.monotonic() + timeout
         while True:
             preds = [protocol.PredMessage.decode(data) for _, data in self.items]
@@ -135,8 +139,9 @@ async def running_worker(cfg: RigConfig, predictor: Any, *, camera: str = "cam0"
     """An inference worker on ``cfg`` in this process, its own Zenoh client; stopped on the way out."""
     from clients.infer import InferSettings, InferWorker
 
-    worker = InferWorker(cfg, InferSettings(name="bench", camera=camera, status_period_s=STATUS_PERIOD_S,
-                                            quality=False), predictor)
+    worker = InferWorker(
+        cfg, InferSettings(name="bench", camera=camera, status_period_s=STATUS_PERIOD_S, quality=False), predictor
+    )
     stop = asyncio.Event()
     task = asyncio.create_task(worker.run(stop), name="infer")
     try:
@@ -155,8 +160,9 @@ async def wait_running(bus: Bus, rig: str, name: str) -> None:
         raise BenchError(f"the inference worker sent no status within {WAIT_S:.0f} s") from None
 
 
-async def publish_frames(bus: Bus, rig: str, camera: str, image: np.ndarray, *, seq0: int, frames: int,
-                         rate: float) -> None:
+async def publish_frames(
+    bus: Bus, rig: str, camera: str, image: np.ndarray, *, seq0: int, frames: int, rate: float
+) -> None:
     """``frames`` live frames at ``rate`` per second, as the daemon's live stream sends them.
 
     With congestion control BLOCK, unlike the daemon's stream: the figures
@@ -168,16 +174,18 @@ async def publish_frames(bus: Bus, rig: str, camera: str, image: np.ndarray, *, 
     period = 1.0 / rate
     start = time.monotonic()
     for i in range(frames):
-        frame = protocol.LiveFrame(rig=rig, camera=camera, seq=seq0 + i, t=time.time(), exposure=100.0, gain=1.0,
-                                   image=image)
+        frame = protocol.LiveFrame(
+            rig=rig, camera=camera, seq=seq0 + i, t=time.time(), exposure=100.0, gain=1.0, image=image
+        )
         pub.put(frame.encode("raw"))
         delay = start + (i + 1) * period - time.monotonic()
         if delay > 0:
             await asyncio.sleep(delay)  # the frame rate, not synchronisation
 
 
-async def measure_latency(cfg: RigConfig, predictor: Any, image: np.ndarray, *, frames: int, rate: float,
-                          seq0: int = 0, camera: str = "cam0") -> dict[str, Any]:
+async def measure_latency(
+    cfg: RigConfig, predictor: Any, image: np.ndarray, *, frames: int, rate: float, seq0: int = 0, camera: str = "cam0"
+) -> dict[str, Any]:
     """Frame-to-prediction latency over loopback Zenoh, and what the ring skipped, at ``rate`` frames/s."""
     async with (
         Bus(cfg.zenoh) as bus,
@@ -243,11 +251,15 @@ async def run_infer_bench(*, as_json: bool, out: Path) -> int:
     model = bench_model()
     image = frame_image()
     params = sum(p.numel() for p in model.net.parameters())
-    console.print(f"U-Net base 16 depth 4 ({params / 1e6:.2f} M parameters) at {WIDTH}x{HEIGHT},"
-                  f" {torch.get_num_threads()} torch threads, bf16 {'on' if bf16_supported() else 'off'} ...")
+    console.print(
+        f"U-Net base 16 depth 4 ({params / 1e6:.2f} M parameters) at {WIDTH}x{HEIGHT},"
+        f" {torch.get_num_threads()} torch threads, bf16 {'on' if bf16_supported() else 'off'} ..."
+    )
     speed = await asyncio.to_thread(measure_fps, model, image)
-    console.print(f"  worker {speed['worker']['fps']:.1f} fps, Model.predict {speed['model_predict']['fps']:.1f} fps,"
-                  f" fp32 {speed['fp32']['fps']:.1f} fps")
+    console.print(
+        f"  worker {speed['worker']['fps']:.1f} fps, Model.predict {speed['model_predict']['fps']:.1f} fps,"
+        f" fp32 {speed['fp32']['fps']:.1f} fps"
+    )
     predictor = Predictor(model, name="bench")
     with tempfile.TemporaryDirectory(prefix="luvd-bench-infer-") as tmp:
         cfg = sim_rig_config(world_dir=Path(tmp))
@@ -255,8 +267,9 @@ async def run_infer_bench(*, as_json: bool, out: Path) -> int:
         console.print(f"latency over loopback Zenoh at the live rate ({live_fps:g} fps, {LATENCY_FRAMES} frames) ...")
         paced = await measure_latency(cfg, predictor, image, frames=LATENCY_FRAMES, rate=live_fps)
         console.print(f"overload: {OVERLOAD_FRAMES} frames at {OVERLOAD_FPS:g} fps ...")
-        overload = await measure_latency(cfg, predictor, image, frames=OVERLOAD_FRAMES, rate=OVERLOAD_FPS,
-                                         seq0=LATENCY_FRAMES)
+        overload = await measure_latency(
+            cfg, predictor, image, frames=OVERLOAD_FRAMES, rate=OVERLOAD_FPS, seq0=LATENCY_FRAMES
+        )
     result: dict[str, Any] = {
         "fps_640x360": round(speed["worker"]["fps"], 2),
         "latency_ms_p50": round(paced["latency_ms_p50"], 2),
@@ -267,19 +280,37 @@ async def run_infer_bench(*, as_json: bool, out: Path) -> int:
         "ring_skipped": overload["ring_skipped"],
         "paced": {k: round(v, 3) if isinstance(v, float) else v for k, v in paced.items()},
         "overload": {k: round(v, 3) if isinstance(v, float) else v for k, v in overload.items()},
-        "model": {"arch": "unet", "base": 16, "depth": 4, "classes": len(CLASSES), "params": params,
-                  "bf16": bf16_supported(), "channels_last": True},
+        "model": {
+            "arch": "unet",
+            "base": 16,
+            "depth": 4,
+            "classes": len(CLASSES),
+            "params": params,
+            "bf16": bf16_supported(),
+            "channels_last": True,
+        },
         "image": [HEIGHT, WIDTH, 3],
-        "machine": {"python": platform.python_version(), "torch": torch.__version__, "cpus": os.cpu_count(),
-                    "torch_threads": torch.get_num_threads(), "cpu_capability": torch.backends.cpu.get_cpu_capability()},
+        "machine": {
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "cpus": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        },
     }
     result["targets"] = targets(result)
     out.write_text(json.dumps(result, indent=2) + "\n")
     if as_json:
         print(json.dumps(result, indent=2))
     else:
-        for key in ("fps_640x360", "latency_ms_p50", "latency_ms_p95", "fps_640x360_model_predict",
-                    "fps_640x360_fp32", "ring_skipped"):
+        for key in (
+            "fps_640x360",
+            "latency_ms_p50",
+            "latency_ms_p95",
+            "fps_640x360_model_predict",
+            "fps_640x360_fp32",
+            "ring_skipped",
+        ):
             console.print(f"{key:>26}: {result[key]}")
         for name, ok in result["targets"].items():
             console.print(f"  [{'green' if ok else 'red'}]{'pass' if ok else 'FAIL'}[/] {name}")

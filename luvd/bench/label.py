@@ -175,8 +175,10 @@ def measure_hard(*, repeats: int, width: int = 1280, height: int = 720) -> dict[
         floors.append(median_ms(partial(floor, image, std), repeats=repeats))
     hard_ms, hard_floor = statistics.median(ms), statistics.median(floors)
     return {
-        "hard_ms_720p": round(hard_ms, 3), "hard_floor_ms_720p": round(hard_floor, 3),
-        "hard_over_floor": round(hard_ms / hard_floor, 2), "hard_classes": list(labels.classes),
+        "hard_ms_720p": round(hard_ms, 3),
+        "hard_floor_ms_720p": round(hard_floor, 3),
+        "hard_over_floor": round(hard_ms / hard_floor, 2),
+        "hard_classes": list(labels.classes),
     }
 
 
@@ -228,9 +230,11 @@ async def run_label_bench(
         for hdr in dict.fromkeys(("mertens", full.labels.hdr)):
             console.print(f"labeller workers {counts}, {worker_pairs} pairs each, {hdr} fusion ...")
             runs = await measure_workers(counts, worker_pairs, hdr=hdr)
-            shared[hdr] = {**{n: run["pairs_per_s"] for n, run in runs.items()},
-                           "speedup": round(runs[str(counts[-1])]["pairs_per_s"] / runs["1"]["pairs_per_s"], 2),
-                           "labels_by_worker": {n: run["labels_by_worker"] for n, run in runs.items()}}
+            shared[hdr] = {
+                **{n: run["pairs_per_s"] for n, run in runs.items()},
+                "speedup": round(runs[str(counts[-1])]["pairs_per_s"] / runs["1"]["pairs_per_s"], 2),
+                "labels_by_worker": {n: run["labels_by_worker"] for n, run in runs.items()},
+            }
         figures["workers"] = shared
         figures["workers_speedup"] = shared["mertens"]["speedup"]
     result = {

@@ -89,8 +89,13 @@ def samples(cfg: RigConfig) -> list[Sample]:
     out = []
     for seed in range(SCENES):
         shot = painted_shot(
-            generate_scene("mixed", seed, WIDTH, HEIGHT), std_exposure=BENCH_SIM["std_exposure"],
-            std_gain=BENCH_SIM["std_gain"], uv_exposures=exposures, uv_gain=BENCH_SIM["uv_gain"], rng=rng, t=time.time(),
+            generate_scene("mixed", seed, WIDTH, HEIGHT),
+            std_exposure=BENCH_SIM["std_exposure"],
+            std_gain=BENCH_SIM["std_gain"],
+            uv_exposures=exposures,
+            uv_gain=BENCH_SIM["uv_gain"],
+            rng=rng,
+            t=time.time(),
         )
         label = labeller.label(_pair(cfg.rig, 0, shot))
         out.append(Sample(shot, label.cameras["cam0"]))
@@ -100,15 +105,31 @@ def samples(cfg: RigConfig) -> list[Sample]:
 def _pair(rig: str, seq: int, shot: protocol.CameraShot) -> protocol.PairMessage:
     now = time.time()
     return protocol.PairMessage(
-        pair_id=f"{seq:032x}", seq=seq, rig=rig, robot="bench", request_id=f"bench:{seq}", t_request=now,
-        t_published=now, lights={"uv": {"role": "uv"}, "white": {"role": "white"}}, cameras={"cam0": shot},
+        pair_id=f"{seq:032x}",
+        seq=seq,
+        rig=rig,
+        robot="bench",
+        request_id=f"bench:{seq}",
+        t_request=now,
+        t_published=now,
+        lights={"uv": {"role": "uv"}, "white": {"role": "white"}},
+        cameras={"cam0": shot},
     )
 
 
 def _labels(rig: str, seq: int, labels: protocol.CameraLabels) -> protocol.LabelMessage:
     return protocol.LabelMessage(
-        pair_id=f"{seq:032x}", seq=seq, rig=rig, robot="bench", worker="bench", labeller_version=__version__,
-        threshold_hash="0" * 16, hdr="best", t_labelled=time.time(), label_ms=1.0, cameras={"cam0": labels},
+        pair_id=f"{seq:032x}",
+        seq=seq,
+        rig=rig,
+        robot="bench",
+        worker="bench",
+        labeller_version=__version__,
+        threshold_hash="0" * 16,
+        hdr="best",
+        t_labelled=time.time(),
+        label_ms=1.0,
+        cameras={"cam0": labels},
     )
 
 
@@ -151,9 +172,17 @@ class Publisher:
         assert self.outlet is not None
         while True:
             status = protocol.Status(
-                rig=self.cfg.rig, version=__version__, state="idle", t=time.time(), uptime_s=1.0,
-                queue=protocol.QueueStatus(length=0), lights={}, cameras={}, uv_on=False,
-                pairs_published=self.published, retention=self.outlet.status(),
+                rig=self.cfg.rig,
+                version=__version__,
+                state="idle",
+                t=time.time(),
+                uptime_s=1.0,
+                queue=protocol.QueueStatus(length=0),
+                lights={},
+                cameras={},
+                uv_on=False,
+                pairs_published=self.published,
+                retention=self.outlet.status(),
             )
             await self.bus.put_control(protocol.status_key(self.cfg.rig), status.encode())
             await asyncio.sleep(self.cfg.publish.status_period_s)  # the publication period
@@ -173,9 +202,20 @@ class StoreProcess:
         inbox = bus.subscribe(protocol.worker_status_key(rig, protocol.STORE_KIND, "bench"), capacity=1)
         with self.log.open("ab") as log:
             self.proc = await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "luvd", "store", "--config", str(self.config), "--out", str(self.out),
-                "--name", "bench", "--status-period", str(STATUS_PERIOD_S),
-                stdout=log, stderr=asyncio.subprocess.STDOUT,
+                sys.executable,
+                "-m",
+                "luvd",
+                "store",
+                "--config",
+                str(self.config),
+                "--out",
+                str(self.out),
+                "--name",
+                "bench",
+                "--status-period",
+                str(STATUS_PERIOD_S),
+                stdout=log,
+                stderr=asyncio.subprocess.STDOUT,
             )
         reader = asyncio.create_task(self._read(inbox))
         try:
@@ -197,7 +237,9 @@ class StoreProcess:
             self.latest = protocol.StoreStatus.decode(message.payload.to_bytes())
             self._news.set()
 
-    async def until(self, check: Callable[[protocol.StoreStatus], bool], what: str, timeout: float) -> protocol.StoreStatus:
+    async def until(
+        self, check: Callable[[protocol.StoreStatus], bool], what: str, timeout: float
+    ) -> protocol.StoreStatus:
         """The first status from now on that passes ``check``."""
         assert self.proc is not None
         deadline = time.monotonic() + timeout
@@ -210,7 +252,9 @@ class StoreProcess:
             if self.proc.returncode is not None:
                 raise BenchError(f"luvd store exited with code {self.proc.returncode}; see {self.log}")
             if time.monotonic() > deadline:
-                raise BenchError(f"luvd store did not reach {what} within {timeout:.0f} s (last: {self.latest}); see {self.log}")
+                raise BenchError(
+                    f"luvd store did not reach {what} within {timeout:.0f} s (last: {self.latest}); see {self.log}"
+                )
 
     def cpu_s(self) -> float:
         """User plus system CPU seconds the writer has used so far."""
@@ -226,8 +270,9 @@ class StoreProcess:
         raise BenchError(f"no {field} for the store process")
 
 
-async def measure_store(base: RigConfig, run_dir: Path, enc: str, pairs: int, data: list[Sample],
-                        progress: Progress) -> dict[str, Any]:
+async def measure_store(
+    base: RigConfig, run_dir: Path, enc: str, pairs: int, data: list[Sample], progress: Progress
+) -> dict[str, Any]:
     """One run: ``pairs`` pairs with labels, on the wire as ``enc``, into a fresh dataset in ``run_dir``."""
     run_dir.mkdir(parents=True)
     cfg = sim_rig_config(base, world_dir=run_dir, publish={"encoding": enc})
@@ -253,6 +298,7 @@ async def measure_store(base: RigConfig, run_dir: Path, enc: str, pairs: int, da
                     if peak_half is None and store.latest.written_pairs >= pairs // 2:
                         peak_half = store.rss_mb("VmHWM")
             t_published = time.time()
+
             def written(status: protocol.StoreStatus) -> bool:
                 return status.written_pairs >= pairs and status.written_labels >= pairs and status.queued == 0
 
@@ -319,8 +365,10 @@ async def run_store_bench(*, pairs: int, runs: int, as_json: bool, out: Path, di
         with Progress(console=console, transient=True) as progress:
             for i in range(runs):
                 png_runs.append(await measure_store(base, work / f"png-{i}", "png", pairs, data, progress))
-                console.print(f"  png {i + 1}/{runs}: {png_runs[-1]['pairs_per_s']:.1f} pairs/s,"
-                              f" peak RSS {png_runs[-1]['peak_rss_mb']:.0f} MB")
+                console.print(
+                    f"  png {i + 1}/{runs}: {png_runs[-1]['pairs_per_s']:.1f} pairs/s,"
+                    f" peak RSS {png_runs[-1]['peak_rss_mb']:.0f} MB"
+                )
             raw = await measure_store(base, work / "raw", "raw", pairs, data, progress)
             console.print(f"  raw: {raw['pairs_per_s']:.1f} pairs/s, peak RSS {raw['peak_rss_mb']:.0f} MB")
         console.print("the disk alone, same files ...")
@@ -341,8 +389,10 @@ async def run_store_bench(*, pairs: int, runs: int, as_json: bool, out: Path, di
         "image": [HEIGHT, WIDTH, 3],
         "images_per_pair": 1 + len(BENCH_SIM["uv_exposures"]),
         "pairs_per_s_each_run": [round(r["pairs_per_s"], 2) for r in png_runs],
-        "runs": {enc: [{k: round(v, 3) if isinstance(v, float) else v for k, v in r.items()} for r in rs]
-                 for enc, rs in (("png", png_runs), ("raw", [raw]))},
+        "runs": {
+            enc: [{k: round(v, 3) if isinstance(v, float) else v for k, v in r.items()} for r in rs]
+            for enc, rs in (("png", png_runs), ("raw", [raw]))
+        },
         "disk": {k: round(v, 3) for k, v in disk.items()},
         "machine": {"python": sys.version.split()[0], "cpus": os.cpu_count()},
     }
@@ -351,8 +401,15 @@ async def run_store_bench(*, pairs: int, runs: int, as_json: bool, out: Path, di
     if as_json:
         print(json.dumps(result, indent=2))
     else:
-        for key in ("pairs_per_s", "pairs_per_s_raw", "peak_rss_mb", "capture_pairs_per_s", "over_capture",
-                    "disk_pairs_per_s", "store_over_disk"):
+        for key in (
+            "pairs_per_s",
+            "pairs_per_s_raw",
+            "peak_rss_mb",
+            "capture_pairs_per_s",
+            "over_capture",
+            "disk_pairs_per_s",
+            "store_over_disk",
+        ):
             console.print(f"{key:>20}: {result[key]}")
         for name, ok in result["targets"].items():
             console.print(f"  [{'green' if ok else 'red'}]{'pass' if ok else 'FAIL'}[/] {name}")
@@ -364,6 +421,7 @@ def targets(result: dict[str, Any]) -> dict[str, bool]:
     """The issue's targets. Memory is bounded when, while the second half of
     the pairs comes in, the writer's peak grows by less than its own queue's
     worth (allocator slack); unbounded, it would grow by all of them."""
+
     def bounded(run: dict[str, Any]) -> bool:
         growth = run["peak_rss_mb"] - run["peak_rss_mb_at_half"]
         return growth < run["queue_limit"] * run["wire_mb_per_pair"] * 1e6 / (1 << 20)

@@ -39,7 +39,9 @@ from ..learn.model import Model, bf16_supported, fast_cpu
 FACTS_S_PER_STEP = 0.42
 
 
-def make_step(*, batch: int, size: int, base: int, depth: int, classes: int, bf16: bool, seed: int = 0) -> Callable[[], float]:
+def make_step(
+    *, batch: int, size: int, base: int, depth: int, classes: int, bf16: bool, seed: int = 0
+) -> Callable[[], float]:
     """One training step of a fresh model on fixed synthetic data, as a callable returning the loss."""
     gen = torch.Generator().manual_seed(seed)
     torch.manual_seed(seed)
@@ -62,11 +64,20 @@ def make_step(*, batch: int, size: int, base: int, depth: int, classes: int, bf1
 
 
 def measure(
-    *, batch: int = 8, size: int = 256, base: int = 16, depth: int = 4, classes: int = 3, steps: int = 5, warmup: int = 2,
+    *,
+    batch: int = 8,
+    size: int = 256,
+    base: int = 16,
+    depth: int = 4,
+    classes: int = 3,
+    steps: int = 5,
+    warmup: int = 2,
 ) -> dict[str, Any]:
     """Median seconds per step over ``steps`` timed steps each, bf16 (when the CPU has it) and fp32, after ``warmup``."""
-    runs = {"bf16": make_step(batch=batch, size=size, base=base, depth=depth, classes=classes, bf16=True),
-            "fp32": make_step(batch=batch, size=size, base=base, depth=depth, classes=classes, bf16=False)}
+    runs = {
+        "bf16": make_step(batch=batch, size=size, base=base, depth=depth, classes=classes, bf16=True),
+        "fp32": make_step(batch=batch, size=size, base=base, depth=depth, classes=classes, bf16=False),
+    }
     times: dict[str, list[float]] = {k: [] for k in runs}
     rounds = 2 if steps >= 2 else 1
     for r in range(rounds):
@@ -86,8 +97,19 @@ def measure(
         "fp32_imgs_per_s": round(batch / fp, 2),
         "speedup_bf16": round(fp / bf, 2),
         "bf16_active": bf16_supported(),
-        "settings": {"batch": batch, "size": size, "base": base, "depth": depth, "classes": classes, "params": params,
-                     "steps": steps, "warmup": warmup, "channels_last": True, "optimizer": "AdamW", "loss": "bce+dice"},
+        "settings": {
+            "batch": batch,
+            "size": size,
+            "base": base,
+            "depth": depth,
+            "classes": classes,
+            "params": params,
+            "steps": steps,
+            "warmup": warmup,
+            "channels_last": True,
+            "optimizer": "AdamW",
+            "loss": "bce+dice",
+        },
     }
 
 
@@ -104,8 +126,17 @@ def machine() -> dict[str, Any]:
     }
 
 
-def run_train_bench(*, as_json: bool, out: Path, steps: int = 5, warmup: int = 2, batch: int = 8, size: int = 256,
-                    base: int = 16, depth: int = 4) -> int:
+def run_train_bench(
+    *,
+    as_json: bool,
+    out: Path,
+    steps: int = 5,
+    warmup: int = 2,
+    batch: int = 8,
+    size: int = 256,
+    base: int = 16,
+    depth: int = 4,
+) -> int:
     """The command: measure, print, write ``out``. The keyword sizes exist for quick runs (tests)."""
     console = Console(stderr=as_json)
     threads_before = torch.get_num_threads()
@@ -121,7 +152,9 @@ def run_train_bench(*, as_json: bool, out: Path, steps: int = 5, warmup: int = 2
         torch.set_num_threads(threads_before)
     result = {**figures, "machine": info, "reference": {"facts_s_per_step": FACTS_S_PER_STEP}}
     if (batch, size, base, depth) == (8, 256, 16, 4):
-        result["targets"] = {f"s_per_step <= 1.25 x {FACTS_S_PER_STEP}": figures["s_per_step"] <= 1.25 * FACTS_S_PER_STEP}
+        result["targets"] = {
+            f"s_per_step <= 1.25 x {FACTS_S_PER_STEP}": figures["s_per_step"] <= 1.25 * FACTS_S_PER_STEP
+        }
     out.write_text(json.dumps(result, indent=2))
     if as_json:
         print(json.dumps(result, indent=2))

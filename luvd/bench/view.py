@@ -60,8 +60,9 @@ async def _count(inbox: Inbox[Message], seen: list[int]) -> None:
         seen[0] += 1
 
 
-async def _captures(rig: SimRig, pairs: int, pids: dict[str, int],
-                    start: Callable[[], Awaitable[Any]] | None = None) -> dict[str, Any]:
+async def _captures(
+    rig: SimRig, pairs: int, pids: dict[str, int], start: Callable[[], Awaitable[Any]] | None = None
+) -> dict[str, Any]:
     """``pairs`` captures at a robot's pace: cycle times, live frames published, and each process's CPU.
 
     ``start`` runs as the measured stretch begins (it resets the pages' counters).
@@ -84,8 +85,13 @@ async def _captures(rig: SimRig, pairs: int, pids: dict[str, int],
         wall = time.monotonic() - t0
         counter.cancel()
     cpu = {k: round(100 * (cpu_s(p) - cpu0[k]) / wall, 1) for k, p in pids.items()}
-    return {"cycle_s": statistics.median(cycles), "cycle_s_p95": _pct(cycles, 95), "cpu_pct": cpu, "wall_s": wall,
-            "live_published": live[0]}
+    return {
+        "cycle_s": statistics.median(cycles),
+        "cycle_s_p95": _pct(cycles, 95),
+        "cpu_pct": cpu,
+        "wall_s": wall,
+        "live_published": live[0],
+    }
 
 
 async def run_view_bench(*, pairs: int, browsers: int, as_json: bool, out: Path) -> int:
@@ -102,8 +108,16 @@ async def run_view_bench(*, pairs: int, browsers: int, as_json: bool, out: Path)
         alone = await _captures(rig, pairs, daemon)
         port = free_port()
         viewer = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "luvd", "view", "--config", str(rig.config_path), "--port", str(port),
-            stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
+            sys.executable,
+            "-m",
+            "luvd",
+            "view",
+            "--config",
+            str(rig.config_path),
+            "--port",
+            str(port),
+            stdout=asyncio.subprocess.DEVNULL,
+            stderr=asyncio.subprocess.DEVNULL,
         )
         try:
             await wait_for_port("127.0.0.1", port, timeout=30.0, procs=[viewer])
@@ -139,14 +153,23 @@ async def run_view_bench(*, pairs: int, browsers: int, as_json: bool, out: Path)
     published_fps = watched["live_published"] / watched["wall_s"]
     showable = cameras * min(published_fps / cameras, ViewerSettings().max_fps) * watched["wall_s"]
     result = {
-        "cycle_s": {"no_viewer": round(alone["cycle_s"], 4), "watched": round(watched["cycle_s"], 4),
-                    "stalled": round(stalled["cycle_s"], 4)},
-        "cycle_s_p95": {"no_viewer": alone["cycle_s_p95"], "watched": watched["cycle_s_p95"],
-                        "stalled": stalled["cycle_s_p95"]},
+        "cycle_s": {
+            "no_viewer": round(alone["cycle_s"], 4),
+            "watched": round(watched["cycle_s"], 4),
+            "stalled": round(stalled["cycle_s"], 4),
+        },
+        "cycle_s_p95": {
+            "no_viewer": alone["cycle_s_p95"],
+            "watched": watched["cycle_s_p95"],
+            "stalled": stalled["cycle_s_p95"],
+        },
         "cycle_ratio": round(watched["cycle_s"] / alone["cycle_s"], 3),
         "cycle_ratio_stalled": round(stalled["cycle_s"] / alone["cycle_s"], 3),
-        "daemon_cpu_pct": {"no_viewer": alone["cpu_pct"]["daemon"], "watched": watched["cpu_pct"]["daemon"],
-                           "stalled": stalled["cpu_pct"]["daemon"]},
+        "daemon_cpu_pct": {
+            "no_viewer": alone["cpu_pct"]["daemon"],
+            "watched": watched["cpu_pct"]["daemon"],
+            "stalled": stalled["cpu_pct"]["daemon"],
+        },
         "viewer_cpu_pct": {"watched": watched["cpu_pct"]["viewer"], "stalled": stalled["cpu_pct"]["viewer"]},
         "live_fps_per_browser": [round(n / watched["wall_s"], 2) for n in frames],
         "live_fps_published": round(published_fps, 2),
@@ -164,8 +187,15 @@ async def run_view_bench(*, pairs: int, browsers: int, as_json: bool, out: Path)
     if as_json:
         print(json.dumps(result, indent=2))
     else:
-        for key in ("cycle_s", "cycle_ratio", "cycle_ratio_stalled", "daemon_cpu_pct", "viewer_cpu_pct",
-                    "live_fps_published", "live_shown"):
+        for key in (
+            "cycle_s",
+            "cycle_ratio",
+            "cycle_ratio_stalled",
+            "daemon_cpu_pct",
+            "viewer_cpu_pct",
+            "live_fps_published",
+            "live_shown",
+        ):
             console.print(f"{key:>22}: {result[key]}")
         for target, ok in result["targets"].items():
             console.print(f"  {'PASS' if ok else 'MISS'}  {target}")

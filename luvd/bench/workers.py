@@ -48,9 +48,13 @@ def camera_shots(cfg: RigConfig, seed: int) -> dict[str, protocol.CameraShot]:
     """What the sim rig's daemon would send for a painted mixed scene: every camera, every UV exposure."""
     return {
         name: painted_shot(
-            generate_scene("mixed", seed, cam.width, cam.height), std_exposure=cam.std_exposure,
-            std_gain=cam.std_gain, uv_exposures=cam.uv_exposures, uv_gain=cam.uv_gain,
-            rng=np.random.default_rng(seed), t=1.0,
+            generate_scene("mixed", seed, cam.width, cam.height),
+            std_exposure=cam.std_exposure,
+            std_gain=cam.std_gain,
+            uv_exposures=cam.uv_exposures,
+            uv_gain=cam.uv_gain,
+            rng=np.random.default_rng(seed),
+            t=1.0,
         )
         for name, cam in cfg.cameras.items()
     }
@@ -75,9 +79,20 @@ class Workers:
             for name in self.names:
                 with self.log(name).open("ab") as log:
                     self.procs[name] = await asyncio.create_subprocess_exec(
-                        sys.executable, "-m", "luvd", "label", "--config", str(self.config), "--name", name,
-                        "--status-period", "0.2", "--inbox", str(self.inbox),
-                        stdout=log, stderr=asyncio.subprocess.STDOUT,
+                        sys.executable,
+                        "-m",
+                        "luvd",
+                        "label",
+                        "--config",
+                        str(self.config),
+                        "--name",
+                        name,
+                        "--status-period",
+                        "0.2",
+                        "--inbox",
+                        str(self.inbox),
+                        stdout=log,
+                        stderr=asyncio.subprocess.STDOUT,
                     )
         except BaseException:
             await self.__aexit__(None, None, None)
@@ -102,7 +117,9 @@ class Workers:
                 return await asyncio.wait_for(inbox.get(), min(1.0, max(0.0, deadline - time.monotonic())))
             except TimeoutError:
                 if time.monotonic() >= deadline:
-                    raise BenchError(f"{what} within {WAIT_S:.0f} s; the workers said:{self.tails(self.names)}") from None
+                    raise BenchError(
+                        f"{what} within {WAIT_S:.0f} s; the workers said:{self.tails(self.names)}"
+                    ) from None
 
 
 async def _sharing(workers: Workers, statuses: Inbox[Message]) -> None:
@@ -135,9 +152,15 @@ async def run_count(cfg: RigConfig, config: Path, count: int, pairs: int) -> dic
                 while sent < pairs and sent - len(done) < ahead:
                     sent += 1
                     message = protocol.PairMessage(
-                        pair_id=f"{count:08x}{sent:024x}", seq=sent, rig=cfg.rig, robot=robot, request_id=f"{robot}:{sent}",
-                        t_request=time.time(), t_published=time.time(),
-                        lights={n: {"role": light.role} for n, light in cfg.lights.items()}, cameras=scenes[sent % SCENES],
+                        pair_id=f"{count:08x}{sent:024x}",
+                        seq=sent,
+                        rig=cfg.rig,
+                        robot=robot,
+                        request_id=f"{robot}:{sent}",
+                        t_request=time.time(),
+                        t_published=time.time(),
+                        lights={n: {"role": light.role} for n, light in cfg.lights.items()},
+                        cameras=scenes[sent % SCENES],
                     )
                     await hub.put(message.key, message.encode(), congestion_control=zenoh.CongestionControl.BLOCK)
                 missing = sorted(set(range(1, sent + 1)) - done)

@@ -579,7 +579,13 @@ class OpenCVCamera(Camera):
             if source.kind is SourceKind.FILE:
                 native = cap.get(cv2.CAP_PROP_FPS)
                 if native > 0 and abs(native - self.fps) > 0.01 * self.fps:
-                    log.info("camera %r: %s was recorded at %.3g fps; replaying at %.3g", self.name, source.describe(), native, self.fps)
+                    log.info(
+                        "camera %r: %s was recorded at %.3g fps; replaying at %.3g",
+                        self.name,
+                        source.describe(),
+                        native,
+                        self.fps,
+                    )
             return period
         cfg = self.config
         # Width then height: V4L2 restarts the stream once both are set.

@@ -48,7 +48,9 @@ class CameraConfig(Section):
     fps: float = Field(default=30.0, gt=0, le=240)
     std_exposure: float = Field(default=100.0, gt=0)
     std_gain: float = Field(default=20.0, ge=0)
-    uv_exposures: list[float] = Field(default_factory=lambda: [100.0, 80.0, 60.0, 40.0, 20.0], min_length=1, max_length=16)
+    uv_exposures: list[float] = Field(
+        default_factory=lambda: [100.0, 80.0, 60.0, 40.0, 20.0], min_length=1, max_length=16
+    )
     uv_gain: float = Field(default=20.0, ge=0)
     #: Fixed white balance in kelvin; None leaves the camera's setting alone.
     white_balance_k: int | None = Field(default=4600, ge=1000, le=15000)

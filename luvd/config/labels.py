@@ -100,7 +100,9 @@ class LabelClass(Section):
         if self.on is not None and (self.cut is None or self.glow is None):
             raise invalid("on", "needs cut and glow as well: the border is unmixed by colour and cut like the rest")
         if self.peak_v and self.cut is None:
-            raise invalid("peak_v", "only applies with cut (the fraction of the local peak a pixel must reach), e.g. cut = 0.5")
+            raise invalid(
+                "peak_v", "only applies with cut (the fraction of the local peak a pixel must reach), e.g. cut = 0.5"
+            )
         return self
 
 

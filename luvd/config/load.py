@@ -32,7 +32,9 @@ def load_model(model: type[M], path: Path) -> M:
     except OSError as exc:
         raise ConfigError(str(path), [("(file)", f"cannot read it: {exc.strerror}")]) from None
     except UnicodeDecodeError as exc:
-        raise ConfigError(str(path), [("(file)", f"not UTF-8 text (byte {exc.start}); TOML files must be UTF-8")]) from None
+        raise ConfigError(
+            str(path), [("(file)", f"not UTF-8 text (byte {exc.start}); TOML files must be UTF-8")]
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -67,7 +69,10 @@ def _describe(model: type[BaseModel], err: Any) -> tuple[str, str]:
         return key, f"unknown key; valid keys here are: {valid}"
     if kind == "missing":
         if raw_loc and isinstance(raw_loc[-1], int):
-            return key, f"too few items (got {err.get('input')!r}); this one, item {raw_loc[-1]} counting from 0, is missing"
+            return (
+                key,
+                f"too few items (got {err.get('input')!r}); this one, item {raw_loc[-1]} counting from 0, is missing",
+            )
         return key, "required key is missing"
     if kind == "string_pattern_mismatch" and ctx.get("pattern") == NAME_PATTERN:
         return key, (

@@ -36,12 +36,14 @@ class RigConfig(Section):
                 f"needs at least one plug with role {' and '.join(repr(r) for r in sorted(missing))}",
             )
         if not self.cameras:
-            raise invalid("cameras", "needs at least one camera, e.g. [cameras.cam0] with driver = \"sim\"")
+            raise invalid("cameras", 'needs at least one camera, e.g. [cameras.cam0] with driver = "sim"')
         seen: dict[tuple[str, int], str] = {}
         for name, light in self.lights.items():
             where = (light.host, light.port)
             if where in seen:
-                raise invalid(f"lights.{name}.port", f"{light.host}:{light.port} is already used by light {seen[where]!r}")
+                raise invalid(
+                    f"lights.{name}.port", f"{light.host}:{light.port} is already used by light {seen[where]!r}"
+                )
             seen[where] = name
         if self.capture.default_deadline_ms > self.capture.max_deadline_ms:
             raise invalid("capture.default_deadline_ms", "must not exceed capture.max_deadline_ms")

@@ -34,5 +34,7 @@ class SimConfig(Section):
 
     def latency_s(self, role: str) -> tuple[float, float]:
         """The relay latency range for a light of this role, in seconds."""
-        ms = self.uv_relay_latency_ms if role == "uv" and self.uv_relay_latency_ms is not None else self.relay_latency_ms
+        ms = (
+            self.uv_relay_latency_ms if role == "uv" and self.uv_relay_latency_ms is not None else self.relay_latency_ms
+        )
         return (ms[0] / 1000.0, ms[1] / 1000.0)

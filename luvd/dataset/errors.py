@@ -69,9 +69,13 @@ _UNWRITABLE = frozenset({errno.EACCES, errno.EPERM, errno.EROFS})
 def write_error(path: Path | str, err: OSError) -> DatasetWriteError:
     """The dataset error for an ``OSError`` raised while writing ``path``."""
     if err.errno in _DISK_FULL:
-        return DiskFullError(path, err, "free space on that filesystem (or raise the quota); the record can be added again")
+        return DiskFullError(
+            path, err, "free space on that filesystem (or raise the quota); the record can be added again"
+        )
     if err.errno in _UNWRITABLE:
         return UnwritableError(
-            path, err, "make the directory writable by this user (check permissions and that it is not mounted read-only)"
+            path,
+            err,
+            "make the directory writable by this user (check permissions and that it is not mounted read-only)",
         )
     return DatasetWriteError(path, err, "check the storage device; the record can be added again")

@@ -117,8 +117,10 @@ def _classes(sidecars: list[dict[str, Any]]) -> dict[str, Any]:
     for sidecar in sidecars:
         for cam in sidecar["cameras"].values():
             for name, entry in cam["classes"].items():
-                c = result.setdefault(name, {"kind": entry["kind"], "images": 0, "present": 0, "area_px": 0,
-                                             "keypoints": 0, "count_failed": 0})
+                c = result.setdefault(
+                    name,
+                    {"kind": entry["kind"], "images": 0, "present": 0, "area_px": 0, "keypoints": 0, "count_failed": 0},
+                )
                 c["images"] += 1
                 c["present"] += entry["area"] > 0
                 c["area_px"] += entry["area"]
@@ -151,7 +153,9 @@ def _iso(t: float) -> str:
 def _warnings(root: Path, scan: IndexScan) -> list[str]:
     warnings = []
     if scan.torn_bytes:
-        warnings.append(f"{layout.INDEX}: a torn last line of {scan.torn_bytes} bytes (a write cut short); the next writer drops it")
+        warnings.append(
+            f"{layout.INDEX}: a torn last line of {scan.torn_bytes} bytes (a write cut short); the next writer drops it"
+        )
     referenced = {e.path for r in scan.records for e in r.files}
     temps, stray = 0, 0
     pairs_dir = root / layout.PAIRS
@@ -164,7 +168,9 @@ def _warnings(root: Path, scan: IndexScan) -> list[str]:
     if temps:
         warnings.append(f"{temps} temporary file(s) of an interrupted write; the next writer removes them")
     if stray:
-        warnings.append(f"{stray} file(s) no index line names (a commit cut short, or a writer at work); ignored by readers")
+        warnings.append(
+            f"{stray} file(s) no index line names (a commit cut short, or a writer at work); ignored by readers"
+        )
     return warnings
 
 
@@ -180,14 +186,18 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  time {t['first_utc']} .. {t['last_utc']} ({t['span_s']:.0f} s)")
     for robot, r in s["robots"].items():
         gaps = f", {r['seq_missing']} seq missing" if r["seq_missing"] else ""
-        lines.append(f"  robot {robot}: {r['pairs']} pairs, {r['labelled']} labelled, seq {r['seq_first']}..{r['seq_last']}{gaps}")
+        lines.append(
+            f"  robot {robot}: {r['pairs']} pairs, {r['labelled']} labelled, seq {r['seq_first']}..{r['seq_last']}{gaps}"
+        )
     for cam, n in s["cameras"].items():
         lines.append(f"  camera {cam}: {n} pairs")
     for name, c in s["classes"].items():
         extra = f", {c['keypoints']} keypoints, count wrong on {c['count_failed']}" if c["kind"] == "keypoints" else ""
         lines.append(f"  class {name} ({c['kind']}): found on {c['present']} of {c['images']} images{extra}")
     for lab in s["labellers"]:
-        lines.append(f"  labels by {lab['labeller_version']} thresholds {lab['threshold_hash']} hdr {lab['hdr']}: {lab['pairs']} pairs")
+        lines.append(
+            f"  labels by {lab['labeller_version']} thresholds {lab['threshold_hash']} hdr {lab['hdr']}: {lab['pairs']} pairs"
+        )
     for w in s["warnings"]:
         lines.append(f"  warning: {w}")
     for b in s["bad_index_lines"]:

@@ -162,7 +162,8 @@ class Item:
             image = image.reshape(shape)  # H x W x 1 is stored as a greyscale PNG
         if image.shape != shape or str(image.dtype) != info["dtype"]:
             raise CorruptFileError(
-                self.directory / info["file"], f"decodes to {image.shape} {image.dtype}, pair.json says {shape} {info['dtype']}"
+                self.directory / info["file"],
+                f"decodes to {image.shape} {image.dtype}, pair.json says {shape} {info['dtype']}",
             )
         return image
 

@@ -78,7 +78,9 @@ def pair_draft(pair: protocol.PairMessage, *, mapper: Mapper = map) -> Draft:
             "uv": [_image_entry(name, image) for name, image in zip(uv_names, shot.uv)],
         }
     files[layout.PAIR_JSON] = _dump(_pair_sidecar(pair, images))
-    return Draft(layout.KIND_PAIR, pair.pair_id, pair.seq, pair.robot, pair.rig, float(pair.t_published), directory, files)
+    return Draft(
+        layout.KIND_PAIR, pair.pair_id, pair.seq, pair.robot, pair.rig, float(pair.t_published), directory, files
+    )
 
 
 def labels_draft(labels: protocol.LabelMessage) -> Draft:
@@ -100,7 +102,14 @@ def labels_draft(labels: protocol.LabelMessage) -> Draft:
         }
     files[layout.LABELS_JSON] = _dump(_labels_sidecar(labels, cameras))
     return Draft(
-        layout.KIND_LABELS, labels.pair_id, labels.seq, labels.robot, labels.rig, float(labels.t_labelled), directory, files
+        layout.KIND_LABELS,
+        labels.pair_id,
+        labels.seq,
+        labels.robot,
+        labels.rig,
+        float(labels.t_labelled),
+        directory,
+        files,
     )
 
 

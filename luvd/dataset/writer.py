@@ -233,7 +233,9 @@ class DatasetWriter:
             return []
         new_dirs_in = [parent for draft in drafts for parent in make_dirs(self.root, draft.dir)]
         commit_many(
-            [(self.root / d.dir, d.files) for d in drafts], executor=self._writers, new_dirs_in=list(dict.fromkeys(new_dirs_in))
+            [(self.root / d.dir, d.files) for d in drafts],
+            executor=self._writers,
+            new_dirs_in=list(dict.fromkeys(new_dirs_in)),
         )
         records = [
             Record(
@@ -267,7 +269,9 @@ class DatasetWriter:
 
     def _check_open(self) -> None:
         if self._lock_fd is None:
-            raise DatasetError(f"{self.root}: the dataset writer is not open; call open() or use it as a context manager")
+            raise DatasetError(
+                f"{self.root}: the dataset writer is not open; call open() or use it as a context manager"
+            )
 
     def _create_root(self) -> None:
         try:
@@ -342,7 +346,9 @@ class DatasetWriter:
             except OSError as exc:
                 raise write_error(path, exc) from None
         elif scan.torn_bytes:
-            log.warning("%s: dropping a torn last line of %d bytes (a write cut short by a crash)", path, scan.torn_bytes)
+            log.warning(
+                "%s: dropping a torn last line of %d bytes (a write cut short by a crash)", path, scan.torn_bytes
+            )
             try:
                 os.truncate(path, scan.good_size)
                 _fsync_file(path)
@@ -360,8 +366,13 @@ class DatasetWriter:
                 if problems:
                     self.bad.extend(problems)
                     for p in problems:
-                        log.error("%s: index line %d names %s, which is %s; the record is ignored until it is"
-                                  " added again", self.root, p.line, p.path, p.problem)
+                        log.error(
+                            "%s: index line %d names %s, which is %s; the record is ignored until it is added again",
+                            self.root,
+                            p.line,
+                            p.path,
+                            p.problem,
+                        )
                     continue
                 target[pair_id] = record
         for record in self._pairs.values():

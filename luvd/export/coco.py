@@ -110,7 +110,9 @@ def _document(part: Dataset, categories: list[dict[str, Any]]) -> dict[str, Any]
     }
 
 
-def _annotation(item: Item, camera: str, cls: str, category: dict[str, Any], image_id: int, ann_id: int) -> dict[str, Any]:
+def _annotation(
+    item: Item, camera: str, cls: str, category: dict[str, Any], image_id: int, ann_id: int
+) -> dict[str, Any]:
     mask = np.asfortranarray((item.mask(camera, cls) > 0).astype(np.uint8))
     encoded = rle.encode(mask)
     ann: dict[str, Any] = {

@@ -17,14 +17,21 @@ def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     """Register ``luvd export`` with its two formats."""
     p = sub.add_parser("export", help="export a dataset for other trainers: COCO JSON or per-class mask folders")
     formats = p.add_subparsers(metavar="FORMAT")
-    for name, what in (("coco", "COCO instances JSON with RLE masks and keypoints"), ("masks", "per-class PNG mask folders")):
+    for name, what in (
+        ("coco", "COCO instances JSON with RLE masks and keypoints"),
+        ("masks", "per-class PNG mask folders"),
+    ):
         f = formats.add_parser(name, help=what)
         f.add_argument("dir", type=Path, metavar="DIR", help="a luvd dataset directory (luvd store --out)")
         f.add_argument("--out", type=Path, help=f"where to write (default: DIR/exports/{name})")
         f.add_argument("--split", default="0.8,0.1,0.1", help="train,val,test fractions by pair (default 0.8,0.1,0.1)")
         f.add_argument("--seed", type=int, default=0, help="which pairs go to which split (default 0)")
         if name == "coco":
-            f.add_argument("--config", type=Path, help="rig TOML whose [labels] name the categories (default: the dataset's classes)")
+            f.add_argument(
+                "--config",
+                type=Path,
+                help="rig TOML whose [labels] name the categories (default: the dataset's classes)",
+            )
         f.set_defaults(run=_run, format=name)
 
 

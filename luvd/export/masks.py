@@ -26,7 +26,9 @@ from ..dataset.reader import Dataset
 from .splits import ExportError, named_splits
 
 
-def masks_export(ds: Dataset, out: Path, *, fractions: Sequence[float] = (0.8, 0.1, 0.1), seed: int = 0) -> dict[str, int]:
+def masks_export(
+    ds: Dataset, out: Path, *, fractions: Sequence[float] = (0.8, 0.1, 0.1), seed: int = 0
+) -> dict[str, int]:
     """Write the folders; returns the number of images per split."""
     splits = named_splits(ds, fractions, seed)
     if not splits:

@@ -61,11 +61,18 @@ __all__ = [
 
 #: What the shipped rules must reach on the simulated scenes.
 TARGETS: dict[str, float] = {
-    "iou_towel": 0.95, "iou_towel_corner": 0.95, "iou_cable": 0.95, "iou_needle": 0.90, "kp_err_px": 2.0,
+    "iou_towel": 0.95,
+    "iou_towel_corner": 0.95,
+    "iou_cable": 0.95,
+    "iou_needle": 0.90,
+    "kp_err_px": 2.0,
 }
 #: JSON field for each class's IoU.
 IOU_FIELDS: dict[str, str] = {
-    "towel": "iou_towel", "towel_corner": "iou_towel_corner", "cable": "iou_cable", "needle": "iou_needle",
+    "towel": "iou_towel",
+    "towel_corner": "iou_towel_corner",
+    "cable": "iou_cable",
+    "needle": "iou_needle",
 }
 #: Scene regions that must never carry a label.
 DISTRACTORS = ("lookalike_block", "lookalike_ball", "white_cloth", "paper", "dark_object", "occluder", "dark_cloth")
@@ -129,9 +136,7 @@ class SceneScore:
 def score_scene(scene: Scene, labels: LabelSet, match_px: float = MATCH_PX) -> SceneScore:
     """Score one scene's labels: IoU per class, keypoints, distractors."""
     ious = {cls: iou(labels.classes[cls].mask, truth) for cls, truth in scene.masks.items() if cls in labels.classes}
-    stray = {
-        name: int(cv2.countNonZero(c.mask)) for name, c in labels.classes.items() if name not in scene.masks
-    }
+    stray = {name: int(cv2.countNonZero(c.mask)) for name, c in labels.classes.items() if name not in scene.masks}
     kp = None
     corners = labels.classes.get("towel_corner")
     if corners is not None and "towel_corner" in scene.masks:
@@ -164,7 +169,9 @@ def uv_exposures(rig: RigConfig) -> tuple[float, ...]:
     return tuple(e / exps[0] for e in exps)
 
 
-def render_uv(scene: Scene, exposures: Iterable[float], rng: np.random.Generator) -> tuple[np.ndarray, list[np.ndarray]]:
+def render_uv(
+    scene: Scene, exposures: Iterable[float], rng: np.random.Generator
+) -> tuple[np.ndarray, list[np.ndarray]]:
     """The std frame (white lamp on) and one UV frame per exposure (white lamp off, a little room light)."""
     look = {"ambient": AMBIENT, "gain": GAIN, "noise": NOISE, "rng": rng}
     std = render(scene, white=1.0, uv=0.0, exposure=1.0, **look)
@@ -283,16 +290,20 @@ def evaluate(
         "summary": head,
         "targets": dict(TARGETS),
         "met": _verdict(head),
-        "tasks": {
-            task: {**_summary(v), "scenes": [s.to_json() for s in v]} for task, v in run.single.items()
-        },
+        "tasks": {task: {**_summary(v), "scenes": [s.to_json() for s in v]} for task, v in run.single.items()},
         "hdr": {"method": rig.labels.hdr, **_summary(fused), "met": _verdict(_summary(fused))},
         "label_ms_p50": round(float(np.median([s.label_ms for s in single])), 2),
     }
     if hdr_scenes:
         report["hdr_scenes"] = hdr_comparison(
-            rig.labels, tasks=tasks, seeds=range(seed, seed + scenes), width=width, height=height, exposures=exposures,
-            leak=rig.labels.leak_for(camera), paints=paints,
+            rig.labels,
+            tasks=tasks,
+            seeds=range(seed, seed + scenes),
+            width=width,
+            height=height,
+            exposures=exposures,
+            leak=rig.labels.leak_for(camera),
+            paints=paints,
         )
     report["ok"] = all(v is not False for v in report["met"].values())
     report["elapsed_s"] = round(time.perf_counter() - t0, 2)
@@ -329,8 +340,10 @@ def hdr_comparison(
             scene = generate_scene(task, s, width, height, paints=paints, glow_range=glow_range)
             std, frames = render_uv(scene, exposures, _rng(task, s))
             singles = [_mean_iou(scene, labeller.label(f, std)) for f in frames]
-            fused = {m: _mean_iou(scene, labeller.label(f.fuse(frames, exposures), std, over=f.over))
-                     for m, f in fusers.items()}
+            fused = {
+                m: _mean_iou(scene, labeller.label(f.fuse(frames, exposures), std, over=f.over))
+                for m, f in fusers.items()
+            }
             rows.append({"task": task, "seed": s, "single": singles, "fused": fused})
     single = np.array([r["single"] for r in rows])  # scenes x exposures
     fixed = int(np.argmax(single.mean(axis=0)))
@@ -364,7 +377,8 @@ def _mean_iou(scene: Scene, labels: LabelSet) -> float:
 def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd eval-labels`` on the CLI's subcommand parser."""
     p = sub.add_parser(
-        "eval-labels", help="score label rules against ground truth: simulated scenes, or a pair folder's (--dir)",
+        "eval-labels",
+        help="score label rules against ground truth: simulated scenes, or a pair folder's (--dir)",
         description="Without --dir, render simulated scenes and score --config's rules on them. With --dir DIR "
         "--labels OUT --gt-classes CLASS=ID,..., score the labels luvd label --dir wrote into OUT against DIR's "
         "NAME_gt.png (and NAME_kp.json for keypoints).",
@@ -375,10 +389,18 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
     p.add_argument("--dir", type=Path, default=None, help="a pair folder with ground truth (NAME_gt.png)")
     p.add_argument("--labels", type=Path, default=None, help="the labels of --dir, from luvd label --dir --out")
-    p.add_argument("--gt-classes", default=None, metavar="CLASS=ID,...",
-                   help="which ground-truth id is which class; CLASS=ID+ID for a union (towel=1+2)")
-    p.add_argument("--match-px", type=float, default=MATCH_PX,
-                   help=f"a keypoint further than this from every true one is false (default {MATCH_PX:g})")
+    p.add_argument(
+        "--gt-classes",
+        default=None,
+        metavar="CLASS=ID,...",
+        help="which ground-truth id is which class; CLASS=ID+ID for a union (towel=1+2)",
+    )
+    p.add_argument(
+        "--match-px",
+        type=float,
+        default=MATCH_PX,
+        help=f"a keypoint further than this from every true one is false (default {MATCH_PX:g})",
+    )
     p.set_defaults(run=_run)
 
 
@@ -411,8 +433,14 @@ def _run_folder(args: argparse.Namespace) -> int:
     for col in ("class", "IoU pooled", "IoU per image", "false pos / true area", "false neg / true area", "images"):
         table.add_column(col)
     for cls, c in report["classes"].items():
-        table.add_row(cls, _fmt(c["iou"], 4), _fmt(c["iou_mean"], 4), _fmt(c["fp_ratio"], 4), _fmt(c["fn_ratio"], 4),
-                      str(c["images"]))
+        table.add_row(
+            cls,
+            _fmt(c["iou"], 4),
+            _fmt(c["iou_mean"], 4),
+            _fmt(c["fp_ratio"], 4),
+            _fmt(c["fn_ratio"], 4),
+            str(c["images"]),
+        )
     console = Console()
     console.print(table)
     for cls, k in report["keypoints"].items():
@@ -434,15 +462,26 @@ def _print_report(report: dict[str, Any]) -> None:
 
     console = Console()
     table = Table(title=f"luvd eval-labels: rig {report['rig']}, rules {report['threshold_hash']}")
-    cols = ("task", "IoU towel", "IoU corners", "IoU cable", "IoU needle", "kp err px", "kp miss/extra",
-            "distractor px")
+    cols = (
+        "task",
+        "IoU towel",
+        "IoU corners",
+        "IoU cable",
+        "IoU needle",
+        "kp err px",
+        "kp miss/extra",
+        "distractor px",
+    )
     for col in cols:
         table.add_column(col)
 
     def row(name: str, s: Mapping[str, Any]) -> None:
         table.add_row(
-            name, *(_fmt(s[key]) for key in IOU_FIELDS.values()), _fmt(s["kp_err_px"], 2),
-            f"{s['kp_missing']}/{s['kp_extra']}", str(s["distractor_px"]),
+            name,
+            *(_fmt(s[key]) for key in IOU_FIELDS.values()),
+            _fmt(s["kp_err_px"], 2),
+            f"{s['kp_missing']}/{s['kp_extra']}",
+            str(s["distractor_px"]),
         )
 
     for task, s in report["tasks"].items():

@@ -44,7 +44,9 @@ def parse_gt_classes(text: str) -> dict[str, tuple[int, ...]]:
         except ValueError:
             values = ()
         if not sep or not name.strip() or not values or not all(1 <= v <= 255 for v in values):
-            raise PairFolderError(f"--gt-classes {item!r}: expected CLASS=ID or CLASS=ID+ID with ids 1-255, e.g. cable=2")
+            raise PairFolderError(
+                f"--gt-classes {item!r}: expected CLASS=ID or CLASS=ID+ID with ids 1-255, e.g. cable=2"
+            )
         out[name.strip()] = values
     if not out:
         raise PairFolderError("--gt-classes names no class; e.g. --gt-classes towel_corner=1,cable=2,needle=3")
@@ -54,7 +56,9 @@ def parse_gt_classes(text: str) -> dict[str, tuple[int, ...]]:
 def _mask(path: Path, shape: tuple[int, int]) -> np.ndarray:
     image = read_image(path)  # a mask PNG may be 1-bit: read as any image
     if image.shape[:2] != shape:
-        raise PairFolderError(f"{path}: {image.shape[1]}x{image.shape[0]} but the ground truth is {shape[1]}x{shape[0]}")
+        raise PairFolderError(
+            f"{path}: {image.shape[1]}x{image.shape[0]} but the ground truth is {shape[1]}x{shape[0]}"
+        )
     return image.max(axis=2) > 127
 
 
@@ -72,7 +76,9 @@ def score_folder(
     for pair in pairs:
         meta_path = labels / f"{pair.name}_labels.json"
         if not meta_path.is_file():
-            raise PairFolderError(f"{meta_path}: no labels for pair {pair.name!r}; run luvd label --dir {directory} --out {labels}")
+            raise PairFolderError(
+                f"{meta_path}: no labels for pair {pair.name!r}; run luvd label --dir {directory} --out {labels}"
+            )
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
         label_ms.append(float(meta.get("label_ms", 0.0)))
         ids = read_ids(pair.gt())
@@ -107,13 +113,18 @@ def score_folder(
             "iou_mean": round(float(np.mean(per_image[cls])), 4) if per_image[cls] else None,
             "fp_ratio": round(s["fp"] / s["gt"], 4) if s["gt"] else None,
             "fn_ratio": round(s["fn"] / s["gt"], 4) if s["gt"] else None,
-            "gt_px": s["gt"], "label_px": s["pred"], "images": len(per_image[cls]),
+            "gt_px": s["gt"],
+            "label_px": s["pred"],
+            "images": len(per_image[cls]),
         }
     keypoints = {}
     for cls, k in kp.items():
         d = np.asarray(k["distances"], np.float64)
         keypoints[cls] = {
-            "matched": int(d.size), "missing": k["missing"], "false": k["extra"], "images": k["images"],
+            "matched": int(d.size),
+            "missing": k["missing"],
+            "false": k["extra"],
+            "images": k["images"],
             "false_per_30_images": round(30.0 * k["extra"] / k["images"], 2),
             "err_px_mean": round(float(d.mean()), 3) if d.size else None,
             "err_px_p95": round(float(np.percentile(d, 95)), 3) if d.size else None,
@@ -121,7 +132,12 @@ def score_folder(
         }
     ms = sorted(label_ms)
     return {
-        "dir": str(directory), "labels": str(labels), "pairs": len(pairs),
-        "gt_classes": {c: list(v) for c, v in gt_classes.items()}, "classes": classes, "keypoints": keypoints,
-        "match_px": match_px, "label_ms_p50": round(ms[len(ms) // 2], 3) if ms else None,
+        "dir": str(directory),
+        "labels": str(labels),
+        "pairs": len(pairs),
+        "gt_classes": {c: list(v) for c, v in gt_classes.items()},
+        "classes": classes,
+        "keypoints": keypoints,
+        "match_px": match_px,
+        "label_ms_p50": round(ms[len(ms) // 2], 3) if ms else None,
     }

@@ -73,22 +73,37 @@ def _label(job: _Job) -> dict[str, Any]:
     for name, label in result.classes.items():
         write_png(job.out / f"{job.pair.name}_{name}.png", label.mask, bilevel=True)
         classes[name] = {
-            "kind": label.kind, "area": label.area, "bbox": None if label.bbox is None else list(label.bbox),
-            "keypoints": [[round(x, 3), round(y, 3)] for x, y in label.keypoints], "count_ok": label.count_ok,
-            "contrast": round(label.contrast, 3), "saturated": round(label.saturated, 4),
+            "kind": label.kind,
+            "area": label.area,
+            "bbox": None if label.bbox is None else list(label.bbox),
+            "keypoints": [[round(x, 3), round(y, 3)] for x, y in label.keypoints],
+            "count_ok": label.count_ok,
+            "contrast": round(label.contrast, 3),
+            "saturated": round(label.saturated, 4),
         }
     body = {
-        "pair": job.pair.name, "labeller_version": __version__, "threshold_hash": labeller.threshold_hash,
-        "hdr": fuser.method, "shape": [int(uv.shape[0]), int(uv.shape[1])],
-        "exposures": [e for e in exposures], "leak": labeller.leak is not None,
-        "read_fuse_ms": round(fuse_ms, 3), "label_ms": round(result.ms, 3), "classes": classes,
+        "pair": job.pair.name,
+        "labeller_version": __version__,
+        "threshold_hash": labeller.threshold_hash,
+        "hdr": fuser.method,
+        "shape": [int(uv.shape[0]), int(uv.shape[1])],
+        "exposures": [e for e in exposures],
+        "leak": labeller.leak is not None,
+        "read_fuse_ms": round(fuse_ms, 3),
+        "label_ms": round(result.ms, 3),
+        "classes": classes,
     }
     (job.out / f"{job.pair.name}_labels.json").write_text(json.dumps(body, indent=1))
     return body
 
 
 def label_folder(
-    directory: Path, labels: LabelConfig, out: Path, *, camera: str | None, workers: int | None = None,
+    directory: Path,
+    labels: LabelConfig,
+    out: Path,
+    *,
+    camera: str | None,
+    workers: int | None = None,
     progress: bool = False,
 ) -> dict[str, Any]:
     """Label every pair of ``directory`` into ``out``; returns a summary, JSON-ready.
@@ -120,8 +135,14 @@ def label_folder(
                     bar.advance(task)
     ms = sorted(d["label_ms"] for d in done)
     return {
-        "dir": str(directory), "out": str(out), "pairs": len(done), "workers": workers, "camera": camera,
-        "leak": bool(done and done[0]["leak"]), "classes": list(labels.classes),
-        "threshold_hash": labels.threshold_hash(), "label_ms_p50": ms[len(ms) // 2] if ms else None,
+        "dir": str(directory),
+        "out": str(out),
+        "pairs": len(done),
+        "workers": workers,
+        "camera": camera,
+        "leak": bool(done and done[0]["leak"]),
+        "classes": list(labels.classes),
+        "threshold_hash": labels.threshold_hash(),
+        "label_ms_p50": ms[len(ms) // 2] if ms else None,
         "elapsed_s": round(time.perf_counter() - t0, 2),
     }

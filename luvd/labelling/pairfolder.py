@@ -135,7 +135,9 @@ def read_ids(path: Path) -> np.ndarray:
     if image is None:
         raise PairFolderError(f"{path}: not an image OpenCV can decode (expected a PNG)")
     if image.ndim != 2 or image.dtype != np.uint8:
-        raise PairFolderError(f"{path}: ground truth must be a single-channel 8-bit PNG of class ids, got {image.shape} {image.dtype}")
+        raise PairFolderError(
+            f"{path}: ground truth must be a single-channel 8-bit PNG of class ids, got {image.shape} {image.dtype}"
+        )
     return image
 
 

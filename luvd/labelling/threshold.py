@@ -147,7 +147,9 @@ class Labeller:
                 raise ValueError("this labeller subtracts the UV lamps' leak, predicted from the std image: pass std")
             _check_image("std image", std)
             if std.shape != uv.shape:
-                raise ValueError(f"the std image is {std.shape[1]}x{std.shape[0]} but the UV image {uv.shape[1]}x{uv.shape[0]}")
+                raise ValueError(
+                    f"the std image is {std.shape[1]}x{std.shape[0]} but the UV image {uv.shape[1]}x{uv.shape[0]}"
+                )
             uv = self.glow(uv, std)
         hsv, h, s, v = self._buffers(uv.shape)
         cv2.cvtColor(uv, cv2.COLOR_BGR2HSV, dst=hsv)
@@ -526,9 +528,7 @@ def _centroid(mask: np.ndarray, c: np.ndarray, rect: tuple[int, int, int, int]) 
     return (x + m["m10"] / max(m["m00"], 1e-9), y + m["m01"] / max(m["m00"], 1e-9))
 
 
-def _quality(
-    mask: np.ndarray, area: int, bbox: tuple[int, int, int, int] | None, image: _Image
-) -> tuple[float, float]:
+def _quality(mask: np.ndarray, area: int, bbox: tuple[int, int, int, int] | None, image: _Image) -> tuple[float, float]:
     """Fluorescence contrast and clipped fraction, looking only inside the label's box."""
     if area == 0 or bbox is None:
         return 1.0, 0.0

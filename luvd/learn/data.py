@@ -179,7 +179,9 @@ def summarize(ds: Dataset, *, pairs: int | None = None, camera: str | None = Non
             counts[name] = counts.get(name, 0) + 1
     if not have_camera:
         known = sorted({c for item in items for c in item.cameras})
-        raise CameraMissingError(f"{ds.root}: no labelled pair has camera {cam!r}; use --camera with one of {', '.join(known)}")
+        raise CameraMissingError(
+            f"{ds.root}: no labelled pair has camera {cam!r}; use --camera with one of {', '.join(known)}"
+        )
     if have_camera < len(items):
         raise CameraMissingError(
             f"{ds.root}: only {have_camera} of {len(items)} labelled pairs have labels on camera {cam!r};"
@@ -187,7 +189,9 @@ def summarize(ds: Dataset, *, pairs: int | None = None, camera: str | None = Non
         )
     classes = tuple(ClassSpec(n, k) for n, k in order.items() if counts[n] == have_camera)
     if not classes:
-        raise ClassMissingError(f"{ds.root}: no class is labelled on every pair of camera {cam!r}; relabel with one label config")
+        raise ClassMissingError(
+            f"{ds.root}: no class is labelled on every pair of camera {cam!r}; relabel with one label config"
+        )
     return DatasetSummary(
         root=ds.root,
         pairs=len(items) if pairs is None else pairs,
@@ -252,8 +256,13 @@ def sample_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
     return np.random.default_rng([int(seed) & 0xFFFFFFFF, int(epoch), int(index)])
 
 
-def draw_affine(rng: np.random.Generator, src_shape: tuple[int, int], size: int, aug: Augment,
-                centre: tuple[float, float] | None = None) -> np.ndarray:
+def draw_affine(
+    rng: np.random.Generator,
+    src_shape: tuple[int, int],
+    size: int,
+    aug: Augment,
+    centre: tuple[float, float] | None = None,
+) -> np.ndarray:
     """A 2x3 matrix mapping source pixels to a ``size x size`` crop (``cv2.warpAffine`` convention).
 
     The crop's centre is ``centre`` (a pixel ``(x, y)``) when given, else
@@ -398,7 +407,9 @@ class LuvSamples(torch.utils.data.Dataset):
         rng = sample_rng(self.seed, self.epoch, index)
         centre = self._focus(labels, rng) if rng.random() < self.augment.focus else None
         matrix = draw_affine(rng, image.shape[:2], self.size, self.augment, centre=centre)
-        out = cv2.warpAffine(image, matrix, (self.size, self.size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        out = cv2.warpAffine(
+            image, matrix, (self.size, self.size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+        )
         out = adjust_brightness(out, rng, self.augment.brightness)
         targets = self._targets(labels, (self.size, self.size), matrix)
         if self.task == "seg" and self.augment.paint_cast > 0 and rng.random() < 0.5:
@@ -472,7 +483,9 @@ class LuvSamples(torch.utils.data.Dataset):
                     # Resampled as the image is, so a target pixel holds the share of it the
                     # object covers: nearest-neighbour would move a thin needle's edge by up
                     # to half a pixel from where the blurred image puts it.
-                    warped = cv2.warpAffine(label, matrix, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+                    warped = cv2.warpAffine(
+                        label, matrix, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+                    )
                     np.multiply(warped, 1.0 / 255.0, out=out[i], casting="unsafe")
         return out
 

@@ -345,8 +345,19 @@ def evaluate(
         "ok": all(v is not False for v in summary["targets"].values()),
         "classes": summary["classes"],
         "model": _model_summary(net, model_path),
-        "dataset": {"path": str(ds.root), "camera": camera, "pairs": len(ds), "labelled": len(items), "labels_by": sources},
-        "settings": {"threshold": threshold, "match_px": match_px, "min_distance": min_distance, "min_blob_px": min_blob_px},
+        "dataset": {
+            "path": str(ds.root),
+            "camera": camera,
+            "pairs": len(ds),
+            "labelled": len(items),
+            "labels_by": sources,
+        },
+        "settings": {
+            "threshold": threshold,
+            "match_px": match_px,
+            "min_distance": min_distance,
+            "min_blob_px": min_blob_px,
+        },
         "paper": PAPER,
         "elapsed_s": round(time.perf_counter() - t0, 2),
     }
@@ -354,8 +365,14 @@ def evaluate(
 
 
 def _score_item(
-    scores: Scores, net: Model, it: Item, camera: str, probs: np.ndarray,
-    threshold: float, min_distance: int, min_blob_px: int,
+    scores: Scores,
+    net: Model,
+    it: Item,
+    camera: str,
+    probs: np.ndarray,
+    threshold: float,
+    min_distance: int,
+    min_blob_px: int,
 ) -> None:
     for k, cls in enumerate(net.classes):
         kind = scores.classes[cls].kind
@@ -436,8 +453,13 @@ def _rows(report: dict[str, Any]) -> Iterator[tuple[str, ...]]:
     for cls, c in report["classes"].items():
         kp = f"{_fmt(c.get('kp_err_px'), 2)} ({c['kp_missed']}/{c['kp_extra']})" if "kp_missed" in c else "-"
         yield (
-            cls, _fmt(c["iou"]), _fmt(c["iou_mean_per_image"]), _fmt(minimum.get(cls), 2),
-            _fmt(report["paper"]["iou"].get(cls), 3), kp, f"{c['present']}/{c['images']}",
+            cls,
+            _fmt(c["iou"]),
+            _fmt(c["iou_mean_per_image"]),
+            _fmt(minimum.get(cls), 2),
+            _fmt(report["paper"]["iou"].get(cls), 3),
+            kp,
+            f"{c['present']}/{c['images']}",
         )
 
 
@@ -461,4 +483,6 @@ def _print_report(report: dict[str, Any]) -> None:
         f"model trained on labels of rules {', '.join(m['threshold_hashes'] or []) or 'unknown'}"
     )
     if report["trained_on_this_dataset"]:
-        console.print("[yellow]the model was trained on this dataset: these are training scores, not test scores[/yellow]")
+        console.print(
+            "[yellow]the model was trained on this dataset: these are training scores, not test scores[/yellow]"
+        )

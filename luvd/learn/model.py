@@ -66,8 +66,9 @@ class UNet(nn.Module):
     ``N x out_channels x H x W``.
     """
 
-    def __init__(self, in_channels: int = 3, out_channels: int = 1, *, depth: int = recipe.DEPTH,
-                 base: int = recipe.BASE) -> None:
+    def __init__(
+        self, in_channels: int = 3, out_channels: int = 1, *, depth: int = recipe.DEPTH, base: int = recipe.BASE
+    ) -> None:
         super().__init__()
         if not 1 <= depth <= 6:
             raise ValueError(f"depth must be 1 to 6, got {depth}")
@@ -77,7 +78,9 @@ class UNet(nn.Module):
         self.depth = depth
         self.encoder = nn.ModuleList([_Block(in_channels, widths[0])])
         self.encoder.extend(_Block(widths[i], widths[i + 1]) for i in range(depth))
-        self.up = nn.ModuleList(nn.ConvTranspose2d(widths[i + 1], widths[i], 2, stride=2) for i in reversed(range(depth)))
+        self.up = nn.ModuleList(
+            nn.ConvTranspose2d(widths[i + 1], widths[i], 2, stride=2) for i in reversed(range(depth))
+        )
         self.decoder = nn.ModuleList(_Block(2 * widths[i], widths[i]) for i in reversed(range(depth)))
         self.head = nn.Conv2d(widths[0], out_channels, 1)
 
@@ -154,8 +157,15 @@ class Model:
     card: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def new(cls, task: Task, classes: list[str], *, depth: int = recipe.DEPTH, base: int = recipe.BASE,
-            card: dict[str, Any] | None = None) -> Model:
+    def new(
+        cls,
+        task: Task,
+        classes: list[str],
+        *,
+        depth: int = recipe.DEPTH,
+        base: int = recipe.BASE,
+        card: dict[str, Any] | None = None,
+    ) -> Model:
         if task not in TASKS:
             raise ModelError(f"task must be one of {TASKS}, got {task!r}")
         if not classes:

@@ -148,15 +148,37 @@ def scene_pair(
         verify={"white_ratio": 1.0, "uv_ratio": 1.0, "motion": 0.0},
     )
     classes = list(resolve_paints(camera.sim.paints))
-    meta = {"ground_truth": True, "task": task, "seed": int(seed), "painted": False, "source": f"luvd testset {__version__}"}
+    meta = {
+        "ground_truth": True,
+        "task": task,
+        "seed": int(seed),
+        "painted": False,
+        "source": f"luvd testset {__version__}",
+    }
     pair = protocol.PairMessage(
-        pair_id=pair_id, seq=index, rig=RIG, robot=ROBOT, request_id=f"{ROBOT}:{task}:{seed}", t_request=t,
-        t_published=t, lights={"uv": {"role": "uv"}, "white": {"role": "white"}}, cameras={CAMERA: shot}, meta=meta,
+        pair_id=pair_id,
+        seq=index,
+        rig=RIG,
+        robot=ROBOT,
+        request_id=f"{ROBOT}:{task}:{seed}",
+        t_request=t,
+        t_published=t,
+        lights={"uv": {"role": "uv"}, "white": {"role": "white"}},
+        cameras={CAMERA: shot},
+        meta=meta,
     )
     labels = protocol.LabelMessage(
-        pair_id=pair_id, seq=index, rig=RIG, robot=ROBOT, worker=GROUND_TRUTH,
-        labeller_version=f"sim-ground-truth {__version__}", threshold_hash=GROUND_TRUTH, hdr="first",
-        t_labelled=t, label_ms=0.0, cameras={CAMERA: _truth(scene, classes)},
+        pair_id=pair_id,
+        seq=index,
+        rig=RIG,
+        robot=ROBOT,
+        worker=GROUND_TRUTH,
+        labeller_version=f"sim-ground-truth {__version__}",
+        threshold_hash=GROUND_TRUTH,
+        hdr="first",
+        t_labelled=t,
+        label_ms=0.0,
+        cameras={CAMERA: _truth(scene, classes)},
     )
     return GroundTruthPair(pair, labels, scene)
 
@@ -211,7 +233,9 @@ def write_testset(
     tasks = list(tasks)
     unknown = [t for t in tasks if t not in TASKS]
     if not tasks or unknown:
-        raise HeldOutError(f"unknown task(s) {', '.join(unknown) or '(none given)'}; expected some of {', '.join(TASKS)}")
+        raise HeldOutError(
+            f"unknown task(s) {', '.join(unknown) or '(none given)'}; expected some of {', '.join(TASKS)}"
+        )
     if width < 64 or height < 64:
         raise HeldOutError(f"scenes are at least 64x64 pixels, got {width}x{height}")
     scene_seeds = seeds(pairs, first_seed, exclude)
@@ -276,26 +300,48 @@ def _seed_range(text: str) -> range:
 
 def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd testset`` on the CLI's subcommand parser."""
-    p = sub.add_parser("testset", help="write a held-out test set of unpainted simulated scenes with ground-truth labels")
+    p = sub.add_parser(
+        "testset", help="write a held-out test set of unpainted simulated scenes with ground-truth labels"
+    )
     p.add_argument("dir", type=Path, metavar="DIR", help="the dataset directory to write (created, or completed)")
     p.add_argument("--pairs", type=int, default=200, help="scenes in the set (default 200)")
-    p.add_argument("--seed", type=int, default=DEFAULT_FIRST_SEED,
-                   help=f"first scene seed (default {DEFAULT_FIRST_SEED} = 2**30, above every demo robot's)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=DEFAULT_FIRST_SEED,
+        help=f"first scene seed (default {DEFAULT_FIRST_SEED} = 2**30, above every demo robot's)",
+    )
     p.add_argument("--width", type=int, default=640, help="image width (default 640, the simulated rig's)")
     p.add_argument("--height", type=int, default=360, help="image height (default 360)")
-    p.add_argument("--tasks", default="mixed", help=f"comma-separated, taken in turn (default mixed; any of {','.join(TASKS)})")
-    p.add_argument("--exclude-seeds", type=_seed_range, default=None, metavar="FIRST:LAST",
-                   help="training seeds the test set must not use (inclusive); overlap is an error")
-    p.add_argument("--all-uv", action="store_true",
-                   help="store every UV exposure of the rig, not just the first (about 2.5x the disk)")
+    p.add_argument(
+        "--tasks", default="mixed", help=f"comma-separated, taken in turn (default mixed; any of {','.join(TASKS)})"
+    )
+    p.add_argument(
+        "--exclude-seeds",
+        type=_seed_range,
+        default=None,
+        metavar="FIRST:LAST",
+        help="training seeds the test set must not use (inclusive); overlap is an error",
+    )
+    p.add_argument(
+        "--all-uv",
+        action="store_true",
+        help="store every UV exposure of the rig, not just the first (about 2.5x the disk)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(run=_run)
 
 
 async def _run(args: argparse.Namespace) -> int:
     summary = write_testset(
-        args.dir, pairs=args.pairs, first_seed=args.seed, width=args.width, height=args.height,
-        tasks=[t.strip() for t in args.tasks.split(",") if t.strip()], exclude=args.exclude_seeds, all_uv=args.all_uv,
+        args.dir,
+        pairs=args.pairs,
+        first_seed=args.seed,
+        width=args.width,
+        height=args.height,
+        tasks=[t.strip() for t in args.tasks.split(",") if t.strip()],
+        exclude=args.exclude_seeds,
+        all_uv=args.all_uv,
         progress=True,
     )
     if args.json:

@@ -251,7 +251,9 @@ def pad_to(x: torch.Tensor, multiple: int) -> torch.Tensor:
     return x.contiguous(memory_format=torch.channels_last)
 
 
-def match_points(pred: Sequence[tuple[float, float]], truth: Sequence[tuple[float, float]], radius: float) -> list[float]:
+def match_points(
+    pred: Sequence[tuple[float, float]], truth: Sequence[tuple[float, float]], radius: float
+) -> list[float]:
     """Distances of greedy nearest pairs closer than ``radius`` (each point used once)."""
     if not len(pred) or not len(truth):
         return []
@@ -400,7 +402,9 @@ def _load_checkpoint(path: Path, identity: dict[str, Any]) -> dict[str, Any]:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds for a damaged file
-        raise ResumeError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc}); delete it or run without --resume") from None
+        raise ResumeError(
+            f"{path}: unreadable checkpoint ({type(exc).__name__}: {exc}); delete it or run without --resume"
+        ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CKPT_FORMAT or ckpt.get("v") != CKPT_VERSION:
         raise ResumeError(f"{path}: not a luvd training checkpoint (v{CKPT_VERSION}); run without --resume")
     theirs = json.loads(ckpt["identity"])
@@ -449,7 +453,20 @@ def train(cfg: TrainConfig, *, console: Console | None = None, show_progress: bo
     threads = cfg.threads or os.cpu_count() or 1
     torch.set_num_threads(threads)
     try:
-        return _run(cfg, summary, classes, train_ds, val_ds, test_ds, val_on, identity, ckpt_file, threads, console, show_progress)
+        return _run(
+            cfg,
+            summary,
+            classes,
+            train_ds,
+            val_ds,
+            test_ds,
+            val_on,
+            identity,
+            ckpt_file,
+            threads,
+            console,
+            show_progress,
+        )
     finally:
         torch.set_num_threads(threads_before)
 
@@ -469,8 +486,17 @@ def _run(
     show_progress: bool,
 ) -> TrainResult:
     bf16 = cfg.bf16 and bf16_supported()
-    common = {"camera": summary.camera, "task": cfg.task, "classes": classes, "size": cfg.size, "seed": cfg.seed, "sigma": cfg.sigma}
-    train_samples = LuvSamples(train_ds, train=True, augment=cfg.augment, repeats=cfg.repeats, cache_mb=cfg.cache_mb, **common)
+    common = {
+        "camera": summary.camera,
+        "task": cfg.task,
+        "classes": classes,
+        "size": cfg.size,
+        "seed": cfg.seed,
+        "sigma": cfg.sigma,
+    }
+    train_samples = LuvSamples(
+        train_ds, train=True, augment=cfg.augment, repeats=cfg.repeats, cache_mb=cfg.cache_mb, **common
+    )
     val_samples = LuvSamples(val_ds, train=False, cache_mb=cfg.cache_mb / 4, **common)
     loss_fn = loss_for(cfg.task, bce_weight=cfg.bce_weight)
 
@@ -503,13 +529,21 @@ def _run(
     last_epoch = min(planned, cfg.stop_after) if cfg.stop_after is not None else planned
     metrics: dict[str, Any] = history[-1]["val"] if history else {}
     columns = (
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        TimeRemainingColumn(), TextColumn("{task.fields[stats]}"),
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[stats]}"),
     )
     epoch = start_epoch
     with Progress(*columns, console=console, disable=not show_progress) as progress:
-        bar = progress.add_task(f"train {cfg.task}", total=planned * steps_per_epoch,
-                                completed=start_epoch * steps_per_epoch, stats=_headline(cfg.task, metrics))
+        bar = progress.add_task(
+            f"train {cfg.task}",
+            total=planned * steps_per_epoch,
+            completed=start_epoch * steps_per_epoch,
+            stats=_headline(cfg.task, metrics),
+        )
         while epoch < last_epoch:
             t_epoch = time.perf_counter()
             model.net.train()
@@ -534,10 +568,16 @@ def _run(
             metrics = validate(model, val_samples, loss_fn, bf16=bf16)
             epoch += 1
             seconds = time.perf_counter() - t_epoch
-            history.append({
-                "epoch": epoch, "train_loss": total / max(1, count), "val_loss": metrics["loss"],
-                "lr": optimizer.param_groups[0]["lr"], "seconds": round(seconds, 3), "val": metrics,
-            })
+            history.append(
+                {
+                    "epoch": epoch,
+                    "train_loss": total / max(1, count),
+                    "val_loss": metrics["loss"],
+                    "lr": optimizer.param_groups[0]["lr"],
+                    "seconds": round(seconds, 3),
+                    "val": metrics,
+                }
+            )
             replan = epoch == start_epoch + 1 or (start_epoch == 0 and epoch == 2)
             if budget_s is not None and replan and epoch < planned:
                 # Re-plan the whole run to what fits the time budget, so the LR still decays to 0.
@@ -553,12 +593,22 @@ def _run(
                     last_epoch = min(planned, cfg.stop_after) if cfg.stop_after is not None else planned
                     progress.update(bar, total=planned * steps_per_epoch)
             elapsed = elapsed_before + (time.perf_counter() - t0)
-            _atomic_save({
-                "format": CKPT_FORMAT, "v": CKPT_VERSION, "identity": json.dumps(identity), "epoch": epoch,
-                "planned_epochs": planned, "model": model.net.state_dict(), "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(), "rng": {"torch": torch.get_rng_state()},
-                "history": json.dumps(history), "elapsed_s": elapsed,
-            }, ckpt_file)
+            _atomic_save(
+                {
+                    "format": CKPT_FORMAT,
+                    "v": CKPT_VERSION,
+                    "identity": json.dumps(identity),
+                    "epoch": epoch,
+                    "planned_epochs": planned,
+                    "model": model.net.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "rng": {"torch": torch.get_rng_state()},
+                    "history": json.dumps(history),
+                    "elapsed_s": elapsed,
+                },
+                ckpt_file,
+            )
             progress.update(bar, stats=f"loss {total / max(1, count):.4f}  {_headline(cfg.task, metrics)}")
             if budget_s is not None and time.perf_counter() - t0 >= budget_s:
                 break
@@ -583,8 +633,12 @@ def _run(
         "classes": [{"name": c.name, "kind": c.kind} for c in classes],
         "camera": summary.camera,
         "dataset": {
-            "path": str(summary.root.resolve()), "pairs": summary.pairs, "labelled": summary.labelled,
-            "train": len(train_ds), "val": len(val_ds) if val_on == "val" else 0, "test": len(test_ds),
+            "path": str(summary.root.resolve()),
+            "pairs": summary.pairs,
+            "labelled": summary.labelled,
+            "train": len(train_ds),
+            "val": len(val_ds) if val_on == "val" else 0,
+            "test": len(test_ds),
             "validated_on": val_on,
         },
         "threshold_hashes": list(summary.threshold_hashes),
@@ -596,8 +650,12 @@ def _run(
             "train_crop": cfg.size,
         },
         "training": {
-            **cfg.weights_settings(), "epochs_planned": planned, "epochs_done": epoch,
-            "steps": epoch * steps_per_epoch, "steps_per_epoch": steps_per_epoch, "threads": threads,
+            **cfg.weights_settings(),
+            "epochs_planned": planned,
+            "epochs_done": epoch,
+            "steps": epoch * steps_per_epoch,
+            "steps_per_epoch": steps_per_epoch,
+            "threads": threads,
             "finished": epoch >= planned,
         },
         "time": {
@@ -607,9 +665,15 @@ def _run(
         },
         "metrics": {"split": val_on, **metrics},
         "cuts": cuts,
-        "history": [{k: v for k, v in h.items() if k != "val"} | {"headline": _headline(cfg.task, h["val"])} for h in history],
-        "software": {"luvd": __version__, "torch": str(torch.__version__), "python": platform.python_version(),
-                     "cpu_capability": torch.backends.cpu.get_cpu_capability()},
+        "history": [
+            {k: v for k, v in h.items() if k != "val"} | {"headline": _headline(cfg.task, h["val"])} for h in history
+        ],
+        "software": {
+            "luvd": __version__,
+            "torch": str(torch.__version__),
+            "python": platform.python_version(),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        },
     }
     card = json.loads(json.dumps(card))  # plain JSON types: the same card in the file, beside it and in memory
     model.card = card
@@ -627,10 +691,26 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The :class:`TrainConfig` of parsed ``luvd train`` arguments."""
     classes = [c.strip() for c in args.classes.split(",") if c.strip()] if args.classes else None
     return TrainConfig(
-        dataset=args.dataset, task=args.task, out=args.out, epochs=args.epochs, minutes=args.minutes, size=args.size,
-        batch=args.batch, depth=args.depth, base=args.base, lr=args.lr, bce_weight=args.bce_weight, seed=args.seed,
-        camera=args.camera, classes=classes, repeats=args.repeats, workers=args.workers, cache_mb=args.cache_mb,
-        bf16=not args.fp32, resume=args.resume, stop_after=args.stop_after,
+        dataset=args.dataset,
+        task=args.task,
+        out=args.out,
+        epochs=args.epochs,
+        minutes=args.minutes,
+        size=args.size,
+        batch=args.batch,
+        depth=args.depth,
+        base=args.base,
+        lr=args.lr,
+        bce_weight=args.bce_weight,
+        seed=args.seed,
+        camera=args.camera,
+        classes=classes,
+        repeats=args.repeats,
+        workers=args.workers,
+        cache_mb=args.cache_mb,
+        bf16=not args.fp32,
+        resume=args.resume,
+        stop_after=args.stop_after,
     )
 
 

@@ -150,23 +150,29 @@ class KasaLight(Light):
             if deadman_s < 1:  # plugs count whole seconds
                 log.warning(
                     "plug %r at %s is off and its dead-man time is up; leaving it off",
-                    self.name, self.where,
+                    self.name,
+                    self.where,
                 )
                 self._wanted = False
                 self._deadman_until = None
                 return actual
         log.warning(
             "plug %r at %s is %s but luvd wants it %s (restarted?); sending it again",
-            self.name, self.where, _onoff(actual), _onoff(self._wanted),
+            self.name,
+            self.where,
+            _onoff(actual),
+            _onoff(self._wanted),
         )
         await self.set(self._wanted, deadman_s=deadman_s)
         return self._wanted
 
     def _note_deadman(self, response: dict[str, Any]) -> None:
         result = response.get("count_down", {})
-        ok = isinstance(result, dict) and all(
-            isinstance(v, dict) and v.get("err_code") == 0 for v in result.values()
-        ) and bool(result)
+        ok = (
+            isinstance(result, dict)
+            and all(isinstance(v, dict) and v.get("err_code") == 0 for v in result.values())
+            and bool(result)
+        )
         if self._deadman is None or ok != self._deadman:
             if ok:
                 log.info("plug %r at %s: UV dead-man countdown armed", self.name, self.where)
@@ -174,7 +180,9 @@ class KasaLight(Light):
                 log.warning(
                     "plug %r at %s refuses countdown rules: UV will NOT switch itself off "
                     "if luvd dies; only luvd's own %s s bound protects it",
-                    self.name, self.where, "max_uv_s",
+                    self.name,
+                    self.where,
+                    "max_uv_s",
                 )
         self._deadman = ok
 

@@ -38,7 +38,10 @@ class LightingAudit:
     def __init__(self, cfg: RigConfig, world_dir: Path) -> None:
         self.cfg = cfg
         self.readers = {
-            role: [LampReader(lamp_file(world_dir, l.host, l.port)) for l in cfg.lights_with_role(role).values()]
+            role: [
+                LampReader(lamp_file(world_dir, light.host, light.port))
+                for light in cfg.lights_with_role(role).values()
+            ]
             for role in ("uv", "white")
         }
         self.offset = time.time() - time.monotonic()

@@ -167,12 +167,25 @@ class SimRig:
             latency = self.cfg.sim.latency_s(light.role)
             log = open(self.world_dir / f"plug-{name}.log", "ab")  # noqa: SIM115, ASYNC230 - the plug's log, closed in close()
             proc = await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "luvd", "sim-plug",
-                "--host", light.host, "--port", str(light.port), "--alias", name,
-                "--world", str(self.world_dir),
-                "--latency-ms", str(latency[0] * 1e3), str(latency[1] * 1e3),
-                "--ramp-ms", str(self.cfg.sim.led_ramp_ms),
-                stdout=log, stderr=asyncio.subprocess.STDOUT,
+                sys.executable,
+                "-m",
+                "luvd",
+                "sim-plug",
+                "--host",
+                light.host,
+                "--port",
+                str(light.port),
+                "--alias",
+                name,
+                "--world",
+                str(self.world_dir),
+                "--latency-ms",
+                str(latency[0] * 1e3),
+                str(latency[1] * 1e3),
+                "--ramp-ms",
+                str(self.cfg.sim.led_ramp_ms),
+                stdout=log,
+                stderr=asyncio.subprocess.STDOUT,
             )
             log.close()
             self.plug_processes.append(proc)
@@ -184,7 +197,10 @@ class SimRig:
         from .world import LampReader, lamp_file
 
         now = time.monotonic()
-        lamps = [LampReader(lamp_file(self.world_dir, l.host, l.port)) for l in self.cfg.lights_with_role("uv").values()]
+        lamps = [
+            LampReader(lamp_file(self.world_dir, light.host, light.port))
+            for light in self.cfg.lights_with_role("uv").values()
+        ]
         return max(lamp.state().output_at(now) for lamp in lamps)
 
     async def status(self, timeout: float = 5.0) -> protocol.Status:

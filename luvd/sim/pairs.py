@@ -70,8 +70,11 @@ def _one(job: tuple[Path, str, int, int, int, CameraConfig, Mapping[str, Any] | 
         if cls in scene.masks:
             ids[scene.masks[cls]] = GT_IDS[cls]
     write_png(out / f"{name}_gt.png", ids)
-    kp = {cls: [[round(float(x), 3), round(float(y), 3)] for x, y in pts] for cls, pts in scene.keypoints.items()
-          if cls == "towel_corner"}
+    kp = {
+        cls: [[round(float(x), 3), round(float(y), 3)] for x, y in pts]
+        for cls, pts in scene.keypoints.items()
+        if cls == "towel_corner"
+    }
     (out / f"{name}_kp.json").write_text(json.dumps(kp))
     return name, list(scene.masks)
 
@@ -128,11 +131,19 @@ def write_sim_pairs(
                 bar.advance(task)
     ordered = [c for c in CLASS_KINDS if c in set(classes)]
     summary = {
-        "dir": str(out), "pairs": names, "size": [width, height], "tasks": list(tasks),
-        "seeds": [first_seed, first_seed + scenes - 1], "uv_exposures": list(camera.uv_exposures),
-        "classes": ordered, "gt_ids": {c: GT_IDS[c] for c in ordered}, "gt_classes": gt_classes(ordered),
+        "dir": str(out),
+        "pairs": names,
+        "size": [width, height],
+        "tasks": list(tasks),
+        "seeds": [first_seed, first_seed + scenes - 1],
+        "uv_exposures": list(camera.uv_exposures),
+        "classes": ordered,
+        "gt_ids": {c: GT_IDS[c] for c in ordered},
+        "gt_classes": gt_classes(ordered),
     }
-    (out / "classes.json").write_text(json.dumps({k: summary[k] for k in ("classes", "gt_ids", "gt_classes")}, indent=2))
+    (out / "classes.json").write_text(
+        json.dumps({k: summary[k] for k in ("classes", "gt_ids", "gt_classes")}, indent=2)
+    )
     return summary
 
 
@@ -157,14 +168,21 @@ def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     p.add_argument("dir", type=Path, metavar="DIR", help="the pair folder to write (created)")
     p.add_argument("--scenes", type=int, default=30, help="pairs to write (default 30)")
     p.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
-    p.add_argument("--tasks", default="mixed", help=f"comma-separated, taken in turn (default mixed; any of {','.join(TASKS)})")
+    p.add_argument(
+        "--tasks", default="mixed", help=f"comma-separated, taken in turn (default mixed; any of {','.join(TASKS)})"
+    )
     p.add_argument("--width", type=int, default=1280, help="image width (default 1280)")
     p.add_argument("--height", type=int, default=720, help="image height (default 720)")
     p.add_argument("--config", type=Path, help="rig TOML file whose camera to shoot with (default: the simulated rig)")
     p.add_argument("--camera", help="that rig's camera (default: its first)")
-    p.add_argument("--paint", action="append", default=[], metavar="CLASS=COLOUR",
-                   help="paint CLASS (towel, towel_corner, cable, needle) with COLOUR; repeatable; "
-                   "naming any leaves the others unpainted (default: the camera's paints)")
+    p.add_argument(
+        "--paint",
+        action="append",
+        default=[],
+        metavar="CLASS=COLOUR",
+        help="paint CLASS (towel, towel_corner, cable, needle) with COLOUR; repeatable; "
+        "naming any leaves the others unpainted (default: the camera's paints)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(run=_run)
 
@@ -175,12 +193,21 @@ async def _run(args: argparse.Namespace) -> int:
     if name not in cfg.cameras:
         raise SimPairsError(f"no camera {name!r} in rig {cfg.rig!r}; it has {', '.join(cfg.cameras)}")
     summary = write_sim_pairs(
-        args.dir, scenes=args.scenes, first_seed=args.seed, tasks=[t.strip() for t in args.tasks.split(",") if t.strip()],
-        camera=cfg.cameras[name], width=args.width, height=args.height, paints=_paint_args(args.paint), progress=True,
+        args.dir,
+        scenes=args.scenes,
+        first_seed=args.seed,
+        tasks=[t.strip() for t in args.tasks.split(",") if t.strip()],
+        camera=cfg.cameras[name],
+        width=args.width,
+        height=args.height,
+        paints=_paint_args(args.paint),
+        progress=True,
     )
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"{len(summary['pairs'])} pairs in {summary['dir']} ({summary['size'][0]}x{summary['size'][1]}, "
-              f"classes {', '.join(summary['classes'])}); score labels with --gt-classes {summary['gt_classes']}")
+        print(
+            f"{len(summary['pairs'])} pairs in {summary['dir']} ({summary['size'][0]}x{summary['size'][1]}, "
+            f"classes {', '.join(summary['classes'])}); score labels with --gt-classes {summary['gt_classes']}"
+        )
     return 0

@@ -533,7 +533,14 @@ class SimPlug:
 
     def _get_time(self, args: dict[str, Any]) -> dict[str, Any]:
         now = datetime.now(UTC)
-        return {"year": now.year, "month": now.month, "mday": now.day, "hour": now.hour, "min": now.minute, "sec": now.second}
+        return {
+            "year": now.year,
+            "month": now.month,
+            "mday": now.day,
+            "hour": now.hour,
+            "min": now.minute,
+            "sec": now.second,
+        }
 
     def _get_timezone(self, args: dict[str, Any]) -> dict[str, Any]:
         return {"index": _TZ_INDEX_UTC}

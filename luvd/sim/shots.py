@@ -34,11 +34,14 @@ def camera_frames(
 ) -> tuple[np.ndarray, list[np.ndarray]]:
     """The std frame and one UV frame per exposure (the camera's own unless given), with its room light and noise."""
     look = {"ambient": camera.sim.ambient, "noise": camera.sim.noise, "rng": rng}
-    std = render(scene, white=1.0, uv=0.0, exposure=_factor(camera.std_exposure),
-                 gain=camera.std_gain / GAIN_NOMINAL, **look)
+    std = render(
+        scene, white=1.0, uv=0.0, exposure=_factor(camera.std_exposure), gain=camera.std_gain / GAIN_NOMINAL, **look
+    )
     exposures = camera.uv_exposures if uv_exposures is None else uv_exposures
-    uv = [render(scene, white=0.0, uv=1.0, exposure=_factor(e), gain=camera.uv_gain / GAIN_NOMINAL, **look)
-          for e in exposures]
+    uv = [
+        render(scene, white=0.0, uv=1.0, exposure=_factor(e), gain=camera.uv_gain / GAIN_NOMINAL, **look)
+        for e in exposures
+    ]
     return std, uv
 
 
@@ -56,8 +59,13 @@ def painted_shot(
     std = render(scene, white=1.0, uv=0.0, exposure=1.0, rng=rng, **_LOOK)
     uv = [render(scene, white=0.0, uv=1.0, exposure=e / 100.0, rng=rng, **_LOOK) for e in uv_exposures]
     return CameraShot(
-        std=std, t_std=t, std_exposure=float(std_exposure), std_gain=float(std_gain),
-        uv=uv, uv_exposures=[float(e) for e in uv_exposures], uv_gain=float(uv_gain),
+        std=std,
+        t_std=t,
+        std_exposure=float(std_exposure),
+        std_gain=float(std_gain),
+        uv=uv,
+        uv_exposures=[float(e) for e in uv_exposures],
+        uv_gain=float(uv_gain),
         t_uv=[t + (i + 1) / 10 for i in range(len(uv))],
         verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
     )

@@ -60,7 +60,9 @@ async def test_the_responder_answers_a_malformed_request_with_its_error_and_keep
     try:
         async with Bus(client_config(side)) as bus:
             for _ in range(200):  # until the responder's session is up
-                replies = await bus.get(protocol.capture_key("bench"), b"\xc1garbage", timeout=5.0, first=lambda r: True)
+                replies = await bus.get(
+                    protocol.capture_key("bench"), b"\xc1garbage", timeout=5.0, first=lambda r: True
+                )
                 if replies:
                     break
                 await asyncio.sleep(0.05)

@@ -37,7 +37,9 @@ def test_the_bench_model_is_the_deployed_unet_and_frames_are_640x360() -> None:
     assert 1.8e6 < sum(p.numel() for p in model.net.parameters()) < 2.1e6
     image = frame_image()
     assert image.shape == (HEIGHT, WIDTH, 3) and image.dtype == np.uint8
-    assert torch.equal(bench_model(depth=1, base=4).net.head.weight, bench_model(depth=1, base=4).net.head.weight)  # seeded
+    assert torch.equal(
+        bench_model(depth=1, base=4).net.head.weight, bench_model(depth=1, base=4).net.head.weight
+    )  # seeded
 
 
 def test_fps_and_percentiles() -> None:
@@ -59,7 +61,10 @@ async def test_a_short_latency_run_predicts_the_newest_frame_and_counts_the_skip
 
 
 def passing() -> dict[str, Any]:
-    return {"fps_640x360": 25.0, "overload": {"ring_skipped": 40, "failed": 0, "latency_ms_p95": 90.0, "total_ms_p50": 40.0}}
+    return {
+        "fps_640x360": 25.0,
+        "overload": {"ring_skipped": 40, "failed": 0, "latency_ms_p95": 90.0, "total_ms_p50": 40.0},
+    }
 
 
 @pytest.mark.parametrize(

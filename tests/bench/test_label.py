@@ -13,5 +13,7 @@ def test_the_targets_are_timed_on_the_issues_three_classes_and_every_class_besid
     assert list(three.labels.classes) == list(TARGET_CLASSES)
     assert three.labels.classes["cable"] == rig.labels.classes["cable"]
     # A rig without those classes is timed as it is.
-    other = rig.model_copy(update={"labels": rig.labels.model_copy(update={"classes": {"cable": rig.labels.classes["cable"]}})})
+    other = rig.model_copy(
+        update={"labels": rig.labels.model_copy(update={"classes": {"cable": rig.labels.classes["cable"]}})}
+    )
     assert target_config(other) is other

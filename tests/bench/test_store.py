@@ -60,8 +60,14 @@ async def test_a_short_run_stores_every_pair_and_its_labels_once(tmp_path: Path,
 
 
 def passing() -> dict[str, Any]:
-    run = {"gaps": 0, "failed": 0, "peak_rss_mb": 300.0, "peak_rss_mb_at_half": 280.0, "wire_mb_per_pair": 7.5,
-           "queue_limit": 16}
+    run = {
+        "gaps": 0,
+        "failed": 0,
+        "peak_rss_mb": 300.0,
+        "peak_rss_mb_at_half": 280.0,
+        "wire_mb_per_pair": 7.5,
+        "queue_limit": 16,
+    }
     return {"pairs_per_s": 32.0, "over_capture": 18.0, "runs": {"png": [dict(run), dict(run)], "raw": [dict(run)]}}
 
 

@@ -27,9 +27,7 @@ PERIOD = 1.0 / FPS
 def make_feed(world: Path, name: str, *, delay: int = 2, **feed: object) -> CameraFeed:
     white = LampWriter(lamp_file(world, "127.0.0.1", 9911), ramp_s=0.01)
     white.record(time.monotonic() - 1.0, True)  # white-lit throughout: brightness shows exposure
-    cfg = CameraConfig(
-        driver="sim", width=320, height=180, fps=FPS, sim=SimCameraConfig(exposure_delay_frames=delay)
-    )
+    cfg = CameraConfig(driver="sim", width=320, height=180, fps=FPS, sim=SimCameraConfig(exposure_delay_frames=delay))
     cam = SimCamera(name, cfg, world_dir=world, uv_lamps=[], white_lamps=[white.path])
     return CameraFeed(cam, delay_frames=delay, **feed)
 

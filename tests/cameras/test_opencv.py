@@ -188,7 +188,9 @@ async def test_missing_v4l2_device_is_unavailable_naming_it() -> None:
     assert device in str(err.value)
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux") or Path("/dev/video63").exists(), reason="needs Linux without /dev/video63")
+@pytest.mark.skipif(
+    not sys.platform.startswith("linux") or Path("/dev/video63").exists(), reason="needs Linux without /dev/video63"
+)
 async def test_unopenable_device_index_is_unavailable_naming_it() -> None:
     with pytest.raises(CameraUnavailable) as err:
         await OpenCVCamera("cam", config("63")).open()

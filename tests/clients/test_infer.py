@@ -65,11 +65,14 @@ def const_model(value: float, classes: list[str] = CLASSES, task: str = "seg") -
     return model
 
 
-def frame(rig: str, seq: int, *, t: float | None = None, camera: str = "cam0", image: np.ndarray | None = None) -> bytes:
+def frame(
+    rig: str, seq: int, *, t: float | None = None, camera: str = "cam0", image: np.ndarray | None = None
+) -> bytes:
     if image is None:
         image = np.random.default_rng(seq).integers(0, 256, (H, W, 3), dtype=np.uint8)
-    return protocol.LiveFrame(rig=rig, camera=camera, seq=seq, t=time.time() if t is None else t, exposure=100.0,
-                              gain=1.0, image=image).encode()
+    return protocol.LiveFrame(
+        rig=rig, camera=camera, seq=seq, t=time.time() if t is None else t, exposure=100.0, gain=1.0, image=image
+    ).encode()
 
 
 class Watch:
@@ -113,8 +116,12 @@ async def daemon_side(cfg: RigConfig) -> AsyncIterator[tuple[Bus, Watch]]:
     loop = asyncio.get_running_loop()
     async with Bus(cfg.zenoh) as bus:
         subs = []
-        for kind, key in (("pred", protocol.pred_selector(cfg.rig)), ("quality", protocol.pred_quality_selector(cfg.rig)),
-                          ("status", protocol.worker_status_selector(cfg.rig, protocol.INFER_KIND))):
+        for kind, key in (
+            ("pred", protocol.pred_selector(cfg.rig)),
+            ("quality", protocol.pred_quality_selector(cfg.rig)),
+            ("status", protocol.worker_status_selector(cfg.rig, protocol.INFER_KIND)),
+        ):
+
             def on_sample(sample: zenoh.Sample, kind: str = kind) -> None:
                 item = (kind, sample.payload.to_bytes())
                 with contextlib.suppress(RuntimeError):  # the loop is gone: the test is over
@@ -198,7 +205,9 @@ def test_the_matcher_pairs_either_order_and_stays_bounded() -> None:
 
 
 def test_keypoint_models_publish_heatmap_peaks(cfg: RigConfig) -> None:
-    worker = InferWorker(cfg, InferSettings(name="k", camera="cam0"), Predictor(const_model(1, ["corner"], "keypoints")))
+    worker = InferWorker(
+        cfg, InferSettings(name="k", camera="cam0"), Predictor(const_model(1, ["corner"], "keypoints"))
+    )
     probs = np.zeros((1, H, W), np.float32)
     probs[0, 30, 12] = 0.9
     probs[0, 30, 11] = probs[0, 30, 13] = 0.6
@@ -223,8 +232,11 @@ def test_infer_command_registers_its_flags(cfg: RigConfig, tmp_path: Path) -> No
         with pytest.raises(InferError):
             settings_from(parser.parse_args(["infer", "--model", "m", *bad]), cfg)
     with pytest.raises(InferError, match="no camera 'cam9'"):
-        InferWorker(cfg, settings_from(parser.parse_args(["infer", "--model", "m", "--camera", "cam9"]), cfg),
-                    Predictor(const_model(1)))
+        InferWorker(
+            cfg,
+            settings_from(parser.parse_args(["infer", "--model", "m", "--camera", "cam9"]), cfg),
+            Predictor(const_model(1)),
+        )
 
 
 def test_importing_the_client_imports_no_torch() -> None:
@@ -296,13 +308,18 @@ async def test_a_burst_while_predicting_skips_to_the_newest_frame(cfg: RigConfig
         predictor.gate.set()
         await watch.until(lambda w: any(p.seq == 20 for p in w.preds), "the newest frame predicted")
         # The count follows the publication by a moment (it is counted once the thread is back).
-        await watch.until(watch.status_where(lambda s: s.frames_predicted + s.frames_skipped == 21), "every frame counted")
+        await watch.until(
+            watch.status_where(lambda s: s.frames_predicted + s.frames_skipped == 21), "every frame counted"
+        )
         status = worker.status()
     seqs = [p.seq for p in watch.preds]
     assert seqs[0] == 0 and seqs[-1] == 20 and seqs == sorted(seqs)
     assert len(seqs) < 21 / 2, seqs  # it skipped ahead instead of working through the burst
     assert sum(p.skipped for p in watch.preds) + len(seqs) == 21  # every frame predicted or said skipped
-    assert status.frames_received == 21 and status.frames_skipped == 21 - len(seqs) == status.frames_received - status.frames_predicted
+    assert (
+        status.frames_received == 21
+        and status.frames_skipped == 21 - len(seqs) == status.frames_received - status.frames_predicted
+    )
 
 
 async def test_pairs_and_their_labels_in_either_order_give_the_iou_of_the_deployed_model(cfg: RigConfig) -> None:
@@ -320,7 +337,10 @@ async def test_pairs_and_their_labels_in_either_order_give_the_iou_of_the_deploy
         await bus.put(protocol.label_key(cfg.rig, "arm-1", 8), label(cfg.rig, 8).encode())
         await watch.until(watch.status_where(lambda s: s.quality_n == 2), "two quality measurements in the status")
     cable = 100 / (H * W)
-    assert [(q.seq, q.robot, q.pair_id) for q in watch.quality] == [(7, "arm-1", f"{7:032x}"), (8, "arm-1", f"{8:032x}")]
+    assert [(q.seq, q.robot, q.pair_id) for q in watch.quality] == [
+        (7, "arm-1", f"{7:032x}"),
+        (8, "arm-1", f"{8:032x}"),
+    ]
     for q in watch.quality:
         assert q.key == protocol.pred_quality_key(cfg.rig, "arm-1", q.seq)
         assert q.cameras["cam0"]["cable"] == pytest.approx(cable) and q.cameras["cam0"]["towel"] == 0.0
@@ -355,13 +375,28 @@ async def test_malformed_frames_pairs_and_labels_are_counted_and_it_goes_on(cfg:
 async def test_luvd_infer_serves_a_model_file_and_stops_cleanly_on_sigterm(cfg: RigConfig, tmp_path: Path) -> None:
     config = write_rig(cfg, tmp_path / "rig.toml")
     const_model(1).save(tmp_path / "model.pt")
-    main = ("import argparse, asyncio, sys; from clients import infer; p = argparse.ArgumentParser();"
-            " infer.add_command(p.add_subparsers()); a = p.parse_args(sys.argv[1:]); sys.exit(asyncio.run(a.run(a)))")
+    main = (
+        "import argparse, asyncio, sys; from clients import infer; p = argparse.ArgumentParser();"
+        " infer.add_command(p.add_subparsers()); a = p.parse_args(sys.argv[1:]); sys.exit(asyncio.run(a.run(a)))"
+    )
     async with daemon_side(cfg) as (bus, watch):
         proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-c", main, "infer", "--model", str(tmp_path / "model.pt"), "--config", str(config),
-            "--name", "proc", "--status-period", str(PERIOD), cwd=REPO, env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE,
+            sys.executable,
+            "-c",
+            main,
+            "infer",
+            "--model",
+            str(tmp_path / "model.pt"),
+            "--config",
+            str(config),
+            "--name",
+            "proc",
+            "--status-period",
+            str(PERIOD),
+            cwd=REPO,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            stdout=asyncio.subprocess.DEVNULL,
+            stderr=asyncio.subprocess.PIPE,
         )
         try:
             await watch.until(watch.status_where(lambda s: s.worker == "proc"), "the process's status", timeout=30.0)

@@ -66,15 +66,29 @@ def shot(width: int, height: int, seed: int = 1, exposures: Sequence[float] = EX
     uv = [render(scene, white=0.0, uv=1.0, ambient=0.02, exposure=e, gain=1.0, noise=2.0, rng=rng) for e in exposures]
     std = render(scene, white=1.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
     return protocol.CameraShot(
-        std=std, t_std=1.0, std_exposure=100.0, std_gain=1.0, uv=uv, uv_exposures=list(exposures), uv_gain=1.0,
-        t_uv=[1.1 + i / 10 for i in range(len(uv))], verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
+        std=std,
+        t_std=1.0,
+        std_exposure=100.0,
+        std_gain=1.0,
+        uv=uv,
+        uv_exposures=list(exposures),
+        uv_gain=1.0,
+        t_uv=[1.1 + i / 10 for i in range(len(uv))],
+        verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
     )
 
 
 def pair(rig: str, robot: str, seq: int, cameras: dict[str, protocol.CameraShot]) -> protocol.PairMessage:
     return protocol.PairMessage(
-        pair_id=f"{seq:032x}", seq=seq, rig=rig, robot=robot, request_id=f"{robot}:{seq}", t_request=time.time(),
-        t_published=time.time(), lights={"uv": {"role": "uv"}, "white": {"role": "white"}}, cameras=cameras,
+        pair_id=f"{seq:032x}",
+        seq=seq,
+        rig=rig,
+        robot=robot,
+        request_id=f"{robot}:{seq}",
+        t_request=time.time(),
+        t_published=time.time(),
+        lights={"uv": {"role": "uv"}, "white": {"role": "white"}},
+        cameras=cameras,
     )
 
 
@@ -155,7 +169,8 @@ class Statuses:
     async def sharing(self, names: set[str]) -> None:
         """Until every worker in ``names`` counts exactly ``names`` as its peers."""
         await self.until(
-            lambda s: all(n in s and set(s[n].peers) == names for n in names), f"every worker sharing with {sorted(names)}"
+            lambda s: all(n in s and set(s[n].peers) == names for n in names),
+            f"every worker sharing with {sorted(names)}",
         )
 
 
@@ -191,9 +206,23 @@ async def worker_processes(
         for name in names:
             with (logs / f"labeller-{name}.log").open("ab") as log:
                 procs[name] = await asyncio.create_subprocess_exec(
-                    sys.executable, "-m", "luvd", "--log-level", "debug", "label", "--config", str(config),
-                    "--name", name, "--status-period", str(PERIOD), *args,
-                    cwd=REPO, stdout=log, stderr=asyncio.subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                    sys.executable,
+                    "-m",
+                    "luvd",
+                    "--log-level",
+                    "debug",
+                    "label",
+                    "--config",
+                    str(config),
+                    "--name",
+                    name,
+                    "--status-period",
+                    str(PERIOD),
+                    *args,
+                    cwd=REPO,
+                    stdout=log,
+                    stderr=asyncio.subprocess.STDOUT,
+                    env={**os.environ, "PYTHONUNBUFFERED": "1"},
                 )
         yield procs
     finally:
@@ -226,7 +255,13 @@ def assert_matches(cfg: RigConfig, label: protocol.LabelMessage, cameras: dict[s
         for cls, w in want.items():
             g = got.classes[cls]
             assert np.array_equal(g.mask(), w.mask), f"{name}.{cls} mask"
-            assert (g.kind, g.area, g.bbox, g.keypoints, g.count_ok) == (w.kind, w.area, w.bbox, w.keypoints, w.count_ok)
+            assert (g.kind, g.area, g.bbox, g.keypoints, g.count_ok) == (
+                w.kind,
+                w.area,
+                w.bbox,
+                w.keypoints,
+                w.count_ok,
+            )
             assert (g.contrast, g.saturated) == pytest.approx((w.contrast, w.saturated))
 
 
@@ -300,7 +335,9 @@ async def test_worker_keeps_serving_after_malformed_pairs(tmp_path: Path) -> Non
         await hub.put(protocol.pair_key(cfg.rig, "arm-1", 3), good.encode())  # pair 9 on the key of pair 3
         await hub.put(good.key, good.encode())
         await labels.until({9})
-        status = (await statuses.until(lambda s: s["w1"].received == 5 and s["w1"].queued == 0, "all 5 pairs done"))["w1"]
+        status = (await statuses.until(lambda s: s["w1"].received == 5 and s["w1"].queued == 0, "all 5 pairs done"))[
+            "w1"
+        ]
     assert set(labels.by_seq) == {9}
     assert (status.labelled, status.failed, status.owned) == (1, 4, 5)
     assert status.dropped == {}
@@ -327,7 +364,9 @@ async def test_a_flooded_worker_reports_falling_behind_and_counts_every_drop(tmp
         await labels.until_count(status.labelled)
     assert status.behind > 0, status
     assert status.dropped.get("behind") == status.behind
-    assert status.labelled + status.dropped["behind"] + status.failed + status.skipped == status.owned == status.received
+    assert (
+        status.labelled + status.dropped["behind"] + status.failed + status.skipped == status.owned == status.received
+    )
     assert status.labelled > 0
     assert any(s.state == "behind" for s in statuses.seen)
     assert len(labels.by_seq) == status.labelled and all(len(v) == 1 for v in labels.by_seq.values())
@@ -385,8 +424,10 @@ async def test_workers_share_pairs_and_survive_a_killed_worker(tmp_path: Path) -
         # Steady state: every pair once, by its rendezvous owner, each worker a share.
         await publish(hub, cfg.rig, "arm-1", phase_a, cameras)
         await labels.until(set(phase_a))
-        await statuses.until(lambda s: all(s[n].received == len(phase_a) and s[n].queued == 0 for n in names),
-                             "every worker past phase A")
+        await statuses.until(
+            lambda s: all(s[n].received == len(phase_a) and s[n].queued == 0 for n in names),
+            "every worker past phase A",
+        )
         assert sum(statuses.latest[n].labelled for n in names) == len(phase_a)
         for seq in phase_a:
             assert [label.worker for label in labels.by_seq[seq]] == [owner(seq, names)]
@@ -395,8 +436,10 @@ async def test_workers_share_pairs_and_survive_a_killed_worker(tmp_path: Path) -
         # The victim freezes with its share of the next pairs unlabelled, then dies.
         procs[victim].send_signal(signal.SIGSTOP)
         await publish(hub, cfg.rig, "arm-1", phase_b, cameras)
-        await statuses.until(lambda s: all(s[n].received == len(phase_a) + len(phase_b) for n in survivors),
-                             "the survivors holding phase B")
+        await statuses.until(
+            lambda s: all(s[n].received == len(phase_a) + len(phase_b) for n in survivors),
+            "the survivors holding phase B",
+        )
         del statuses.procs[victim]
         procs[victim].kill()
         await procs[victim].wait()
@@ -412,14 +455,17 @@ async def test_workers_share_pairs_and_survive_a_killed_worker(tmp_path: Path) -
         # Count from statuses that already include every label seen so far
         # (a status may have gone out before the last takeovers were done).
         seen = {n: sum(label.worker == n for ls in labels.by_seq.values() for label in ls) for n in survivors}
-        await statuses.until(lambda s: all(s[n].labelled == seen[n] for n in survivors),
-                             "the survivors' statuses counting every label so far")
+        await statuses.until(
+            lambda s: all(s[n].labelled == seen[n] for n in survivors),
+            "the survivors' statuses counting every label so far",
+        )
         before = {n: statuses.latest[n].labelled for n in survivors}
         await publish(hub, cfg.rig, "arm-1", phase_c, cameras)
         await labels.until(set(phase_c))
         total = len(phase_a) + len(phase_b) + len(phase_c)
-        await statuses.until(lambda s: all(s[n].received == total and s[n].queued == 0 for n in survivors),
-                             "the survivors past phase C")
+        await statuses.until(
+            lambda s: all(s[n].received == total and s[n].queued == 0 for n in survivors), "the survivors past phase C"
+        )
         assert sum(statuses.latest[n].labelled - before[n] for n in survivors) == len(phase_c)
         for seq in phase_c:
             assert [label.worker for label in labels.by_seq[seq]] == [owner(seq, survivors)]
@@ -471,8 +517,16 @@ async def test_pairs_that_went_by_while_the_link_was_down_are_fetched_and_labell
     router_file.write_text(f'{{ mode: "router", listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }} }}')
 
     async def router() -> asyncio.subprocess.Process:
-        proc = await asyncio.create_subprocess_exec(sys.executable, "-m", "luvd", "router", "--config", str(router_file),
-                                                    stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL)
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "luvd",
+            "router",
+            "--config",
+            str(router_file),
+            stdout=asyncio.subprocess.DEVNULL,
+            stderr=asyncio.subprocess.DEVNULL,
+        )
         await wait_for_port("127.0.0.1", port, timeout=HANG_S, procs=[proc])
         return proc
 
@@ -481,7 +535,10 @@ async def test_pairs_that_went_by_while_the_link_was_down_are_fetched_and_labell
     seq0 = 1000
     first = await router()
     try:
-        async with Bus(client_config(cfg.zenoh)) as daemon, subscription(daemon, protocol.labels_selector(cfg.rig)) as q:
+        async with (
+            Bus(client_config(cfg.zenoh)) as daemon,
+            subscription(daemon, protocol.labels_selector(cfg.rig)) as q,
+        ):
             outlet = PairOutlet(daemon, cfg.publish, seq_start=seq0)
             labels = Labels(q)
 
@@ -501,9 +558,16 @@ async def test_pairs_that_went_by_while_the_link_was_down_are_fetched_and_labell
                 second = await router()
                 try:
                     deadline = time.monotonic() + HANG_S
-                    while not any(r.ok is not None for r in await asyncio.to_thread(lambda: list(
-                            daemon.session.liveliness().get(protocol.worker_token_key(cfg.rig, KIND, "catcher"),
-                                                            timeout=0.5)))):
+                    while not any(
+                        r.ok is not None
+                        for r in await asyncio.to_thread(
+                            lambda: list(
+                                daemon.session.liveliness().get(
+                                    protocol.worker_token_key(cfg.rig, KIND, "catcher"), timeout=0.5
+                                )
+                            )
+                        )
+                    ):
                         assert time.monotonic() < deadline, "the worker never came back through the new router"
                         await asyncio.sleep(0.1)  # retry pacing while both sessions redial
                     await publish(seq0 + 2)

@@ -83,8 +83,11 @@ async def healthy_again(rig: SimRig) -> AsyncIterator[None]:
             t = time.time()
             await wait_status(
                 statuses,
-                lambda s: s.state == "idle" and all(c.ok for c in s.cameras.values())
-                and all(light.reachable for light in s.lights.values()),
+                lambda s: (
+                    s.state == "idle"
+                    and all(c.ok for c in s.cameras.values())
+                    and all(light.reachable for light in s.lights.values())
+                ),
                 "the rig idle and healthy after the fault",
                 after=t,
             )
@@ -92,8 +95,13 @@ async def healthy_again(rig: SimRig) -> AsyncIterator[None]:
 
 async def run_cli(*args: str, timeout: float = 60.0) -> tuple[int, str, str]:
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "luvd", *args,
-        cwd=REPO, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+        sys.executable,
+        "-m",
+        "luvd",
+        *args,
+        cwd=REPO,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
@@ -116,7 +124,10 @@ async def rig() -> AsyncIterator[SimRig]:
 
 
 async def test_async_client_captures(rig: SimRig) -> None:
-    async with client_for(rig) as client, subscription(client.bus, protocol.pairs_selector(rig.cfg.rig, "async-bot")) as pairs:
+    async with (
+        client_for(rig) as client,
+        subscription(client.bus, protocol.pairs_selector(rig.cfg.rig, "async-bot")) as pairs,
+    ):
         result = await client.capture("async-bot", meta={"step": 1}, cameras=[CAM], request_id="async-bot:0001")
         key, data = await asyncio.wait_for(pairs.get(), HANG)
     assert isinstance(result, CaptureResult)
@@ -124,7 +135,12 @@ async def test_async_client_captures(rig: SimRig) -> None:
     assert result.key == protocol.pair_key(rig.cfg.rig, "async-bot", result.seq)
     assert result.round_trip_ms > 0 and result.timings["cycle_ms"] > 0
     pair = protocol.PairMessage.decode(data)
-    assert (key, pair.pair_id, pair.request_id, pair.meta) == (result.key, result.pair_id, "async-bot:0001", {"step": 1})
+    assert (key, pair.pair_id, pair.request_id, pair.meta) == (
+        result.key,
+        result.pair_id,
+        "async-bot:0001",
+        {"step": 1},
+    )
 
 
 async def test_sync_client_captures(rig: SimRig) -> None:
@@ -242,7 +258,9 @@ async def narrow() -> AsyncIterator[SimRig]:
 
 async def test_queue_full(narrow: SimRig) -> None:
     async with client_for(narrow) as client:
-        results = await asyncio.gather(*(client.capture(f"q{i}", timeout=20.0) for i in range(4)), return_exceptions=True)
+        results = await asyncio.gather(
+            *(client.capture(f"q{i}", timeout=20.0) for i in range(4)), return_exceptions=True
+        )
     assert isinstance(results[0], CaptureResult), results[0]
     full = [r for r in results if isinstance(r, QueueFull)]
     assert len(full) >= 2, results

@@ -76,12 +76,26 @@ def images(seq: int) -> tuple[np.ndarray, list[np.ndarray]]:
 def pair(rig: str, seq: int, robot: str = "arm-1") -> protocol.PairMessage:
     std, uv = images(seq)
     shot = protocol.CameraShot(
-        std=std, t_std=1.0, std_exposure=100.0, std_gain=1.0, uv=uv, uv_exposures=[1.0, 0.5], uv_gain=1.0,
-        t_uv=[1.1, 1.2], verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
+        std=std,
+        t_std=1.0,
+        std_exposure=100.0,
+        std_gain=1.0,
+        uv=uv,
+        uv_exposures=[1.0, 0.5],
+        uv_gain=1.0,
+        t_uv=[1.1, 1.2],
+        verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
     )
     return protocol.PairMessage(
-        pair_id=f"{seq:032x}", seq=seq, rig=rig, robot=robot, request_id=f"{robot}:{seq}", t_request=time.time(),
-        t_published=time.time(), lights={"uv": {"role": "uv"}, "white": {"role": "white"}}, cameras={"cam0": shot},
+        pair_id=f"{seq:032x}",
+        seq=seq,
+        rig=rig,
+        robot=robot,
+        request_id=f"{robot}:{seq}",
+        t_request=time.time(),
+        t_published=time.time(),
+        lights={"uv": {"role": "uv"}, "white": {"role": "white"}},
+        cameras={"cam0": shot},
     )
 
 
@@ -91,8 +105,16 @@ def labels(rig: str, seq: int, robot: str = "arm-1") -> protocol.LabelMessage:
     mask[10:20, x : x + 10] = 255
     cable = protocol.ClassLabels.from_mask(mask, kind="mask", area=100, bbox=(x, 10, 10, 10))
     return protocol.LabelMessage(
-        pair_id=f"{seq:032x}", seq=seq, rig=rig, robot=robot, worker="w1", labeller_version=__version__,
-        threshold_hash="0" * 16, hdr="best", t_labelled=time.time(), label_ms=1.0,
+        pair_id=f"{seq:032x}",
+        seq=seq,
+        rig=rig,
+        robot=robot,
+        worker="w1",
+        labeller_version=__version__,
+        threshold_hash="0" * 16,
+        hdr="best",
+        t_labelled=time.time(),
+        label_ms=1.0,
         cameras={"cam0": protocol.CameraLabels(shape=(H, W), classes={"cable": cable})},
     )
 
@@ -113,8 +135,9 @@ class FakeDaemon:
         await self.bus.__aenter__()
         self.outlet = PairOutlet(self.bus, self.cfg.publish, seq_start=SEQ0)
         # What every labeller does with its labels (clients/labeller.py).
-        self.label_out = self.bus.retaining_publisher(limit=self.cfg.publish.retention_labels,
-                                                      max_bytes=LABEL_RETENTION_MAX_BYTES)
+        self.label_out = self.bus.retaining_publisher(
+            limit=self.cfg.publish.retention_labels, max_bytes=LABEL_RETENTION_MAX_BYTES
+        )
         self._status = asyncio.create_task(self._publish_status())
         return self
 
@@ -137,15 +160,24 @@ class FakeDaemon:
     def status(self) -> protocol.Status:
         assert self.outlet is not None
         return protocol.Status(
-            rig=self.rig, version=__version__, state="idle", t=time.time(), uptime_s=1.0,
-            queue=protocol.QueueStatus(length=0), lights={}, cameras={}, uv_on=False,
-            pairs_published=self.published, retention=self.outlet.status(),
+            rig=self.rig,
+            version=__version__,
+            state="idle",
+            t=time.time(),
+            uptime_s=1.0,
+            queue=protocol.QueueStatus(length=0),
+            lights={},
+            cameras={},
+            uv_on=False,
+            pairs_published=self.published,
+            retention=self.outlet.status(),
         )
 
     async def _publish_status(self) -> None:
         while True:
-            await self.bus.put(protocol.status_key(self.rig), self.status().encode(),
-                               priority=zenoh.Priority.REAL_TIME, express=True)
+            await self.bus.put(
+                protocol.status_key(self.rig), self.status().encode(), priority=zenoh.Priority.REAL_TIME, express=True
+            )
             await asyncio.sleep(PERIOD)  # the publication period
 
 
@@ -162,8 +194,13 @@ class Statuses:
         self.procs: dict[str, asyncio.subprocess.Process] = {}
 
     async def until(
-        self, name: str, check: Callable[[protocol.StoreStatus], bool], what: str, timeout: float = 30.0,
-        *, after: float = 0.0,
+        self,
+        name: str,
+        check: Callable[[protocol.StoreStatus], bool],
+        what: str,
+        timeout: float = 30.0,
+        *,
+        after: float = 0.0,
     ) -> protocol.StoreStatus:
         """The first status of ``name`` built after unix time ``after`` that passes ``check``."""
         deadline = time.monotonic() + timeout
@@ -197,9 +234,25 @@ async def store_process(
     """A writer as its own process, as deployed (``luvd store`` runs the same ``run``)."""
     with (logs / f"store-{name}.log").open("ab") as log:
         proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "luvd", "--log-level", "debug", "store", "--config", str(config), "--out", str(out),
-            "--name", name, "--status-period", str(PERIOD), *args,
-            cwd=REPO, stdout=log, stderr=asyncio.subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            sys.executable,
+            "-m",
+            "luvd",
+            "--log-level",
+            "debug",
+            "store",
+            "--config",
+            str(config),
+            "--out",
+            str(out),
+            "--name",
+            name,
+            "--status-period",
+            str(PERIOD),
+            *args,
+            cwd=REPO,
+            stdout=log,
+            stderr=asyncio.subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
     try:
         yield proc
@@ -267,8 +320,9 @@ def rig_config(tmp_path: Path) -> RigConfig:
 
 
 def retention(first: int | None, last: int | None, start: int = SEQ0) -> protocol.RetentionStatus:
-    return protocol.RetentionStatus(pairs=0, bytes=0, limit_pairs=512, limit_bytes=1 << 30, seq_start=start,
-                                    first_seq=first, last_seq=last)
+    return protocol.RetentionStatus(
+        pairs=0, bytes=0, limit_pairs=512, limit_bytes=1 << 30, seq_start=start, first_seq=first, last_seq=last
+    )
 
 
 def test_gap_tracker_fetches_what_is_retained_and_reports_what_is_lost() -> None:
@@ -363,8 +417,10 @@ async def test_a_writer_killed_twice_mid_stream_loses_and_duplicates_nothing(tmp
             await statuses.until("c", lambda s: s.state == "running", "c running")
             await daemon.publish(c[50:])
             done = await statuses.until(
-                "c", lambda s: s.pairs_stored == 300 and s.queued == 0 and stored(out)["labels"] == 300,
-                "all 300 pairs and labels stored", timeout=60.0,
+                "c",
+                lambda s: s.pairs_stored == 300 and s.queued == 0 and stored(out)["labels"] == 300,
+                "all 300 pairs and labels stored",
+                timeout=60.0,
             )
             proc.terminate()
             assert await asyncio.wait_for(proc.wait(), HANG_S) == 0
@@ -383,8 +439,9 @@ async def test_a_writer_started_before_the_daemon_counts_malformed_messages_and_
         await daemon.outlet.publish(pair(cfg.rig, SEQ0 + 1), b"\xc1 not msgpack")
         await daemon.outlet.publish(pair(cfg.rig, SEQ0 + 2), pair(cfg.rig, SEQ0 + 3).encode())  # not its key
         await daemon.publish([SEQ0 + 4], with_labels=False)
-        first = await statuses.until("store", lambda s: s.pairs_stored == 2 and s.failed == 2 and s.queued == 0,
-                                     "2 pairs stored, 2 failed")
+        first = await statuses.until(
+            "store", lambda s: s.pairs_stored == 2 and s.failed == 2 and s.queued == 0, "2 pairs stored, 2 failed"
+        )
         # Several gap checks later: the bad ones are not fetched again, and are no gaps.
         later = await statuses.until("store", lambda s: s.t > first.t + 1.0, "a status a second later")
     assert (later.failed, later.recovered, later.gaps, later.pairs_stored) == (2, 0, 0, 2), later
@@ -417,9 +474,15 @@ async def test_memory_stays_bounded_when_the_disk_is_slower_than_capture(tmp_pat
     config = write_rig(cfg, tmp_path / "rig.toml")
     out = tmp_path / "dataset"
     big = protocol.CameraShot(
-        std=np.full((360, 640, 3), 7, np.uint8), t_std=1.0, std_exposure=100.0, std_gain=1.0,
-        uv=[np.full((360, 640, 3), i, np.uint8) for i in range(5)], uv_exposures=[1.0] * 5, uv_gain=1.0,
-        t_uv=[1.1] * 5, verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
+        std=np.full((360, 640, 3), 7, np.uint8),
+        t_std=1.0,
+        std_exposure=100.0,
+        std_gain=1.0,
+        uv=[np.full((360, 640, 3), i, np.uint8) for i in range(5)],
+        uv_exposures=[1.0] * 5,
+        uv_gain=1.0,
+        t_uv=[1.1] * 5,
+        verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
     )
     n = 100
     async with (
@@ -435,8 +498,9 @@ async def test_memory_stays_bounded_when_the_disk_is_slower_than_capture(tmp_pat
             message = dataclasses.replace(pair(cfg.rig, seq), cameras={"cam0": big})
             data = message.encode()
             await daemon.outlet.publish(message, data)
-        done = await statuses.until("m", lambda s: s.pairs_stored == n and s.queued == 0, f"{n} pairs stored",
-                                    timeout=60.0)
+        done = await statuses.until(
+            "m", lambda s: s.pairs_stored == n and s.queued == 0, f"{n} pairs stored", timeout=60.0
+        )
         peak = rss_mib(proc.pid, "VmHWM")
     published = n * len(data) / (1 << 20)
     print(f"store RSS {baseline:.0f} MiB at start, peak {peak:.0f} MiB, for {published:.0f} MiB of pairs; {done}")
@@ -452,8 +516,12 @@ async def test_memory_stays_bounded_when_the_disk_is_slower_than_capture(tmp_pat
 def tmpfs(path: Path, size_kib: int) -> Iterator[Path]:
     path.mkdir()
     try:
-        subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_kib}k", "tmpfs", str(path)], check=True,
-                       capture_output=True, text=True)
+        subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={size_kib}k", "tmpfs", str(path)],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
     except (OSError, subprocess.CalledProcessError) as exc:
         reason = getattr(exc, "stderr", "") or str(exc)
         print(f"cannot mount a tmpfs ({reason.strip()}): the disk-full test needs root (CAP_SYS_ADMIN)")
@@ -509,7 +577,8 @@ async def test_a_full_or_read_only_disk_is_reported_and_the_writer_catches_up_by
 
             filler.unlink()
             done = await statuses.until(
-                "store", lambda s: s.disk == "ok" and s.pairs_stored == 40 and s.queued == 0 and s.written_labels == 40,
+                "store",
+                lambda s: s.disk == "ok" and s.pairs_stored == 40 and s.queued == 0 and s.written_labels == 40,
                 "every pair stored once space returned",
             )
             assert done.state == "running" and done.gaps == 0 and done.failed == 0, done
@@ -522,7 +591,8 @@ async def test_a_full_or_read_only_disk_is_reported_and_the_writer_catches_up_by
             assert ro.last_error and str(out) in ro.last_error and "read-only" in ro.last_error, ro
             remount(disk, "rw")
             done = await statuses.until(
-                "store", lambda s: s.disk == "ok" and s.pairs_stored == 45 and s.queued == 0 and s.written_labels == 45,
+                "store",
+                lambda s: s.disk == "ok" and s.pairs_stored == 45 and s.queued == 0 and s.written_labels == 45,
                 "every pair stored once the filesystem is writable again",
             )
             assert done.gaps == 0 and worker.disk == "ok", done
@@ -552,8 +622,11 @@ async def test_a_captured_pair_and_its_labels_reach_a_writer_started_afterwards(
                 key, _ = await asyncio.wait_for(labelled.get(), HANG_S)
                 assert key == protocol.label_key(cfg.rig, "arm-1", result.seq)
                 async with store_task(cfg, out):
-                    done = await statuses.until("store", lambda s: s.pairs_stored == 1 and s.written_labels == 1,
-                                                "the pair and its labels stored")
+                    done = await statuses.until(
+                        "store",
+                        lambda s: s.pairs_stored == 1 and s.written_labels == 1,
+                        "the pair and its labels stored",
+                    )
             finally:
                 stop.set()
                 await asyncio.wait_for(labeller, HANG_S)

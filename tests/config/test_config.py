@@ -145,7 +145,17 @@ def test_example_real_rig_describes_real_hardware() -> None:
 
 
 #: Sections the example shows; sections that only configure simulation are left out.
-_EXAMPLE_SECTIONS = [ZenohConfig, TlsConfig, LightConfig, CameraConfig, CaptureConfig, VerifyConfig, PublishConfig, LabelConfig, LabelClass]
+_EXAMPLE_SECTIONS = [
+    ZenohConfig,
+    TlsConfig,
+    LightConfig,
+    CameraConfig,
+    CaptureConfig,
+    VerifyConfig,
+    PublishConfig,
+    LabelConfig,
+    LabelClass,
+]
 
 
 def test_example_real_rig_shows_and_comments_every_key() -> None:
@@ -169,7 +179,7 @@ def test_example_real_rig_commented_examples_are_valid(tmp_path: Path) -> None:
     """Uncommenting the TLS and KLAP examples gives a rig that loads."""
     out = []
     for line in REAL_TOML.read_text(encoding="utf-8").splitlines():
-        if line == 'encryption = "xor"' and not any(l.startswith("[lights.white]") for l in out):
+        if line == 'encryption = "xor"' and not any(row.startswith("[lights.white]") for row in out):
             continue  # the uv plug switches to klap below
         m = re.match(r"^# ((?:\[zenoh\.tls\])|(?:[a-z_]+ = .*))$", line)
         out.append(m.group(1) if m else line)
@@ -219,14 +229,14 @@ def test_shipped_rigs_keep_scouting_off_with_explicit_endpoints(path: Path) -> N
 @pytest.mark.parametrize(
     ("extra", "key", "model"),
     [
-        ('bogus = 1\n', "bogus", RigConfig),
-        ('[zenoh]\nscouting = false\n', "zenoh.scouting", ZenohConfig),
+        ("bogus = 1\n", "bogus", RigConfig),
+        ("[zenoh]\nscouting = false\n", "zenoh.scouting", ZenohConfig),
         ('[zenoh.tls]\nroot_ca = "ca.pem"\nca = "x"\n', "zenoh.tls.ca", TlsConfig),
-        ('[capture]\nmax_uv = 3\n', "capture.max_uv", CaptureConfig),
-        ('[capture.verify]\nmotion = 3\n', "capture.verify.motion", VerifyConfig),
+        ("[capture]\nmax_uv = 3\n", "capture.max_uv", CaptureConfig),
+        ("[capture.verify]\nmotion = 3\n", "capture.verify.motion", VerifyConfig),
         ('[publish]\nformat = "png"\n', "publish.format", PublishConfig),
-        ('[sim]\nlatency = 1\n', "sim.latency", SimConfig),
-        ('[cameras.cam0.sim]\nnoise_level = 1\n', "cameras.cam0.sim.noise_level", None),
+        ("[sim]\nlatency = 1\n", "sim.latency", SimConfig),
+        ("[cameras.cam0.sim]\nnoise_level = 1\n", "cameras.cam0.sim.noise_level", None),
     ],
     ids=lambda v: v if isinstance(v, str) and "\n" not in v else None,
 )
@@ -254,7 +264,7 @@ def test_unknown_key_in_a_named_table(tmp_path: Path) -> None:
         ('[zenoh]\nmulticast_scouting = "maybe"\n', "zenoh.multicast_scouting", ["boolean", "'maybe'"]),
         ('[zenoh]\nlisten = "tcp/127.0.0.1:7447"\n', "zenoh.listen", ["list"]),
         ('[capture]\nmax_uv_s = "five"\n', "capture.max_uv_s", ["number", "'five'"]),
-        ('publish = 5\n', "publish", ["table", "[publish]"]),
+        ("publish = 5\n", "publish", ["table", "[publish]"]),
     ],
     ids=["int", "bool", "list", "float", "table"],
 )
@@ -305,12 +315,20 @@ def test_bad_literal_in_sections(tmp_path: Path, extra: str, key: str, valid: li
 @pytest.mark.parametrize(
     ("extra", "key", "fix"),
     [
-        ('[labels.classes.c]\nranges = [{ h = [0, 200] }]\n', "labels.classes.c.ranges.0.h", "0-180"),
-        ('[labels.classes.c]\nranges = [{ h = [0, 20], v = [200, 100] }]\n', "labels.classes.c.ranges.0.v", "lo <= hi"),
-        ('[labels.classes.c]\nranges = []\n', "labels.classes.c.ranges", "at least 1"),
-        ('[labels.classes.c]\nranges = [{ h = [0, 20] }]\nexpected_count = 4\n', "labels.classes.c.expected_count", "keypoints"),
-        ('[labels.classes.c]\nranges = [{ h = [0, 20] }]\nroi = [0, 0, 0, 10]\n', "labels.classes.c.roi", "width"),
-        ('[labels.classes.c]\nranges = [{ h = [0, 20] }]\ncleanup = { open = 3 }\n', "labels.classes.c.cleanup.open", "open_px"),
+        ("[labels.classes.c]\nranges = [{ h = [0, 200] }]\n", "labels.classes.c.ranges.0.h", "0-180"),
+        ("[labels.classes.c]\nranges = [{ h = [0, 20], v = [200, 100] }]\n", "labels.classes.c.ranges.0.v", "lo <= hi"),
+        ("[labels.classes.c]\nranges = []\n", "labels.classes.c.ranges", "at least 1"),
+        (
+            "[labels.classes.c]\nranges = [{ h = [0, 20] }]\nexpected_count = 4\n",
+            "labels.classes.c.expected_count",
+            "keypoints",
+        ),
+        ("[labels.classes.c]\nranges = [{ h = [0, 20] }]\nroi = [0, 0, 0, 10]\n", "labels.classes.c.roi", "width"),
+        (
+            "[labels.classes.c]\nranges = [{ h = [0, 20] }]\ncleanup = { open = 3 }\n",
+            "labels.classes.c.cleanup.open",
+            "open_px",
+        ),
         ('[labels]\nhdr = "exposure"\n', "labels.hdr", "'mertens'"),
     ],
 )
@@ -359,7 +377,7 @@ def test_missing_section(tmp_path: Path) -> None:
 
 
 def test_empty_cameras_table(tmp_path: Path) -> None:
-    text = 'cameras = {}\n' + MINIMAL.split("[cameras.cam0]")[0]
+    text = "cameras = {}\n" + MINIMAL.split("[cameras.cam0]")[0]
     msg = problem(load_error(write(tmp_path, text)), "cameras")
     assert "at least one camera" in msg
 
@@ -396,7 +414,9 @@ def test_klap_without_credentials(tmp_path: Path) -> None:
 
 
 def test_klap_with_credentials_loads(tmp_path: Path) -> None:
-    text = MINIMAL.replace('role = "uv"', 'role = "uv"\nencryption = "klap"\nusername = "u@example.org"\npassword = "p"')
+    text = MINIMAL.replace(
+        'role = "uv"', 'role = "uv"\nencryption = "klap"\nusername = "u@example.org"\npassword = "p"'
+    )
     assert load_rig(write(tmp_path, text)).lights["uv"].encryption == "klap"
 
 
@@ -411,8 +431,8 @@ def test_half_a_credential_pair(tmp_path: Path, given: str) -> None:
     ("extra", "key", "words"),
     [
         ('[lights.extra]\nrole = "uv"\nhost = "h"\nport = 70000\n', "lights.extra.port", ["65535", "70000"]),
-        ('[zenoh]\nlease_ms = 100\n', "zenoh.lease_ms", ["500", "100"]),
-        ('[capture]\nmax_uv_s = 0\n', "capture.max_uv_s", ["greater than 0"]),
+        ("[zenoh]\nlease_ms = 100\n", "zenoh.lease_ms", ["500", "100"]),
+        ("[capture]\nmax_uv_s = 0\n", "capture.max_uv_s", ["greater than 0"]),
         ('[cameras.cam1]\ndriver = "sim"\nuv_exposures = []\n', "cameras.cam1.uv_exposures", ["at least 1"]),
     ],
 )
@@ -466,7 +486,7 @@ def test_unreadable_file(tmp_path: Path) -> None:
 
 def test_file_that_is_not_utf8(tmp_path: Path) -> None:
     path = tmp_path / "latin1.toml"
-    path.write_bytes(MINIMAL.encode() + b'# caf\xe9\n')
+    path.write_bytes(MINIMAL.encode() + b"# caf\xe9\n")
     exc = load_error(path)
     assert exc.key == "(file)" and "UTF-8" in str(exc)
 
@@ -505,7 +525,8 @@ def _run_luvd(*args: str) -> subprocess.CompletedProcess[str]:
         env=env,
         capture_output=True,
         text=True,
-        timeout=60, check=False
+        timeout=60,
+        check=False,
     )
 
 
@@ -603,7 +624,12 @@ def _as_toml(value: Any) -> Any:
 
 
 def _bounds(metadata: list[Any]) -> set[str]:
-    signs = {annotated_types.Ge: ("≥", "ge"), annotated_types.Gt: (">", "gt"), annotated_types.Le: ("≤", "le"), annotated_types.Lt: ("<", "lt")}
+    signs = {
+        annotated_types.Ge: ("≥", "ge"),
+        annotated_types.Gt: (">", "gt"),
+        annotated_types.Le: ("≤", "le"),
+        annotated_types.Lt: ("<", "lt"),
+    }
     out = set()
     for item in metadata:
         for cls, (sign, attr) in signs.items():

@@ -66,15 +66,32 @@ def make_labels(pair: protocol.PairMessage, cameras: tuple[str, ...] | None = No
         m = make_mask(pair.seq + i)
         ys, xs = np.nonzero(m)
         box = (int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1))
-        cable = protocol.ClassLabels.from_mask(m, kind="mask", area=int(m.sum() // 255), bbox=box, contrast=3.5, saturated=0.0)
+        cable = protocol.ClassLabels.from_mask(
+            m, kind="mask", area=int(m.sum() // 255), bbox=box, contrast=3.5, saturated=0.0
+        )
         corner = protocol.ClassLabels.from_mask(
-            m, kind="keypoints", area=int(m.sum() // 255), bbox=box,
-            keypoints=((box[0] + box[2] / 2, box[1] + box[3] / 2),), contrast=2.0, count_ok=True,
+            m,
+            kind="keypoints",
+            area=int(m.sum() // 255),
+            bbox=box,
+            keypoints=((box[0] + box[2] / 2, box[1] + box[3] / 2),),
+            contrast=2.0,
+            count_ok=True,
         )
         empty = protocol.ClassLabels.from_mask(np.zeros((H, W), np.uint8), kind="mask", area=0, bbox=None)
-        cams[cam] = protocol.CameraLabels(shape=(H, W), classes={"cable": cable, "corner": corner, "tape": empty},
-                                          fuse_ms=1.0, label_ms=2.0)
+        cams[cam] = protocol.CameraLabels(
+            shape=(H, W), classes={"cable": cable, "corner": corner, "tape": empty}, fuse_ms=1.0, label_ms=2.0
+        )
     return protocol.LabelMessage(
-        pair_id=pair.pair_id, seq=pair.seq, rig=pair.rig, robot=pair.robot, worker="w1", labeller_version="0.1.0",
-        threshold_hash="abc123", hdr="best", t_labelled=pair.t_published + 1.0, label_ms=5.0, cameras=cams,
+        pair_id=pair.pair_id,
+        seq=pair.seq,
+        rig=pair.rig,
+        robot=pair.robot,
+        worker="w1",
+        labeller_version="0.1.0",
+        threshold_hash="abc123",
+        hdr="best",
+        t_labelled=pair.t_published + 1.0,
+        label_ms=5.0,
+        cameras=cams,
     )

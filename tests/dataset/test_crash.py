@@ -20,7 +20,9 @@ PAIRS = 40
 def start_child(root: Path) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "tests.dataset.writer_child", str(root), str(PAIRS)],
-        cwd=REPO, stdout=subprocess.PIPE, text=True,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
     )
 
 

@@ -33,7 +33,9 @@ def test_commit_many_places_every_file_of_every_directory(tmp_path: Path, thread
 
 
 @pytest.mark.parametrize("threads", [None, 4])
-def test_a_parent_that_cannot_be_synced_fails_the_commit_and_leaves_no_file(tmp_path: Path, threads: int | None) -> None:
+def test_a_parent_that_cannot_be_synced_fails_the_commit_and_leaves_no_file(
+    tmp_path: Path, threads: int | None
+) -> None:
     directory = tmp_path / "a"
     directory.mkdir()
     gone = tmp_path / "vanished"

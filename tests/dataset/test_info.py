@@ -35,7 +35,9 @@ def build(root: Path) -> None:
         writer.add_labels(make_labels(make_pair("arm-3", 9)))  # its pair never came
 
 
-def test_info_counts_per_robot_class_and_camera_and_the_time_span(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_info_counts_per_robot_class_and_camera_and_the_time_span(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     build(tmp_path)
     rc, out = run_info(capsys, str(tmp_path), "--json")
     s = json.loads(out)
@@ -45,16 +47,26 @@ def test_info_counts_per_robot_class_and_camera_and_the_time_span(tmp_path: Path
     assert s["robots"]["arm-2"]["pairs"] == 2
     assert s["cameras"] == {"cam0": 6, "cam1": 6}
     # labels.json of every labelled pair, the one waiting for its pair included: 5 x 2 cameras
-    assert s["classes"]["cable"] == {"kind": "mask", "images": 10, "present": 10, "area_px": 10 * 200, "keypoints": 0,
-                                     "count_failed": 0}
+    assert s["classes"]["cable"] == {
+        "kind": "mask",
+        "images": 10,
+        "present": 10,
+        "area_px": 10 * 200,
+        "keypoints": 0,
+        "count_failed": 0,
+    }
     assert s["classes"]["corner"]["keypoints"] == 10 and s["classes"]["tape"]["present"] == 0
     assert s["labellers"] == [{"labeller_version": "0.1.0", "threshold_hash": "abc123", "hdr": "best", "pairs": 5}]
     assert s["time"]["first"] == T0 + 0.5 and s["time"]["span_s"] == 4.0
     rc, text = run_info(capsys, str(tmp_path))
-    assert rc == 0 and "robot arm-1: 4 pairs, 3 labelled, seq 0..4, 1 seq missing" in text and text.rstrip().endswith("ok")
+    assert (
+        rc == 0 and "robot arm-1: 4 pairs, 3 labelled, seq 0..4, 1 seq missing" in text and text.rstrip().endswith("ok")
+    )
 
 
-def test_info_reports_a_corrupted_png_and_a_missing_file_and_fails(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_info_reports_a_corrupted_png_and_a_missing_file_and_fails(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     build(tmp_path)
     pair_dir = tmp_path / "pairs" / "arm-1"
     first, second = sorted(pair_dir.iterdir())[:2]
@@ -75,14 +87,33 @@ def test_info_reports_a_corrupted_png_and_a_missing_file_and_fails(tmp_path: Pat
     assert rc == 1 and "BAD pairs/arm-1/" in text and "missing" in text
 
 
-def test_info_decodes_every_png_even_one_whose_checksum_matches(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_info_decodes_every_png_even_one_whose_checksum_matches(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     pair = make_pair()
     good = make_labels(pair)
     header = good.cameras["cam0"].classes["cable"].mask_png[:33]  # signature and IHDR: what the wire checks
     broken = protocol.ClassLabels(kind="mask", shape=(H, W), mask_png=header + b"\x00" * 40, area=0, bbox=None)
-    labels = protocol.LabelMessage(**{**{k: getattr(good, k) for k in (
-        "pair_id", "seq", "rig", "robot", "worker", "labeller_version", "threshold_hash", "hdr", "t_labelled", "label_ms")},
-        "cameras": {"cam0": protocol.CameraLabels(shape=(H, W), classes={"cable": broken})}})
+    labels = protocol.LabelMessage(
+        **{
+            **{
+                k: getattr(good, k)
+                for k in (
+                    "pair_id",
+                    "seq",
+                    "rig",
+                    "robot",
+                    "worker",
+                    "labeller_version",
+                    "threshold_hash",
+                    "hdr",
+                    "t_labelled",
+                    "label_ms",
+                )
+            },
+            "cameras": {"cam0": protocol.CameraLabels(shape=(H, W), classes={"cable": broken})},
+        }
+    )
     with DatasetWriter(tmp_path) as writer:
         writer.add_pair(pair)
         writer.add_labels(labels)
@@ -104,7 +135,9 @@ def test_info_reports_a_damaged_index_line(tmp_path: Path, capsys: pytest.Captur
     assert s["bad_index_lines"][0]["problem"] == "field 't' must be a finite number, got None"
 
 
-def test_info_warns_about_leftovers_of_a_crash_without_failing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_info_warns_about_leftovers_of_a_crash_without_failing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     with DatasetWriter(tmp_path) as writer:
         writer.add_pair(make_pair())
     directory = next((tmp_path / "pairs").glob("*/*"))

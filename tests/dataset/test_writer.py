@@ -56,11 +56,18 @@ def test_round_trip_pair_and_labels(tmp_path: Path) -> None:
     assert meta["meta"] == {"episode": 0, "task": "towel", "blob": {"$base64": "AAE="}, "pose": [0.1, 0.2]}
     assert meta["request_id"] == "arm-1:3" and meta["coalesced_with"] == ["arm-9"]
     assert meta["lights"] == {"uv": {"role": "uv"}, "white": {"role": "white"}}
-    assert meta["timings"]["t_request"] == pair.t_request and meta["timings"]["t_uv"]["cam0"] == pair.cameras["cam0"].t_uv
+    assert (
+        meta["timings"]["t_request"] == pair.t_request and meta["timings"]["t_uv"]["cam0"] == pair.cameras["cam0"].t_uv
+    )
     assert meta["exposures"]["cam0"]["uv_exposures"] == [100.0, 30.0]
     assert meta["verify"]["cam1"] == pair.cameras["cam1"].verify
     lab = meta["labels"]
-    assert (lab["labeller_version"], lab["threshold_hash"], lab["hdr"], lab["worker"]) == ("0.1.0", "abc123", "best", "w1")
+    assert (lab["labeller_version"], lab["threshold_hash"], lab["hdr"], lab["worker"]) == (
+        "0.1.0",
+        "abc123",
+        "best",
+        "w1",
+    )
     assert lab["t_labelled"] == labels.t_labelled
     cable = lab["cameras"]["cam0"]["classes"]["cable"]
     assert cable["area"] == labels.cameras["cam0"].classes["cable"].area
@@ -132,13 +139,24 @@ def test_writer_threads_write_the_same_files_as_one_thread(tmp_path: Path) -> No
 def test_uint16_and_single_channel_images_keep_shape_and_dtype(tmp_path: Path) -> None:
     shot = make_shot(5)
     deep = protocol.CameraShot(
-        std=image(1, (H, W, 1)), t_std=1.0, std_exposure=1.0, std_gain=1.0, uv=[image(2, (H, W), np.uint16)],
-        uv_exposures=[1.0], uv_gain=1.0, t_uv=[1.1], verify=shot.verify,
+        std=image(1, (H, W, 1)),
+        t_std=1.0,
+        std_exposure=1.0,
+        std_gain=1.0,
+        uv=[image(2, (H, W), np.uint16)],
+        uv_exposures=[1.0],
+        uv_gain=1.0,
+        t_uv=[1.1],
+        verify=shot.verify,
     )
     pair = make_pair()
-    pair = protocol.PairMessage(**{k: getattr(pair, k) for k in ("pair_id", "seq", "rig", "robot", "request_id",
-                                                               "t_request", "t_published", "lights")},
-                                cameras={"mono": deep})
+    pair = protocol.PairMessage(
+        **{
+            k: getattr(pair, k)
+            for k in ("pair_id", "seq", "rig", "robot", "request_id", "t_request", "t_published", "lights")
+        },
+        cameras={"mono": deep},
+    )
     with DatasetWriter(tmp_path) as writer:
         writer.add_pair(pair)
     item = open_dataset(tmp_path)[0]
@@ -148,9 +166,25 @@ def test_uint16_and_single_channel_images_keep_shape_and_dtype(tmp_path: Path) -
 
 def test_non_json_meta_values_are_kept_losslessly_described(tmp_path: Path) -> None:
     pair = make_pair()
-    pair = protocol.PairMessage(**{**{k: getattr(pair, k) for k in ("pair_id", "seq", "rig", "robot", "request_id",
-                                                                  "t_request", "t_published", "lights", "cameras")},
-                                   "meta": {"nan": float("nan"), "inf": float("-inf"), "big": 2**64 - 1}})
+    pair = protocol.PairMessage(
+        **{
+            **{
+                k: getattr(pair, k)
+                for k in (
+                    "pair_id",
+                    "seq",
+                    "rig",
+                    "robot",
+                    "request_id",
+                    "t_request",
+                    "t_published",
+                    "lights",
+                    "cameras",
+                )
+            },
+            "meta": {"nan": float("nan"), "inf": float("-inf"), "big": 2**64 - 1},
+        }
+    )
     with DatasetWriter(tmp_path) as writer:
         writer.add_pair(pair)
     meta = open_dataset(tmp_path)[0].meta["meta"]

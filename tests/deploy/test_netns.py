@@ -44,8 +44,13 @@ pytestmark = [
 ]
 
 HOSTS = ["router", "daemon", "robot", "labeller", "store", "rogue"]
-PARTIES = [Party("daemon", "sim"), Party("robot", "arm1"), Party("labeller", "lab1"), Party("store", "store"),
-           Party("viewer", "v1")]
+PARTIES = [
+    Party("daemon", "sim"),
+    Party("robot", "arm1"),
+    Party("labeller", "lab1"),
+    Party("store", "store"),
+    Party("viewer", "v1"),
+]
 PORT = 7447
 #: Seconds for a host's processes to come up and find each other (imports, calibration, TLS).
 UP_S = 90.0
@@ -127,13 +132,26 @@ class Lab:
         if cn is not None:
             cert, key = self.pki.files[cn]
             tls |= {"certificate": str(cert), "private_key": str(key), "mtls": True}
-        zenoh = ZenohConfig(mode="client", listen=[], connect=[f"tls/{self.net.address('router')}:{PORT}"],
-                            connect_timeout_ms=3000 if cn is None else -1, tls=tls)
+        zenoh = ZenohConfig(
+            mode="client",
+            listen=[],
+            connect=[f"tls/{self.net.address('router')}:{PORT}"],
+            connect_timeout_ms=3000 if cn is None else -1,
+            tls=tls,
+        )
         return write_rig(self.cfg.model_copy(update={"zenoh": zenoh}), self.tmp / f"{name}.toml")
 
     async def start_router(self) -> None:
-        self.router = await self.net.run("router", sys.executable, "-m", "luvd", "router",
-                                         "--config", str(self.pki.router_config), stderr=self._log("router"))
+        self.router = await self.net.run(
+            "router",
+            sys.executable,
+            "-m",
+            "luvd",
+            "router",
+            "--config",
+            str(self.pki.router_config),
+            stderr=self._log("router"),
+        )
 
     async def stop_router(self) -> None:
         assert self.router is not None
@@ -141,9 +159,20 @@ class Lab:
         assert await asyncio.wait_for(self.router.wait(), 15.0) == 0
 
     async def start_store(self) -> None:
-        self.store = await self.net.run("store", sys.executable, "-m", "luvd", "store", "--config",
-                                        str(self.rig_file("store-store", "store")), "--name", "store",
-                                        "--out", str(self.tmp / "dataset"), stderr=self._log("store"))
+        self.store = await self.net.run(
+            "store",
+            sys.executable,
+            "-m",
+            "luvd",
+            "store",
+            "--config",
+            str(self.rig_file("store-store", "store")),
+            "--name",
+            "store",
+            "--out",
+            str(self.tmp / "dataset"),
+            stderr=self._log("store"),
+        )
 
     def _log(self, name: str) -> Any:
         return open(self.tmp / f"{name}.log", "ab")
@@ -151,8 +180,9 @@ class Lab:
     async def script(self, host: str, code: str, *args: str, timeout: float = UP_S + 60) -> Any:
         path = self.tmp / f"{host}-{abs(hash(code))}.py"
         path.write_text(code)
-        proc = await self.net.run(host, sys.executable, str(path), *args, stdout=asyncio.subprocess.PIPE,
-                                  stderr=asyncio.subprocess.PIPE)
+        proc = await self.net.run(
+            host, sys.executable, str(path), *args, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE
+        )
         out, err = await asyncio.wait_for(proc.communicate(), timeout)
         assert proc.returncode == 0, err.decode()[-3000:]
         return json.loads(out.decode().strip().splitlines()[-1])
@@ -162,19 +192,55 @@ class Lab:
 async def lab(tmp_path_factory: pytest.TempPathFactory) -> AsyncIterator[Lab]:
     tmp = tmp_path_factory.mktemp("netns")
     async with Network(HOSTS) as net:
-        pki = issue(tmp / "pki", rig="sim", router_hosts=[net.address("router")], parties=PARTIES,
-                    listen=[f"tls/{net.address('router')}:{PORT}"])
+        pki = issue(
+            tmp / "pki",
+            rig="sim",
+            router_hosts=[net.address("router")],
+            parties=PARTIES,
+            listen=[f"tls/{net.address('router')}:{PORT}"],
+        )
         cfg = sim_rig_config(world_dir=tmp / "world")
         lab = Lab(net, tmp, pki, cfg)
         await lab.start_router()
         for name, light in cfg.lights.items():  # the plugs live on the daemon's host, on its loopback
-            await net.run("daemon", sys.executable, "-m", "luvd", "sim-plug", "--host", light.host,
-                          "--port", str(light.port), "--alias", name, "--world", str(tmp / "world"),
-                          stderr=lab._log(f"plug-{name}"))
-        await net.run("daemon", sys.executable, "-m", "luvd", "serve", "--config", str(lab.rig_file("daemon-sim", "daemon")),
-                      stderr=lab._log("daemon"))
-        await net.run("labeller", sys.executable, "-m", "luvd", "label", "--config",
-                      str(lab.rig_file("labeller-lab1", "labeller")), "--name", "lab1", stderr=lab._log("labeller"))
+            await net.run(
+                "daemon",
+                sys.executable,
+                "-m",
+                "luvd",
+                "sim-plug",
+                "--host",
+                light.host,
+                "--port",
+                str(light.port),
+                "--alias",
+                name,
+                "--world",
+                str(tmp / "world"),
+                stderr=lab._log(f"plug-{name}"),
+            )
+        await net.run(
+            "daemon",
+            sys.executable,
+            "-m",
+            "luvd",
+            "serve",
+            "--config",
+            str(lab.rig_file("daemon-sim", "daemon")),
+            stderr=lab._log("daemon"),
+        )
+        await net.run(
+            "labeller",
+            sys.executable,
+            "-m",
+            "luvd",
+            "label",
+            "--config",
+            str(lab.rig_file("labeller-lab1", "labeller")),
+            "--name",
+            "lab1",
+            stderr=lab._log("labeller"),
+        )
         await lab.start_store()
         yield lab
 
@@ -200,8 +266,13 @@ async def test_a_robot_on_another_host_captures_over_tls_and_a_labeller_elsewher
 
 
 async def test_no_certificate_no_fake_pairs_and_no_captures_for_a_viewer(lab: Lab) -> None:
-    out = await lab.script("rogue", ROGUE, str(lab.rig_file(None, "nocert")),
-                           str(lab.rig_file("robot-arm1", "rogue-robot")), str(lab.rig_file("viewer-v1", "rogue-viewer")))
+    out = await lab.script(
+        "rogue",
+        ROGUE,
+        str(lab.rig_file(None, "nocert")),
+        str(lab.rig_file("robot-arm1", "rogue-robot")),
+        str(lab.rig_file("viewer-v1", "rogue-viewer")),
+    )
     assert out["nocert"] == "RigUnreachable", out
     assert out["control_received"] and out["fake_pair_received"] == [], out
     assert out["viewer_capture"] == "RigUnreachable", out

@@ -47,15 +47,22 @@ def as_installed(unit: Path, into: Path, instance: str = "lab1") -> Path:
 
 def test_every_unit_the_issue_names_is_there() -> None:
     names = {u.name for u in UNITS}
-    assert {"luvd.service", "luvd-label@.service", "luvd-store.service", "luvd-infer.service",
-            "luvd-router.service"} <= names
+    assert {
+        "luvd.service",
+        "luvd-label@.service",
+        "luvd-store.service",
+        "luvd-infer.service",
+        "luvd-router.service",
+    } <= names
 
 
 @needs_analyze
 @pytest.mark.parametrize("unit", UNITS, ids=lambda u: u.name)
 def test_systemd_analyze_verify_finds_nothing_to_say(unit: Path, tmp_path: Path) -> None:
     path = as_installed(unit, tmp_path)
-    out = subprocess.run([ANALYZE, "verify", "--man=no", str(path)], capture_output=True, text=True, timeout=60, check=False)
+    out = subprocess.run(
+        [ANALYZE, "verify", "--man=no", str(path)], capture_output=True, text=True, timeout=60, check=False
+    )
     assert out.returncode == 0 and not (out.stdout + out.stderr).strip(), out.stdout + out.stderr
 
 
@@ -63,8 +70,13 @@ def test_systemd_analyze_verify_finds_nothing_to_say(unit: Path, tmp_path: Path)
 @pytest.mark.parametrize("unit", UNITS, ids=lambda u: u.name)
 def test_each_unit_is_hardened(unit: Path, tmp_path: Path) -> None:
     path = as_installed(unit, tmp_path)
-    out = subprocess.run([ANALYZE, "security", "--offline=yes", "--no-pager", str(path)],
-                         capture_output=True, text=True, timeout=60, check=False)
+    out = subprocess.run(
+        [ANALYZE, "security", "--offline=yes", "--no-pager", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     level = re.search(r"Overall exposure level for \S+: ([0-9.]+)", out.stdout)
     assert level is not None, out.stdout[-2000:] + out.stderr
     assert float(level.group(1)) <= 2.5, out.stdout[-3000:]  # systemd calls up to 3.9 "OK"

@@ -31,8 +31,15 @@ def shot(seed: int) -> protocol.CameraShot:
     uv = [render(scene, white=0.0, uv=1.0, ambient=0.02, exposure=e, gain=1.0, noise=2.0, rng=rng) for e in exposures]
     std = render(scene, white=1.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, rng=rng)
     return protocol.CameraShot(
-        std=std, t_std=1.0, std_exposure=100.0, std_gain=1.0, uv=uv, uv_exposures=exposures, uv_gain=1.0,
-        t_uv=[1.1, 1.2], verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
+        std=std,
+        t_std=1.0,
+        std_exposure=100.0,
+        std_gain=1.0,
+        uv=uv,
+        uv_exposures=exposures,
+        uv_gain=1.0,
+        t_uv=[1.1, 1.2],
+        verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
     )
 
 
@@ -45,8 +52,14 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
         for seq in range(LABELLED + UNLABELLED):
             robot = "arm-a" if seq % 2 else "arm-b"
             pair = protocol.PairMessage(
-                pair_id=f"{seq + 1:032x}", seq=seq, rig=cfg.rig, robot=robot, request_id=f"{robot}:{seq}",
-                t_request=time.time(), t_published=time.time(), lights={"uv": {"role": "uv"}},
+                pair_id=f"{seq + 1:032x}",
+                seq=seq,
+                rig=cfg.rig,
+                robot=robot,
+                request_id=f"{robot}:{seq}",
+                t_request=time.time(),
+                t_published=time.time(),
+                lights={"uv": {"role": "uv"}},
                 cameras={"cam0": shot(seq)},
             )
             writer.add_pair(pair)
@@ -94,7 +107,9 @@ def test_splits_are_by_pair_and_follow_the_seed(dataset: Path, tmp_path: Path) -
 
     def assignment(seed: int, out: Path) -> dict[str, str]:
         written = coco_export(ds, out, seed=seed)
-        return {img["pair_id"]: name for name, path in written.items() for img in json.loads(path.read_text())["images"]}
+        return {
+            img["pair_id"]: name for name, path in written.items() for img in json.loads(path.read_text())["images"]
+        }
 
     first, again = assignment(0, tmp_path / "a"), assignment(0, tmp_path / "b")
     assert first == again and len(first) == LABELLED
@@ -121,7 +136,9 @@ def test_mask_folders_hold_every_class_for_every_image(dataset: Path, tmp_path: 
             assert np.array_equal(mask, item.mask(camera, "cable"))
 
 
-def test_the_cli_exports_next_to_the_dataset_and_the_dataset_still_opens(dataset: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_cli_exports_next_to_the_dataset_and_the_dataset_still_opens(
+    dataset: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["export", "coco", str(dataset)]) == 0
     written = json.loads(capsys.readouterr().out)
     assert all(Path(p).is_file() and Path(p).parent == dataset / "exports" / "coco" for p in written.values())

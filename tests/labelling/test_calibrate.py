@@ -58,8 +58,9 @@ def folders(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     cal = tmp_path_factory.mktemp("calibration")
     held = tmp_path_factory.mktemp("held-out")
     write_sim_pairs(cal, scenes=3, first_seed=100, tasks=("mixed",), width=W, height=H, workers=1)
-    write_sim_pairs(held, scenes=8, first_seed=5000, tasks=("mixed", "towel", "cables", "needles"),
-                    width=W, height=H, workers=1)
+    write_sim_pairs(
+        held, scenes=8, first_seed=5000, tasks=("mixed", "towel", "cables", "needles"), width=W, height=H, workers=1
+    )
     return cal, held
 
 
@@ -148,23 +149,42 @@ def test_a_paint_in_no_pair_is_an_error_naming_the_class(folders: tuple[Path, Pa
 
 def test_missing_paint_exits_non_zero_from_the_command(folders: tuple[Path, Path]) -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "luvd", "calibrate", "--dir", str(folders[0]), "--class", "cable=green",
-         "--class", "marker=blue:keypoints", "--no-leave-one-out"],
-        check=False, capture_output=True, text=True, timeout=120, cwd=REPO,
+        [
+            sys.executable,
+            "-m",
+            "luvd",
+            "calibrate",
+            "--dir",
+            str(folders[0]),
+            "--class",
+            "cable=green",
+            "--class",
+            "marker=blue:keypoints",
+            "--no-leave-one-out",
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
     )
     assert proc.returncode == 1
     assert "class 'marker'" in proc.stderr and "Traceback" not in proc.stderr
     assert "[labels" not in proc.stdout  # no thresholds it could not measure
 
 
-def test_without_classes_every_paint_is_named_by_colour_and_brighteners_are_not_paint(folders: tuple[Path, Path]) -> None:
+def test_without_classes_every_paint_is_named_by_colour_and_brighteners_are_not_paint(
+    folders: tuple[Path, Path],
+) -> None:
     cal = calibrate(load_pairs(folders[0]), None, leave_one_out=False)
     assert set(cal.picks) == {"red", "yellow", "green", "pink"}
     assert cal.brightener_px > 0 and "brighteners" in "\n".join(cal.summary())
     assert not any("blue" in w or " 11" in w for w in cal.warnings)  # white cloth's blue glow is no unclaimed paint
 
 
-def test_without_config_no_simulator_class_appears(folders: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
+def test_without_config_no_simulator_class_appears(
+    folders: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
     assert run_cli("--dir", str(folders[0]), "--class", "cable=green", "--no-leave-one-out") == 0
     labels = tomllib.loads(capsys.readouterr().out)["labels"]
     assert set(labels["classes"]) == {"cable"}
@@ -172,17 +192,27 @@ def test_without_config_no_simulator_class_appears(folders: tuple[Path, Path], c
 
 
 def test_a_hint_declares_a_keypoint_class(folders: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
-    assert run_cli("--dir", str(folders[0]), "--class", "corner=pink:keypoints", "--no-leave-one-out",
-                   "--camera", "top") == 0
+    assert (
+        run_cli("--dir", str(folders[0]), "--class", "corner=pink:keypoints", "--no-leave-one-out", "--camera", "top")
+        == 0
+    )
     labels = LabelConfig.model_validate(tomllib.loads(capsys.readouterr().out)["labels"])
     assert labels.classes["corner"].kind == "keypoints" and labels.classes["corner"].cleanup.fill_holes
     assert set(labels.leak) == {"top"}
 
 
-@pytest.mark.parametrize("item,words", [
-    ("needle", "NAME=COLOUR"), ("needle=", "NAME=COLOUR"), ("=red", "NAME=COLOUR"), ("bad name=red", "valid class name"),
-    ("needle=chartreuse", "one of"), ("needle=200", "OpenCV hue"), ("needle=red:blob", "mask or keypoints"),
-])
+@pytest.mark.parametrize(
+    "item,words",
+    [
+        ("needle", "NAME=COLOUR"),
+        ("needle=", "NAME=COLOUR"),
+        ("=red", "NAME=COLOUR"),
+        ("bad name=red", "valid class name"),
+        ("needle=chartreuse", "one of"),
+        ("needle=200", "OpenCV hue"),
+        ("needle=red:blob", "mask or keypoints"),
+    ],
+)
 def test_bad_hints_say_what_is_wrong(item: str, words: str) -> None:
     with pytest.raises(CalibrationError, match=words):
         parse_hints([item])
@@ -285,7 +315,9 @@ def test_an_incomplete_pair_folder_says_what_is_missing(tmp_path: Path, folders:
     shutil.copy(next(folders[0].glob("*_uv_100.png")), tmp_path / "b_uv.png")
     with pytest.raises(CalibrationError) as err:
         load_pairs(tmp_path)
-    assert "'a' has a_std.png but no a_uv.png" in str(err.value) and "'b' has UV images but no b_std.png" in str(err.value)
+    assert "'a' has a_std.png but no a_uv.png" in str(err.value) and "'b' has UV images but no b_std.png" in str(
+        err.value
+    )
 
 
 def test_saved_pairs_round_trip(tmp_path: Path, folders: tuple[Path, Path]) -> None:
@@ -296,8 +328,9 @@ def test_saved_pairs_round_trip(tmp_path: Path, folders: tuple[Path, Path]) -> N
     assert all(np.array_equal(a.std, b.std) for a, b in zip(again, pairs))
 
 
-def test_command_prints_toml_and_saves_a_report(tmp_path: Path, folders: tuple[Path, Path],
-                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_command_prints_toml_and_saves_a_report(
+    tmp_path: Path, folders: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
     report = tmp_path / "report.png"
     rig = tmp_path / "rig.toml"
     shutil.copy(SIM_RIG, rig)
@@ -314,8 +347,12 @@ def test_command_prints_toml_and_saves_a_report(tmp_path: Path, folders: tuple[P
 def test_command_writes_the_config_in_place(tmp_path: Path, folders: tuple[Path, Path]) -> None:
     path = tmp_path / "rig.toml"
     shutil.copy(SIM_RIG, path)
-    assert run_cli("--config", str(path), "--dir", str(folders[0]), "--write", "--class", "needle=red",
-                   "--no-leave-one-out") == 0
+    assert (
+        run_cli(
+            "--config", str(path), "--dir", str(folders[0]), "--write", "--class", "needle=red", "--no-leave-one-out"
+        )
+        == 0
+    )
     needle = load_rig(path).labels.classes["needle"]
     assert needle.ranges[0].h[0] > 170 and needle.cut is not None  # red alone: not the pink dots' peak beside it
 
@@ -388,7 +425,11 @@ def test_errors_reach_the_user_as_one_line_not_a_traceback(tmp_path: Path) -> No
     junk.write_bytes(b"\x89PNG garbage")
     proc = subprocess.run(
         [sys.executable, "-m", "luvd", "calibrate", "--std", str(junk), "--uv", str(junk)],
-        check=False, capture_output=True, text=True, timeout=60, cwd=REPO,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
     )
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
@@ -410,8 +451,17 @@ async def test_live_rig_produces_a_config(tmp_path: Path) -> None:
         path = tmp_path / "rig.toml"
         shutil.copy(rig.config_path, path)
         hints = [x for h in HINTS for x in ("--class", h)]
-        code = await asyncio_run_cli("--config", str(path), "--write", "--pairs", "2", "--save", str(tmp_path / "pairs"),
-                                     "--no-leave-one-out", *hints)
+        code = await asyncio_run_cli(
+            "--config",
+            str(path),
+            "--write",
+            "--pairs",
+            "2",
+            "--save",
+            str(tmp_path / "pairs"),
+            "--no-leave-one-out",
+            *hints,
+        )
         assert code == 0
     written = load_rig(path)
     assert set(written.labels.classes) == set(rig.cfg.labels.classes)

@@ -283,8 +283,11 @@ async def test_the_command_prints_json(capsys, monkeypatch):
 
     real = ev.evaluate
     monkeypatch.setattr(
-        ev, "evaluate", lambda rig, scenes, seed: real(rig, scenes=scenes, seed=seed, width=320, height=180,
-                                                       tasks=["towel"], hdr_scenes=False)
+        ev,
+        "evaluate",
+        lambda rig, scenes, seed: real(
+            rig, scenes=scenes, seed=seed, width=320, height=180, tasks=["towel"], hdr_scenes=False
+        ),
     )
     args = parse(["eval-labels", "--json", "--scenes", "1"])
     rc = await args.run(args)

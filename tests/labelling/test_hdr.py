@@ -166,11 +166,14 @@ def test_fused_masks_are_about_as_good_as_the_best_single_exposure(task):
     cut on their true glow (``Fuser.over``), not on a profile flattened at 255.
     At the rig's own 640x360, which its rules were calibrated for."""
     rig = load_rig()
-    r = hdr_comparison(rig.labels, leak=rig.labels.leak_for("cam0"), tasks=[task], seeds=range(2), width=640,
-                       height=360)
+    r = hdr_comparison(
+        rig.labels, leak=rig.labels.leak_for("cam0"), tasks=[task], seeds=range(2), width=640, height=360
+    )
     for scene in r["scenes"]:
         assert scene["fused"]["best"] >= max(scene["single"]) - 0.025, scene
-        assert scene["fused"]["best"] >= scene["single"][0] - 0.015, scene  # about as good as the long one where it serves
+        assert scene["fused"]["best"] >= scene["single"][0] - 0.015, (
+            scene
+        )  # about as good as the long one where it serves
 
 
 def test_fusion_beats_single_exposures_over_many_scenes():

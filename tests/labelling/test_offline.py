@@ -25,14 +25,16 @@ GT = "towel=1+2,towel_corner=2,cable=3,needle=4"
 @pytest.fixture(scope="module")
 def pairs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("pairs")
-    write_sim_pairs(root, scenes=4, first_seed=77, tasks=("mixed", "towel", "cables", "needles"), width=W, height=H,
-                    workers=1)
+    write_sim_pairs(
+        root, scenes=4, first_seed=77, tasks=("mixed", "towel", "cables", "needles"), width=W, height=H, workers=1
+    )
     return root
 
 
 def luvd(*argv: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "luvd", *argv], check=False, capture_output=True, text=True,
-                          timeout=300, cwd=REPO)
+    return subprocess.run(
+        [sys.executable, "-m", "luvd", *argv], check=False, capture_output=True, text=True, timeout=300, cwd=REPO
+    )
 
 
 def test_sim_pairs_write_the_documented_layout(pairs: Path) -> None:

@@ -222,8 +222,14 @@ def test_a_marker_painted_on_another_paint_is_unmixed_at_its_border() -> None:
     img = blurred(cv2.resize(big, (320, 200), interpolation=cv2.INTER_AREA), 0.8)
     img = np.clip(img, 0, 255).astype(np.uint8)
     truth = cv2.resize(truth_big.astype(np.float32), (320, 200), interpolation=cv2.INTER_AREA) > 0.5
-    dot = {"kind": "keypoints", "ranges": [{"h": [150, 170], "s": [60, 255], "v": [8, 255]}], "cut": 0.5,
-           "peak_v": 30, "glow": pink, "cleanup": {"fill_holes": True}}
+    dot = {
+        "kind": "keypoints",
+        "ranges": [{"h": [150, 170], "s": [60, 255], "v": [8, 255]}],
+        "cut": 0.5,
+        "peak_v": 30,
+        "glow": pink,
+        "cleanup": {"fill_holes": True},
+    }
     towel = {"ranges": [{"h": [22, 40], "s": [60, 255], "v": [8, 255]}], "cut": 0.5, "peak_v": 30, "glow": yellow}
     needle = {"ranges": [{"h": [175, 20], "s": [60, 255], "v": [8, 255]}], "cut": 0.5, "peak_v": 30}
     mixed = labeller(dot=dot, towel=towel, needle=needle).label(img).classes
@@ -232,7 +238,7 @@ def test_a_marker_painted_on_another_paint_is_unmixed_at_its_border() -> None:
     err_unmixed = ((unmixed["dot"].mask > 0) ^ truth).sum()
     assert err_unmixed <= 0.04 * truth.sum() < err_mixed
     assert mixed["needle"].area > 0 and unmixed["needle"].area == 0  # the red rim is nobody's needle
-    (x, y), = unmixed["dot"].keypoints
+    ((x, y),) = unmixed["dot"].keypoints
     assert abs(x - 159.875) < 0.3 and abs(y - 99.875) < 0.3
 
 

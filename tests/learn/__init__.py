@@ -52,34 +52,64 @@ def _labels(mask: np.ndarray, kind: str, points: list[tuple[float, float]] = ())
         x, y, bw, bh = cv2.boundingRect(mask)
         bbox = (int(x), int(y), int(bw), int(bh))
     return protocol.ClassLabels.from_mask(
-        mask, kind=kind, area=area, bbox=bbox, keypoints=tuple(points) if kind == "keypoints" else (), contrast=3.0,
+        mask,
+        kind=kind,
+        area=area,
+        bbox=bbox,
+        keypoints=tuple(points) if kind == "keypoints" else (),
+        contrast=3.0,
     )
 
 
-def write_dataset(root: Path, n: int, *, w: int = 64, h: int = 64, labelled: int | None = None,
-                  camera: str = "cam0") -> Path:
+def write_dataset(
+    root: Path, n: int, *, w: int = 64, h: int = 64, labelled: int | None = None, camera: str = "cam0"
+) -> Path:
     """A dataset of ``n`` pairs (the first ``labelled`` of them labelled, default all) at ``root``."""
     with DatasetWriter(root) as writer:
         for seq in range(n):
             std, cable, corner, points = scene(seq, w, h)
             pid = hashlib.md5(f"learn/{seq}".encode()).hexdigest()
             shot = protocol.CameraShot(
-                std=std, t_std=T0 + seq, std_exposure=100.0, std_gain=1.0, uv=[std[..., ::-1].copy()],
-                uv_exposures=[100.0], uv_gain=1.0, t_uv=[T0 + seq + 0.1],
+                std=std,
+                t_std=T0 + seq,
+                std_exposure=100.0,
+                std_gain=1.0,
+                uv=[std[..., ::-1].copy()],
+                uv_exposures=[100.0],
+                uv_gain=1.0,
+                t_uv=[T0 + seq + 0.1],
                 verify={"white_ratio": 1.0, "uv_ratio": 0.2, "motion": 0.0},
             )
             pair = protocol.PairMessage(
-                pair_id=pid, seq=seq, rig="lab", robot="arm-1", request_id=f"arm-1:{seq}", meta={},
-                t_request=T0 + seq, t_published=T0 + seq + 0.5, coalesced_with=[],
-                lights={"uv": {"role": "uv"}, "white": {"role": "white"}}, cameras={camera: shot},
+                pair_id=pid,
+                seq=seq,
+                rig="lab",
+                robot="arm-1",
+                request_id=f"arm-1:{seq}",
+                meta={},
+                t_request=T0 + seq,
+                t_published=T0 + seq + 0.5,
+                coalesced_with=[],
+                lights={"uv": {"role": "uv"}, "white": {"role": "white"}},
+                cameras={camera: shot},
             )
             writer.add_pair(pair)
             if labelled is not None and seq >= labelled:
                 continue
             classes = {"cable": _labels(cable, "mask"), "corner": _labels(corner, "keypoints", points)}
-            writer.add_labels(protocol.LabelMessage(
-                pair_id=pid, seq=seq, rig="lab", robot="arm-1", worker="w1", labeller_version="0.1.0",
-                threshold_hash=THRESHOLD_HASH, hdr="first", t_labelled=T0 + seq + 1.0, label_ms=1.0,
-                cameras={camera: protocol.CameraLabels(shape=(h, w), classes=classes)},
-            ))
+            writer.add_labels(
+                protocol.LabelMessage(
+                    pair_id=pid,
+                    seq=seq,
+                    rig="lab",
+                    robot="arm-1",
+                    worker="w1",
+                    labeller_version="0.1.0",
+                    threshold_hash=THRESHOLD_HASH,
+                    hdr="first",
+                    t_labelled=T0 + seq + 1.0,
+                    label_ms=1.0,
+                    cameras={camera: protocol.CameraLabels(shape=(h, w), classes=classes)},
+                )
+            )
     return root

@@ -160,7 +160,15 @@ def _is_window_of(crop: np.ndarray, source: np.ndarray) -> bool:
 
 def test_exact_crops_copy_source_pixels_and_the_rest_get_soft_targets(dataset: Path) -> None:
     rng = np.random.default_rng(7)
-    strong = {"rotate_deg": 30.0, "scale": (0.7, 1.4), "translate": 0.2, "flip": 0.5, "brightness": 0.0, "focus": 0.5, "paint_cast": 0.0}
+    strong = {
+        "rotate_deg": 30.0,
+        "scale": (0.7, 1.4),
+        "translate": 0.2,
+        "flip": 0.5,
+        "brightness": 0.0,
+        "focus": 0.5,
+        "paint_cast": 0.0,
+    }
     for _ in range(50):
         m = draw_affine(rng, (64, 64), 32, Augment(**strong, exact=1.0), centre=tuple(rng.uniform(0, 63, 2)))
         assert abs(m[0, 0]) == 1.0 and m[1, 1] == 1.0 and m[0, 1] == m[1, 0] == 0.0
@@ -185,12 +193,18 @@ def test_draws_depend_on_seed_epoch_and_index_only(dataset: Path) -> None:
     first = a.arrays(1)[0]
     a.set_epoch(3)
     assert not np.array_equal(a.arrays(1)[0], first)
-    assert not np.array_equal(samples(dataset, size=32, seed=4).arrays(1)[0], samples(dataset, size=32, seed=5).arrays(1)[0])
+    assert not np.array_equal(
+        samples(dataset, size=32, seed=4).arrays(1)[0], samples(dataset, size=32, seed=5).arrays(1)[0]
+    )
 
 
 def test_brightness_changes_the_image_and_never_the_targets(dataset: Path) -> None:
     plain = samples(dataset, size=64, augment=NO_AUGMENT)
-    bright = samples(dataset, size=64, augment=Augment(rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=0.0, brightness=0.3, focus=0.0))
+    bright = samples(
+        dataset,
+        size=64,
+        augment=Augment(rotate_deg=0.0, scale=(1.0, 1.0), translate=0.0, flip=0.0, brightness=0.3, focus=0.0),
+    )
     (i0, t0), (i1, t1) = plain.arrays(2), bright.arrays(2)
     assert not np.array_equal(i0, i1) and np.array_equal(t0, t1)
 
@@ -214,7 +228,9 @@ def test_the_decode_cache_keeps_samples_identical_and_its_budget(dataset: Path) 
 
     plain = samples(dataset, size=32)
     cached = samples(dataset, size=32, cache_mb=64)
-    one_pair = samples(dataset, size=32, cache_mb=1.5 * 64 * 64 * 5 / 2**20)  # room for one 64x64 pair (image + 2 masks)
+    one_pair = samples(
+        dataset, size=32, cache_mb=1.5 * 64 * 64 * 5 / 2**20
+    )  # room for one 64x64 pair (image + 2 masks)
     for s in (plain, cached, one_pair):
         s.set_epoch(1)
     for _ in range(2):  # the second pass reads from the cache
@@ -259,7 +275,15 @@ def test_paint_casts_touch_only_labelled_pixels_and_stay_within_their_amount() -
 
 
 def test_training_crops_get_paint_casts_on_labelled_pixels_only(dataset: Path) -> None:
-    still = {"rotate_deg": 0.0, "scale": (1.0, 1.0), "translate": 0.0, "flip": 0.0, "brightness": 0.0, "focus": 0.0, "exact": 1.0}
+    still = {
+        "rotate_deg": 0.0,
+        "scale": (1.0, 1.0),
+        "translate": 0.0,
+        "flip": 0.0,
+        "brightness": 0.0,
+        "focus": 0.0,
+        "exact": 1.0,
+    }
     plain = samples(dataset, size=64, augment=Augment(**still, paint_cast=0.0))
     cast = samples(dataset, size=64, augment=Augment(**still, paint_cast=0.1))
     changed = 0

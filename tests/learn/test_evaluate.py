@@ -197,8 +197,17 @@ def test_command(testset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[st
     printed = json.loads(capsys.readouterr().out)
     saved = json.loads(out.read_text())
     assert printed["iou"] == saved["iou"] and saved["pairs"] == PAIRS
-    for key in ("iou", "iou_mean_per_image", "kp_err_px", "kp_missed", "kp_extra", "pairs", "ms_per_image",
-                "targets", "ground_truth"):
+    for key in (
+        "iou",
+        "iou_mean_per_image",
+        "kp_err_px",
+        "kp_missed",
+        "kp_extra",
+        "pairs",
+        "ms_per_image",
+        "targets",
+        "ground_truth",
+    ):
         assert key in saved
     assert saved["model"]["path"] == str(path) and saved["model"]["threshold_hashes"] == ["abc123"]
     args = parser.parse_args(["eval", str(path), str(testset)])

@@ -26,7 +26,13 @@ def test_a_learning_command_without_torch_says_what_to_install(tmp_path: Path) -
     shadow.mkdir(parents=True)
     (shadow / "__init__.py").write_text("raise ModuleNotFoundError('No module named torch', name='torch')\n")
     env = {"PYTHONPATH": f"{tmp_path / 'shadow'}:{REPO}", "PATH": "/usr/bin:/bin"}
-    out = subprocess.run([sys.executable, "-m", "luvd", "eval", "m.pt", str(tmp_path)], cwd=REPO,
-                         capture_output=True, text=True, env=env, check=False)
+    out = subprocess.run(
+        [sys.executable, "-m", "luvd", "eval", "m.pt", str(tmp_path)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env=env,
+        check=False,
+    )
     assert out.returncode != 0
     assert "needs torch" in out.stderr and "pip install torch==2.13.0" in out.stderr, out.stderr

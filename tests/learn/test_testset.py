@@ -149,8 +149,21 @@ def test_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     add_command(parser.add_subparsers())
     out = tmp_path / "cli"
     args = parser.parse_args(
-        ["testset", str(out), "--pairs", "2", "--width", "96", "--height", "64", "--tasks", "towel,cables",
-         "--exclude-seeds", "0:499", "--json"]
+        [
+            "testset",
+            str(out),
+            "--pairs",
+            "2",
+            "--width",
+            "96",
+            "--height",
+            "64",
+            "--tasks",
+            "towel,cables",
+            "--exclude-seeds",
+            "0:499",
+            "--json",
+        ]
     )
     assert asyncio.run(args.run(args)) == 0
     assert '"ground_truth": true' in capsys.readouterr().out

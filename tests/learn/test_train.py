@@ -178,16 +178,42 @@ def test_the_command_line_defaults_are_the_training_defaults(tmp_path: Path) -> 
     got, want = config_from_args(args), TrainConfig(dataset=tmp_path, task="seg", out=tmp_path / "m.pt")
     assert got == want and got.bce_weight == SEG_BCE_WEIGHT
     assert (got.base, got.depth, got.size, got.batch, got.repeats) == (
-        recipe.BASE, recipe.DEPTH, recipe.CROP_PX, recipe.BATCH, recipe.REPEATS)
+        recipe.BASE,
+        recipe.DEPTH,
+        recipe.CROP_PX,
+        recipe.BATCH,
+        recipe.REPEATS,
+    )
     assert got.augment.focus == recipe.FOCUS and got.size % 2**got.depth == 0
 
 
-def test_the_command_trains_and_prints_the_card(dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_command_trains_and_prints_the_card(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     parser = argparse.ArgumentParser(prog="luvd")
     add_train(parser.add_subparsers())
     out = tmp_path / "cli.pt"
-    args = parser.parse_args(["train", str(dataset), "--task", "keypoints", "--out", str(out), "--epochs", "1",
-                              "--size", "64", "--batch", "4", "--depth", "2", "--base", "4", "--json"])
+    args = parser.parse_args(
+        [
+            "train",
+            str(dataset),
+            "--task",
+            "keypoints",
+            "--out",
+            str(out),
+            "--epochs",
+            "1",
+            "--size",
+            "64",
+            "--batch",
+            "4",
+            "--depth",
+            "2",
+            "--base",
+            "4",
+            "--json",
+        ]
+    )
     assert asyncio.run(args.run(args)) == 0
     card = json.loads(capsys.readouterr().out)
     assert card["task"] == "keypoints" and card["classes"] == [{"name": "corner", "kind": "keypoints"}]

@@ -250,9 +250,7 @@ async def test_ignore_fault_acknowledges_but_relay_stays(plug: SimPlug, light: K
 # -- restarts and late plugs -------------------------------------------------
 
 
-async def test_restart_is_noticed_and_wanted_state_restored(
-    plug: SimPlug, caplog: pytest.LogCaptureFixture
-) -> None:
+async def test_restart_is_noticed_and_wanted_state_restored(plug: SimPlug, caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.INFO, logger="luvd.lights.kasa")
     async with KasaLight("white1", light_config(plug.port, "white")) as lt:
         await lt.set(True)

@@ -16,13 +16,26 @@ from luvd.sim.world import LampWriter, lamp_file
 def _pair(t_std: float, t_uv: list[float]) -> protocol.PairMessage:
     image = np.zeros((8, 8, 3), np.uint8)
     shot = protocol.CameraShot(
-        std=image, t_std=t_std, std_exposure=100.0, std_gain=20.0,
-        uv=[image] * len(t_uv), uv_exposures=[100.0] * len(t_uv), uv_gain=20.0, t_uv=t_uv,
+        std=image,
+        t_std=t_std,
+        std_exposure=100.0,
+        std_gain=20.0,
+        uv=[image] * len(t_uv),
+        uv_exposures=[100.0] * len(t_uv),
+        uv_gain=20.0,
+        t_uv=t_uv,
         verify={"white_ratio": 1.0, "uv_ratio": 0.1, "motion": 0.0},
     )
     return protocol.PairMessage(
-        pair_id="0" * 32, seq=1, rig="sim", robot="r", request_id="q", t_request=t_std,
-        t_published=t_std, lights={"uv": {"role": "uv"}, "white": {"role": "white"}}, cameras={"cam0": shot},
+        pair_id="0" * 32,
+        seq=1,
+        rig="sim",
+        robot="r",
+        request_id="q",
+        t_request=t_std,
+        t_published=t_std,
+        lights={"uv": {"role": "uv"}, "white": {"role": "white"}},
+        cameras={"cam0": shot},
     )
 
 

@@ -86,8 +86,17 @@ def causes(exc: BaseException) -> list[BaseException]:
 async def run_cli(port: int, *args: str) -> tuple[int, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("KASA_")}
     proc = await asyncio.create_subprocess_exec(
-        str(KASA_CLI), "--host", "127.0.0.1", "--port", str(port), "--type", "plug", *args,
-        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT, env=env,
+        str(KASA_CLI),
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--type",
+        "plug",
+        *args,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.STDOUT,
+        env=env,
     )
     try:
         async with asyncio.timeout(15):
@@ -142,14 +151,17 @@ async def test_python_kasa_accepts_the_plug(plug: SimPlug, dev: kasa.Device) -> 
 
 
 async def test_unsupported_modules_and_methods_answer_with_errors(plug: SimPlug) -> None:
-    reply = await raw_query(plug.port, {
-        "system": {"get_sysinfo": {}, "set_relay_state": {"state": 1}, "no_such_method": {}},
-        "time": {"get_time": {}},
-        "emeter": {"get_realtime": {}},
-        "schedule": {"get_rules": {}},
-        "anti_theft": {"get_rules": {}},
-        "cnCloud": {"get_info": {}},
-    })
+    reply = await raw_query(
+        plug.port,
+        {
+            "system": {"get_sysinfo": {}, "set_relay_state": {"state": 1}, "no_such_method": {}},
+            "time": {"get_time": {}},
+            "emeter": {"get_realtime": {}},
+            "schedule": {"get_rules": {}},
+            "anti_theft": {"get_rules": {}},
+            "cnCloud": {"get_info": {}},
+        },
+    )
     system = reply["system"]
     assert system["get_sysinfo"]["err_code"] == 0
     assert system["get_sysinfo"]["relay_state"] == 0  # answered before the switch, in request order

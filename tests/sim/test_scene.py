@@ -36,8 +36,16 @@ def scene(task: str, seed: int, painted: bool = True) -> Scene:
 
 
 def frame(sc: Scene, *, white=0.0, uv=0.0, ambient=0.02, exposure=1.0, gain=1.0, noise=2.0, seed=0):
-    return render(sc, white=white, uv=uv, ambient=ambient, exposure=exposure, gain=gain, noise=noise,
-                  rng=np.random.default_rng(seed))
+    return render(
+        sc,
+        white=white,
+        uv=uv,
+        ambient=ambient,
+        exposure=exposure,
+        gain=gain,
+        noise=noise,
+        rng=np.random.default_rng(seed),
+    )
 
 
 def hsv(image: np.ndarray) -> np.ndarray:
@@ -96,8 +104,9 @@ def test_paints_and_classes_are_configurable_per_rig():
     assert set(sc.masks) == {"towel_corner", "cable", "needle"}  # the towel is there, unpainted
     assert sc.regions["towel"].sum() > 1000
     uv = hsv(frame(sc, uv=1.0, noise=0.0))
-    towel_only = interior(sc.regions["towel"], 4) & ~cv2.dilate(sc.masks["towel_corner"].astype(np.uint8),
-                                                                np.ones((9, 9), np.uint8)).astype(bool)
+    towel_only = interior(sc.regions["towel"], 4) & ~cv2.dilate(
+        sc.masks["towel_corner"].astype(np.uint8), np.ones((9, 9), np.uint8)
+    ).astype(bool)
     corner = interior(sc.masks["towel_corner"], 2)
     assert uv[..., 2][corner].mean() > 4 * uv[..., 2][towel_only].mean()  # only the dots glow
     assert 22 <= np.median(uv[..., 0][corner]) <= 38  # yellow

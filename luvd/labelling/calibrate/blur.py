@@ -146,7 +146,7 @@ def _errors(width: float, sigma: float) -> np.ndarray:
         cover, v = _line(width, off, sigma)
         truth = cover > 0.5
         smooth = np.convolve(v, (0.25, 0.5, 0.25), mode="same")  # the labeller's 3 x 3 smoothing, across the line
-        peak = np.array([smooth[max(0, i - PEAK_RADIUS): i + PEAK_RADIUS + 1].max() for i in range(len(v))])
+        peak = np.array([smooth[max(0, i - PEAK_RADIUS) : i + PEAK_RADIUS + 1].max() for i in range(len(v))])
         for j, c in enumerate(_CUTS):
             out[j] += np.count_nonzero((v >= c * peak) & (peak > 0) != truth)
     return out / len(_OFFSETS)

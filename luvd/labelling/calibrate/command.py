@@ -36,7 +36,9 @@ def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
             "Prints the [labels] TOML, or rewrites the rig file in place with --write."
         ),
     )
-    s.add_argument("--config", type=Path, help="rig TOML file whose classes to calibrate (default: none; --class names them)")
+    s.add_argument(
+        "--config", type=Path, help="rig TOML file whose classes to calibrate (default: none; --class names them)"
+    )
     s.add_argument("--camera", help="camera whose leak model to write (default: the rig's first, or cam0)")
     s.add_argument("--robot", default="calibrate", help="robot name for the capture requests (default calibrate)")
     s.add_argument("--pairs", type=int, default=None, help="pairs to capture from a live rig and pool (default 3)")
@@ -45,17 +47,33 @@ def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     s.add_argument("--uv", type=Path, action="append", default=[], help="its UV frame (PNG), once per exposure")
     s.add_argument("--exposure", type=float, action="append", default=[], help="exposure of each --uv, in order")
     s.add_argument("--dir", type=Path, help="a pair folder: every pair in it is pooled")
-    s.add_argument("--class", dest="hints", action="append", default=[], metavar="NAME=COLOUR[:keypoints]",
-                   help=f"calibrate class NAME, which wears COLOUR paint ({', '.join(COLOUR_HUES)} or an OpenCV hue); "
-                   "a mask unless :keypoints follows; repeatable. Without any, the classes of --config")
-    s.add_argument("--on", choices=["labeller", "picked"], default="labeller",
-                   help="pick thresholds on what the labeller sees under [labels] hdr (default), "
-                   "or on the picked exposure alone (a rig that will capture only that one)")
-    s.add_argument("--no-leave-one-out", dest="loo", action="store_false",
-                   help="skip the leave-one-out estimate of the IoU the rules will get (one calibration per pair)")
+    s.add_argument(
+        "--class",
+        dest="hints",
+        action="append",
+        default=[],
+        metavar="NAME=COLOUR[:keypoints]",
+        help=f"calibrate class NAME, which wears COLOUR paint ({', '.join(COLOUR_HUES)} or an OpenCV hue); "
+        "a mask unless :keypoints follows; repeatable. Without any, the classes of --config",
+    )
+    s.add_argument(
+        "--on",
+        choices=["labeller", "picked"],
+        default="labeller",
+        help="pick thresholds on what the labeller sees under [labels] hdr (default), "
+        "or on the picked exposure alone (a rig that will capture only that one)",
+    )
+    s.add_argument(
+        "--no-leave-one-out",
+        dest="loo",
+        action="store_false",
+        help="skip the leave-one-out estimate of the IoU the rules will get (one calibration per pair)",
+    )
     s.add_argument("--write", action="store_true", help="rewrite --config's [labels] in place, comments kept")
     s.add_argument("--report", type=Path, metavar="PATH.png", help="save a report image")
-    s.add_argument("--save", type=Path, metavar="DIR", help="save the pairs used as a pair folder, to calibrate again offline")
+    s.add_argument(
+        "--save", type=Path, metavar="DIR", help="save the pairs used as a pair folder, to calibrate again offline"
+    )
     s.set_defaults(run=run)
 
 

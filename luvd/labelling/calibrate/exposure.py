@@ -190,8 +190,6 @@ def paint_level(values: np.ndarray, ratio: float = LEVEL_RATIO) -> int:
     return level
 
 
-
-
 @dataclass(frozen=True, slots=True)
 class ExposureScore:
     """How well one UV frame of the sweep separates paint from the rest."""
@@ -233,11 +231,17 @@ def score_exposures(sweeps: Sequence[Sweep]) -> tuple[ExposureScore, tuple[Expos
         if not got:
             pooled.append(ExposureScore(i, exposure, 0.0, 0.0, 0.0, 0, -math.inf))
             continue
-        pooled.append(ExposureScore(
-            i, exposure, float(np.mean([g.gap for g in got])), float(np.mean([g.paint_v for g in got])),
-            float(np.mean([g.saturated for g in got])), int(sum(g.paint_px for g in got)),
-            float(np.mean([g.score for g in got])) - (len(per_pair) - len(got)),
-        ))
+        pooled.append(
+            ExposureScore(
+                i,
+                exposure,
+                float(np.mean([g.gap for g in got])),
+                float(np.mean([g.paint_v for g in got])),
+                float(np.mean([g.saturated for g in got])),
+                int(sum(g.paint_px for g in got)),
+                float(np.mean([g.score for g in got])) - (len(per_pair) - len(got)),
+            )
+        )
     scores = tuple(pooled)
     best = max(scores, key=lambda s: s.score)
     if best.score == -math.inf:

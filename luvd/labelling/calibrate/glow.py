@@ -112,9 +112,7 @@ def analyse(pairs: Sequence[tuple[str, np.ndarray, np.ndarray]]) -> GlowModel:
         views.append((name, std, image, glow, hsv, fluorescent, fluorescent & blue & white))
         raw = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
         explained += int(np.count_nonzero((raw[..., 2] >= floor) & (raw[..., 1] >= S_GLOW) & ~fluorescent))
-    pool = np.concatenate([
-        v[4][..., 2][v[5] & ~v[6] & (v[4][..., 1] >= S_GLOW)] for v in views
-    ])
+    pool = np.concatenate([v[4][..., 2][v[5] & ~v[6] & (v[4][..., 1] >= S_GLOW)] for v in views])
     level = paint_level(pool, WEAK_GLOW_RATIO) if pool.size else 0
     out = []
     bright_px = 0
@@ -130,6 +128,8 @@ def _stack(images: Sequence[np.ndarray]) -> np.ndarray:
     if len(images) == 1:
         return images[0]
     width = max(i.shape[1] for i in images)
-    padded = [i if i.shape[1] == width else cv2.copyMakeBorder(i, 0, 0, 0, width - i.shape[1], cv2.BORDER_CONSTANT)
-              for i in images]
+    padded = [
+        i if i.shape[1] == width else cv2.copyMakeBorder(i, 0, 0, 0, width - i.shape[1], cv2.BORDER_CONSTANT)
+        for i in images
+    ]
     return cv2.vconcat(padded)

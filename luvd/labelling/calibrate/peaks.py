@@ -13,7 +13,17 @@ from ...config import LabelClass, LabelConfig
 from .exposure import min_mass
 from .hues import COLOUR_HUES, HUE_BINS
 
-__all__ = ["Assignment", "HuePeak", "assign", "circ", "class_hue", "colour_name", "hue_interval", "hue_mask", "hue_peaks"]
+__all__ = [
+    "Assignment",
+    "HuePeak",
+    "assign",
+    "circ",
+    "class_hue",
+    "colour_name",
+    "hue_interval",
+    "hue_mask",
+    "hue_peaks",
+]
 
 #: A peak a class is matched to may be this far (in OpenCV hue) from the class's hue.
 MATCH_MAX = 30
@@ -176,7 +186,10 @@ def _name_by_colour(peaks: Sequence[HuePeak]) -> dict[str, tuple[list[HuePeak], 
 
 
 def _attach_leftovers(
-    peaks: Sequence[HuePeak], owner: dict[int, str], out: dict[str, tuple[list[HuePeak], str]], hues: Mapping[str, float]
+    peaks: Sequence[HuePeak],
+    owner: dict[int, str],
+    out: dict[str, tuple[list[HuePeak], str]],
+    hues: Mapping[str, float],
 ) -> None:
     """Give each unclaimed peak to the nearest class that reaches it across no other peak (in place)."""
     changed = True

@@ -76,8 +76,14 @@ class ClassPick:
     def label_class(self, old: LabelClass | None, min_area: int) -> LabelClass:
         """The class's rules: the old class's kind, cleanup, ROI and count kept, its ranges replaced."""
         fields = {
-            "ranges": [self.hsv_range()], "min_s": 0, "min_v": 0, "cut": round(self.cut, 3), "peak_v": self.peak_v,
-            "peak_radius_px": PEAK_RADIUS, "glow": tuple(round(x, 3) for x in self.glow), "on": self.on,
+            "ranges": [self.hsv_range()],
+            "min_s": 0,
+            "min_v": 0,
+            "cut": round(self.cut, 3),
+            "peak_v": self.peak_v,
+            "peak_radius_px": PEAK_RADIUS,
+            "glow": tuple(round(x, 3) for x in self.glow),
+            "on": self.on,
         }
         if old is not None:
             return old.model_copy(update=fields)
@@ -197,10 +203,24 @@ def pick_class(
     slopes = np.concatenate([edge_slopes(v, m) for v, m in zip(values, masks)])
     widths, lengths = zip(*(part_widths(m, min_area) for m in masks))
     pick = ClassPick(
-        name=name, kind=kind, peaks=tuple(own), h=band, s_floor=int(s_floor), v_floor=max(1, noise),
-        peak_v=int(peak_v), cut=0.5, glow=glow, matched_by=how, parts=int(part_peaks.size),
-        dimmest_part_v=dimmest, brightest_other_v=brightest, edge_pixels=int(slopes.size), on=on,
-        slopes=slopes, widths=np.concatenate(widths), lengths=np.concatenate(lengths),
+        name=name,
+        kind=kind,
+        peaks=tuple(own),
+        h=band,
+        s_floor=int(s_floor),
+        v_floor=max(1, noise),
+        peak_v=int(peak_v),
+        cut=0.5,
+        glow=glow,
+        matched_by=how,
+        parts=int(part_peaks.size),
+        dimmest_part_v=dimmest,
+        brightest_other_v=brightest,
+        edge_pixels=int(slopes.size),
+        on=on,
+        slopes=slopes,
+        widths=np.concatenate(widths),
+        lengths=np.concatenate(lengths),
     )
     return pick, masks, warnings
 

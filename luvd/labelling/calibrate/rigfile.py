@@ -110,7 +110,11 @@ def update_rig_text(text: str, cal: Calibration, source: str = "<rig>") -> str:
     leak[cal.camera] = model
     new = tomlkit.dumps(doc)
     parsed = tomllib.loads(new)
-    got = validate(RigConfig, parsed, source).labels if "rig" in parsed else validate(LabelConfig, parsed["labels"], source)
+    got = (
+        validate(RigConfig, parsed, source).labels
+        if "rig" in parsed
+        else validate(LabelConfig, parsed["labels"], source)
+    )
     for name in cal.picks:
         if got.classes[name] != cal.labels.classes[name]:
             raise CalibrationError(

@@ -82,12 +82,16 @@ class Calibration:
                 )
         lines.append(f"thresholds picked on: {self.uv_described}")
         b, g, r = self.leak.ratio
-        lines.append(f"leak model of camera {self.camera}: UV shows {b:.3f} B, {g:.3f} G, {r:.3f} R of the std image "
-                     f"on inert surfaces ({self.explained_px} px of paint-coloured look-alike glow explained)")
+        lines.append(
+            f"leak model of camera {self.camera}: UV shows {b:.3f} B, {g:.3f} G, {r:.3f} R of the std image "
+            f"on inert surfaces ({self.explained_px} px of paint-coloured look-alike glow explained)"
+        )
         if self.blur_sigma is None:
             lines.append("lens blur: too few wide edges to read it; every class is cut at half its local peak")
         else:
-            lines.append(f"lens blur: sigma {self.blur_sigma:.2f} px from the wide parts' edges; thin parts are cut higher")
+            lines.append(
+                f"lens blur: sigma {self.blur_sigma:.2f} px from the wide parts' edges; thin parts are cut higher"
+            )
         if self.brightener_px:
             lines.append(f"optical brighteners: {self.brightener_px} px of white material glowing blue, left out")
         for name, p in self.picks.items():
@@ -164,40 +168,72 @@ def calibrate(
         )
     expected = None
     if leave_one_out and len(pairs) > 1:
-        expected = _leave_one_out(names, [sw.std for sw in pairs], list(images), base, dict(hints or {}),
-                                  dict(kinds or {}), camera, fit.labels, list(fit.picks))
+        expected = _leave_one_out(
+            names,
+            [sw.std for sw in pairs],
+            list(images),
+            base,
+            dict(hints or {}),
+            dict(kinds or {}),
+            camera,
+            fit.labels,
+            list(fit.picks),
+        )
     return Calibration(
-        labels=fit.labels, picks=fit.picks, camera=camera, leak=fit.model.leak, exposure=best, scores=scores,
-        peaks=tuple(fit.peaks), hue_hist=fit.hist, dim_hist=_dim_hist(fit.model), warnings=tuple(warnings),
-        pairs=tuple(names), std=pairs[0].std, uv=images[0], uv_described=described[0],
-        expected_iou=expected, brightener_px=fit.model.brightener_px, explained_px=fit.model.explained_px,
-        blur_sigma=fit.sigma, ms=(time.perf_counter() - t0) * 1e3,
+        labels=fit.labels,
+        picks=fit.picks,
+        camera=camera,
+        leak=fit.model.leak,
+        exposure=best,
+        scores=scores,
+        peaks=tuple(fit.peaks),
+        hue_hist=fit.hist,
+        dim_hist=_dim_hist(fit.model),
+        warnings=tuple(warnings),
+        pairs=tuple(names),
+        std=pairs[0].std,
+        uv=images[0],
+        uv_described=described[0],
+        expected_iou=expected,
+        brightener_px=fit.model.brightener_px,
+        explained_px=fit.model.explained_px,
+        blur_sigma=fit.sigma,
+        ms=(time.perf_counter() - t0) * 1e3,
     )
 
 
 def _fit(
-    names: Sequence[str], stds: Sequence[np.ndarray], images: Sequence[np.ndarray], base: LabelConfig,
-    hints: dict[str, float], kinds: dict[str, str], camera: str,
+    names: Sequence[str],
+    stds: Sequence[np.ndarray],
+    images: Sequence[np.ndarray],
+    base: LabelConfig,
+    hints: dict[str, float],
+    kinds: dict[str, str],
+    camera: str,
 ) -> _Fit:
     model = analyse(list(zip(names, stds, images)))
     hues = np.concatenate([p.h[p.paint] for p in model.pairs])
     values = np.concatenate([p.v[p.paint] for p in model.pairs])
     peaks, hist = hue_peaks(hues, values)
     if not peaks:
-        raise NoGlowError(f"{_where(names)}: no paint glows with a clear colour (no hue peak); is the paint in view, lit and saturated?")
+        raise NoGlowError(
+            f"{_where(names)}: no paint glows with a clear colour (no hue peak); is the paint in view, lit and saturated?"
+        )
     match_base = base if not hints else LabelConfig(classes={n: c for n, c in base.classes.items() if n in hints})
     asg = assign(peaks, match_base, hints)
     if asg.missing:
         lines = [
             f"class {name!r}: no {colour_name(hue)} paint (hue {hue:.0f}) glows in any of the {len(names)} "
-            "calibration pair(s)" for name, hue in asg.missing.items()
+            "calibration pair(s)"
+            for name, hue in asg.missing.items()
         ]
         raise CalibrationError(
             "; ".join(lines) + ". Nothing was written: put the paint in view and lit, or leave the class out"
         )
     warnings = [
         f"glow at hue {p.hue} ({colour_name(p.hue)}, {p.pixels} px) matches no class; "
-        f"name it with --class NAME={p.hue} if it is paint" for p in asg.unclaimed
+        f"name it with --class NAME={p.hue} if it is paint"
+        for p in asg.unclaimed
     ]
     picks: dict[str, ClassPick] = {}
     masks: dict[str, list[np.ndarray]] = {}
@@ -224,11 +260,13 @@ def _fit(
     classes: dict[str, LabelClass] = dict(base.classes)
     for name, pick in picks.items():
         classes[name] = pick.label_class(base.classes.get(name), min_area_of(masks[name], pick.kind))
-    labels = LabelConfig.model_validate({
-        "hdr": base.hdr,
-        "classes": {n: c.model_dump() for n, c in classes.items()},
-        "leak": {**{k: v.model_dump() for k, v in base.leak.items()}, camera: model.leak.model_dump()},
-    })
+    labels = LabelConfig.model_validate(
+        {
+            "hdr": base.hdr,
+            "classes": {n: c.model_dump() for n, c in classes.items()},
+            "leak": {**{k: v.model_dump() for k, v in base.leak.items()}, camera: model.leak.model_dump()},
+        }
+    )
     return _Fit(labels, picks, model, peaks, hist, warnings, sigma)
 
 
@@ -277,8 +315,15 @@ def _painted_on(markers: Mapping[str, list[np.ndarray]], masks: Mapping[str, lis
 
 
 def _leave_one_out(
-    names: Sequence[str], stds: Sequence[np.ndarray], images: Sequence[np.ndarray], base: LabelConfig,
-    hints: dict[str, float], kinds: dict[str, str], camera: str, full: LabelConfig, picked: Sequence[str],
+    names: Sequence[str],
+    stds: Sequence[np.ndarray],
+    images: Sequence[np.ndarray],
+    base: LabelConfig,
+    hints: dict[str, float],
+    kinds: dict[str, str],
+    camera: str,
+    full: LabelConfig,
+    picked: Sequence[str],
 ) -> dict[str, float | None]:
     """Per class, the pooled IoU on each pair of the rules fitted without it against the rules fitted with all.
 
@@ -292,8 +337,9 @@ def _leave_one_out(
     for i in range(len(names)):
         rest = [j for j in range(len(names)) if j != i]
         try:
-            fit = _fit([names[j] for j in rest], [stds[j] for j in rest], [images[j] for j in rest], base,
-                       hints, kinds, camera)
+            fit = _fit(
+                [names[j] for j in rest], [stds[j] for j in rest], [images[j] for j in rest], base, hints, kinds, camera
+            )
         except CalibrationError:
             continue  # some paint is only in pair i
         held = Labeller(fit.labels, fit.labels.leak_for(camera)).label(images[i], stds[i]).classes
@@ -331,7 +377,9 @@ def _dim_hist(model: GlowModel) -> np.ndarray:
 def _exposure_warnings(best: ExposureScore, scores: Sequence[ExposureScore]) -> list[str]:
     out = []
     if best.saturated > 0.05:
-        out.append(f"{100 * best.saturated:.0f} % of the paint is clipped even at the best exposure; sweep shorter ones")
+        out.append(
+            f"{100 * best.saturated:.0f} % of the paint is clipped even at the best exposure; sweep shorter ones"
+        )
     known = [s.exposure for s in scores if s.exposure is not None]
     if known and len(known) > 1 and best.exposure == max(known) and best.paint_v < 128:
         out.append(
@@ -339,4 +387,3 @@ def _exposure_warnings(best: ExposureScore, scores: Sequence[ExposureScore]) -> 
             "a longer exposure or more UV gain would separate it better"
         )
     return out
-

@@ -189,8 +189,16 @@ class _Builder:
     def sub(self, field: np.ndarray, c: Claim) -> np.ndarray:
         return field[c.slices]
 
-    def add(self, shapes: Shape | list[Shape], region: str, colour: Colour, *, within: Claim | None = None,
-            tex: Callable[[Claim], np.ndarray] | None = None, **kw) -> Surface:
+    def add(
+        self,
+        shapes: Shape | list[Shape],
+        region: str,
+        colour: Colour,
+        *,
+        within: Claim | None = None,
+        tex: Callable[[Claim], np.ndarray] | None = None,
+        **kw,
+    ) -> Surface:
         c = self.canvas.claim(shapes, region, within)
         surface = Surface(c, region, colour, None if c.empty or tex is None else tex(c), **kw)
         self.surfaces.append(surface)
@@ -239,34 +247,63 @@ def lay_out(task: str, seed: int, w: int, h: int, paints: dict[str, Paint]) -> L
         path = paths[int(rng.integers(len(paths)))]
         cx, cy = path[int(rng.integers(len(path)))]
         size = rng.uniform(10.0, 22.0) * s
-        b.add(_box(rng, cx, cy, size * rng.uniform(1.2, 2.2), size * rng.uniform(0.5, 0.9)), "occluder", _GREY_BLOCK,
-              tex=lambda c: b.shade(c, 0.04, 0.02))
+        b.add(
+            _box(rng, cx, cy, size * rng.uniform(1.2, 2.2), size * rng.uniform(0.5, 0.9)),
+            "occluder",
+            _GREY_BLOCK,
+            tex=lambda c: b.shade(c, 0.04, 0.02),
+        )
 
     # ---- needles: steel, painted along their length
     if needles:
         classes.append("needle")
         for stroke in needles:
-            b.add(stroke, "needle", _STEEL, tex=lambda c: b.shade(c, 0.12, 0.06),
-                  cls="needle" if "needle" in paints else None, coat=_coat(rng))
+            b.add(
+                stroke,
+                "needle",
+                _STEEL,
+                tex=lambda c: b.shade(c, 0.12, 0.06),
+                cls="needle" if "needle" in paints else None,
+                coat=_coat(rng),
+            )
 
     # ---- the towel, painted all over, with a dot of paint on each corner
     if towel is not None:
         classes += ["towel", "towel_corner"]
         poly, dots, r_dot, colour = towel
-        body = b.add(Polygon(poly), "towel", colour, tex=lambda c: _weave(b, c),
-                     cls="towel" if "towel" in paints else None, coat=_coat(rng))
+        body = b.add(
+            Polygon(poly),
+            "towel",
+            colour,
+            tex=lambda c: _weave(b, c),
+            cls="towel" if "towel" in paints else None,
+            coat=_coat(rng),
+        )
         if "towel_corner" in paints:  # unpainted dots would only be more towel
             for d in dots:
-                b.add(Disc((float(d[0]), float(d[1])), r_dot), "towel", colour, within=body.claim,
-                      tex=lambda c: _weave(b, c), cls="towel_corner", coat=_coat(rng))
+                b.add(
+                    Disc((float(d[0]), float(d[1])), r_dot),
+                    "towel",
+                    colour,
+                    within=body.claim,
+                    tex=lambda c: _weave(b, c),
+                    cls="towel_corner",
+                    coat=_coat(rng),
+                )
             keypoints["towel_corner"] = np.asarray(dots, _F32)
 
     # ---- cables, below the towel (a towel may lie across a cable)
     if cables:
         classes.append("cable")
         for stroke, colour in cables:
-            b.add(stroke, "cable", colour, tex=lambda c: b.shade(c, 0.0, 0.05),
-                  cls="cable" if "cable" in paints else None, coat=_coat(rng))
+            b.add(
+                stroke,
+                "cable",
+                colour,
+                tex=lambda c: b.shade(c, 0.0, 0.05),
+                cls="cable" if "cable" in paints else None,
+                coat=_coat(rng),
+            )
 
     _distractors(b, paints)
     classes = [c for c in classes if c in paints]
@@ -292,7 +329,12 @@ def _plan_towel(rng, w: int, h: int, s: float, task: str):
             cx, cy = w / 2 + rng.uniform(-0.08, 0.08) * w, h / 2 + rng.uniform(-0.08, 0.08) * h
         corners, poly = _irregular_quad(rng, cx, cy, hw, hh, rng.uniform(-0.35, 0.35), 0.2, rng.uniform(3.0, 10.0) * s)
         m = 14 * s + 4
-        if (poly[:, 0] > m).all() and (poly[:, 0] < w - m).all() and (poly[:, 1] > m).all() and (poly[:, 1] < h - m).all():
+        if (
+            (poly[:, 0] > m).all()
+            and (poly[:, 0] < w - m).all()
+            and (poly[:, 1] > m).all()
+            and (poly[:, 1] < h - m).all()
+        ):
             break
         frac = (frac[0] * 0.92, frac[1] * 0.92)
     r_dot = float(np.clip(rng.uniform(4.0, 7.0) * s, 3.0, 9.0 * max(s, 1.0)))
@@ -374,23 +416,45 @@ def _distractors(b: _Builder, paints: dict[str, Paint]) -> None:
     def cloth(scale: float) -> Callable[[], Shape]:
         def make() -> Shape:
             hw, hh = rng.uniform(1.6, 3.0) * sz * scale, rng.uniform(1.4, 2.6) * sz * scale
-            _, poly = _irregular_quad(rng, rng.uniform(0.1, 0.9) * w, rng.uniform(0.1, 0.9) * h, hw, hh,
-                                      rng.uniform(0, math.pi), 0.2, 4.0 * s)
+            _, poly = _irregular_quad(
+                rng, rng.uniform(0.1, 0.9) * w, rng.uniform(0.1, 0.9) * h, hw, hh, rng.uniform(0, math.pi), 0.2, 4.0 * s
+            )
             return Polygon(poly)
+
         return make
 
     # optical brighteners: a white cloth always, a sheet of paper often
-    b.add(b.place(cloth(1.0)), "white_cloth", _WHITE_CLOTH, tex=lambda c: b.shade(c, 0.05, 0.02),
-          glow=BRIGHTENER_GLOW, glow_strength=float(rng.uniform(0.6, 1.3)))
+    b.add(
+        b.place(cloth(1.0)),
+        "white_cloth",
+        _WHITE_CLOTH,
+        tex=lambda c: b.shade(c, 0.05, 0.02),
+        glow=BRIGHTENER_GLOW,
+        glow_strength=float(rng.uniform(0.6, 1.3)),
+    )
     if rng.random() < 0.6:
+
         def paper() -> Shape:
             return _box(rng, rng.uniform(0.1, 0.9) * w, rng.uniform(0.1, 0.9) * h, 2.6 * sz, 1.9 * sz)
-        b.add(b.place(paper), "paper", _PAPER, tex=lambda c: b.shade(c, 0.01, 0.01),
-              glow=BRIGHTENER_GLOW, glow_strength=float(rng.uniform(0.8, 1.5)))
+
+        b.add(
+            b.place(paper),
+            "paper",
+            _PAPER,
+            tex=lambda c: b.shade(c, 0.01, 0.01),
+            glow=BRIGHTENER_GLOW,
+            glow_strength=float(rng.uniform(0.8, 1.5)),
+        )
     # dark plastics that glow faintly
     for _ in range(int(rng.integers(1, 3))):
-        b.add(b.place(block), "dark_object", _DARK, tex=lambda c: b.shade(c, 0.0, 0.1),
-              glow=DARK_GLOW, glow_strength=float(rng.uniform(0.7, 1.3)))
+        b.add(
+            b.place(block),
+            "dark_object",
+            _DARK,
+            tex=lambda c: b.shade(c, 0.0, 0.1),
+            glow=DARK_GLOW,
+            glow_strength=float(rng.uniform(0.7, 1.3)),
+        )
     # a dark cloth the cables may lie on, under everything else
     if rng.random() < 0.5:
         b.add(b.place(cloth(2.2), min_free=0.0), "dark_cloth", _DARK_CLOTH, tex=lambda c: _weave(b, c))
@@ -410,8 +474,9 @@ def _table_texture(rng: np.random.Generator, b: _Builder) -> np.ndarray:
     return (1.0 + 0.05 * b.low + 0.05 * b.fine - 0.15 * speck).astype(_F32)
 
 
-def materials(layout: Layout, paints: dict[str, Paint], painted: bool,
-              coats: dict[int, float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def materials(
+    layout: Layout, paints: dict[str, Paint], painted: bool, coats: dict[int, float] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The surfaces as images: (objects' reflectance, objects' glow, objects' coverage, table reflectance).
 
     The table glows nothing: under UV it only reflects the lamps' leak.

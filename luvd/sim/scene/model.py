@@ -93,11 +93,22 @@ class Scene:
         regions["table"] = cover <= 0.5
         off = np.array([dx, dy], _F32)
         keypoints = {k: (p + off).astype(_F32) for k, p in self.keypoints.items()}
-        out = _freeze(Scene(
-            task=self.task, seed=self.seed, painted=self.painted, white=white, uv=uv, masks=masks,
-            keypoints=keypoints, paint_hue=dict(self.paint_hue), regions=regions, paints=dict(self.paints),
-            optics=self.optics, _surfaces=sf,
-        ))
+        out = _freeze(
+            Scene(
+                task=self.task,
+                seed=self.seed,
+                painted=self.painted,
+                white=white,
+                uv=uv,
+                masks=masks,
+                keypoints=keypoints,
+                paint_hue=dict(self.paint_hue),
+                regions=regions,
+                paints=dict(self.paints),
+                optics=self.optics,
+                _surfaces=sf,
+            )
+        )
         with _SHIFT_LOCK:
             while len(self._shifts) >= 4:
                 self._shifts.pop(next(iter(self._shifts)))
@@ -166,12 +177,22 @@ def generate_scene(
     bare = (1.0 - cover)[..., None]
     white, uv = expose(refl + bare * table, glow, optics)
     masks, regions = _truth(layout, cover)
-    return _freeze(Scene(
-        task=task, seed=int(seed), painted=bool(painted), white=white, uv=uv, masks=masks,
-        keypoints=layout.keypoints, paint_hue={c: chosen[c].name for c in layout.classes}, regions=regions,
-        paints={c: chosen[c] for c in layout.classes}, optics=optics,
-        _surfaces=_Surfaces(refl, glow, cover, table),
-    ))
+    return _freeze(
+        Scene(
+            task=task,
+            seed=int(seed),
+            painted=bool(painted),
+            white=white,
+            uv=uv,
+            masks=masks,
+            keypoints=layout.keypoints,
+            paint_hue={c: chosen[c].name for c in layout.classes},
+            regions=regions,
+            paints={c: chosen[c] for c in layout.classes},
+            optics=optics,
+            _surfaces=_Surfaces(refl, glow, cover, table),
+        )
+    )
 
 
 def _truth(layout: Layout, cover: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
@@ -212,8 +233,9 @@ def _hdr_coats(layout: Layout, glow_range: tuple[float, float], key: tuple[str, 
         parts = [sf for sf in layout.surfaces if sf.cls == cls and not sf.claim.empty]
         if not parts:
             continue
-        rng = np.random.default_rng([zlib.crc32(b"glow"), zlib.crc32(task.encode()), seed % (1 << 64), w, h,
-                                     zlib.crc32(cls.encode())])
+        rng = np.random.default_rng(
+            [zlib.crc32(b"glow"), zlib.crc32(task.encode()), seed % (1 << 64), w, h, zlib.crc32(cls.encode())]
+        )
         n = len(parts)
         u = (np.arange(n) + rng.uniform(0.0, 1.0, n)) / n
         factors = lo * (hi / lo) ** u

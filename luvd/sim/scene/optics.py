@@ -73,10 +73,14 @@ def draw_optics(rng: np.random.Generator, width: int, height: int) -> Optics:
         for i in range(n):
             angle = 2 * math.pi * (i + rng.uniform(-0.25, 0.25)) / n
             r = spread * diag * rng.uniform(0.2, 0.6)
-            out.append((
-                width / 2 + r * math.cos(angle), height / 2 + r * math.sin(angle),
-                rng.uniform(*height_frac) * diag, rng.uniform(0.7, 1.3),
-            ))
+            out.append(
+                (
+                    width / 2 + r * math.cos(angle),
+                    height / 2 + r * math.sin(angle),
+                    rng.uniform(*height_frac) * diag,
+                    rng.uniform(0.7, 1.3),
+                )
+            )
         return tuple(out)
 
     # The leak is the lamps' and the camera's: the same for every scene of a rig, give or take warm-up.

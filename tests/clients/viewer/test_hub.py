@@ -83,22 +83,35 @@ def rig_state(state: str) -> Callable[[dict[str, Any]], bool]:
 
 def live_frame(cfg: RigConfig, seq: int) -> bytes:
     image = np.full((36, 64, 3), seq % 256, np.uint8)
-    return protocol.LiveFrame(rig=cfg.rig, camera=CAM, seq=seq, t=time.time(), exposure=100.0, gain=1.0,
-                              image=image).encode()
+    return protocol.LiveFrame(
+        rig=cfg.rig, camera=CAM, seq=seq, t=time.time(), exposure=100.0, gain=1.0, image=image
+    ).encode()
 
 
 def status(cfg: RigConfig) -> bytes:
     return protocol.Status(
-        rig=cfg.rig, version=__version__, state="idle", t=time.time(), uptime_s=1.0,
-        queue=protocol.QueueStatus(length=0), lights={}, cameras={}, uv_on=False, pairs_published=0,
+        rig=cfg.rig,
+        version=__version__,
+        state="idle",
+        t=time.time(),
+        uptime_s=1.0,
+        queue=protocol.QueueStatus(length=0),
+        lights={},
+        cameras={},
+        uv_on=False,
+        pairs_published=0,
         pairs_per_robot={"arm-1": 4},
     ).encode()
 
 
 def test_bad_settings_are_refused_with_the_setting_named() -> None:
-    for changes, fragment in [({"name": "no spaces"}, "viewer name"), ({"max_fps": 0}, "max_fps"),
-                              ({"strip": 0}, "strip"), ({"jpeg_quality": 101}, "jpeg_quality"),
-                              ({"preview_width": 2}, "preview_width")]:
+    for changes, fragment in [
+        ({"name": "no spaces"}, "viewer name"),
+        ({"max_fps": 0}, "max_fps"),
+        ({"strip": 0}, "strip"),
+        ({"jpeg_quality": 101}, "jpeg_quality"),
+        ({"preview_width": 2}, "preview_width"),
+    ]:
         with pytest.raises(ViewerError, match=fragment):
             ViewerSettings(**changes)
 
@@ -123,9 +136,14 @@ async def test_the_rig_state_follows_the_bus_the_daemon_token_and_the_age_of_its
 async def test_malformed_messages_are_counted_and_the_viewer_goes_on(cfg: RigConfig) -> None:
     async with online(cfg) as (daemon, hub, box):
         junk = b"\x93\x01\x02"
-        for key in (protocol.live_key(cfg.rig, CAM), protocol.pred_key(cfg.rig, CAM), protocol.status_key(cfg.rig),
-                    protocol.pair_key(cfg.rig, "arm-1", 1), protocol.label_key(cfg.rig, "arm-1", 1),
-                    protocol.worker_status_key(cfg.rig, protocol.LABELLER_KIND, "lab")):
+        for key in (
+            protocol.live_key(cfg.rig, CAM),
+            protocol.pred_key(cfg.rig, CAM),
+            protocol.status_key(cfg.rig),
+            protocol.pair_key(cfg.rig, "arm-1", 1),
+            protocol.label_key(cfg.rig, "arm-1", 1),
+            protocol.worker_status_key(cfg.rig, protocol.LABELLER_KIND, "lab"),
+        ):
             await daemon.put(key, junk)
         await daemon.put(protocol.status_key(cfg.rig), status(cfg))
         await box.next(lambda h: h["type"] == "status", "a good status after the junk")
@@ -187,8 +205,7 @@ async def test_a_label_that_overtakes_its_pair_is_laid_over_it_when_the_pair_com
         strip = await box.next(lambda h: h["type"] == "strip" and h["labelled"], "the strip entry labelled")
         assert (strip["robot"], strip["seq"]) == ("arm-1", 7)
         # A label whose pair_id is not the pair's (another daemon run's seq 7) is not laid over it.
-        await daemon.put(protocol.label_key(cfg.rig, "arm-1", 7),
-                         label_message(cfg.rig, 7, pair_id="f" * 32).encode())
+        await daemon.put(protocol.label_key(cfg.rig, "arm-1", 7), label_message(cfg.rig, 7, pair_id="f" * 32).encode())
         await daemon.put(protocol.status_key(cfg.rig), status(cfg))
         await box.next(lambda h: h["type"] == "status", "a status after the stray label")
         assert hub.counters.labels == 1
@@ -196,8 +213,10 @@ async def test_a_label_that_overtakes_its_pair_is_laid_over_it_when_the_pair_com
 
 async def test_workers_are_listed_alive_then_gone_and_the_list_stays_bounded(cfg: RigConfig) -> None:
     async with online(cfg) as (daemon, _hub, box):
-        tokens = [daemon.liveliness_token(protocol.worker_token_key(cfg.rig, protocol.STORE_KIND, f"s{i}"))
-                  for i in range(MAX_WORKERS + 6)]
+        tokens = [
+            daemon.liveliness_token(protocol.worker_token_key(cfg.rig, protocol.STORE_KIND, f"s{i}"))
+            for i in range(MAX_WORKERS + 6)
+        ]
 
         def listed(h: dict[str, Any]) -> list[tuple[str, bool]]:
             return [(w["name"], w["alive"]) for w in h["workers"] if w["kind"] == protocol.STORE_KIND]

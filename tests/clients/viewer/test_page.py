@@ -106,7 +106,8 @@ async def next_seq(page: Any, selector: str, after: int | None = None) -> int:
         "([sel, after]) => { const e = document.querySelector(sel);"
         " return e && e.dataset.seq !== undefined && e.complete && e.naturalWidth > 0"
         " && (after === null || Number(e.dataset.seq) !== after); }",
-        arg=[selector, after], timeout=WAIT_MS,
+        arg=[selector, after],
+        timeout=WAIT_MS,
     )
     return int(await page.eval_on_selector(selector, "e => e.dataset.seq"))
 
@@ -130,14 +131,18 @@ async def test_the_page_loads_with_a_panel_per_camera_and_the_rig_online(site: S
     assert await page.is_hidden("#banner")
     assert await page.text_content("#rig-state") == "rig: online"
     # The workers' liveliness: both workers alive, no storage writer.
-    await page.wait_for_selector('#workers tr[data-kind="labeller"][data-worker="page-labeller"][data-alive="true"]',
-                                 timeout=WAIT_MS)
-    await page.wait_for_selector('#workers tr[data-kind="infer"][data-worker="page-infer"][data-alive="true"]',
-                                 timeout=WAIT_MS)
+    await page.wait_for_selector(
+        '#workers tr[data-kind="labeller"][data-worker="page-labeller"][data-alive="true"]', timeout=WAIT_MS
+    )
+    await page.wait_for_selector(
+        '#workers tr[data-kind="infer"][data-worker="page-infer"][data-alive="true"]', timeout=WAIT_MS
+    )
     assert "none running" in await page.text_content('#workers tr[data-kind="store"]')
     # The lamps as the daemon reports them while idle: white on, UV off.
     await page.wait_for_selector('#lamps tr[data-on="true"]', timeout=WAIT_MS)
-    lamps = await page.eval_on_selector_all("#lamps tr", "rows => rows.map(r => [r.cells[1].textContent, r.dataset.on])")
+    lamps = await page.eval_on_selector_all(
+        "#lamps tr", "rows => rows.map(r => [r.cells[1].textContent, r.dataset.on])"
+    )
     assert sorted(lamps) == [["uv", "false"], ["white", "true"]]
 
 
@@ -190,7 +195,8 @@ async def test_a_capture_shows_in_the_status_the_latest_pair_its_labels_and_the_
     await page.wait_for_selector(f'.strip-item[data-pair="{pid}"] .meta:has-text("IoU")', timeout=WAIT_MS)
     await page.wait_for_function(
         "() => { const m = document.querySelector('#model .miou'); return m && !m.textContent.includes('–'); }",
-        timeout=WAIT_MS)
+        timeout=WAIT_MS,
+    )
     assert MODEL_NAME in await page.text_content("#model")
     failures = int(await page.text_content("#failures-total"))
     assert failures == sum((await site.rig.status()).verification_failures.values())
@@ -225,14 +231,21 @@ async def test_the_page_reconnects_by_itself_when_the_viewer_restarts(site: Site
         await next_seq(page, f'.camera[data-camera="{CAM}"] .live-frame')
 
 
-async def test_luvd_view_serves_the_page_before_the_rig_answers_and_stops_on_sigterm(
-    page: Any, tmp_path: Path
-) -> None:
+async def test_luvd_view_serves_the_page_before_the_rig_answers_and_stops_on_sigterm(page: Any, tmp_path: Path) -> None:
     cfg = sim_rig_config(world_dir=tmp_path)  # no daemon: nothing listens on its port
     config = write_rig(cfg, tmp_path / "rig.toml")
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "luvd", "view", "--config", str(config), "--port", "0",
-        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        sys.executable,
+        "-m",
+        "luvd",
+        "view",
+        "--config",
+        str(config),
+        "--port",
+        "0",
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
         assert proc.stdout is not None

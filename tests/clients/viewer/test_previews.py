@@ -20,11 +20,13 @@ def test_the_palette_gives_the_rig_classes_distinct_colours_in_order_and_newcome
     assert palette.css("towel") == f"#{r:02x}{g:02x}{b:02x}"
 
 
-@pytest.mark.parametrize(("shape", "width", "out"), [((360, 640, 3), 320, (180, 320, 3)),
-                                                     ((100, 200, 3), 640, (100, 200, 3)),
-                                                     ((720, 1280), 640, (360, 640, 3))])
-def test_fit_shrinks_to_the_width_keeps_the_aspect_and_never_enlarges(shape: tuple[int, ...], width: int,
-                                                                     out: tuple[int, ...]) -> None:
+@pytest.mark.parametrize(
+    ("shape", "width", "out"),
+    [((360, 640, 3), 320, (180, 320, 3)), ((100, 200, 3), 640, (100, 200, 3)), ((720, 1280), 640, (360, 640, 3))],
+)
+def test_fit_shrinks_to_the_width_keeps_the_aspect_and_never_enlarges(
+    shape: tuple[int, ...], width: int, out: tuple[int, ...]
+) -> None:
     image = np.full(shape, 77, np.uint8)
     small = previews.fit(image, width)
     assert small.shape == out and small.dtype == np.uint8

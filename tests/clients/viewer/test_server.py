@@ -39,16 +39,21 @@ async def test_the_page_and_its_files_are_served_and_nothing_else(site: str) -> 
 
 
 async def test_a_page_of_this_origin_gets_the_rig_as_it_is_on_connecting(site: str) -> None:
-    async with aiohttp.ClientSession() as http, http.ws_connect(f"http://{site}/ws",
-                                                                 headers={"Origin": f"http://{site}"}) as ws:
+    async with (
+        aiohttp.ClientSession() as http,
+        http.ws_connect(f"http://{site}/ws", headers={"Origin": f"http://{site}"}) as ws,
+    ):
         first = unpack(await ws.receive_bytes(timeout=5))[0]
         second = unpack(await ws.receive_bytes(timeout=5))[0]
     assert first["type"] == "hello" and first["rig"] == "sim" and [c["name"] for c in first["cameras"]] == ["cam0"]
     assert second["type"] == "rig" and second["state"] == "connecting"
 
 
-@pytest.mark.parametrize("headers", [{"Origin": "http://evil.example"}, {"Host": "evil.example"}],
-                         ids=["another origin", "a rebound DNS name"])
+@pytest.mark.parametrize(
+    "headers",
+    [{"Origin": "http://evil.example"}, {"Host": "evil.example"}],
+    ids=["another origin", "a rebound DNS name"],
+)
 async def test_a_websocket_from_elsewhere_is_refused(site: str, headers: dict[str, str]) -> None:
     port = site.split(":")[1]
     if "Host" in headers:

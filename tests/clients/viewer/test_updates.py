@@ -10,7 +10,9 @@ from clients.viewer.updates import STRIP, Outbox, pack, unpack
 
 
 def test_an_update_carries_its_header_and_pictures_in_order() -> None:
-    data = pack("pair", {"camera": "cam0", "seq": 7}, [("std", "image/jpeg", b"\xff\xd8abc"), ("uv", "image/jpeg", b"xy")])
+    data = pack(
+        "pair", {"camera": "cam0", "seq": 7}, [("std", "image/jpeg", b"\xff\xd8abc"), ("uv", "image/jpeg", b"xy")]
+    )
     header, blobs = unpack(data)
     assert header["type"] == "pair" and header["camera"] == "cam0" and header["seq"] == 7
     assert [b["name"] for b in header["blobs"]] == ["std", "uv"]
