@@ -117,7 +117,9 @@ def fold_batch_norm(net: torch.nn.Module) -> torch.nn.Module:
         if isinstance(module, nn.Sequential):
             for i in range(len(module) - 1):
                 if isinstance(module[i], nn.Conv2d) and isinstance(module[i + 1], nn.BatchNorm2d):
-                    module[i] = fuse_conv_bn_eval(module[i], module[i + 1])
+                    conv, bn = module[i], module[i + 1]
+                    assert isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d)
+                    module[i] = fuse_conv_bn_eval(conv, bn)
                     module[i + 1] = nn.Identity()
     return folded
 
@@ -147,7 +149,11 @@ class Predictor:
         self.fast = fast
         self.bf16 = bf16 and bf16_supported()
         self._torch = torch
-        self._net = fold_batch_norm(model.net).to(memory_format=torch.channels_last) if fast else model.net.eval()
+        if fast:
+            # The stubs of Module.to omit memory_format.
+            self._net = fold_batch_norm(model.net).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        else:
+            self._net = model.net.eval()
         self._multiple: int = model.net.multiple
         self._traced: OrderedDict[tuple[int, ...], Any] = OrderedDict()
 
@@ -702,7 +708,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd infer``."""
     p = sub.add_parser("infer", help="run a trained model on a camera's live frames, and score it against fresh labels")
     add_arguments(p)

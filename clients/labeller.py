@@ -734,7 +734,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd label``: the bus worker, or with ``--dir`` the offline labeller of a pair folder."""
     p = sub.add_parser(
         "label",

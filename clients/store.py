@@ -793,7 +793,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd store``."""
     p = sub.add_parser("store", help="write every pair and label of the rig into a dataset, crash-safely")
     add_arguments(p)

@@ -377,9 +377,13 @@ class Bus:
             if reply.ok is not None:
                 found.append(Message.of(reply.ok))  # on Zenoh's thread; list.append is atomic
 
+        def finish() -> None:
+            if not finished.done():
+                finished.set_result(None)
+
         def done() -> None:
             with contextlib.suppress(RuntimeError):  # the loop has gone away
-                loop.call_soon_threadsafe(lambda: finished.done() or finished.set_result(None))
+                loop.call_soon_threadsafe(finish)
 
         self.session.get(
             f"{key}/@adv/**",

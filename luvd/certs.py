@@ -423,7 +423,7 @@ def _bracket(host: str) -> str:
 # Command line.
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd certs``."""
     p = sub.add_parser("certs", help="make a CA, per-party certificates and the router's TLS and access-control config")
     p.add_argument("--out", type=Path, required=True, help="directory for the files (an existing CA there is kept)")

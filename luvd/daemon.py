@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import os
 import threading
@@ -182,7 +183,7 @@ class Daemon:
                 wb = self.cfg.cameras[name].white_balance_k
                 if feed.ok and wb is not None:
                     await feed.set_white_balance(wb)
-                feed.listen(lambda item, name=name: self._on_frame(name, item))
+                feed.listen(functools.partial(self._on_frame, name))
 
             self._sequencer = Sequencer(controller, self._feeds, self.cfg.cameras, self.cfg.capture)
             self._bus = await stack.enter_async_context(Bus(self.cfg.zenoh))
@@ -285,7 +286,7 @@ class Daemon:
                         f"unknown camera(s) {', '.join(map(repr, unknown))}; this rig has {', '.join(self.cfg.cameras)}"
                     )
                 # The ticket answers the query itself when it finishes.
-                self.scheduler.submit(request, t_arrival=t_arrival, on_done=lambda t, q=query: self._answer(q, t))
+                self.scheduler.submit(request, t_arrival=t_arrival, on_done=functools.partial(self._answer, query))
             except CaptureError as exc:
                 self._reply_error(query, exc, _request_id_of(payload))
                 continue

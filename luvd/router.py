@@ -86,7 +86,7 @@ async def serve_router(config: zenoh.Config, stop: asyncio.Event, *, notifier: N
         notifier.close()
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd router``."""
     p = sub.add_parser("router", help="run the Zenoh router of a multi-host rig")
     p.add_argument("--config", type=Path, required=True, help="Zenoh JSON5 config (see deploy/zenoh/router.json5)")

@@ -35,12 +35,12 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
+from collections.abc import AsyncGenerator, Awaitable, Callable, Sequence
 from contextlib import aclosing
 from dataclasses import dataclass, field
 from typing import TypeVar
 
-from .cameras.feed import CameraFeed
+from .cameras.feed import CameraFeed, ExposureChange
 from .config import CameraConfig, CaptureConfig
 from .errors import CameraUnavailable, LightingNotVerified, SceneMoved
 from .lighting import LightController
@@ -521,8 +521,8 @@ class Sequencer:
         # frames read from memory: two sends within one frame would overwrite
         # each other.
         plan = [*range(1, len(settings)), 0]
-        changes = []
-        frames: list[Look] = [first]
+        changes: list[ExposureChange] = []
+        uv0_looks: list[Look] = [first]
         in_progress = feed.frame_start_at(time.monotonic())
         for idx in plan:
             if changes and feed.frame_start_at(time.monotonic()) < in_progress + half:
@@ -530,14 +530,14 @@ class Sequencer:
             change = await feed.set_exposure(*settings[idx])
             changes.append(change)
             in_progress = feed.frame_start_at(change.t_sent)
-        frames.append(await feed.next(after=first.t_start + half, timeout=timeout))
+        uv0_looks.append(await feed.next(after=first.t_start + half, timeout=timeout))
         # The frame after the first UV-lit one is the reference the other
         # exposures are checked against, on probation: the first exposure
         # again at the end must agree with it. It is not the frame published:
         # a frame reads as UV-lit with the UV on for a few per cent of it, so
         # the next one can start inside the LEDs' ramp. Every later frame
         # starts a whole frame after the relay closed.
-        settled_uv0 = frames[1]
+        settled_uv0 = uv0_looks[1]
         results: dict[int, Look] = {0: settled_uv0}
         pipelined = True
         last_uv0: Look | None = None
@@ -724,7 +724,7 @@ class Sequencer:
 
 async def _frames(
     feed: CameraFeed, after: float, timeout: float, failure: Callable[[Look], str]
-) -> AsyncIterator[Look]:
+) -> AsyncGenerator[Look, None]:
     """Each new frame starting at or after ``after``, until ``timeout`` has passed.
 
     Then it raises ``LightingNotVerified(failure(last frame))``: every

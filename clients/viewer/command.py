@@ -22,7 +22,7 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd view``."""
     defaults = ViewerSettings()
     p = sub.add_parser("view", help="watch the rig in a browser: live frames, predictions, pairs, labels, health")

@@ -37,7 +37,7 @@ from rich.console import Console
 
 from .. import protocol
 from ..bus import client_config, reaching
-from ..config import ZenohConfig, load_rig
+from ..config import TlsConfig, ZenohConfig, load_rig
 from ..demo import _pct
 from ..sim import netns
 from ..sim.harness import free_port
@@ -172,7 +172,7 @@ async def across_hosts(tls: bool, burst: int, paced: int, rate: float, size: int
                     mode="client",
                     connect=[f"tls/{router_ip}:7447"],
                     shared_memory=False,
-                    tls={"root_ca": str(pki.ca), "certificate": str(cert), "private_key": str(key), "mtls": True},
+                    tls=TlsConfig(root_ca=str(pki.ca), certificate=str(cert), private_key=str(key), mtls=True),
                 )
 
             pub, sub = zenoh_of(f"daemon-{RIG}"), zenoh_of("store-bench")

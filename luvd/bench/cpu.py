@@ -33,7 +33,7 @@ FLAGS = (
 
 def cpu_info(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict[str, Any]:
     """``{"model", "flags", "cpus", "machine"}``: the model name and which of :data:`FLAGS` it has."""
-    model, flags = "", set()
+    model, flags = "", set[str]()
     try:
         text = cpuinfo.read_text(encoding="utf-8", errors="replace")
     except OSError:

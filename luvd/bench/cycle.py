@@ -47,7 +47,7 @@ from ..sim.harness import SimRig, free_port
 from ..tasks import terminate
 
 #: The simulated hardware the bench is defined on (the issue's settings).
-BENCH_SIM = {
+BENCH_SIM: dict[str, Any] = {
     "fps": 30.0,
     "exposure_delay_frames": 2,
     "buffer_frames": 4,

@@ -164,8 +164,8 @@ async def run_count(cfg: RigConfig, config: Path, count: int, pairs: int) -> dic
                     )
                     await hub.put(message.key, message.encode(), congestion_control=zenoh.CongestionControl.BLOCK)
                 missing = sorted(set(range(1, sent + 1)) - done)
-                message = await workers.next(labels, f"no label for pairs {missing[:10]} with {count} worker(s)")
-                label = protocol.LabelMessage.decode(message.payload.to_bytes())
+                got = await workers.next(labels, f"no label for pairs {missing[:10]} with {count} worker(s)")
+                label = protocol.LabelMessage.decode(got.payload.to_bytes())
                 if label.seq in done or label.worker != owner(label.seq, names):
                     raise BenchError(
                         f"pair {label.seq} labelled by {label.worker}, its owner is {owner(label.seq, names)}"
@@ -181,7 +181,8 @@ async def measure_workers(counts: list[int], pairs: int, *, hdr: str | None = No
     """One run per worker count, on a rig config (free loopback ports) of their own; ``hdr`` overrides its fusion."""
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="luvd-bench-workers-") as tmp:
-        cfg = sim_rig_config(world_dir=Path(tmp), **({"labels": {"hdr": hdr}} if hdr is not None else {}))
+        overrides: dict[str, Any] = {"labels": {"hdr": hdr}} if hdr is not None else {}
+        cfg = sim_rig_config(world_dir=Path(tmp), **overrides)
         config = write_rig(cfg, Path(tmp) / "rig.toml")
         for count in counts:
             out[str(count)] = await run_count(cfg, config, count, pairs)

@@ -98,7 +98,7 @@ class SimCamera(Camera):
         self._uv_on_seen: set[float] = set()
         #: The scene on the table as of the last frame: a move announced for
         #: later leaves it there until then.
-        self._scene_now = (config.sim.task, config.sim.seed, config.sim.painted)
+        self._scene_now: tuple[str, int, bool] = (config.sim.task, config.sim.seed, config.sim.painted)
         self.dropped = 0
         # Generating a scene costs tens of ms; a robot revisits few of them.
         self._scene = lru_cache(maxsize=8)(self._generate)

@@ -15,8 +15,9 @@ import contextlib
 import os
 import secrets
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Executor, wait
+from concurrent.futures import Executor, Future, wait
 from pathlib import Path
+from typing import Any
 
 from .errors import write_error
 from .layout import TEMP_PREFIX
@@ -140,7 +141,8 @@ def commit_many(
     else:
         futures = [executor.submit(_try_place, *job) for job in jobs]
         syncs = [executor.submit(_try_sync_dir, directory) for directory in new_dirs_in]
-        wait([*futures, *syncs])
+        pending: list[Future[Any]] = [*futures, *syncs]
+        wait(pending)
         results = [future.result() for future in futures]
         synced = [future.result() for future in syncs]
     temps = [(directory / name, got) for (directory, name, _), got in zip(jobs, results) if isinstance(got, Path)]

@@ -144,7 +144,7 @@ def parse_record(raw: bytes, line: int = 0) -> Record:
     if kind not in KINDS:
         raise ValueError(f"unknown record kind {kind!r}")
     t = obj.get("t")
-    if type(t) not in (int, float) or not math.isfinite(t):
+    if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
         raise ValueError(f"field 't' must be a finite number, got {t!r}")
     files = _want(obj, "files", list)
     directory = _want(obj, "dir", str)

@@ -13,7 +13,7 @@ from .masks import masks_export
 from .splits import parse_fractions
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd export`` with its two formats."""
     p = sub.add_parser("export", help="export a dataset for other trainers: COCO JSON or per-class mask folders")
     formats = p.add_subparsers(metavar="FORMAT")

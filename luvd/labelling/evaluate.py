@@ -173,7 +173,7 @@ def render_uv(
     scene: Scene, exposures: Iterable[float], rng: np.random.Generator
 ) -> tuple[np.ndarray, list[np.ndarray]]:
     """The std frame (white lamp on) and one UV frame per exposure (white lamp off, a little room light)."""
-    look = {"ambient": AMBIENT, "gain": GAIN, "noise": NOISE, "rng": rng}
+    look: dict[str, Any] = {"ambient": AMBIENT, "gain": GAIN, "noise": NOISE, "rng": rng}
     std = render(scene, white=1.0, uv=0.0, exposure=1.0, **look)
     return std, [render(scene, white=0.0, uv=1.0, exposure=e, **look) for e in exposures]
 
@@ -277,7 +277,7 @@ def evaluate(
             fused = fuser.fuse(frames, exposures)
             run.fused[task].append(score_scene(scene, labeller.label(fused, std, over=fuser.over), match_px))
     single = [s for v in run.single.values() for s in v]
-    fused = [s for v in run.fused.values() for s in v]
+    fused_scores = [s for v in run.fused.values() for s in v]
     head = _summary(single)
     report: dict[str, Any] = {
         **{k: head[k] for k in (*IOU_FIELDS.values(), "kp_err_px")},
@@ -291,7 +291,7 @@ def evaluate(
         "targets": dict(TARGETS),
         "met": _verdict(head),
         "tasks": {task: {**_summary(v), "scenes": [s.to_json() for s in v]} for task, v in run.single.items()},
-        "hdr": {"method": rig.labels.hdr, **_summary(fused), "met": _verdict(_summary(fused))},
+        "hdr": {"method": rig.labels.hdr, **_summary(fused_scores), "met": _verdict(_summary(fused_scores))},
         "label_ms_p50": round(float(np.median([s.label_ms for s in single])), 2),
     }
     if hdr_scenes:
@@ -321,7 +321,7 @@ def hdr_comparison(
     glow_range: tuple[float, float] = HDR_GLOW_RANGE,
     methods: Sequence[str] = ("best", "mertens"),
     leak: LeakModel | None = None,
-    paints: Mapping[str, Any] | None = None,
+    paints: Mapping[Any, Any] | None = None,
 ) -> dict[str, Any]:
     """Mask IoU of every single exposure against every fusion, on HDR scenes.
 

@@ -35,7 +35,9 @@ class KeypointMatch:
 
 
 def match_keypoints(
-    pred: Sequence[Sequence[float]], truth: Sequence[Sequence[float]], max_px: float = MATCH_PX
+    pred: Sequence[Sequence[float]] | np.ndarray,
+    truth: Sequence[Sequence[float]] | np.ndarray,
+    max_px: float = MATCH_PX,
 ) -> KeypointMatch:
     """Match predictions to truths minimising the total distance.
 

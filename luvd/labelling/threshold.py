@@ -159,6 +159,7 @@ class Labeller:
         raws = {rule.name: self._threshold(rule, h, s, v, floors, value) for rule in self._rules}
         for rule in self._rules:
             if rule.unmix is not None:
+                assert rule.cfg.on is not None  # a marker's rule always has a partner
                 raws[rule.name], zone = _painted_on(rule, uv, h, v, raws[rule.name])
                 for other in self._rules:
                     if other.name not in (rule.name, rule.cfg.on):
@@ -333,7 +334,7 @@ def _local_cut(rule: _Rule, mask: np.ndarray, v: np.ndarray) -> np.ndarray:
     ``v`` is 8 or 16 bits (a fused image's true brightness).
     """
     cfg = rule.cfg
-    assert cfg.cut is not None
+    assert cfg.cut is not None and rule.peak_kernel is not None
     glow = cv2.bitwise_and(v, v, mask=mask)
     peak = local_peak(glow, rule.peak_kernel)
     level = cv2.convertScaleAbs(peak, alpha=cfg.cut) if v.dtype == np.uint8 else cv2.multiply(peak, cfg.cut)

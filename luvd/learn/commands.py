@@ -38,7 +38,7 @@ def deferred(module: str, name: str = "run") -> Run:
     return run
 
 
-def add_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_eval(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd eval``."""
     p = sub.add_parser("eval", help="score a trained model against a labelled dataset (IoU per class, keypoint error)")
     p.add_argument("model", type=Path, metavar="MODEL", help="the model file (luvd train --out)")
@@ -60,7 +60,7 @@ def add_eval(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.set_defaults(run=deferred("luvd.learn.evaluate"), command="eval")
 
 
-def add_train(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_train(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd train``."""
     p = sub.add_parser("train", help="train a U-Net on a dataset's labels (masks or keypoints), on the CPU")
     p.add_argument("dataset", type=Path, metavar="DATASET", help="the dataset directory written by luvd store")

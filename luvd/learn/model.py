@@ -101,6 +101,7 @@ class UNet(nn.Module):
         """
         if len(thresholds) != self.head.out_channels or not all(0.0 < t < 1.0 for t in thresholds):
             raise ValueError(f"one threshold in (0, 1) per output channel, got {list(thresholds)}")
+        assert self.head.bias is not None  # the head is built with a bias
         t = torch.tensor(thresholds, dtype=self.head.bias.dtype)
         self.head.bias -= torch.log(t / (1.0 - t))
 
@@ -171,7 +172,7 @@ class Model:
         if not classes:
             raise ModelError("a model needs at least one class")
         arch = {"in_channels": 3, "out_channels": len(classes), "depth": depth, "base": base}
-        net = UNet(3, len(classes), depth=depth, base=base).to(memory_format=torch.channels_last)
+        net = UNet(3, len(classes), depth=depth, base=base).to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # the stubs omit memory_format
         return cls(net, task, list(classes), arch, dict(card or {}))
 
     @torch.inference_mode()

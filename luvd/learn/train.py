@@ -228,7 +228,7 @@ class WarmupCosine(torch.optim.lr_scheduler.LRScheduler):
         t = min(1.0, (step - warm) / max(1, self.total_steps - warm))
         return 0.5 * (1.0 + math.cos(math.pi * t))
 
-    def get_lr(self) -> list[float]:
+    def get_lr(self) -> list[float | torch.Tensor]:
         f = self.factor(self.last_epoch)
         return [base * f for base in self.base_lrs]
 
@@ -486,7 +486,7 @@ def _run(
     show_progress: bool,
 ) -> TrainResult:
     bf16 = cfg.bf16 and bf16_supported()
-    common = {
+    common: dict[str, Any] = {
         "camera": summary.camera,
         "task": cfg.task,
         "classes": classes,
@@ -503,6 +503,7 @@ def _run(
     torch.manual_seed(cfg.seed)
     model = Model.new(cfg.task, [c.name for c in classes], depth=cfg.depth, base=cfg.base)
     if cfg.task == "seg" and cfg.head_prior is not None:
+        assert model.net.head.bias is not None
         with torch.no_grad():
             model.net.head.bias.fill_(math.log(cfg.head_prior / (1.0 - cfg.head_prior)))
     optimizer = torch.optim.AdamW(model.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)

@@ -190,7 +190,7 @@ class KasaLight(Light):
         if self._device is not None:
             return self._device
         cfg = self.config
-        credentials = kasa.Credentials(cfg.username, cfg.password) if cfg.username else None
+        credentials = kasa.Credentials(cfg.username, cfg.password or "") if cfg.username else None
         connection = kasa.DeviceConnectionParameters(
             kasa.DeviceFamily.IotSmartPlugSwitch,
             kasa.DeviceEncryptionType.Klap if cfg.encryption == "klap" else kasa.DeviceEncryptionType.Xor,

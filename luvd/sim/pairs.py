@@ -53,7 +53,7 @@ def gt_classes(classes: Sequence[str]) -> str:
     return ",".join(parts)
 
 
-def _one(job: tuple[Path, str, int, int, int, CameraConfig, Mapping[str, Any] | None]) -> tuple[str, list[str]]:
+def _one(job: tuple[Path, str, int, int, int, CameraConfig, Mapping[Any, Any] | None]) -> tuple[str, list[str]]:
     out, task, seed, width, height, camera, paints = job
     cv2.setNumThreads(1)
     scene = generate_scene(task, seed, width, height, paints=paints)
@@ -88,7 +88,7 @@ def write_sim_pairs(
     camera: CameraConfig | None = None,
     width: int = 1280,
     height: int = 720,
-    paints: Mapping[str, Any] | None = None,
+    paints: Mapping[Any, Any] | None = None,
     workers: int | None = None,
     progress: bool = False,
 ) -> dict[str, Any]:
@@ -162,7 +162,7 @@ def _paint_args(items: Sequence[str]) -> dict[str, str | float] | None:
     return out
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd sim-pairs``."""
     p = sub.add_parser("sim-pairs", help="write simulated scenes as a pair folder, with ground truth (NAME_gt.png)")
     p.add_argument("dir", type=Path, metavar="DIR", help="the pair folder to write (created)")

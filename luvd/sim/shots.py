@@ -9,6 +9,7 @@ Exposures are the driver's units: percent of the frame period, gain 20 = 1x.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +23,7 @@ __all__ = ["EXPOSURE_FULL", "GAIN_NOMINAL", "camera_frames", "painted_shot"]
 EXPOSURE_FULL = 100.0
 GAIN_NOMINAL = 20.0
 #: How the benches light a scene: the sim's nominal ambient leak and read noise, gain 1.
-_LOOK = {"ambient": 0.02, "gain": 1.0, "noise": 2.0}
+_LOOK: dict[str, Any] = {"ambient": 0.02, "gain": 1.0, "noise": 2.0}
 
 
 def _factor(exposure: float) -> float:
@@ -33,7 +34,7 @@ def camera_frames(
     scene: Scene, camera: CameraConfig, rng: np.random.Generator, *, uv_exposures: Sequence[float] | None = None
 ) -> tuple[np.ndarray, list[np.ndarray]]:
     """The std frame and one UV frame per exposure (the camera's own unless given), with its room light and noise."""
-    look = {"ambient": camera.sim.ambient, "noise": camera.sim.noise, "rng": rng}
+    look: dict[str, Any] = {"ambient": camera.sim.ambient, "noise": camera.sim.noise, "rng": rng}
     std = render(
         scene, white=1.0, uv=0.0, exposure=_factor(camera.std_exposure), gain=camera.std_gain / GAIN_NOMINAL, **look
     )

@@ -152,7 +152,7 @@ def _errors(width: float, sigma: float) -> np.ndarray:
     return out / len(_OFFSETS)
 
 
-def best_cut(widths: Sequence[float], lengths: Sequence[float], sigma: float | None) -> float:
+def best_cut(widths: Sequence[float] | np.ndarray, lengths: Sequence[float] | np.ndarray, sigma: float | None) -> float:
     """The cut that mislabels the fewest pixels of lines of these widths, weighted by length; 0.5 without a blur."""
     if sigma is None or not len(widths):
         return 0.5

@@ -24,7 +24,7 @@ from .thresholds import calibrate
 __all__ = ["add_command", "run"]
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_command(sub: argparse._SubParsersAction) -> None:
     """Register ``luvd calibrate`` on the CLI's subparsers."""
     s = sub.add_parser(
         "calibrate",

@@ -102,9 +102,9 @@ def leak_ratio(std: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]
             "take it with the white lamps on, at an exposure that clips nothing"
         )
     ratio = np.array([np.percentile(u[ok[:, c], c] / s[ok[:, c], c], 5) for c in range(3)], np.float32)
-    dim = np.ones(len(u), bool)
+    dim: np.ndarray = np.ones(len(u), bool)
     for _ in range(LEAK_ROUNDS):
-        looks_dim = (u < 2.0 * ratio * s + FLUOR_MIN).all(axis=1)
+        looks_dim = np.asarray((u < 2.0 * ratio * s + FLUOR_MIN).all(axis=1))
         use = ok & looks_dim[:, None]
         if (use.sum(axis=0) < 100).any():
             break

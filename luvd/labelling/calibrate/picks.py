@@ -166,7 +166,8 @@ def pick_class(
         raise ValueError(f"class {name!r}: no paint pixels")  # the caller only asks for classes with a peak
     bright = inside[inside.max(axis=1) >= np.percentile(inside.max(axis=1), 50)].astype(np.float64)
     colour = np.median(bright, axis=0)
-    glow = tuple(float(c) for c in colour / max(colour.max(), 1.0))
+    r, g, b = (float(c) for c in colour / max(colour.max(), 1.0))
+    glow = (r, g, b)
 
     s_paint = np.concatenate([p.s[m] for p, m in zip(model.pairs, masks)])
     s_other = np.concatenate([p.s[ib & ~m & (p.v > model.level)] for p, ib, m in zip(model.pairs, in_bands, masks)])

@@ -55,7 +55,7 @@ def _new_class_table(cfg: LabelClass, pick: ClassPick) -> Table:
             lines.append(f"{key} = {{ {pairs} }}")
         else:
             lines.append(f"{key} = {tomlkit.item(value).as_string()}")
-    table: Table = tomlkit.parse("\n".join(lines) + "\n\n")["new"]  # type: ignore[assignment]
+    table: Table = tomlkit.parse("\n".join(lines) + "\n\n")["new"]
     return table
 
 

@@ -7,6 +7,7 @@ import threading
 import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -144,7 +145,7 @@ def generate_scene(
     height: int,
     *,
     painted: bool = True,
-    paints: Mapping[str, str | float | int] | None = None,
+    paints: Mapping[Any, str | float | int] | None = None,
     glow_range: tuple[float, float] | None = None,
 ) -> Scene:
     """A deterministic scene for ``(task, seed, width, height)``.

@@ -22,6 +22,7 @@ import colorsys
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -105,7 +106,7 @@ def glow_of(colour: str | float) -> tuple[str, tuple[float, float, float]]:
     return f"hue{hue:g}", (b, g, r)
 
 
-def resolve_paints(paints: Mapping[str, str | float | int] | None) -> dict[str, Paint]:
+def resolve_paints(paints: Mapping[Any, str | float | int] | None) -> dict[str, Paint]:
     """Class name to :class:`Paint`, in :data:`CLASS_KINDS` order; ``None`` gives the defaults."""
     chosen = DEFAULT_PAINTS if paints is None else paints
     unknown = [c for c in chosen if c not in CLASS_KINDS]
