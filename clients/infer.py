@@ -52,9 +52,10 @@ import zenoh
 
 from luvd import __version__, protocol
 from luvd.bus import Bus, Inbox, Message, client_config, reaching
+from luvd.commands import Subcommands
 from luvd.config import RigConfig, ZenohConfig, load_rig
 from luvd.errors import LuvdError
-from luvd.tasks import cancel_all, run_until_signalled, until_stopped
+from luvd.runtime.tasks import cancel_all, run_until_signalled, until_stopped
 
 if TYPE_CHECKING:  # torch only where a model is loaded
     import torch
@@ -708,7 +709,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:
+def add_command(sub: Subcommands) -> None:
     """Register ``luvd infer``."""
     p = sub.add_parser("infer", help="run a trained model on a camera's live frames, and score it against fresh labels")
     add_arguments(p)

@@ -67,12 +67,13 @@ import zenoh
 
 from luvd import __version__, protocol
 from luvd.bus import Bus, Inbox, Message, RetainingPublisher, client_config, reaching
+from luvd.commands import Subcommands
 from luvd.config import RigConfig, ZenohConfig, load_rig
 from luvd.errors import LuvdError
 from luvd.labelling import ClassLabel, Labeller
 from luvd.labelling import hdr as hdr_fusion
 from luvd.labelling.offline import label_folder
-from luvd.tasks import cancel_all, run_until_signalled, until_stopped
+from luvd.runtime.tasks import cancel_all, run_until_signalled, until_stopped
 
 log = logging.getLogger(__name__)
 
@@ -734,7 +735,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:
+def add_command(sub: Subcommands) -> None:
     """Register ``luvd label``: the bus worker, or with ``--dir`` the offline labeller of a pair folder."""
     p = sub.add_parser(
         "label",

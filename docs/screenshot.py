@@ -16,7 +16,8 @@ import signal
 import sys
 from pathlib import Path
 
-from clients.viewer.browser import CHROMIUM, headless_chromium
+from luvd_clients.viewer.browser import CHROMIUM, headless_chromium
+
 from luvd.sim.harness import free_port
 
 HERE = Path(__file__).resolve().parent

@@ -37,8 +37,8 @@ import cv2
 import msgpack
 import numpy as np
 
-from .config.base import NAME_PATTERN
-from .errors import ERROR_CLASSES, WIRE_CODES, CaptureError, InvalidRequest, LuvdError
+from luvd.config.base import NAME_PATTERN
+from luvd.errors import ERROR_CLASSES, WIRE_CODES, CaptureError, InvalidRequest, LuvdError
 
 PROTOCOL_VERSION: Final = 1
 

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import pytest
+from luvd_clients.robot import CaptureResult, RigClient
 
-from clients.robot import CaptureResult, RigClient
 from luvd import protocol
 from luvd.bus import Bus, Inbox, client_config
 from luvd.errors import (
@@ -139,7 +139,9 @@ def uv_switched_on_since(rig: Rig, t: float) -> list[float]:
 
 def scene_moved_attempts(caplog: pytest.LogCaptureFixture) -> list[str]:
     """The daemon's log of attempts that failed SCENE_MOVED (retried ones included)."""
-    return [r.getMessage() for r in caplog.records if r.name == "luvd.daemon" and "SCENE_MOVED" in r.getMessage()]
+    return [
+        r.getMessage() for r in caplog.records if r.name == "luvd.capture.daemon" and "SCENE_MOVED" in r.getMessage()
+    ]
 
 
 async def capture_after_recovery(rig: Rig, allowed_failures: int = 1) -> CaptureResult:
@@ -211,7 +213,7 @@ async def test_a_uv_lamp_slow_to_light_is_calibrated_at_its_real_level(caplog: p
     # still dark and agree with each other, which must not pass for UV.
     caplog.set_level(logging.WARNING)
     async with rig_with_plugs({"uv": (0.12, 0.12)}) as rig:
-        warnings = [r.getMessage() for r in caplog.records if r.name == "luvd.sequencer"]
+        warnings = [r.getMessage() for r in caplog.records if r.name == "luvd.capture.sequencer"]
         assert not any("darkness" in w for w in warnings), warnings
         pairs = rig.pairs()
         # Retries are allowed: the slow lamp also makes the odd attempt fail
@@ -228,7 +230,7 @@ async def test_a_white_lamp_slow_to_light_is_calibrated_at_its_real_level(caplog
     # dark and agree with each other, which must not pass for white.
     caplog.set_level(logging.WARNING)
     async with rig_with_plugs({"white": (0.25, 0.25)}) as rig:
-        warnings = [r.getMessage() for r in caplog.records if r.name == "luvd.sequencer"]
+        warnings = [r.getMessage() for r in caplog.records if r.name == "luvd.capture.sequencer"]
         cal = rig.sim.daemon_obj.calibration["cam0"]
         assert not any("check the" in w for w in warnings), (warnings, cal)
         assert cal.white > 4 * cal.dark and cal.white > 2 * cal.uv, cal
@@ -285,7 +287,7 @@ async def test_a_uv_plug_that_ignores_commands_gets_lighting_not_verified_and_no
 
 
 async def test_motion_during_capture_is_caught_or_retried_cleanly(caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.INFO, logger="luvd.daemon")
+    caplog.set_level(logging.INFO, logger="luvd.capture.daemon")
     async with sim_rig(capture={"max_attempts": 2}, cameras={"cam0": {"sim": {"motion_during_capture": 1.0}}}) as rig:
         pairs = rig.pairs()
         audit = LightingAudit(rig.sim.cfg, rig.sim.world_dir)
@@ -311,7 +313,7 @@ async def test_motion_during_capture_is_caught_or_retried_cleanly(caplog: pytest
 
 
 async def test_a_still_scene_never_counts_as_moved(caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.INFO, logger="luvd.daemon")
+    caplog.set_level(logging.INFO, logger="luvd.capture.daemon")
     async with sim_rig(capture={"max_attempts": 2}, cameras={"cam0": {"sim": {"motion_during_capture": 0.0}}}) as rig:
         for _ in range(6):
             await rig.robot.capture("r1", timeout=CAPTURE_DEADLINE_S)
@@ -321,7 +323,7 @@ async def test_a_still_scene_never_counts_as_moved(caplog: pytest.LogCaptureFixt
 async def test_a_robot_that_moves_the_scene_before_each_request_gets_clean_pairs(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
-    caplog.set_level(logging.INFO, logger="luvd.daemon")
+    caplog.set_level(logging.INFO, logger="luvd.capture.daemon")
     async with sim_rig() as rig:
         pairs = rig.pairs()
         offset = time.time() - time.monotonic()

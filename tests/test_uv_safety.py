@@ -22,8 +22,8 @@ from typing import Any
 
 import kasa
 import pytest
+from luvd_clients.robot import CaptureResult, RigClient
 
-from clients.robot import CaptureResult, RigClient
 from luvd import protocol
 from luvd.bus import Bus, client_config
 from luvd.config import LightConfig

@@ -10,8 +10,9 @@ from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from luvd.commands import Subcommands
 from luvd.config import RigConfig, load_rig
-from luvd.tasks import run_until_signalled, until_stopped
+from luvd.runtime.tasks import run_until_signalled, until_stopped
 
 from .hub import ViewerError, ViewerHub, ViewerSettings
 from .server import serving
@@ -22,7 +23,7 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:
+def add_command(sub: Subcommands) -> None:
     """Register ``luvd view``."""
     defaults = ViewerSettings()
     p = sub.add_parser("view", help="watch the rig in a browser: live frames, predictions, pairs, labels, health")

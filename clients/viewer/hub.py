@@ -3,7 +3,7 @@
 One :class:`ViewerHub` per ``luvd view``. It subscribes to everything a lab
 member wants to watch (live frames, predictions, pairs, labels, the
 daemon's status, the workers' statuses and liveliness tokens) and turns
-each message into a display update (:mod:`clients.viewer.updates`) for
+each message into a display update (:mod:`luvd_clients.viewer.updates`) for
 every browser attached.
 
 **It never slows the rig.** Every subscription is a ring: the newest live
@@ -37,7 +37,7 @@ from luvd import __version__, protocol
 from luvd.bus import Inbox, Message, client_config, reaching
 from luvd.config import RigConfig, ZenohConfig
 from luvd.errors import LuvdError
-from luvd.tasks import cancel_all, until_stopped
+from luvd.runtime.tasks import cancel_all, until_stopped
 
 from . import previews
 from .updates import STRIP, Blob, Outbox, pack

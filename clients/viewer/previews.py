@@ -21,7 +21,7 @@ from collections.abc import Iterable, Mapping, Sequence
 import cv2
 import numpy as np
 
-from clients.infer import as_bgr8
+from ..infer import as_bgr8
 
 #: Distinct, saturated colours that read on a grey table and a white cloth (BGR).
 PALETTE: tuple[tuple[int, int, int], ...] = (

@@ -3,7 +3,7 @@
 aiohttp runs on the same event loop as the hub's Zenoh bridges, so an
 update goes from a Zenoh message to every browser without a thread hop
 or a lock. Each browser has its own sender task draining its own
-:class:`~clients.viewer.updates.Outbox`: a browser on a slow link waits on
+:class:`~luvd_clients.viewer.updates.Outbox`: a browser on a slow link waits on
 its own socket and sees fewer frames; nobody else notices.
 
 The page is served on loopback unless told otherwise: it has no login,

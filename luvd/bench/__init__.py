@@ -5,7 +5,7 @@ taken in the same run (a physical floor, the original code, the bare
 OpenCV primitives), because this kind of machine is shared and noisy.
 """
 
-from ..errors import LuvdError
+from luvd.errors import LuvdError
 
 
 class BenchError(LuvdError):

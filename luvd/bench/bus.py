@@ -20,7 +20,6 @@ arrival (one machine, one clock). Compare the three within one run.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import os
@@ -35,13 +34,13 @@ from typing import Any
 
 from rich.console import Console
 
-from .. import protocol
-from ..bus import client_config, reaching
-from ..config import TlsConfig, ZenohConfig, load_rig
-from ..demo import _pct
-from ..sim import netns
-from ..sim.harness import free_port
-from ..tasks import terminate
+from luvd import protocol
+from luvd.bus import client_config, reaching
+from luvd.config import TlsConfig, ZenohConfig, load_rig
+from luvd.demo.run import _pct
+from luvd.runtime.tasks import terminate
+from luvd.sim import netns
+from luvd.sim.harness import free_port
 
 RIG = "bench"
 ROBOT = "arm1"
@@ -152,7 +151,7 @@ async def one_host(burst: int, paced: int, rate: float, size: int) -> dict[str, 
 
 
 async def across_hosts(tls: bool, burst: int, paced: int, rate: float, size: int, tmp: Path) -> dict[str, Any]:
-    from ..certs import Party, issue
+    from luvd.bus.certs import Party, issue
 
     async with netns.Network(["router", "pub", "sub"], subnet=78) as net:
         router_ip = net.address("router")
@@ -237,13 +236,6 @@ async def run_bus_bench(*, pairs: int, rate: float, as_json: bool, out: Path) ->
             console.print(f"{name:>10}: {result[name]}")
     console.print(f"written to {out}")
     return 0
-
-
-def add_arguments(b: argparse.ArgumentParser) -> None:
-    b.add_argument("--pairs", type=int, default=60, help="pairs in the flat-out burst (default 60)")
-    b.add_argument("--rate", type=float, default=5.0, help="pairs per second in the latency phase (default 5)")
-    b.add_argument("--json", action="store_true", help="print the results as JSON")
-    b.add_argument("--out", type=Path, default=Path("bench-bus.json"), help="where to write the JSON")
 
 
 if __name__ == "__main__":

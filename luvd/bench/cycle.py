@@ -36,15 +36,16 @@ from typing import Any
 
 from rich.console import Console
 
-from .. import protocol
-from ..bus import Bus, client_config
-from ..config import RigConfig, ZenohConfig, load_rig
-from ..demo import PairWatcher, _pct
-from ..errors import CaptureError
-from ..lights.kasa import KasaLight
-from ..rig import make_camera
-from ..sim.harness import SimRig, free_port
-from ..tasks import terminate
+from luvd import protocol
+from luvd.bus import Bus, client_config
+from luvd.capture.drivers import make_camera
+from luvd.config import RigConfig, ZenohConfig, load_rig
+from luvd.demo.run import PairWatcher, _pct
+from luvd.errors import CaptureError
+from luvd.lights.kasa import KasaLight
+from luvd.programs import program_attr
+from luvd.runtime.tasks import terminate
+from luvd.sim.harness import SimRig, free_port
 
 #: The simulated hardware the bench is defined on (the issue's settings).
 BENCH_SIM: dict[str, Any] = {
@@ -116,7 +117,7 @@ async def measure_luvd(cfg: RigConfig, pairs: int) -> dict[str, Any]:
     its round trips give the reply overhead. The back-to-back robot shows
     what waiting for the lights to come back from UV costs on top.
     """
-    from clients.robot import RigClient
+    RigClient = program_attr("robot", "RigClient")
 
     async with SimRig(cfg, daemon="process", plugs="process") as rig, Bus(client_config(rig.cfg.zenoh)) as bus:
         watcher = PairWatcher(rig)
@@ -191,7 +192,7 @@ async def respond(cfg: ZenohConfig, rig: str) -> None:
 
 async def measure_reply_floor(cfg: RigConfig, pairs: int) -> dict[str, Any]:
     """Round trips of the bench's robot to :func:`respond` in a process of its own, paced as in :func:`measure_luvd`."""
-    from clients.robot import RigClient
+    RigClient = program_attr("robot", "RigClient")
 
     daemon_side = cfg.zenoh.model_copy(update={"listen": [f"tcp/127.0.0.1:{free_port()}"], "connect": []})
     proc = await asyncio.create_subprocess_exec(
@@ -255,7 +256,7 @@ async def measure_original(cfg: RigConfig, cycles: int) -> float:
 
 async def measure_throughput(cfg: RigConfig, *, robots: int, pairs: int, coalesce: bool) -> dict[str, Any]:
     """Pairs per second for several robots capturing back to back."""
-    from clients.robot import RigClient
+    RigClient = program_attr("robot", "RigClient")
 
     async with (
         SimRig(cfg, daemon="process", plugs="process", capture={"coalesce": coalesce}) as rig,

@@ -1,7 +1,7 @@
 """``luvd bench infer``: live inference speed at 640x360, and frame-to-prediction latency over Zenoh.
 
 - ``fps_640x360``: frames per second of the inference worker's predictor
-  (:class:`clients.infer.Predictor`: batch norm folded, traced and frozen,
+  (:class:`luvd_clients.infer.Predictor`: batch norm folded, traced and frozen,
   bf16 autocast, channels_last) on a U-Net of base width 16 and depth 4
   with random weights; what ``luvd infer`` runs. Target: 20 on 2 cores.
 - ``fps_640x360_model_predict``: :meth:`luvd.learn.model.Model.predict`
@@ -12,7 +12,7 @@
   :class:`~luvd.protocol.PredMessage` received by a subscriber, at the
   daemon's live rate (``publish.live_fps``). The bench plays the daemon:
   it listens where the daemon would and publishes the frames itself; the
-  worker is a real :class:`clients.infer.InferWorker`, a Zenoh client of it.
+  worker is a real :class:`luvd_clients.infer.InferWorker`, a Zenoh client of it.
 - ``overload``: the same at several times the rate the model can take.
   The worker's ring of one frame keeps it on the newest frame: it skips
   (``ring_skipped``) instead of falling behind, so latency stays bounded.
@@ -41,12 +41,13 @@ import torch
 import zenoh
 from rich.console import Console
 
-from .. import protocol
-from ..bus import Bus
-from ..config import RigConfig
-from ..learn.model import Model, bf16_supported
-from ..sim.harness import sim_rig_config
-from . import BenchError
+from luvd import protocol
+from luvd.bench import BenchError
+from luvd.bus import Bus
+from luvd.config import RigConfig
+from luvd.learn.model import Model, bf16_supported
+from luvd.programs import program_attr
+from luvd.sim.harness import sim_rig_config
 
 WIDTH, HEIGHT = 640, 360
 #: A segmentation model of the simulated rig learns its mask classes.
@@ -137,7 +138,8 @@ async def received(bus: Bus, key: str) -> AsyncIterator[Received]:
 @contextlib.asynccontextmanager
 async def running_worker(cfg: RigConfig, predictor: Any, *, camera: str = "cam0") -> AsyncIterator[Any]:
     """An inference worker on ``cfg`` in this process, its own Zenoh client; stopped on the way out."""
-    from clients.infer import InferSettings, InferWorker
+    InferSettings = program_attr("infer", "InferSettings")
+    InferWorker = program_attr("infer", "InferWorker")
 
     worker = InferWorker(
         cfg, InferSettings(name="bench", camera=camera, status_period_s=STATUS_PERIOD_S, quality=False), predictor
@@ -220,7 +222,7 @@ async def measure_latency(
 
 def measure_fps(model: Model, image: np.ndarray, *, repeats: int = REPEATS) -> dict[str, Any]:
     """The worker's predictor, ``Model.predict`` and plain fp32, interleaved on one image."""
-    from clients.infer import Predictor
+    Predictor = program_attr("infer", "Predictor")
 
     fast = Predictor(model, name="bench")
     fp32 = Predictor(model, name="bench", fast=False, bf16=False)
@@ -245,7 +247,7 @@ def targets(result: dict[str, Any]) -> dict[str, bool]:
 
 async def run_infer_bench(*, as_json: bool, out: Path) -> int:
     """``luvd bench infer``: print (and write to ``out``) the figures above as JSON or a table."""
-    from clients.infer import Predictor
+    Predictor = program_attr("infer", "Predictor")
 
     console = Console(stderr=True)
     model = bench_model()

@@ -47,12 +47,12 @@ import cv2
 import numpy as np
 from rich.console import Console
 
-from ..config import LabelConfig, LeakModel, RigConfig, load_rig
-from ..labelling import Labeller
-from ..labelling.evaluate import render_uv
-from ..labelling.hdr import Fuser
-from ..sim.scene import generate_scene
-from .cpu import cpu_info
+from luvd.bench.cpu import cpu_info
+from luvd.config import LabelConfig, LeakModel, RigConfig, load_rig
+from luvd.labelling import Labeller
+from luvd.labelling.evaluate import render_uv
+from luvd.labelling.hdr import Fuser
+from luvd.scenes import generate_scene
 
 PAPER_MS = 178.0
 SIZES = {"720p": (1280, 720), "2k": (2208, 1242)}
@@ -153,7 +153,7 @@ HARD_CLASSES = ["towel_corner=yellow:keypoints", "cable=green", "needle=red"]
 
 def measure_hard(*, repeats: int, width: int = 1280, height: int = 720) -> dict[str, Any]:
     """Labelling time on hard scenes, against its floor, with rules calibrated on other hard scenes."""
-    from ..labelling.calibrate import Sweep, calibrate, parse_hints
+    from luvd.labelling.calibrate import Sweep, calibrate, parse_hints
 
     exposures = (100.0, 80.0, 60.0, 40.0, 20.0)
     sweeps, held = [], []
@@ -184,7 +184,7 @@ def measure_hard(*, repeats: int, width: int = 1280, height: int = 720) -> dict[
 
 def _hdr() -> dict[str, Any]:
     try:
-        from ..labelling.hdr import bench_hdr
+        from luvd.labelling.hdr import bench_hdr
     except ImportError:
         return {}
     return {k: round(v, 3) for k, v in bench_hdr().items()}
@@ -223,7 +223,7 @@ async def run_label_bench(
     finally:
         cv2.setNumThreads(threads)
     if workers > 0:
-        from .workers import measure_workers
+        from luvd.bench.workers import measure_workers
 
         counts = sorted({1, workers})
         shared: dict[str, Any] = {"pairs": worker_pairs}

@@ -2,7 +2,7 @@
 
 The bench plays the daemon and a labeller, as the store's tests do: it
 listens where the daemon would, publishes pairs through the daemon's own
-:class:`~luvd.daemon.PairOutlet` (advanced publishers, retention, congestion
+:class:`~luvd.capture.daemon.PairOutlet` (advanced publishers, retention, congestion
 control BLOCK) with the daemon's status beside them, and publishes each
 pair's labels as a labeller does. The storage writer is a real ``luvd
 store`` process. A pair is what the simulated rig captures, at 1280x720: a
@@ -46,19 +46,20 @@ import numpy as np
 from rich.console import Console
 from rich.progress import Progress
 
-from .. import __version__, protocol
-from ..bus import Bus, Inbox, Message, RetainingPublisher
-from ..config import RigConfig
-from ..daemon import PairOutlet
-from ..dataset import layout
-from ..dataset.files import commit_files
-from ..dataset.index import read_index
-from ..dataset.records import pair_draft
-from ..sim.harness import sim_rig_config, write_rig
-from ..sim.scene import generate_scene
-from ..sim.shots import painted_shot
-from . import BenchError
-from .cycle import BENCH_SIM, bench_rig, measure_throughput
+from luvd import __version__, protocol
+from luvd.bench import BenchError
+from luvd.bench.cycle import BENCH_SIM, bench_rig, measure_throughput
+from luvd.bus import Bus, Inbox, Message, RetainingPublisher
+from luvd.capture.daemon import PairOutlet
+from luvd.config import RigConfig
+from luvd.dataset import layout
+from luvd.dataset.files import commit_files
+from luvd.dataset.index import read_index
+from luvd.dataset.records import pair_draft
+from luvd.programs import program_attr
+from luvd.scenes import generate_scene
+from luvd.scenes.shots import painted_shot
+from luvd.sim.harness import sim_rig_config, write_rig
 
 WIDTH, HEIGHT = 1280, 720
 #: Distinct scenes the published pairs cycle through.
@@ -81,7 +82,8 @@ class Sample:
 
 def samples(cfg: RigConfig) -> list[Sample]:
     """Rendered 1280x720 pairs of the mixed scene, labelled by the real labeller."""
-    from clients.labeller import LabellerWorker, WorkerSettings
+    LabellerWorker = program_attr("labeller", "LabellerWorker")
+    WorkerSettings = program_attr("labeller", "WorkerSettings")
 
     labeller = LabellerWorker(cfg, WorkerSettings(name="bench"))
     exposures = list(BENCH_SIM["uv_exposures"])
@@ -146,7 +148,7 @@ class Publisher:
 
     @contextlib.asynccontextmanager
     async def running(self) -> AsyncIterator[Publisher]:
-        from clients.labeller import LABEL_RETENTION_MAX_BYTES
+        LABEL_RETENTION_MAX_BYTES = program_attr("labeller", "LABEL_RETENTION_MAX_BYTES")
 
         async with self.bus:
             self.outlet = PairOutlet(self.bus, self.cfg.publish, seq_start=self.seq_start)

@@ -32,8 +32,8 @@ from typing import Any
 import torch
 from rich.console import Console
 
-from ..learn.losses import bce_dice_loss
-from ..learn.model import Model, bf16_supported, fast_cpu
+from luvd.learn.losses import bce_dice_loss
+from luvd.learn.model import Model, bf16_supported, fast_cpu
 
 #: ../shared/FACTS.md: a batch of 8 at 256² with bf16 + channels_last on this CPU.
 FACTS_S_PER_STEP = 0.42

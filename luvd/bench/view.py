@@ -32,13 +32,14 @@ from typing import Any
 
 from rich.console import Console
 
-from .. import protocol
-from ..bus import Bus, Inbox, Message, client_config
-from ..config import load_rig
-from ..demo import _pct
-from ..errors import LuvdError
-from ..sim.harness import SimRig, free_port, wait_for_port
-from .cycle import ROBOT_MOVE_S
+from luvd import protocol
+from luvd.bench.cycle import ROBOT_MOVE_S
+from luvd.bus import Bus, Inbox, Message, client_config
+from luvd.config import load_rig
+from luvd.demo.run import _pct
+from luvd.errors import LuvdError
+from luvd.programs import program_attr
+from luvd.sim.harness import SimRig, free_port, wait_for_port
 
 #: Counts the live previews a page shows: a MutationObserver on each live image's ``data-seq``.
 COUNT_FRAMES = """() => {
@@ -67,7 +68,7 @@ async def _captures(
 
     ``start`` runs as the measured stretch begins (it resets the pages' counters).
     """
-    from clients.robot import RigClient
+    RigClient = program_attr("robot", "RigClient")
 
     async with Bus(client_config(rig.cfg.zenoh)) as bus, RigClient(rig.cfg.rig, bus=bus) as client:
         await client.wait_for_daemon()
@@ -95,8 +96,8 @@ async def _captures(
 
 
 async def run_view_bench(*, pairs: int, browsers: int, as_json: bool, out: Path) -> int:
-    from clients.viewer.browser import headless_chromium
-    from clients.viewer.hub import ViewerSettings
+    headless_chromium = program_attr("viewer", "headless_chromium")
+    ViewerSettings = program_attr("viewer", "ViewerSettings")
 
     if pairs < 1 or browsers < 1:
         raise LuvdError("--pairs and --browsers must be at least 1")

@@ -26,14 +26,15 @@ from typing import Any, Self
 import numpy as np
 import zenoh
 
-from .. import protocol
-from ..bus import Bus, Inbox, Message
-from ..config import RigConfig
-from ..sim.harness import sim_rig_config, write_rig
-from ..sim.scene import generate_scene
-from ..sim.shots import painted_shot
-from ..tasks import terminate
-from . import BenchError
+from luvd import protocol
+from luvd.bench import BenchError
+from luvd.bus import Bus, Inbox, Message
+from luvd.config import RigConfig
+from luvd.programs import program_attr
+from luvd.runtime.tasks import terminate
+from luvd.scenes import generate_scene
+from luvd.scenes.shots import painted_shot
+from luvd.sim.harness import sim_rig_config, write_rig
 
 #: Pairs the feeder may have out without a label, per worker; the workers'
 #: inboxes are sized to hold all of them.
@@ -133,7 +134,7 @@ async def _sharing(workers: Workers, statuses: Inbox[Message]) -> None:
 
 async def run_count(cfg: RigConfig, config: Path, count: int, pairs: int) -> dict[str, Any]:
     """``pairs`` pairs through ``count`` workers; their labelled pairs per second."""
-    from clients.labeller import owner
+    owner = program_attr("labeller", "owner")
 
     robot = f"bench-{count}w"
     names = [f"bench-{count}w-{i}" for i in range(count)]

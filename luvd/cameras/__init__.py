@@ -1,5 +1,5 @@
 """Camera drivers behind one interface: open, set exposure, grab, close."""
 
-from .base import Camera, Frame
+from luvd.cameras.base import Camera, Frame
 
 __all__ = ["Camera", "Frame"]

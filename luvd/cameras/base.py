@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import CameraUnavailable
-from ..resource import AsyncResource
+from luvd.errors import CameraUnavailable
+from luvd.runtime.resource import AsyncResource
 
 
 @dataclass(frozen=True, slots=True)

@@ -66,9 +66,10 @@ from enum import Enum
 import cv2
 import numpy as np
 
-from ..config.cameras import CameraConfig
-from ..errors import CameraUnavailable
-from .base import Camera, Frame
+from luvd.cameras.base import Camera, Frame
+from luvd.config import RigConfig
+from luvd.config.cameras import CameraConfig
+from luvd.errors import CameraUnavailable
 
 log = logging.getLogger(__name__)
 
@@ -476,6 +477,11 @@ def _stop_orphan(task: asyncio.Future[_Reader]) -> None:
 
 class OpenCVCamera(Camera):
     """A camera read through ``cv2.VideoCapture``; see the module docstring for sources and timing."""
+
+    @classmethod
+    def for_rig(cls, name: str, rig: RigConfig) -> OpenCVCamera:
+        """Camera ``name`` of ``rig``: the ``opencv`` entry of the ``luvd.cameras`` driver table."""
+        return cls(name, rig.cameras[name])
 
     def __init__(
         self,

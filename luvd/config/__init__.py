@@ -4,16 +4,16 @@ Every model forbids unknown keys, and every failure becomes a
 :class:`luvd.errors.ConfigError` naming the file, the key and a fix.
 """
 
-from .base import NAME_PATTERN, Name
-from .bus import TlsConfig, ZenohConfig
-from .cameras import CameraConfig, SimCameraConfig
-from .capture import CaptureConfig, VerifyConfig
-from .labels import Cleanup, HsvRange, LabelClass, LabelConfig, LeakModel
-from .lights import LightConfig
-from .load import EMBEDDED_SIM, load_model, load_rig, validate
-from .publish import PublishConfig
-from .rig import RigConfig
-from .sim import SimConfig
+from luvd.config.base import NAME_PATTERN, Name
+from luvd.config.bus import TlsConfig, ZenohConfig
+from luvd.config.cameras import CameraConfig, SimCameraConfig
+from luvd.config.capture import CaptureConfig, VerifyConfig
+from luvd.config.labels import Cleanup, HsvRange, LabelClass, LabelConfig, LeakModel
+from luvd.config.lights import LightConfig
+from luvd.config.load import EMBEDDED_SIM, load_model, load_rig, validate
+from luvd.config.publish import PublishConfig
+from luvd.config.rig import RigConfig
+from luvd.config.sim import SimConfig
 
 __all__ = [
     "EMBEDDED_SIM",

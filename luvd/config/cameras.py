@@ -6,7 +6,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from .base import Section, invalid
+from luvd.config.base import Section, invalid
 
 #: A simulated paint: a named colour, or an OpenCV hue.
 PaintColour = Literal["red", "orange", "yellow", "green", "blue", "pink"] | Annotated[float, Field(ge=0, le=180)]

@@ -14,7 +14,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from .base import Name, Section, invalid
+from luvd.config.base import Name, Section, invalid
 
 
 class HsvRange(Section):

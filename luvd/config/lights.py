@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from .base import Section, invalid
+from luvd.config.base import Section, invalid
 
 
 class LightConfig(Section):

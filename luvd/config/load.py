@@ -9,9 +9,9 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from ..errors import ConfigError
-from .base import NAME_PATTERN
-from .rig import RigConfig
+from luvd.config.base import NAME_PATTERN
+from luvd.config.rig import RigConfig
+from luvd.errors import ConfigError
 
 M = TypeVar("M", bound=BaseModel)
 

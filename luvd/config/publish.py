@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from .base import Section
+from luvd.config.base import Section
 
 
 class PublishConfig(Section):

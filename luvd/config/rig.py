@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from pydantic import Field, model_validator
 
-from .base import Name, Section, invalid
-from .bus import ZenohConfig
-from .cameras import CameraConfig
-from .capture import CaptureConfig
-from .labels import LabelConfig
-from .lights import LightConfig
-from .publish import PublishConfig
-from .sim import SimConfig
+from luvd.config.base import Name, Section, invalid
+from luvd.config.bus import ZenohConfig
+from luvd.config.cameras import CameraConfig
+from luvd.config.capture import CaptureConfig
+from luvd.config.labels import LabelConfig
+from luvd.config.lights import LightConfig
+from luvd.config.publish import PublishConfig
+from luvd.config.sim import SimConfig
 
 
 class RigConfig(Section):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydantic import Field, model_validator
 
-from .base import Section, invalid
+from luvd.config.base import Section, invalid
 
 
 class SimConfig(Section):

@@ -16,7 +16,7 @@ Reading (training, exports)::
 
 from __future__ import annotations
 
-from .errors import (
+from luvd.dataset.errors import (
     CorruptFileError,
     DatasetError,
     DatasetLockedError,
@@ -25,9 +25,9 @@ from .errors import (
     NotADatasetError,
     UnwritableError,
 )
-from .reader import Dataset, Item, open_dataset
-from .split import split
-from .writer import DatasetWriter
+from luvd.dataset.reader import Dataset, Item, open_dataset
+from luvd.dataset.split import split
+from luvd.dataset.writer import DatasetWriter
 
 __all__ = [
     "CorruptFileError",

@@ -13,7 +13,7 @@ from __future__ import annotations
 import errno
 from pathlib import Path
 
-from ..errors import LuvdError
+from luvd.errors import LuvdError
 
 
 class DatasetError(LuvdError):

@@ -19,8 +19,8 @@ from concurrent.futures import Executor, Future, wait
 from pathlib import Path
 from typing import Any
 
-from .errors import write_error
-from .layout import TEMP_PREFIX
+from luvd.dataset.errors import write_error
+from luvd.dataset.layout import TEMP_PREFIX
 
 _FILE_MODE = 0o644
 

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
-from .digest import ALGORITHMS, BLAKE3, HEX_LENGTH
-from .layout import INDEX, KINDS, is_safe_relative
+from luvd.dataset.digest import ALGORITHMS, BLAKE3, HEX_LENGTH
+from luvd.dataset.layout import INDEX, KINDS, is_safe_relative
 
 INDEX_VERSION: Final = 1
 

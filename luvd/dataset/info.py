@@ -21,13 +21,14 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from . import layout
-from .errors import NotADatasetError
-from .index import IndexScan, Record, read_index
-from .verify import check_contents
+from luvd.commands import Subcommands
+from luvd.dataset import layout
+from luvd.dataset.errors import NotADatasetError
+from luvd.dataset.index import IndexScan, Record, read_index
+from luvd.dataset.verify import check_contents
 
 
-def add_command(sub: Any) -> None:
+def add_command(sub: Subcommands) -> None:
     """Register ``dataset info`` on the ``luvd`` subcommand parsers (``sub`` from ``add_subparsers``)."""
     p = sub.add_parser("dataset", help="inspect a dataset directory written by luvd store")
     commands = p.add_subparsers(metavar="DATASET_COMMAND")

@@ -22,10 +22,10 @@ from typing import Any, overload
 import cv2
 import numpy as np
 
-from . import layout
-from .errors import CorruptFileError, DatasetError, NotADatasetError
-from .index import IndexScan, Record, read_index
-from .verify import Problem, check_sizes
+from luvd.dataset import layout
+from luvd.dataset.errors import CorruptFileError, DatasetError, NotADatasetError
+from luvd.dataset.index import IndexScan, Record, read_index
+from luvd.dataset.verify import Problem, check_sizes
 
 
 class Item:

@@ -20,9 +20,9 @@ from typing import Any, Final
 import cv2
 import numpy as np
 
-from .. import protocol
-from . import layout
-from .digest import hex_digest
+from luvd import protocol
+from luvd.dataset import layout
+from luvd.dataset.digest import hex_digest
 
 SIDECAR_VERSION: Final = 1
 

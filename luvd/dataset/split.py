@@ -14,8 +14,8 @@ import hashlib
 import math
 from collections.abc import Sequence
 
-from .errors import DatasetError
-from .reader import Dataset
+from luvd.dataset.errors import DatasetError
+from luvd.dataset.reader import Dataset
 
 _SCALE = float(1 << 64)
 

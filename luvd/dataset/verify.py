@@ -17,8 +17,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .digest import hex_digest
-from .index import FileEntry, Record
+from luvd.dataset.digest import hex_digest
+from luvd.dataset.index import FileEntry, Record
 
 
 @dataclass(frozen=True, slots=True)

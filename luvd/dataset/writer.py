@@ -28,20 +28,13 @@ from pathlib import Path
 from types import TracebackType
 from typing import Self, TypeVar
 
-from .. import protocol
-from . import digest, layout
-from .errors import DatasetError, DatasetLockedError, NotADatasetError, write_error
-from .files import (
-    append_durably,
-    commit_many,
-    fsync_dir,
-    make_dirs,
-    remove_files,
-    write_atomic,
-)
-from .index import FileEntry, IndexScan, Record, read_index
-from .records import Draft, labels_draft, pair_draft
-from .verify import Problem, check_sizes
+from luvd import protocol
+from luvd.dataset import digest, layout
+from luvd.dataset.errors import DatasetError, DatasetLockedError, NotADatasetError, write_error
+from luvd.dataset.files import append_durably, commit_many, fsync_dir, make_dirs, remove_files, write_atomic
+from luvd.dataset.index import FileEntry, IndexScan, Record, read_index
+from luvd.dataset.records import Draft, labels_draft, pair_draft
+from luvd.dataset.verify import Problem, check_sizes
 
 log = logging.getLogger(__name__)
 

@@ -7,9 +7,9 @@ writes one PNG folder per class. Both split by pair (``--split``,
 never land in different splits.
 """
 
-from .coco import coco_export
-from .command import add_command
-from .masks import masks_export
-from .splits import ExportError
+from luvd.export.coco import coco_export
+from luvd.export.command import add_command
+from luvd.export.masks import masks_export
+from luvd.export.splits import ExportError
 
 __all__ = ["ExportError", "add_command", "coco_export", "masks_export"]

@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 from pycocotools import mask as rle
 
-from ..config import LabelConfig
-from ..dataset import layout
-from ..dataset.reader import Dataset, Item
-from .splits import ExportError, named_splits
+from luvd.config import LabelConfig
+from luvd.dataset import layout
+from luvd.dataset.reader import Dataset, Item
+from luvd.export.splits import ExportError, named_splits
 
 
 def coco_export(

@@ -6,14 +6,15 @@ import argparse
 import json
 from pathlib import Path
 
-from ..config import load_rig
-from ..dataset.reader import open_dataset
-from .coco import coco_export
-from .masks import masks_export
-from .splits import parse_fractions
+from luvd.commands import Subcommands
+from luvd.config import load_rig
+from luvd.dataset.reader import open_dataset
+from luvd.export.coco import coco_export
+from luvd.export.masks import masks_export
+from luvd.export.splits import parse_fractions
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:
+def add_command(sub: Subcommands) -> None:
     """Register ``luvd export`` with its two formats."""
     p = sub.add_parser("export", help="export a dataset for other trainers: COCO JSON or per-class mask folders")
     formats = p.add_subparsers(metavar="FORMAT")

@@ -21,9 +21,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..dataset import layout
-from ..dataset.reader import Dataset
-from .splits import ExportError, named_splits
+from luvd.dataset import layout
+from luvd.dataset.reader import Dataset
+from luvd.export.splits import ExportError, named_splits
 
 
 def masks_export(

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from ..dataset.reader import Dataset
-from ..dataset.split import split
-from ..errors import LuvdError
+from luvd.dataset.reader import Dataset
+from luvd.dataset.split import split
+from luvd.errors import LuvdError
 
 SPLIT_NAMES = ("train", "val", "test")
 

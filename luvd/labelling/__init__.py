@@ -1,5 +1,5 @@
 """Labels from light: colour thresholds on UV images, HDR fusion, calibration."""
 
-from .threshold import ClassLabel, Labeller, LabelSet
+from luvd.labelling.threshold import ClassLabel, Labeller, LabelSet
 
 __all__ = ["ClassLabel", "LabelSet", "Labeller"]

@@ -36,14 +36,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..config import RigConfig, load_rig
-from ..config.labels import LabelConfig, LeakModel
-from ..errors import LuvdError
-from ..sim.scene import TASKS, Scene, generate_scene, render
-from .folder_eval import parse_gt_classes, score_folder
-from .hdr import Fuser
-from .scoring import MATCH_PX, KeypointMatch, iou, match_keypoints
-from .threshold import Labeller, LabelSet
+from luvd.commands import Subcommands
+from luvd.config import RigConfig, load_rig
+from luvd.config.labels import LabelConfig, LeakModel
+from luvd.errors import LuvdError
+from luvd.labelling.folder_eval import parse_gt_classes, score_folder
+from luvd.labelling.hdr import Fuser
+from luvd.labelling.scoring import MATCH_PX, KeypointMatch, iou, match_keypoints
+from luvd.labelling.threshold import Labeller, LabelSet
+from luvd.scenes import TASKS, Scene, generate_scene, render
 
 __all__ = [
     "DISTRACTORS",
@@ -374,7 +375,7 @@ def _mean_iou(scene: Scene, labels: LabelSet) -> float:
 # --------------------------------------------------------------------------- command line
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:
+def add_command(sub: Subcommands) -> None:
     """Register ``luvd eval-labels`` on the CLI's subcommand parser."""
     p = sub.add_parser(
         "eval-labels",

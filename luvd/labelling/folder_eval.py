@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from .pairfolder import PairFolderError, read_ids, read_image, read_keypoints, scan
-from .scoring import MATCH_PX, match_keypoints
+from luvd.dataset.pairfolder import PairFolderError, read_ids, read_image, read_keypoints, scan
+from luvd.labelling.scoring import MATCH_PX, match_keypoints
 
 __all__ = ["parse_gt_classes", "score_folder"]
 

@@ -257,7 +257,7 @@ def bench_hdr(
     count is restored afterwards). Each method reuses its :class:`Fuser`, as
     a labeller does, so the figures are steady-state.
     """
-    from ..sim.scene import generate_scene, render
+    from luvd.scenes import generate_scene, render
 
     scene = generate_scene("mixed", 0, width, height, glow_range=(0.8, 5.0))
     rng = np.random.default_rng(0)

@@ -29,11 +29,11 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from .. import __version__
-from ..config import LabelConfig
-from .hdr import Fuser
-from .pairfolder import PairFiles, PairFolderError, scan, write_png
-from .threshold import Labeller
+from luvd import __version__
+from luvd.config import LabelConfig
+from luvd.dataset.pairfolder import PairFiles, PairFolderError, scan, write_png
+from luvd.labelling.hdr import Fuser
+from luvd.labelling.threshold import Labeller
 
 __all__ = ["label_folder"]
 

@@ -51,8 +51,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..config.labels import HsvRange, LabelClass, LabelConfig, LeakModel
-from .hdr import Over
+from luvd.config.labels import HsvRange, LabelClass, LabelConfig, LeakModel
+from luvd.labelling.hdr import Over
 
 #: A pixel with any channel at or above this counts as saturated.
 SATURATED = 255

@@ -9,36 +9,13 @@ imports torch, is imported only when that command runs.
 
 from __future__ import annotations
 
-import argparse
-import importlib
-from collections.abc import Awaitable, Callable
 from pathlib import Path
 
-from ..errors import LuvdError
-from . import recipe
-
-Run = Callable[[argparse.Namespace], Awaitable[int]]
+from luvd.commands import Subcommands, deferred
+from luvd.learn import recipe
 
 
-def deferred(module: str, name: str = "run") -> Run:
-    """A command's ``run`` that imports ``module`` when called, saying what to install if torch is missing."""
-
-    async def run(args: argparse.Namespace) -> int:
-        try:
-            target: Run = getattr(importlib.import_module(module), name)
-        except ModuleNotFoundError as exc:
-            if exc.name != "torch":
-                raise
-            raise LuvdError(
-                f"'luvd {args.command}' needs torch, which is not installed; install the CPU build and the extra:"
-                " pip install torch==2.13.0 && pip install 'luvd[train]'"
-            ) from None
-        return await target(args)
-
-    return run
-
-
-def add_eval(sub: argparse._SubParsersAction) -> None:
+def add_eval(sub: Subcommands) -> None:
     """Register ``luvd eval``."""
     p = sub.add_parser("eval", help="score a trained model against a labelled dataset (IoU per class, keypoint error)")
     p.add_argument("model", type=Path, metavar="MODEL", help="the model file (luvd train --out)")
@@ -60,7 +37,7 @@ def add_eval(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=deferred("luvd.learn.evaluate"), command="eval")
 
 
-def add_train(sub: argparse._SubParsersAction) -> None:
+def add_train(sub: Subcommands) -> None:
     """Register ``luvd train``."""
     p = sub.add_parser("train", help="train a U-Net on a dataset's labels (masks or keypoints), on the CPU")
     p.add_argument("dataset", type=Path, metavar="DATASET", help="the dataset directory written by luvd store")

@@ -34,10 +34,10 @@ import cv2
 import numpy as np
 import torch
 
-from ..dataset import Dataset, Item, NotADatasetError, open_dataset
-from ..errors import LuvdError
-from . import heatmaps, recipe
-from .model import TASKS, Task, to_input
+from luvd.dataset import Dataset, Item, NotADatasetError, open_dataset
+from luvd.errors import LuvdError
+from luvd.learn import heatmaps, recipe
+from luvd.learn.model import TASKS, Task, to_input
 
 Kind = Literal["mask", "keypoints"]
 

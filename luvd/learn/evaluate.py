@@ -44,12 +44,12 @@ import numpy as np
 from rich.console import Console
 from rich.progress import track
 
-from ..dataset import Dataset, Item, open_dataset
-from ..errors import LuvdError
-from ..labelling.evaluate import MATCH_PX, KeypointMatch, iou, match_keypoints
-from .heatmaps import peaks
-from .model import Model
-from .testset import is_ground_truth
+from luvd.dataset import Dataset, Item, open_dataset
+from luvd.errors import LuvdError
+from luvd.labelling.evaluate import MATCH_PX, KeypointMatch, iou, match_keypoints
+from luvd.learn.heatmaps import peaks
+from luvd.learn.model import Model
+from luvd.learn.testset import is_ground_truth
 
 __all__ = [
     "PAPER",

@@ -27,8 +27,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from ..errors import LuvdError
-from . import recipe
+from luvd.errors import LuvdError
+from luvd.learn import recipe
 
 Task = Literal["seg", "keypoints"]
 TASKS: Final = ("seg", "keypoints")

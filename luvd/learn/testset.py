@@ -24,7 +24,7 @@ meta has ``ground_truth: true`` with the scene's ``task``, ``seed`` and
 Held out by seed: pair ``i`` shows scene ``first_seed + i``. The default
 first seed, :data:`DEFAULT_FIRST_SEED` = 2**30, is the first one a demo
 robot can never set (robots draw ``randrange(2**30)``, see
-:mod:`luvd.demo`), and is far above the small seed ranges training sets are
+:mod:`luvd.demo.run`), and is far above the small seed ranges training sets are
 generated from; ``exclude`` (``--exclude-seeds A:B``) refuses a test set that
 would share a seed with a given training range. Same arguments, same set:
 pair ids derive from task, seed and size, and images from the seed, so
@@ -46,12 +46,13 @@ import numpy as np
 from rich.console import Console
 from rich.progress import track
 
-from .. import __version__, protocol
-from ..config import CameraConfig, load_rig
-from ..dataset import DatasetWriter, Item
-from ..errors import LuvdError
-from ..sim.scene import TASKS, Scene, generate_scene, resolve_paints
-from ..sim.shots import camera_frames
+from luvd import __version__, protocol
+from luvd.commands import Subcommands
+from luvd.config import CameraConfig, load_rig
+from luvd.dataset import DatasetWriter, Item
+from luvd.errors import LuvdError
+from luvd.scenes import TASKS, Scene, generate_scene, resolve_paints
+from luvd.scenes.shots import camera_frames
 
 __all__ = [
     "CAMERA",
@@ -298,7 +299,7 @@ def _seed_range(text: str) -> range:
     return range(start, stop + 1)
 
 
-def add_command(sub: argparse._SubParsersAction) -> None:
+def add_command(sub: Subcommands) -> None:
     """Register ``luvd testset`` on the CLI's subcommand parser."""
     p = sub.add_parser(
         "testset", help="write a held-out test set of unpainted simulated scenes with ground-truth labels"

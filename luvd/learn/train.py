@@ -57,11 +57,11 @@ from rich.progress import (
 )
 from torch.nn import functional as F
 
-from .. import __version__
-from ..dataset import split
-from ..errors import LuvdError
-from . import heatmaps, recipe
-from .data import (
+from luvd import __version__
+from luvd.dataset import split
+from luvd.errors import LuvdError
+from luvd.learn import heatmaps, recipe
+from luvd.learn.data import (
     Augment,
     ClassSpec,
     DatasetSummary,
@@ -71,8 +71,8 @@ from .data import (
     summarize,
     task_classes,
 )
-from .losses import SEG_BCE_WEIGHT, loss_for
-from .model import TASKS, Model, Task, bf16_supported, fast_cpu
+from luvd.learn.losses import SEG_BCE_WEIGHT, loss_for
+from luvd.learn.model import TASKS, Model, Task, bf16_supported, fast_cpu
 
 CKPT_FORMAT = "luvd-train-checkpoint"
 CKPT_VERSION = 1
@@ -137,7 +137,7 @@ class TrainConfig:
         return self.MAX_EPOCHS if self.minutes is not None else self.DEFAULT_EPOCHS
 
     def check(self) -> None:
-        from .data import UnknownTaskError
+        from luvd.learn.data import UnknownTaskError
 
         if self.task not in TASKS:
             raise UnknownTaskError(f"unknown task {self.task!r}; use --task seg (masks) or --task keypoints (heatmaps)")

@@ -1,5 +1,5 @@
 """Lamp drivers behind one interface: switch, read back, close."""
 
-from .base import Light
+from luvd.lights.base import Light
 
 __all__ = ["Light"]

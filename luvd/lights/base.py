@@ -5,7 +5,7 @@ from __future__ import annotations
 from abc import abstractmethod
 from typing import Literal
 
-from ..resource import AsyncResource
+from luvd.runtime.resource import AsyncResource
 
 Role = Literal["uv", "white"]
 

@@ -20,9 +20,9 @@ from typing import Any
 
 import kasa
 
-from ..config import LightConfig
-from ..errors import LightsUnavailable
-from .base import Light
+from luvd.config import LightConfig
+from luvd.errors import LightsUnavailable
+from luvd.lights.base import Light
 
 log = logging.getLogger(__name__)
 

@@ -14,9 +14,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..config import RigConfig
-from ..protocol import PairMessage
-from .world import LampReader, lamp_file
+from luvd.config import RigConfig
+from luvd.protocol import PairMessage
+from luvd.sim.world import LampReader, lamp_file
 
 #: A frame counts as lit by a lamp above this mean output, and as unlit below 1 - this.
 LIT = 0.95

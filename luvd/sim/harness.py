@@ -25,12 +25,12 @@ from typing import Any, Literal, Self
 
 import tomli_w
 
-from .. import protocol
-from ..bus import Bus, client_config, reaching
-from ..config import RigConfig, load_rig, validate
-from ..errors import LuvdError, RigUnreachable
-from ..tasks import terminate
-from .plug import SimPlug
+from luvd import protocol
+from luvd.bus import Bus, client_config, reaching
+from luvd.config import RigConfig, load_rig, validate
+from luvd.errors import LuvdError, RigUnreachable
+from luvd.runtime.tasks import terminate
+from luvd.sim.plug import SimPlug
 
 DaemonMode = Literal["process", "task", "none"]
 PlugMode = Literal["task", "process"]
@@ -194,7 +194,7 @@ class SimRig:
 
     def uv_lamp_output(self) -> float:
         """What the UV lamps emit right now, from their lamp files (0 = dark)."""
-        from .world import LampReader, lamp_file
+        from luvd.sim.world import LampReader, lamp_file
 
         now = time.monotonic()
         lamps = [
@@ -235,7 +235,7 @@ class SimRig:
                 env={**os.environ, "PYTHONUNBUFFERED": "1"},
             )
         else:
-            from ..daemon import Daemon
+            from luvd.capture.daemon import Daemon
 
             self._stop = asyncio.Event()
             self.daemon_obj = Daemon(self.cfg)

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Self
 
-from ..errors import LuvdError
-from ..tasks import terminate
+from luvd.errors import LuvdError
+from luvd.runtime.tasks import terminate
 
 IP = shutil.which("ip") or "/usr/sbin/ip"
 

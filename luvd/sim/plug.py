@@ -36,7 +36,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal, Self, TypeAlias
 
-from .world import LampWriter, default_world_dir, lamp_file
+from luvd.sim.world import LampWriter, default_world_dir, lamp_file
 
 log = logging.getLogger(__name__)
 

@@ -20,6 +20,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from luvd.config import RigConfig
+
 #: Transitions kept per lamp; enough to cover several frames of history.
 HISTORY = 64
 
@@ -214,3 +216,8 @@ class SceneReader:
                 return self._state
             self._stamp = stamp
         return self._state
+
+
+def rig_world_dir(rig: RigConfig) -> Path:
+    """The world directory of a simulated rig: its ``[sim] world_dir``, or the default one."""
+    return Path(rig.sim.world_dir) if rig.sim.world_dir else default_world_dir()

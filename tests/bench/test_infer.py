@@ -17,7 +17,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from clients.infer import Predictor
+from luvd_clients.infer import Predictor
+
 from luvd.bench.infer import (
     HEIGHT,
     WIDTH,

@@ -6,8 +6,8 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+from luvd_clients.labeller import owner
 
-from clients.labeller import owner
 from luvd.bench import BenchError
 from luvd.bench.workers import Workers, camera_shots, measure_workers
 from luvd.bus import Bus

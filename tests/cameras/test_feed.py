@@ -13,11 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from luvd.cameras.feed import CameraFeed
-from luvd.cameras.sim import SimCamera
+from luvd.capture.feed import CameraFeed
+from luvd.capture.photometry import Look, ratio
 from luvd.config.cameras import CameraConfig, SimCameraConfig
 from luvd.errors import CameraUnavailable
-from luvd.photometry import Look, ratio
+from luvd.sim.camera import SimCamera
 from luvd.sim.world import LampWriter, camera_fault_file, lamp_file
 
 FPS = 50.0

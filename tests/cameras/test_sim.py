@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from luvd import scenes
 from luvd.cameras.base import Frame
-from luvd.cameras.sim import SimCamera
 from luvd.config.cameras import CameraConfig, SimCameraConfig
 from luvd.errors import CameraUnavailable
-from luvd.sim import scene as scenes
+from luvd.sim.camera import SimCamera
 from luvd.sim.world import LampWriter, camera_fault_file, lamp_file, move_scene
 
 FPS = 50.0

@@ -29,7 +29,7 @@ import zenoh
 
 torch = pytest.importorskip("torch")
 
-from clients.infer import (
+from luvd_clients.infer import (
     InferError,
     InferSettings,
     InferWorker,
@@ -41,6 +41,7 @@ from clients.infer import (
     model_hash,
     settings_from,
 )
+
 from luvd import protocol
 from luvd.bus import Bus
 from luvd.config import RigConfig
@@ -240,7 +241,9 @@ def test_infer_command_registers_its_flags(cfg: RigConfig, tmp_path: Path) -> No
 
 
 def test_importing_the_client_imports_no_torch() -> None:
-    code = "import sys, clients.infer; sys.exit(any(m == 'torch' or m.startswith('luvd.learn') for m in sys.modules))"
+    code = (
+        "import sys, luvd_clients.infer; sys.exit(any(m == 'torch' or m.startswith('luvd.learn') for m in sys.modules))"
+    )
     assert subprocess.run([sys.executable, "-c", code], cwd=REPO, check=False).returncode == 0
 
 

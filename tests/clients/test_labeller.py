@@ -29,8 +29,7 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
-
-from clients.labeller import (
+from luvd_clients.labeller import (
     LabellerError,
     LabellerWorker,
     Window,
@@ -39,14 +38,15 @@ from clients.labeller import (
     owner,
     settings_from,
 )
-from clients.robot import RigClient
+from luvd_clients.robot import RigClient
+
 from luvd import __version__, protocol
 from luvd.bus import Bus, client_config
 from luvd.config import RigConfig
 from luvd.labelling import Labeller
 from luvd.labelling.hdr import Fuser
+from luvd.scenes import generate_scene, render
 from luvd.sim.harness import SimRig, sim_rig_config, write_rig
-from luvd.sim.scene import generate_scene, render
 from tests.support import HANG_S, subscription
 
 REPO = Path(__file__).resolve().parents[2]
@@ -506,10 +506,10 @@ def test_a_jump_in_seq_the_inbox_did_not_cause_is_a_gap_to_fetch(tmp_path: Path)
 async def test_pairs_that_went_by_while_the_link_was_down_are_fetched_and_labelled(tmp_path: Path) -> None:
     """Daemon side and worker both dial a router; a pair published while it is down is caught up."""
     from luvd.bus import client_config
+    from luvd.capture.daemon import PairOutlet
     from luvd.config import ZenohConfig
-    from luvd.daemon import PairOutlet
+    from luvd.runtime.tasks import terminate
     from luvd.sim.harness import free_port, wait_for_port
-    from luvd.tasks import terminate
     from tests.support import pair_message
 
     port = free_port()

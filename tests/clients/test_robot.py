@@ -1,4 +1,4 @@
-"""The robot client library (clients.robot) and ``luvd capture``, against a real daemon.
+"""The robot client library (luvd_clients.robot) and ``luvd capture``, against a real daemon.
 
 The daemon is real and so is every failure it reports: a plug that ignores
 commands or refuses connections, an unplugged camera, a scene that moves
@@ -23,8 +23,8 @@ from pathlib import Path
 
 import pytest
 import pytest_asyncio
+from luvd_clients.robot import CaptureResult, RigClient, SyncRigClient
 
-from clients.robot import CaptureResult, RigClient, SyncRigClient
 from luvd import protocol
 from luvd.bus import Bus, client_config
 from luvd.config import ZenohConfig

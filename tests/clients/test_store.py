@@ -4,7 +4,7 @@ Everything is real: Zenoh sessions on loopback, the real DatasetWriter on a
 real filesystem (a 4 MiB tmpfs for the full disk: root only, skipped with
 the reason otherwise), writers as their own processes where they must be
 killed or measured (``luvd store``). Most tests play the daemon themselves: a session listening where the daemon would, publishing
-pairs through the daemon's own :class:`~luvd.daemon.PairOutlet` (the
+pairs through the daemon's own :class:`~luvd.capture.daemon.PairOutlet` (the
 advanced publishers and their retention window) and labels through a
 retaining publisher like the labeller's, and publishing the daemon's status
 with its retention figures.
@@ -32,10 +32,9 @@ from typing import Any, Self
 import numpy as np
 import pytest
 import zenoh
-
-from clients.labeller import LABEL_RETENTION_MAX_BYTES, LabellerWorker, WorkerSettings
-from clients.robot import RigClient
-from clients.store import (
+from luvd_clients.labeller import LABEL_RETENTION_MAX_BYTES, LabellerWorker, WorkerSettings
+from luvd_clients.robot import RigClient
+from luvd_clients.store import (
     GapTracker,
     StoreError,
     StoreSettings,
@@ -43,15 +42,16 @@ from clients.store import (
     add_command,
     settings_from,
 )
+
 from luvd import __version__, protocol
 from luvd.bus import Bus, RetainingPublisher, client_config
+from luvd.capture.daemon import PairOutlet
 from luvd.config import RigConfig
-from luvd.daemon import PairOutlet
 from luvd.dataset import open_dataset
 from luvd.dataset.index import read_index
 from luvd.dataset.info import summarize
+from luvd.runtime.tasks import terminate
 from luvd.sim.harness import SimRig, sim_rig_config, write_rig
-from luvd.tasks import terminate
 from tests.support import HANG_S, subscription
 
 REPO = Path(__file__).resolve().parents[2]

@@ -29,12 +29,12 @@ from typing import Any
 import pytest
 import pytest_asyncio
 
-from luvd.certs import Issued, Party, issue
+from luvd.bus.certs import Issued, Party, issue
 from luvd.config import RigConfig, ZenohConfig
 from luvd.dataset.reader import open_dataset
+from luvd.runtime.tasks import terminate
 from luvd.sim.harness import sim_rig_config, write_rig
 from luvd.sim.netns import Network, unavailable
-from luvd.tasks import terminate
 
 WHY_NOT = unavailable()
 pytestmark = [
@@ -58,7 +58,7 @@ UP_S = 90.0
 #: Runs in a host: waits for the daemon, captures, prints the replies as JSON.
 ROBOT = """
 import asyncio, json, sys
-from clients.robot import RigClient
+from luvd_clients.robot import RigClient
 from luvd.bus import Bus, client_config
 from luvd.config import load_rig
 async def main():
@@ -76,7 +76,7 @@ asyncio.run(main())
 #: Runs on the rogue host with three identities; prints what each could do.
 ROGUE = """
 import asyncio, json, sys
-from clients.robot import RigClient
+from luvd_clients.robot import RigClient
 from luvd import protocol
 from luvd.bus import Bus, client_config
 from luvd.config import load_rig

@@ -9,16 +9,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from luvd_clients.labeller import LabellerWorker, WorkerSettings
 from pycocotools.coco import COCO
 
-from clients.labeller import LabellerWorker, WorkerSettings
 from luvd import protocol
 from luvd.cli import main
 from luvd.config import load_rig
 from luvd.dataset import DatasetWriter
 from luvd.dataset.reader import open_dataset
 from luvd.export import ExportError, coco_export, masks_export
-from luvd.sim.scene import generate_scene, render
+from luvd.scenes import generate_scene, render
 
 W, H = 160, 96
 LABELLED, UNLABELLED = 12, 2

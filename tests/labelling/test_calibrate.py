@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from luvd_clients.calibrate import add_command, capture_sweep
 
 from luvd.config import LabelConfig, load_rig
 from luvd.errors import LuvdError
@@ -25,9 +26,7 @@ from luvd.labelling.calibrate import (
     CalibrationError,
     NoGlowError,
     Sweep,
-    add_command,
     calibrate,
-    capture_sweep,
     labels_section,
     load_pairs,
     load_sweep,
@@ -38,9 +37,9 @@ from luvd.labelling.calibrate import (
     write_labels,
 )
 from luvd.labelling.hdr import fuse
+from luvd.scenes import DEFAULT_PAINTS, generate_scene, render
+from luvd.scenes.pairs import write_sim_pairs
 from luvd.sim.harness import SimRig
-from luvd.sim.pairs import write_sim_pairs
-from luvd.sim.scene import DEFAULT_PAINTS, generate_scene, render
 
 cv2.setNumThreads(1)
 
@@ -78,7 +77,7 @@ def of_rig(folders: tuple[Path, Path]) -> Calibration:
 
 def held_out_iou(labels: LabelConfig, held: Path) -> dict[str, float]:
     """Pooled IoU per class over the held-out pairs, against their ground truth."""
-    from luvd.sim.pairs import GT_IDS
+    from luvd.scenes.pairs import GT_IDS
 
     lab = Labeller(labels, labels.leak_for("cam0"))
     inter = {c: 0 for c in labels.classes}

@@ -24,7 +24,7 @@ from luvd.labelling.evaluate import (
     score_scene,
 )
 from luvd.labelling.threshold import LabelSet
-from luvd.sim.scene import TASKS, Scene, generate_scene, render
+from luvd.scenes import TASKS, Scene, generate_scene, render
 
 W, H = 640, 360
 

@@ -12,7 +12,7 @@ import pytest
 from luvd.config import load_rig
 from luvd.labelling.evaluate import DEFAULT_EXPOSURES, HDR_GLOW_RANGE, hdr_comparison
 from luvd.labelling.hdr import MERTENS_WEIGHTS, SATURATED_AT, Fuser, bench_hdr, fuse
-from luvd.sim.scene import TASKS, generate_scene, render
+from luvd.scenes import TASKS, generate_scene, render
 
 EXPOSURES = list(DEFAULT_EXPOSURES)
 

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from luvd.config import load_rig
+from luvd.dataset.pairfolder import PairFolderError, scan
 from luvd.labelling.folder_eval import parse_gt_classes, score_folder
 from luvd.labelling.offline import label_folder
-from luvd.labelling.pairfolder import PairFolderError, scan
-from luvd.sim.pairs import GT_IDS, write_sim_pairs
+from luvd.scenes.pairs import GT_IDS, write_sim_pairs
 
 REPO = Path(__file__).resolve().parents[2]
 W, H = 320, 180

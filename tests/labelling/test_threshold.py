@@ -8,7 +8,7 @@ import pytest
 
 from luvd.config import LabelConfig, load_rig
 from luvd.labelling import Labeller, threshold
-from luvd.sim.scene import generate_scene, render
+from luvd.scenes import generate_scene, render
 
 
 def bgr_of_hsv(h: int, s: int, v: int) -> tuple[int, int, int]:

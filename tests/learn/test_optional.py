@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parents[2]
 def test_the_daemon_labeller_store_and_cli_start_up_without_importing_torch() -> None:
     code = (
         "import sys\n"
-        "import luvd.daemon, luvd.cli, clients.labeller, clients.store, luvd.dataset, luvd.export\n"
+        "import luvd.capture.daemon, luvd.cli, luvd_clients.labeller, luvd_clients.store, luvd.dataset, luvd.export\n"
         "luvd.cli._parser()\n"
         "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))\n"
     )

@@ -21,7 +21,7 @@ from luvd.learn.testset import (
     seeds,
     write_testset,
 )
-from luvd.sim.scene import PAINTS, generate_scene, render
+from luvd.scenes import PAINTS, generate_scene, render
 from tests.dataset.helpers import make_labels, make_pair
 
 W, H = 128, 96

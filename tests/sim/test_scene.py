@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from luvd.sim.scene import (
+from luvd.scenes import (
     CLASS_KINDS,
     DEFAULT_PAINTS,
     TASKS,
@@ -17,9 +17,9 @@ from luvd.sim.scene import (
     generate_scene,
     render,
 )
-from luvd.sim.scene.optics import LEAK, _field, _vignette
-from luvd.sim.scene.paints import NAMED_GLOWS, substrate_gain
-from luvd.sim.scene.raster import Canvas, Disc, Stroke
+from luvd.scenes.optics import LEAK, _field, _vignette
+from luvd.scenes.paints import NAMED_GLOWS, substrate_gain
+from luvd.scenes.raster import Canvas, Disc, Stroke
 
 W, H = 640, 360
 CLASSES = {

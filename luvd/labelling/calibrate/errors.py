@@ -6,7 +6,7 @@ Every module of the package raises these, and ``luvd`` prints any
 
 from __future__ import annotations
 
-from ...errors import LuvdError
+from luvd.errors import LuvdError
 
 __all__ = ["CalibrationError", "NoGlowError"]
 

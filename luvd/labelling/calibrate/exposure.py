@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .errors import CalibrationError, NoGlowError
-from .sweep import Sweep
+from luvd.labelling.calibrate.errors import CalibrationError, NoGlowError
+from luvd.labelling.calibrate.sweep import Sweep
 
 __all__ = ["ExposureScore", "HsvPlanes", "paint_level", "score_exposures"]
 

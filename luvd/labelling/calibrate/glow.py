@@ -27,16 +27,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ...config import LabelConfig, LeakModel
-from ..threshold import Labeller
-from .exposure import (
-    FLUOR_MIN,
-    FLUOR_SIGMAS,
-    S_GLOW,
-    HsvPlanes,
-    leak_ratio,
-    paint_level,
-)
+from luvd.config import LabelConfig, LeakModel
+from luvd.labelling.calibrate.exposure import FLUOR_MIN, FLUOR_SIGMAS, S_GLOW, HsvPlanes, leak_ratio, paint_level
+from luvd.labelling.threshold import Labeller
 
 __all__ = ["BRIGHTENER_HUES", "GlowModel", "PairGlow", "analyse"]
 

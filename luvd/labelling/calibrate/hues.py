@@ -11,8 +11,8 @@ import math
 import re
 from collections.abc import Sequence
 
-from ...config.base import NAME_PATTERN
-from .errors import CalibrationError
+from luvd.config.base import NAME_PATTERN
+from luvd.labelling.calibrate.errors import CalibrationError
 
 __all__ = ["COLOUR_HUES", "HUE_BINS", "parse_hints"]
 

@@ -9,9 +9,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ...config import LabelClass, LabelConfig
-from .exposure import min_mass
-from .hues import COLOUR_HUES, HUE_BINS
+from luvd.config import LabelClass, LabelConfig
+from luvd.labelling.calibrate.exposure import min_mass
+from luvd.labelling.calibrate.hues import COLOUR_HUES, HUE_BINS
 
 __all__ = [
     "Assignment",

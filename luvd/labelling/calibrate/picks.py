@@ -24,11 +24,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ...config import Cleanup, HsvRange, LabelClass
-from ..threshold import local_peak
-from .blur import edge_slopes, part_widths
-from .glow import GlowModel, PairGlow
-from .peaks import HuePeak, hue_interval, hue_mask
+from luvd.config import Cleanup, HsvRange, LabelClass
+from luvd.labelling.calibrate.blur import edge_slopes, part_widths
+from luvd.labelling.calibrate.glow import GlowModel, PairGlow
+from luvd.labelling.calibrate.peaks import HuePeak, hue_interval, hue_mask
+from luvd.labelling.threshold import local_peak
 
 __all__ = ["ClassPick", "pick_class"]
 

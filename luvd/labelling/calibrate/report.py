@@ -11,10 +11,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..threshold import Labeller
-from .hues import HUE_BINS
-from .sweep import write_png
-from .thresholds import Calibration
+from luvd.labelling.calibrate.hues import HUE_BINS
+from luvd.labelling.calibrate.sweep import write_png
+from luvd.labelling.calibrate.thresholds import Calibration
+from luvd.labelling.threshold import Labeller
 
 __all__ = ["render_report", "save_report"]
 

@@ -17,9 +17,9 @@ import tomlkit
 from tomlkit.exceptions import TOMLKitError
 from tomlkit.items import Table
 
-from ...config import LabelClass, LabelConfig, RigConfig, validate
-from .errors import CalibrationError
-from .thresholds import Calibration, ClassPick
+from luvd.config import LabelClass, LabelConfig, RigConfig, validate
+from luvd.labelling.calibrate.errors import CalibrationError
+from luvd.labelling.calibrate.thresholds import Calibration, ClassPick
 
 __all__ = ["labels_section", "update_rig_text", "write_labels"]
 

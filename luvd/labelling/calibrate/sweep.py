@@ -2,7 +2,7 @@
 
 A sweep is checked once, when it is made, so the analysis can trust its
 shapes. Pairs are read from and saved as a pair folder
-(:mod:`luvd.labelling.pairfolder`), so a saved set can be calibrated again
+(:mod:`luvd.dataset.pairfolder`), so a saved set can be calibrated again
 offline; a folder of the older single-sweep layout (``std.png`` and
 ``uv_<exposure>.png``) still reads as one pair.
 """
@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..pairfolder import PairFolderError, read_image, scan
-from ..pairfolder import write_png as pairfolder_write_png
-from .errors import CalibrationError
+from luvd.dataset.pairfolder import PairFolderError, read_image, scan
+from luvd.dataset.pairfolder import write_png as pairfolder_write_png
+from luvd.labelling.calibrate.errors import CalibrationError
 
 __all__ = ["Sweep", "load_pairs", "load_sweep", "save_sweeps", "write_png"]
 

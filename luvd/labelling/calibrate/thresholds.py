@@ -18,17 +18,17 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from ...config import LabelClass, LabelConfig, LeakModel
-from ..hdr import fuse
-from ..threshold import Labeller, unmixing
-from .blur import best_cut, sigma_from_slopes
-from .errors import CalibrationError, NoGlowError
-from .exposure import ExposureScore, score_exposures
-from .glow import GlowModel, analyse
-from .hues import HUE_BINS
-from .peaks import HuePeak, assign, colour_name, hue_peaks
-from .picks import ClassPick, min_area_of, pick_class
-from .sweep import Sweep
+from luvd.config import LabelClass, LabelConfig, LeakModel
+from luvd.labelling.calibrate.blur import best_cut, sigma_from_slopes
+from luvd.labelling.calibrate.errors import CalibrationError, NoGlowError
+from luvd.labelling.calibrate.exposure import ExposureScore, score_exposures
+from luvd.labelling.calibrate.glow import GlowModel, analyse
+from luvd.labelling.calibrate.hues import HUE_BINS
+from luvd.labelling.calibrate.peaks import HuePeak, assign, colour_name, hue_peaks
+from luvd.labelling.calibrate.picks import ClassPick, min_area_of, pick_class
+from luvd.labelling.calibrate.sweep import Sweep
+from luvd.labelling.hdr import fuse
+from luvd.labelling.threshold import Labeller, unmixing
 
 __all__ = ["Calibration", "ClassPick", "ExposureScore", "HuePeak", "Target", "calibrate"]
 

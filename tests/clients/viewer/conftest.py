@@ -1,4 +1,4 @@
-"""Real headless Chromium for the viewer's page tests (:mod:`clients.viewer.browser`).
+"""Real headless Chromium for the viewer's page tests (:mod:`luvd_clients.viewer.browser`).
 
 Without the browser the page tests fail with the command that installs
 it, rather than skip: CI must prove the page works.
@@ -10,8 +10,7 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest_asyncio
-
-from clients.viewer.browser import headless_chromium
+from luvd_clients.viewer.browser import headless_chromium
 
 
 @pytest_asyncio.fixture(loop_scope="module", scope="module")

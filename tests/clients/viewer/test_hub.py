@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from luvd_clients.viewer.hub import MAX_WORKERS, ViewerError, ViewerHub, ViewerSettings
+from luvd_clients.viewer.updates import unpack
 
-from clients.viewer.hub import MAX_WORKERS, ViewerError, ViewerHub, ViewerSettings
-from clients.viewer.updates import unpack
 from luvd import __version__, protocol
 from luvd.bus import Bus
 from luvd.config import RigConfig

@@ -24,13 +24,14 @@ import pytest_asyncio
 
 torch = pytest.importorskip("torch")
 
-from clients.robot import RigClient
-from clients.viewer.command import viewing
-from clients.viewer.hub import ViewerHub, ViewerSettings
-from clients.viewer.previews import Palette
+from luvd_clients.robot import RigClient
+from luvd_clients.viewer.command import viewing
+from luvd_clients.viewer.hub import ViewerHub, ViewerSettings
+from luvd_clients.viewer.previews import Palette
+
 from luvd.bus import Bus, client_config
 from luvd.config import RigConfig
-from luvd.demo_labels import worker_process
+from luvd.demo.labels import worker_process
 from luvd.learn.model import Model
 from luvd.sim.harness import SimRig, free_port, sim_rig_config, write_rig
 from tests.support import HANG_S

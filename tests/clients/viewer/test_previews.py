@@ -5,8 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-
-from clients.viewer import previews
+from luvd_clients.viewer import previews
 
 
 def test_the_palette_gives_the_rig_classes_distinct_colours_in_order_and_newcomers_the_next() -> None:

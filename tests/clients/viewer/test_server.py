@@ -10,10 +10,10 @@ from pathlib import Path
 import aiohttp
 import pytest
 import pytest_asyncio
+from luvd_clients.viewer.hub import ViewerError, ViewerHub
+from luvd_clients.viewer.server import host_names, serving
+from luvd_clients.viewer.updates import unpack
 
-from clients.viewer.hub import ViewerError, ViewerHub
-from clients.viewer.server import host_names, serving
-from clients.viewer.updates import unpack
 from luvd.sim.harness import sim_rig_config
 
 

@@ -5,8 +5,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-
-from clients.viewer.updates import STRIP, Outbox, pack, unpack
+from luvd_clients.viewer.updates import STRIP, Outbox, pack, unpack
 
 
 def test_an_update_carries_its_header_and_pictures_in_order() -> None:
