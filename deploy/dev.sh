@@ -52,6 +52,7 @@ case "$job" in
     # The habits CI keeps, all configured in pyproject.toml, then the suite.
     .venv/bin/ruff check luvd clients tests docs
     .venv/bin/ruff format --check luvd clients tests docs
+    .venv/bin/lint-imports
     exec .venv/bin/python -m pytest "$@" ;;
   bench) exec .venv/bin/luvd bench "$@" ;;
   *) echo "usage: bash deploy/dev.sh demo|test|bench [args...]" >&2; exit 2 ;;
