@@ -77,9 +77,9 @@ def bench_rig() -> RigConfig:
             std_gain=BENCH_SIM["std_gain"],
             uv_exposures=BENCH_SIM["uv_exposures"],
             uv_gain=BENCH_SIM["uv_gain"],
+            exposure_delay_frames=BENCH_SIM["exposure_delay_frames"],
         )
         cam["sim"].update(
-            exposure_delay_frames=BENCH_SIM["exposure_delay_frames"],
             buffer_frames=BENCH_SIM["buffer_frames"],
             motion_during_capture=0.0,
         )
@@ -94,7 +94,7 @@ def floor_s(cfg: RigConfig) -> tuple[float, str]:
     lo, hi = cfg.sim.relay_latency_ms
     relay = (lo + hi) / 2000.0
     exposures = 1 + len(cam.uv_exposures)
-    take_effect = cam.sim.exposure_delay_frames - 1
+    take_effect = cam.exposure_delay_frames - 1
     frames = exposures * (take_effect + 1)
     total = relay + frames * period
     how = (

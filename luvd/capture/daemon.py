@@ -45,7 +45,7 @@ from luvd.errors import (
     SceneMoved,
     ShuttingDown,
 )
-from luvd.lights.kasa import KasaLight
+from luvd.lights.base import Light
 from luvd.runtime.notify import Notifier
 
 log = logging.getLogger(__name__)
@@ -147,7 +147,7 @@ class Daemon:
         self._seq = int(time.time() * 1000)
         self._bus: Bus | None = None
         self._outlet: PairOutlet | None = None
-        self._lights: list[KasaLight] = []
+        self._lights: list[Light] = []
         self._controller: LightController | None = None
         self._feeds: dict[str, CameraFeed] = {}
         self._sequencer: Sequencer | None = None
@@ -177,7 +177,7 @@ class Daemon:
 
             for name in self.cfg.cameras:
                 feed = CameraFeed(
-                    make_camera(self.cfg, name), delay_frames=self.cfg.cameras[name].sim.exposure_delay_frames
+                    make_camera(self.cfg, name), delay_frames=self.cfg.cameras[name].exposure_delay_frames
                 )
                 self._feeds[name] = await stack.enter_async_context(feed)
                 wb = self.cfg.cameras[name].white_balance_k
@@ -258,16 +258,15 @@ class Daemon:
     async def _probe_deadman(self) -> None:
         assert self._controller is not None
         for light in self._controller.uv_lights:
-            if isinstance(light, KasaLight):
-                try:
-                    if not await light.probe_deadman():
-                        log.warning(
-                            "UV plug %r refuses countdown rules: if luvd dies with UV on, nothing "
-                            "switches it off before max_uv_s; use a plug that supports count_down",
-                            light.name,
-                        )
-                except LightsUnavailable as exc:
-                    log.warning("%s (dead-man countdown not checked yet)", exc)
+            try:
+                if not await light.probe_deadman():
+                    log.warning(
+                        "UV plug %r refuses countdown rules: if luvd dies with UV on, nothing "
+                        "switches it off before max_uv_s; use a plug that supports count_down",
+                        light.name,
+                    )
+            except LightsUnavailable as exc:
+                log.warning("%s (dead-man countdown not checked yet)", exc)
 
     # ------------------------------------------------------------ requests
     async def _serve_queries(self, queries: Any) -> None:

@@ -16,6 +16,7 @@ from importlib.metadata import entry_points
 from luvd.cameras.base import Camera
 from luvd.config import RigConfig
 from luvd.errors import ConfigError
+from luvd.lights.base import Light
 from luvd.lights.kasa import KasaLight
 
 GROUP = "luvd.cameras"
@@ -43,5 +44,5 @@ def make_camera(rig: RigConfig, name: str) -> Camera:
     return make(name, rig)
 
 
-def make_lights(rig: RigConfig) -> list[KasaLight]:
+def make_lights(rig: RigConfig) -> list[Light]:
     return [KasaLight(name, cfg) for name, cfg in rig.lights.items()]

@@ -21,7 +21,7 @@ import logging
 from luvd.capture.drivers import make_lights
 from luvd.config import RigConfig
 from luvd.errors import LightsUnavailable
-from luvd.lights.kasa import KasaLight
+from luvd.lights.base import Light
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +38,7 @@ async def uv_off(rig: RigConfig, *, deadline_s: float = DEADLINE_S) -> list[str]
     """
     uv = [light for light in make_lights(rig) if light.role == "uv"]
 
-    async def one(light: KasaLight) -> None:
+    async def one(light: Light) -> None:
         try:
             await light.set(False)  # connects on first use
             if await light.state():

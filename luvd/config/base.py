@@ -28,3 +28,17 @@ def invalid(key: str, message: str) -> PydanticCustomError:
     section itself; the loader joins ``key`` onto the location instead.
     """
     return PydanticCustomError("luvd_config", message, {"key": key})
+
+
+class MovedKey(FutureWarning):
+    """A key read under its old name; the loader names the file and the table it was in.
+
+    A ``FutureWarning``, so that it shows by default: the person who should
+    see it is the one running the daemon, not a developer with warnings on.
+    """
+
+    def __init__(self, old: str, new: str, source: str = "") -> None:
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}{old} is read as {new}; rename it, the old key will stop being read")
+        self.old = old
+        self.new = new

@@ -15,8 +15,6 @@ PaintColour = Literal["red", "orange", "yellow", "green", "blue", "pink"] | Anno
 class SimCameraConfig(Section):
     """Physics of the simulated camera; defaults match the benchmark rig."""
 
-    #: A new exposure applies from this many frames after the one in progress.
-    exposure_delay_frames: int = Field(default=2, ge=1, le=10)
     #: Frames the driver queues before it drops new ones, as V4L2 does.
     buffer_frames: int = Field(default=4, ge=1, le=32)
     #: Sensor noise, standard deviation in 8-bit levels at gain 1.
@@ -54,6 +52,10 @@ class CameraConfig(Section):
     uv_gain: float = Field(default=20.0, ge=0)
     #: Fixed white balance in kelvin; None leaves the camera's setting alone.
     white_balance_k: int | None = Field(default=4600, ge=1000, le=15000)
+    #: A new exposure applies from this many frames after the one in progress
+    #: (the sensor's pipeline). The daemon waits this long before it trusts a
+    #: frame to have the new exposure, whatever the driver.
+    exposure_delay_frames: int = Field(default=2, ge=1, le=10)
     sim: SimCameraConfig = Field(default_factory=SimCameraConfig)
 
     @model_validator(mode="after")

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import tomllib
 import typing
+import warnings
 from pathlib import Path
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from luvd.config.base import NAME_PATTERN
+from luvd.config.base import NAME_PATTERN, MovedKey
 from luvd.config.rig import RigConfig
 from luvd.errors import ConfigError
 
@@ -43,11 +44,19 @@ def load_model(model: type[M], path: Path) -> M:
 
 
 def validate(model: type[M], data: dict[str, Any], source: str) -> M:
-    """Validate ``data`` against ``model``, reporting every problem at once."""
+    """Validate ``data`` against ``model``, reporting every problem at once, and every renamed key with its file."""
     try:
-        return model.model_validate(data)
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always", MovedKey)
+            cfg = model.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(source, [_describe(model, err) for err in exc.errors()]) from None
+    for w in seen:
+        if isinstance(w.message, MovedKey):
+            warnings.warn(MovedKey(w.message.old, w.message.new, source), stacklevel=3)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return cfg
 
 
 def _describe(model: type[BaseModel], err: Any) -> tuple[str, str]:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import warnings
+from typing import Any
+
 from pydantic import Field, model_validator
 
-from luvd.config.base import Name, Section, invalid
+from luvd.config.base import MovedKey, Name, Section, invalid
 from luvd.config.bus import ZenohConfig
 from luvd.config.cameras import CameraConfig
 from luvd.config.capture import CaptureConfig
@@ -25,6 +28,35 @@ class RigConfig(Section):
     publish: PublishConfig = Field(default_factory=PublishConfig)
     labels: LabelConfig = Field(default_factory=LabelConfig)
     sim: SimConfig = Field(default_factory=SimConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved_keys(cls, data: Any) -> Any:
+        """``cameras.<name>.sim.exposure_delay_frames`` is read as ``cameras.<name>.exposure_delay_frames``.
+
+        The delay describes every sensor, not only the simulated one, and the
+        daemon once read it from the ``sim`` table for OpenCV cameras too.
+        Both keys at once must agree.
+        """
+        cameras = data.get("cameras") if isinstance(data, dict) else None
+        if not isinstance(cameras, dict):
+            return data
+        moved = {}
+        for name, cam in cameras.items():
+            sim = cam.get("sim") if isinstance(cam, dict) else None
+            if not isinstance(sim, dict) or "exposure_delay_frames" not in sim:
+                moved[name] = cam
+                continue
+            old_key, new_key = f"cameras.{name}.sim.exposure_delay_frames", f"cameras.{name}.exposure_delay_frames"
+            old = sim["exposure_delay_frames"]
+            if "exposure_delay_frames" in cam and cam["exposure_delay_frames"] != old:
+                raise invalid(
+                    old_key, f"is {old!r} but {new_key} is {cam['exposure_delay_frames']!r}; keep only {new_key}"
+                )
+            warnings.warn(MovedKey(old_key, new_key), stacklevel=2)
+            rest = {k: v for k, v in sim.items() if k != "exposure_delay_frames"}
+            moved[name] = {**cam, "exposure_delay_frames": old, "sim": rest}
+        return {**data, "cameras": moved}
 
     @model_validator(mode="after")
     def _rig_is_complete(self) -> RigConfig:

@@ -18,9 +18,11 @@ class Light(AsyncResource):
     timeout.
     """
 
-    def __init__(self, name: str, role: Role) -> None:
+    def __init__(self, name: str, role: Role, where: str) -> None:
         self.name = name
         self.role = role
+        #: Where the lamp is, for messages a person acts on (a plug's host:port).
+        self.where = where
 
     @abstractmethod
     async def open(self) -> None:
@@ -46,3 +48,21 @@ class Light(AsyncResource):
     @abstractmethod
     def supports_deadman(self) -> bool | None:
         """Whether the plug accepted a countdown rule; None until tried."""
+
+    @property
+    @abstractmethod
+    def reachable(self) -> bool:
+        """Whether the last call to the plug succeeded."""
+
+    @property
+    @abstractmethod
+    def wanted(self) -> bool | None:
+        """The state luvd last asked for (None before the first ask), restored after the plug comes back."""
+
+    @abstractmethod
+    async def probe_deadman(self) -> bool:
+        """Whether the plug takes countdown rules, clearing any stale one (a dead daemon's) on the way."""
+
+    @abstractmethod
+    async def ensure(self) -> bool:
+        """Read the relay back, re-send :attr:`wanted` if the plug lost it, and return the relay state."""

@@ -37,9 +37,8 @@ class KasaLight(Light):
     """One plug, one persistent connection, reused for every call."""
 
     def __init__(self, name: str, config: LightConfig) -> None:
-        super().__init__(name, config.role)
+        super().__init__(name, config.role, f"{config.host}:{config.port}")
         self.config = config
-        self.where = f"{config.host}:{config.port}"
         self._device: kasa.Device | None = None
         self._lock = asyncio.Lock()
         self._deadman: bool | None = None

@@ -150,7 +150,7 @@ class SimCamera(Camera):
 
     async def set_exposure(self, exposure: float, gain: float) -> float:
         now = time.monotonic()
-        first = self._frame_at(now) + self.sim.exposure_delay_frames
+        first = self._frame_at(now) + self.config.exposure_delay_frames
         factor = min(max(exposure, 0.0), EXPOSURE_FULL) / EXPOSURE_FULL
         with self._cond:
             self._settings = [s for s in self._settings if s[0] < first][-4:]

@@ -19,7 +19,7 @@ def test_bench_rig_pins_the_issue_settings() -> None:
     cfg = bench_rig()
     cam = cfg.cameras["cam0"]
     assert cam.fps == 30.0
-    assert cam.sim.exposure_delay_frames == 2
+    assert cam.exposure_delay_frames == 2
     assert cam.sim.buffer_frames == 4
     assert cam.sim.motion_during_capture == 0.0
     assert tuple(cfg.sim.relay_latency_ms) == (40.0, 80.0)

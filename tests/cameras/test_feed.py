@@ -15,7 +15,7 @@ import pytest
 
 from luvd.capture.feed import CameraFeed
 from luvd.capture.photometry import Look, ratio
-from luvd.config.cameras import CameraConfig, SimCameraConfig
+from luvd.config.cameras import CameraConfig
 from luvd.errors import CameraUnavailable
 from luvd.sim.camera import SimCamera
 from luvd.sim.world import LampWriter, camera_fault_file, lamp_file
@@ -27,7 +27,7 @@ PERIOD = 1.0 / FPS
 def make_feed(world: Path, name: str, *, delay: int = 2, **feed: object) -> CameraFeed:
     white = LampWriter(lamp_file(world, "127.0.0.1", 9911), ramp_s=0.01)
     white.record(time.monotonic() - 1.0, True)  # white-lit throughout: brightness shows exposure
-    cfg = CameraConfig(driver="sim", width=320, height=180, fps=FPS, sim=SimCameraConfig(exposure_delay_frames=delay))
+    cfg = CameraConfig(driver="sim", width=320, height=180, fps=FPS, exposure_delay_frames=delay)
     cam = SimCamera(name, cfg, world_dir=world, uv_lamps=[], white_lamps=[white.path])
     return CameraFeed(cam, delay_frames=delay, **feed)
 

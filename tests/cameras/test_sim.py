@@ -41,8 +41,15 @@ class Rig:
     white: LampWriter
     uv: LampWriter
 
-    def camera(self, name: str, **sim: object) -> SimCamera:
-        cfg = CameraConfig(driver="sim", width=WIDTH, height=HEIGHT, fps=FPS, sim=SimCameraConfig(**sim))
+    def camera(self, name: str, exposure_delay_frames: int = 2, **sim: object) -> SimCamera:
+        cfg = CameraConfig(
+            driver="sim",
+            width=WIDTH,
+            height=HEIGHT,
+            fps=FPS,
+            exposure_delay_frames=exposure_delay_frames,
+            sim=SimCameraConfig(**sim),
+        )
         return SimCamera(name, cfg, world_dir=self.world, uv_lamps=[self.uv.path], white_lamps=[self.white.path])
 
 
@@ -215,7 +222,7 @@ async def test_exposure_applies_after_the_configured_delay(rig: Rig, delay: int)
 async def test_exposure_and_gain_are_linear(rig: Rig) -> None:
     rig.white.record(time.monotonic() - 1.0, True)
     async with rig.camera("linear") as cam:
-        delay = cam.sim.exposure_delay_frames
+        delay = cam.config.exposure_delay_frames
         base = await cam.grab(after=time.monotonic(), timeout=1.0)
         for exposure, gain, expected in [(50.0, 20.0, 0.5), (25.0, 20.0, 0.25), (100.0, 10.0, 0.5), (50.0, 10.0, 0.25)]:
             s = await cam.set_exposure(exposure, gain)
@@ -353,7 +360,7 @@ async def test_an_unplugged_camera_forgets_its_settings(rig: Rig) -> None:
     async with cam:
         nominal = await cam.grab(after=time.monotonic(), timeout=1.0)
         s = await cam.set_exposure(50.0, 20.0)
-        half = await cam.grab(after=s + cam.sim.exposure_delay_frames * PERIOD, timeout=1.0)
+        half = await cam.grab(after=s + cam.config.exposure_delay_frames * PERIOD, timeout=1.0)
         assert gain_between(nominal, half) == pytest.approx(0.5, abs=0.03)
         # Closing and opening keeps the controls, as V4L2 does ...
         await cam.close()

@@ -35,6 +35,7 @@ from luvd.config import (
     ZenohConfig,
     load_rig,
 )
+from luvd.config.base import MovedKey
 from luvd.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -686,3 +687,32 @@ def test_doc_matches_model(path: str, model: type[BaseModel]) -> None:
             assert f"{lengths['MinLen'].min_length} to {lengths['MaxLen'].max_length} values" in valid, where
         if any(getattr(m, "pattern", None) == NAME_PATTERN for m in field.metadata):
             assert "[name](#names)" in valid, f"{where}: link to the naming rules"
+
+
+def test_exposure_delay_frames_is_a_camera_setting_and_the_old_sim_key_is_read_with_a_warning(tmp_path: Path) -> None:
+    text = EMBEDDED_SIM.read_text(encoding="utf-8")
+    assert "exposure_delay_frames = 2\n\n[cameras.cam0.sim]" in text
+    old = text.replace(
+        "exposure_delay_frames = 2\n\n[cameras.cam0.sim]\n", "\n[cameras.cam0.sim]\nexposure_delay_frames = 3\n"
+    )
+    path = tmp_path / "old.toml"
+    path.write_text(old, encoding="utf-8")
+    with pytest.warns(
+        MovedKey,
+        match=rf"{re.escape(str(path))}: cameras\.cam0\.sim\.exposure_delay_frames is read as cameras\.cam0\.exposure_delay_frames",
+    ):
+        cfg = load_rig(path)
+    assert cfg.cameras["cam0"].exposure_delay_frames == 3
+    assert "exposure_delay_frames" not in type(cfg.cameras["cam0"].sim).model_fields
+
+
+def test_the_old_and_new_exposure_delay_keys_must_agree(tmp_path: Path) -> None:
+    text = EMBEDDED_SIM.read_text(encoding="utf-8").replace(
+        "[cameras.cam0.sim]\n", "[cameras.cam0.sim]\nexposure_delay_frames = 4\n"
+    )
+    path = tmp_path / "both.toml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ConfigError) as err:
+        load_rig(path)
+    assert "cameras.cam0.sim.exposure_delay_frames" in str(err.value)
+    assert "keep only cameras.cam0.exposure_delay_frames" in str(err.value)
