@@ -55,6 +55,7 @@ from luvd.bus import Bus, Inbox, Message, client_config, reaching
 from luvd.commands import Subcommands
 from luvd.config import RigConfig, ZenohConfig, load_rig
 from luvd.errors import LuvdError
+from luvd.metrics import iou, mean
 from luvd.runtime.tasks import cancel_all, run_until_signalled, until_stopped
 
 if TYPE_CHECKING:  # torch only where a model is loaded
@@ -217,20 +218,6 @@ def as_bgr8(image: np.ndarray) -> np.ndarray:
 def binary_masks(probs: np.ndarray, threshold: float) -> np.ndarray:
     """``C x H x W`` uint8 masks of 0 and 255: probability above ``threshold``."""
     return (probs > threshold).astype(np.uint8) * np.uint8(255)
-
-
-def iou(pred: np.ndarray, label: np.ndarray) -> float | None:
-    """Intersection over union of two masks (non-zero is in); ``None`` when both are empty."""
-    a, b = pred > 0, label > 0
-    union = int(np.count_nonzero(a | b))
-    if union == 0:
-        return None
-    return int(np.count_nonzero(a & b)) / union
-
-
-def mean(values: list[float | None]) -> float | None:
-    defined = [v for v in values if v is not None]
-    return sum(defined) / len(defined) if defined else None
 
 
 # --------------------------------------------------------------------------

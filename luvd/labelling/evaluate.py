@@ -42,8 +42,9 @@ from luvd.config.labels import LabelConfig, LeakModel
 from luvd.errors import LuvdError
 from luvd.labelling.folder_eval import parse_gt_classes, score_folder
 from luvd.labelling.hdr import Fuser
-from luvd.labelling.scoring import MATCH_PX, KeypointMatch, iou, match_keypoints
+from luvd.labelling.scoring import MATCH_PX, KeypointMatch, match_keypoints
 from luvd.labelling.threshold import Labeller, LabelSet
+from luvd.metrics import iou
 from luvd.scenes import TASKS, Scene, generate_scene, render
 
 __all__ = [
@@ -55,7 +56,6 @@ __all__ = [
     "distractor_pixels",
     "evaluate",
     "hdr_comparison",
-    "iou",
     "match_keypoints",
     "score_scene",
 ]
@@ -134,9 +134,17 @@ class SceneScore:
         return out
 
 
+def _scene_iou(pred: np.ndarray, truth: np.ndarray) -> float:
+    """IoU against a scene's truth, where nothing to find and nothing found is a perfect score."""
+    value = iou(pred, truth)
+    return 1.0 if value is None else value
+
+
 def score_scene(scene: Scene, labels: LabelSet, match_px: float = MATCH_PX) -> SceneScore:
     """Score one scene's labels: IoU per class, keypoints, distractors."""
-    ious = {cls: iou(labels.classes[cls].mask, truth) for cls, truth in scene.masks.items() if cls in labels.classes}
+    ious = {
+        cls: _scene_iou(labels.classes[cls].mask, truth) for cls, truth in scene.masks.items() if cls in labels.classes
+    }
     stray = {name: int(cv2.countNonZero(c.mask)) for name, c in labels.classes.items() if name not in scene.masks}
     kp = None
     corners = labels.classes.get("towel_corner")
@@ -369,7 +377,9 @@ def hdr_comparison(
 
 
 def _mean_iou(scene: Scene, labels: LabelSet) -> float:
-    return float(np.mean([iou(labels.classes[c].mask, m) for c, m in scene.masks.items() if c in labels.classes]))
+    return float(
+        np.mean([_scene_iou(labels.classes[c].mask, m) for c, m in scene.masks.items() if c in labels.classes])
+    )
 
 
 # --------------------------------------------------------------------------- command line

@@ -12,17 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MATCH_PX", "KeypointMatch", "iou", "match_keypoints"]
+__all__ = ["MATCH_PX", "KeypointMatch", "match_keypoints"]
 
 #: A predicted keypoint this far from every true one is extra (and the true one missing).
 MATCH_PX = 20.0
-
-
-def iou(pred: np.ndarray, truth: np.ndarray) -> float:
-    """Intersection over union of two masks (any nonzero is in); 1 when both are empty."""
-    p, t = pred.astype(bool, copy=False), truth.astype(bool, copy=False)
-    union = int(np.count_nonzero(p | t))
-    return 1.0 if union == 0 else int(np.count_nonzero(p & t)) / union
 
 
 @dataclass(frozen=True, slots=True)

@@ -46,10 +46,11 @@ from rich.progress import track
 
 from luvd.dataset import Dataset, Item, open_dataset
 from luvd.errors import LuvdError
-from luvd.labelling.evaluate import MATCH_PX, KeypointMatch, iou, match_keypoints
+from luvd.labelling.evaluate import MATCH_PX, KeypointMatch, match_keypoints
 from luvd.learn.heatmaps import peaks
 from luvd.learn.model import Model
 from luvd.learn.testset import is_ground_truth
+from luvd.metrics import iou
 
 __all__ = [
     "PAPER",
@@ -188,6 +189,7 @@ class Scores:
             return None
         s.present += 1
         value = iou(p, t)
+        assert value is not None  # the truth has pixels
         s.per_image.append(value)
         return value
 

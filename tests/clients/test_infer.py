@@ -37,7 +37,6 @@ from luvd_clients.infer import (
     PairPrediction,
     Predictor,
     add_command,
-    iou,
     model_hash,
     settings_from,
 )
@@ -46,6 +45,7 @@ from luvd import protocol
 from luvd.bus import Bus
 from luvd.config import RigConfig
 from luvd.learn.model import Model
+from luvd.metrics import iou
 from luvd.sim.harness import sim_rig_config, write_rig
 from tests.support import HANG_S, H, W, cable_mask, subscription
 from tests.support import label_message as label

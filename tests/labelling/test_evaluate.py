@@ -18,12 +18,12 @@ from luvd.labelling.evaluate import (
     add_command,
     distractor_pixels,
     evaluate,
-    iou,
     match_keypoints,
     render_uv,
     score_scene,
 )
 from luvd.labelling.threshold import LabelSet
+from luvd.metrics import iou
 from luvd.scenes import TASKS, Scene, generate_scene, render
 
 W, H = 640, 360
@@ -152,17 +152,6 @@ def test_distractor_pixels_reports_every_distractor_region():
 
 
 # --------------------------------------------------------------------------- scoring
-
-
-def test_iou():
-    a = np.zeros((4, 4), bool)
-    b = a.copy()
-    assert iou(a, b) == 1.0
-    a[0, :2] = True
-    assert iou(a, b) == 0.0
-    b[0, 1:3] = True
-    assert iou(a, b) == pytest.approx(1 / 3)
-    assert iou(a.astype(np.uint8) * 255, b) == pytest.approx(1 / 3)
 
 
 def test_keypoints_are_matched_one_to_one_and_strays_counted():
