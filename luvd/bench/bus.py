@@ -23,7 +23,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import platform
 import statistics
 import struct
 import sys
@@ -35,6 +34,7 @@ from typing import Any
 from rich.console import Console
 
 from luvd import protocol
+from luvd.bench.report import report
 from luvd.bus import client_config, reaching
 from luvd.config import TlsConfig, ZenohConfig, load_rig
 from luvd.demo.run import _pct
@@ -227,15 +227,7 @@ async def run_bus_bench(*, pairs: int, rate: float, as_json: bool, out: Path) ->
                 continue
             console.print(f"{name}: three hosts, through a router ...")
             result[name] = await across_hosts(tls, burst, paced, rate, size, Path(tmp))
-    result["machine"] = {"python": platform.python_version(), "cpus": os.cpu_count()}
-    out.write_text(json.dumps(result, indent=2))
-    if as_json:
-        print(json.dumps(result, indent=2))
-    else:
-        for name in ("one_host", "netns_tcp", "netns_tls"):
-            console.print(f"{name:>10}: {result[name]}")
-    console.print(f"written to {out}")
-    return 0
+    return report(result, out=out, as_json=as_json, figures=("one_host", "netns_tcp", "netns_tls"), console=console)
 
 
 if __name__ == "__main__":

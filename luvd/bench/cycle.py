@@ -25,8 +25,6 @@ machine's load; compare the ratios, not the absolute seconds.
 from __future__ import annotations
 
 import asyncio
-import json
-import platform
 import statistics
 import sys
 import time
@@ -37,6 +35,7 @@ from typing import Any
 from rich.console import Console
 
 from luvd import protocol
+from luvd.bench.report import report
 from luvd.bus import Bus, client_config
 from luvd.capture.drivers import make_camera
 from luvd.config import RigConfig, ZenohConfig, load_rig
@@ -345,7 +344,6 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
         "pairs_audited": luvd["audited"],
         "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in BENCH_SIM.items()},
         "pairs": pairs,
-        "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count()},
     }
     result["targets"] = {
         "cycle_s <= 1.15 x floor_s": result["cycle_s"] <= 1.15 * result["floor_s"],
@@ -353,11 +351,11 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
         "overhead_ms_p50 <= 3": result["overhead_ms_p50"] <= 3,
         "unverified_published == 0": result["unverified_published"] == 0,
     }
-    out.write_text(json.dumps(result, indent=2))
-    if as_json:
-        print(json.dumps(result, indent=2))
-    else:
-        for key in (
+    return report(
+        result,
+        out=out,
+        as_json=as_json,
+        figures=(
             "cycle_s",
             "floor_s",
             "original_s",
@@ -365,12 +363,9 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
             "reply_floor_ms_p50",
             "coalesced_speedup",
             "unverified_published",
-        ):
-            console.print(f"{key:>22}: {result[key]}")
-        for target, ok in result["targets"].items():
-            console.print(f"  {'PASS' if ok else 'MISS'}  {target}")
-    console.print(f"written to {out}")
-    return 0
+        ),
+        console=console,
+    )
 
 
 if __name__ == "__main__":

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import json
 import os
 import platform
 import statistics
@@ -43,6 +42,7 @@ from rich.console import Console
 
 from luvd import protocol
 from luvd.bench import BenchError
+from luvd.bench.report import report
 from luvd.bus import Bus
 from luvd.config import RigConfig
 from luvd.learn.model import Model, bf16_supported
@@ -301,23 +301,20 @@ async def run_infer_bench(*, as_json: bool, out: Path) -> int:
         },
     }
     result["targets"] = targets(result)
-    out.write_text(json.dumps(result, indent=2) + "\n")
-    if as_json:
-        print(json.dumps(result, indent=2))
-    else:
-        for key in (
+    return report(
+        result,
+        out=out,
+        as_json=as_json,
+        figures=(
             "fps_640x360",
             "latency_ms_p50",
             "latency_ms_p95",
             "fps_640x360_model_predict",
             "fps_640x360_fp32",
             "ring_skipped",
-        ):
-            console.print(f"{key:>26}: {result[key]}")
-        for name, ok in result["targets"].items():
-            console.print(f"  [{'green' if ok else 'red'}]{'pass' if ok else 'FAIL'}[/] {name}")
-    console.print(f"written to {out}")
-    return 0
+        ),
+        console=console,
+    )
 
 
 async def run_bench(args: argparse.Namespace) -> int:

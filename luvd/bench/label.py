@@ -34,7 +34,6 @@
 
 from __future__ import annotations
 
-import json
 import platform
 import statistics
 import time
@@ -48,6 +47,7 @@ import numpy as np
 from rich.console import Console
 
 from luvd.bench.cpu import cpu_info
+from luvd.bench.report import report
 from luvd.config import LabelConfig, LeakModel, RigConfig, load_rig
 from luvd.labelling import Labeller
 from luvd.labelling.evaluate import render_uv
@@ -252,13 +252,4 @@ async def run_label_bench(
     }
     if "workers_speedup" in figures:
         result["targets"]["adding a worker raises throughput (mertens)"] = figures["workers_speedup"] > 1.0
-    out.write_text(json.dumps(result, indent=2))
-    if as_json:
-        print(json.dumps(result, indent=2))
-    else:
-        for key, value in figures.items():
-            console.print(f"{key:>18}: {value}")
-        for target, ok in result["targets"].items():
-            console.print(f"  {'PASS' if ok else 'MISS'}  {target}")
-    console.print(f"written to {out}")
-    return 0
+    return report(result, out=out, as_json=as_json, figures=figures, console=console)

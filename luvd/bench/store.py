@@ -32,7 +32,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import json
 import os
 import shutil
 import sys
@@ -49,6 +48,7 @@ from rich.progress import Progress
 from luvd import __version__, protocol
 from luvd.bench import BenchError
 from luvd.bench.cycle import BENCH_SIM, bench_rig, measure_throughput
+from luvd.bench.report import report
 from luvd.bus import Bus, Inbox, Message, RetainingPublisher
 from luvd.capture.daemon import PairOutlet
 from luvd.config import RigConfig
@@ -396,14 +396,13 @@ async def run_store_bench(*, pairs: int, runs: int, as_json: bool, out: Path, di
             for enc, rs in (("png", png_runs), ("raw", [raw]))
         },
         "disk": {k: round(v, 3) for k, v in disk.items()},
-        "machine": {"python": sys.version.split()[0], "cpus": os.cpu_count()},
     }
     result["targets"] = targets(result)
-    out.write_text(json.dumps(result, indent=2) + "\n")
-    if as_json:
-        print(json.dumps(result, indent=2))
-    else:
-        for key in (
+    return report(
+        result,
+        out=out,
+        as_json=as_json,
+        figures=(
             "pairs_per_s",
             "pairs_per_s_raw",
             "peak_rss_mb",
@@ -411,12 +410,9 @@ async def run_store_bench(*, pairs: int, runs: int, as_json: bool, out: Path, di
             "over_capture",
             "disk_pairs_per_s",
             "store_over_disk",
-        ):
-            console.print(f"{key:>20}: {result[key]}")
-        for name, ok in result["targets"].items():
-            console.print(f"  [{'green' if ok else 'red'}]{'pass' if ok else 'FAIL'}[/] {name}")
-    console.print(f"written to {out}")
-    return 0
+        ),
+        console=console,
+    )
 
 
 def targets(result: dict[str, Any]) -> dict[str, bool]:

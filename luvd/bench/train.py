@@ -20,7 +20,6 @@ the dataset side is cheap next to it (a PNG decode and one warp per crop).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -32,6 +31,7 @@ from typing import Any
 import torch
 from rich.console import Console
 
+from luvd.bench.report import report
 from luvd.learn.losses import bce_dice_loss
 from luvd.learn.model import Model, bf16_supported, fast_cpu
 
@@ -155,16 +155,16 @@ def run_train_bench(
         result["targets"] = {
             f"s_per_step <= 1.25 x {FACTS_S_PER_STEP}": figures["s_per_step"] <= 1.25 * FACTS_S_PER_STEP
         }
-    out.write_text(json.dumps(result, indent=2))
-    if as_json:
-        print(json.dumps(result, indent=2))
-    else:
-        for key in ("s_per_step", "imgs_per_s", "fp32_s_per_step", "fp32_imgs_per_s", "speedup_bf16"):
-            console.print(f"{key:>16}: {figures[key]}")
-        for target, ok in result.get("targets", {}).items():
-            console.print(f"  {'PASS' if ok else 'MISS'}  {target}")
-    console.print(f"written to {out}")
-    return 0
+    return report(
+        result,
+        out=out,
+        as_json=as_json,
+        figures={
+            key: figures[key]
+            for key in ("s_per_step", "imgs_per_s", "fp32_s_per_step", "fp32_imgs_per_s", "speedup_bf16")
+        },
+        console=console,
+    )
 
 
 async def run_bench(args: argparse.Namespace) -> int:

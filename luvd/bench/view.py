@@ -20,9 +20,7 @@ ratios, not the absolute numbers.
 from __future__ import annotations
 
 import asyncio
-import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -34,6 +32,7 @@ from rich.console import Console
 
 from luvd import protocol
 from luvd.bench.cycle import ROBOT_MOVE_S
+from luvd.bench.report import report
 from luvd.bus import Bus, Inbox, Message, client_config
 from luvd.config import load_rig
 from luvd.demo.run import _pct
@@ -177,18 +176,17 @@ async def run_view_bench(*, pairs: int, browsers: int, as_json: bool, out: Path)
         "live_shown": [round(n / showable, 3) if showable else None for n in frames],
         "browsers": browsers,
         "pairs": pairs,
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
     }
     result["targets"] = {
         "cycle_ratio <= 1.05": result["cycle_ratio"] <= 1.05,
         "cycle_ratio_stalled <= 1.05": result["cycle_ratio_stalled"] <= 1.05,
         "every browser shows >= 80% of the live frames": min(s or 0.0 for s in result["live_shown"]) >= 0.8,
     }
-    out.write_text(json.dumps(result, indent=2))
-    if as_json:
-        print(json.dumps(result, indent=2))
-    else:
-        for key in (
+    return report(
+        result,
+        out=out,
+        as_json=as_json,
+        figures=(
             "cycle_s",
             "cycle_ratio",
             "cycle_ratio_stalled",
@@ -196,9 +194,6 @@ async def run_view_bench(*, pairs: int, browsers: int, as_json: bool, out: Path)
             "viewer_cpu_pct",
             "live_fps_published",
             "live_shown",
-        ):
-            console.print(f"{key:>22}: {result[key]}")
-        for target, ok in result["targets"].items():
-            console.print(f"  {'PASS' if ok else 'MISS'}  {target}")
-    console.print(f"written to {out}")
-    return 0
+        ),
+        console=console,
+    )
