@@ -51,12 +51,14 @@ import numpy as np
 import zenoh
 
 from luvd import __version__, protocol
-from luvd.bus import Bus, Inbox, Message, client_config, reaching
+from luvd.bus import Bus, Inbox, Message
 from luvd.commands import Subcommands
 from luvd.config import RigConfig, ZenohConfig, load_rig
 from luvd.errors import LuvdError
 from luvd.metrics import iou, mean
-from luvd.runtime.tasks import cancel_all, run_until_signalled, until_stopped
+from luvd.runtime.tasks import cancel_all, run_until_signalled
+
+from .worker import Worker, add_common_arguments, status_period
 
 if TYPE_CHECKING:  # torch only where a model is loaded
     import torch
@@ -367,23 +369,24 @@ class _Quality:
         return {name: mean(values) for name, values in classes.items()}, mean([m for _, m in self.per_pair])
 
 
-class InferWorker:
-    """One live inference worker on one rig and camera; :meth:`run` serves until ``stop`` is set."""
+class InferWorker(Worker[InferSettings]):
+    """One live inference worker on one rig and camera; :meth:`run` serves until ``stop`` is set.
+
+    On stop the prediction in flight finishes, and none starts after it.
+    """
+
+    kind = KIND
+    error = InferError
 
     def __init__(
         self, cfg: RigConfig, settings: InferSettings, predictor: Predictor, zenoh_cfg: ZenohConfig | None = None
     ) -> None:
         if settings.camera not in cfg.cameras:
             raise InferError(f"rig {cfg.rig!r} has no camera {settings.camera!r} (it has: {', '.join(cfg.cameras)})")
-        self.cfg = cfg
-        self.rig = cfg.rig
-        self.settings = settings
-        self.name = settings.name
+        super().__init__(cfg, settings, zenoh_cfg)
         self.camera = settings.camera
         self.predictor = predictor
-        self.zenoh_cfg = zenoh_cfg or client_config(cfg.zenoh)
         self.counters = Counters()
-        self.state = "running"
         self.matcher = Matcher(settings.pending)
         self.quality = _Quality(settings.quality_window)
         self._frames: Inbox[Message] | None = None
@@ -391,52 +394,47 @@ class InferWorker:
         self._last_infer_ms: float | None = None
         # One prediction at a time: two would share two cores and both be late.
         self._lock = asyncio.Lock()
-        self._t0 = time.monotonic()
 
     # -- lifecycle -----------------------------------------------------------
 
     async def run(self, stop: asyncio.Event) -> None:
-        """Serve until ``stop`` is set; the prediction in flight finishes, then the last status goes out."""
-        self._t0 = time.monotonic()
         cam = self.cfg.cameras[self.camera]
         await asyncio.to_thread(self.predictor.warm_up, cam.height, cam.width)
-        async with contextlib.AsyncExitStack() as stack:
-            bus = await stack.enter_async_context(reaching(self.zenoh_cfg))
-            preds = bus.publisher(
-                protocol.pred_key(self.rig, self.camera), express=True, congestion=zenoh.CongestionControl.DROP
-            )
-            # A ring of one: whatever waits is the newest frame, never a backlog.
-            self._frames = bus.subscribe(protocol.live_key(self.rig, self.camera), capacity=1, policy="ring")
-            tasks = [
-                asyncio.create_task(self._take_frames(self._frames, preds), name="live"),
-                asyncio.create_task(self._report(bus), name="status"),
+        await super().run(stop)
+
+    async def start(
+        self, bus: Bus, stack: contextlib.AsyncExitStack, stop: asyncio.Event
+    ) -> list[asyncio.Task[Any]] | None:
+        preds = bus.publisher(
+            protocol.pred_key(self.rig, self.camera), express=True, congestion=zenoh.CongestionControl.DROP
+        )
+        # A ring of one: whatever waits is the newest frame, never a backlog.
+        self._frames = bus.subscribe(protocol.live_key(self.rig, self.camera), capacity=1, policy="ring")
+        tasks = [asyncio.create_task(self._take_frames(self._frames, preds), name="live")]
+        if self.settings.quality:
+            labels = bus.subscribe(protocol.labels_selector(self.rig), capacity=64, policy="ring")
+            # Pairs are megabytes: a short ring, and never "block" (the daemon must not wait for us).
+            pairs = bus.subscribe(protocol.pairs_selector(self.rig), capacity=2, policy="ring")
+            tasks += [
+                asyncio.create_task(self._take_pairs(bus, pairs), name="pairs"),
+                asyncio.create_task(self._take_labels(bus, labels), name="labels"),
             ]
-            if self.settings.quality:
-                labels = bus.subscribe(protocol.labels_selector(self.rig), capacity=64, policy="ring")
-                # Pairs are megabytes: a short ring, and never "block" (the daemon must not wait for us).
-                pairs = bus.subscribe(protocol.pairs_selector(self.rig), capacity=2, policy="ring")
-                tasks += [
-                    asyncio.create_task(self._take_pairs(bus, pairs), name="pairs"),
-                    asyncio.create_task(self._take_labels(bus, labels), name="labels"),
-                ]
-            bus.liveliness_token(protocol.worker_token_key(self.rig, KIND, self.name))
-            log.info(
-                "infer %r on rig %r camera %r: model %s (%s, %s), threshold %g",
-                self.name,
-                self.rig,
-                self.camera,
-                self.predictor.name,
-                self.predictor.hash,
-                self.predictor.task,
-                self.settings.threshold,
-            )
-            stack.push_async_callback(cancel_all, tasks)
-            await until_stopped(stop, tasks, error=InferError, what="infer")
-            self.state = "stopping"
-            async with self._lock:  # the prediction in flight finishes; none starts after it
-                await cancel_all(tasks)
-            with contextlib.suppress(zenoh.ZError):
-                await self._publish_status(bus)
+        self.declare_token(bus)
+        log.info(
+            "infer %r on rig %r camera %r: model %s (%s, %s), threshold %g",
+            self.name,
+            self.rig,
+            self.camera,
+            self.predictor.name,
+            self.predictor.hash,
+            self.predictor.task,
+            self.settings.threshold,
+        )
+        return tasks
+
+    async def finish(self, tasks: list[asyncio.Task[Any]]) -> None:
+        async with self._lock:  # the prediction in flight finishes; none starts after it
+            await cancel_all(tasks)
 
     # -- live frames ---------------------------------------------------------
 
@@ -630,14 +628,6 @@ class InferWorker:
 
     # -- status --------------------------------------------------------------
 
-    async def _report(self, bus: Bus) -> None:
-        while True:
-            await self._publish_status(bus)
-            await asyncio.sleep(self.settings.status_period_s)  # the publication period
-
-    async def _publish_status(self, bus: Bus) -> None:
-        await bus.put_control(protocol.worker_status_key(self.rig, KIND, self.name), self.status().encode())
-
     def status(self) -> protocol.InferStatus:
         c = self.counters
         skipped = self._frames.dropped if self._frames is not None else 0
@@ -648,7 +638,7 @@ class InferWorker:
             version=__version__,
             state=self.state,
             t=time.time(),
-            uptime_s=time.monotonic() - self._t0,
+            uptime_s=self.uptime_s(),
             camera=self.camera,
             model=self.predictor.name,
             model_hash=self.predictor.hash,
@@ -677,9 +667,8 @@ class InferWorker:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", type=Path, required=True, help="model file from 'luvd train'")
-    p.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
+    add_common_arguments(p, name_default="the camera's")
     p.add_argument("--camera", default=None, help="the camera whose live stream to follow (default: the rig's first)")
-    p.add_argument("--name", default=None, help="this worker's name, [A-Za-z0-9_-]{1,64} (default: the camera's)")
     p.add_argument(
         "--threshold",
         type=float,
@@ -688,12 +677,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         " a seg model's per-class cuts, chosen on its validation split, already sit)",
     )
     p.add_argument("--no-quality", action="store_true", help="do not predict on pairs nor compare with their labels")
-    p.add_argument(
-        "--status-period",
-        type=float,
-        default=None,
-        help="seconds between status messages (default: the rig's publish.status_period_s)",
-    )
 
 
 def add_command(sub: Subcommands) -> None:
@@ -707,12 +690,11 @@ def settings_from(args: argparse.Namespace, cfg: RigConfig) -> InferSettings:
     camera = args.camera or next(iter(cfg.cameras), None)
     if camera is None:
         raise InferError(f"rig {cfg.rig!r} has no camera")
-    period = args.status_period if args.status_period is not None else cfg.publish.status_period_s
     return InferSettings(
         name=args.name or camera,
         camera=camera,
         threshold=args.threshold,
-        status_period_s=period,
+        status_period_s=status_period(args, cfg),
         quality=not args.no_quality,
     )
 

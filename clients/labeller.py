@@ -53,27 +53,27 @@ import contextlib
 import hashlib
 import json
 import logging
-import os
-import re
-import socket
 import time
 from collections import OrderedDict, deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import zenoh
 
 from luvd import __version__, protocol
-from luvd.bus import Bus, Inbox, Message, RetainingPublisher, client_config, reaching
+from luvd.bus import Bus, Inbox, Message, RetainingPublisher
 from luvd.commands import Subcommands
 from luvd.config import RigConfig, ZenohConfig, load_rig
 from luvd.errors import LuvdError
 from luvd.labelling import ClassLabel, Labeller
 from luvd.labelling import hdr as hdr_fusion
 from luvd.labelling.offline import label_folder
-from luvd.runtime.tasks import cancel_all, run_until_signalled, until_stopped
+from luvd.runtime.tasks import cancel_all, run_until_signalled
+
+from .worker import Worker, add_common_arguments, default_name, status_period
 
 log = logging.getLogger(__name__)
 
@@ -324,18 +324,22 @@ class Counters:
         self.dropped[reason] = self.dropped.get(reason, 0) + n
 
 
-class LabellerWorker:
-    """One labeller worker on one rig; :meth:`run` serves until ``stop`` is set."""
+class LabellerWorker(Worker[WorkerSettings]):
+    """One labeller worker on one rig; :meth:`run` serves until ``stop`` is set.
+
+    Subscriptions come before the token, so that by the time the others
+    count this worker in, it already receives the pairs they expect it to
+    label. On stop it finishes its queue within ``drain_s``; whatever is
+    left the others take over once its token is gone.
+    """
+
+    kind = KIND
+    error = LabellerError
 
     def __init__(self, cfg: RigConfig, settings: WorkerSettings, zenoh_cfg: ZenohConfig | None = None) -> None:
-        self.cfg = cfg
-        self.rig = cfg.rig
-        self.settings = settings
-        self.name = settings.name
-        self.zenoh_cfg = zenoh_cfg or client_config(cfg.zenoh)
+        super().__init__(cfg, settings, zenoh_cfg)
         self.counters = Counters()
         self.peers: set[str] = set()
-        self.state = "running"
         # One Labeller per camera, each with its camera's leak model.
         self._labellers: dict[str, Labeller] = {}
         self.threshold_hash = cfg.labels.threshold_hash()
@@ -352,8 +356,8 @@ class LabellerWorker:
         self._idle.set()
         self._last_label_ms: float | None = None
         self._behind_reported = 0  # counters.behind as of the last status published
-        self._t0 = time.monotonic()
-        self._token_key = protocol.worker_token_key(self.rig, KIND, self.name)
+        self._intake: list[asyncio.Task[None]] = []
+        self._work_task: asyncio.Task[None] | None = None
         # The newest pair seq seen, and the inbox's overflow count then: a
         # jump beyond it that the inbox did not cause is a gap to fetch.
         self._last_seq: int | None = None
@@ -363,44 +367,38 @@ class LabellerWorker:
     # -- lifecycle -----------------------------------------------------------
 
     async def run(self, stop: asyncio.Event) -> None:
-        """Serve until ``stop`` is set, then finish the queue (within ``drain_s``) and leave.
-
-        Subscriptions come before the token, so that by the time the others
-        count this worker in, it already receives the pairs they expect it
-        to label.
-        """
         cv2.setNumThreads(1)  # one core per worker: scale out with workers, not threads
-        self._t0 = time.monotonic()
-        async with contextlib.AsyncExitStack() as stack:
-            bus = await stack.enter_async_context(reaching(self.zenoh_cfg))
-            # Labels keep a retention window too, so a storage writer that
-            # restarts gets the labels it missed (docs/protocol.md, retention).
-            labels_out = bus.retaining_publisher(
-                limit=self.cfg.publish.retention_labels, max_bytes=LABEL_RETENTION_MAX_BYTES
-            )
-            tokens = bus.liveliness_subscriber(protocol.worker_tokens_selector(self.rig, KIND))
-            labels = bus.subscribe(protocol.labels_selector(self.rig), capacity=1024, policy="ring")
-            # A ring, never "block": a slow labeller must not hold up the daemon's publisher.
-            self._pairs = bus.subscribe(
-                protocol.pairs_selector(self.rig), capacity=self.settings.inbox + self.settings.window, policy="ring"
-            )
-            bus.liveliness_token(self._token_key)
-            log.info("labeller %r on rig %r: hdr %s, thresholds %s", self.name, self.rig, self.hdr, self.threshold_hash)
-            intake = [
-                asyncio.create_task(self._take_pairs(bus, self._pairs), name="pairs"),
-                asyncio.create_task(self._take_labels(labels), name="labels"),
-                asyncio.create_task(self._take_tokens(tokens), name="tokens"),
-                asyncio.create_task(self._report(bus), name="status"),
-            ]
-            work = asyncio.create_task(self._work(labels_out), name="work")
-            stack.push_async_callback(cancel_all, [*intake, work])
-            stack.push_async_callback(lambda: cancel_all(list(self._recovering)))
-            await until_stopped(stop, [*intake, work], error=LabellerError, what="labeller")
-            await cancel_all(intake)
-            self.state = "stopping"
-            await self._drain(work)
-            with contextlib.suppress(zenoh.ZError):
-                await self._publish_status(bus)
+        await super().run(stop)
+
+    async def start(
+        self, bus: Bus, stack: contextlib.AsyncExitStack, stop: asyncio.Event
+    ) -> list[asyncio.Task[Any]] | None:
+        # Labels keep a retention window too, so a storage writer that
+        # restarts gets the labels it missed (docs/protocol.md, retention).
+        labels_out = bus.retaining_publisher(
+            limit=self.cfg.publish.retention_labels, max_bytes=LABEL_RETENTION_MAX_BYTES
+        )
+        tokens = bus.liveliness_subscriber(protocol.worker_tokens_selector(self.rig, KIND))
+        labels = bus.subscribe(protocol.labels_selector(self.rig), capacity=1024, policy="ring")
+        # A ring, never "block": a slow labeller must not hold up the daemon's publisher.
+        self._pairs = bus.subscribe(
+            protocol.pairs_selector(self.rig), capacity=self.settings.inbox + self.settings.window, policy="ring"
+        )
+        self.declare_token(bus)
+        log.info("labeller %r on rig %r: hdr %s, thresholds %s", self.name, self.rig, self.hdr, self.threshold_hash)
+        self._intake = [
+            asyncio.create_task(self._take_pairs(bus, self._pairs), name="pairs"),
+            asyncio.create_task(self._take_labels(labels), name="labels"),
+            asyncio.create_task(self._take_tokens(tokens), name="tokens"),
+        ]
+        self._work_task = asyncio.create_task(self._work(labels_out), name="work")
+        stack.push_async_callback(lambda: cancel_all(list(self._recovering)))
+        return [*self._intake, self._work_task]
+
+    async def finish(self, tasks: list[asyncio.Task[Any]]) -> None:
+        await cancel_all(self._intake)
+        assert self._work_task is not None  # start() made it
+        await self._drain(self._work_task)
 
     async def _drain(self, work: asyncio.Task[None]) -> None:
         """Give the queued pairs ``drain_s`` to be labelled; count the rest as dropped.
@@ -633,23 +631,16 @@ class LabellerWorker:
 
     # -- status --------------------------------------------------------------
 
-    async def _report(self, bus: Bus) -> None:
-        while True:
-            now = time.monotonic()
-            self._window.expire(now)
-            self.take_over()  # catches a departure whose event found this worker not yet counted in
-            await self._publish_status(bus)
-            await asyncio.sleep(self.settings.status_period_s)  # the publication period
+    def tick(self) -> None:
+        self._window.expire(time.monotonic())
+        self.take_over()  # catches a departure whose event found this worker not yet counted in
 
-    async def _publish_status(self, bus: Bus) -> None:
-        status = self.status()
+    def published(self, status: protocol.LabellerStatus) -> None:
         self._behind_reported = status.behind
-        await bus.put_control(protocol.worker_status_key(self.rig, KIND, self.name), status.encode())
 
     def status(self) -> protocol.LabellerStatus:
         """The worker's report now; ``behind`` as its state while its queue is full,
         or if it dropped a pair for a full queue since the last status it published."""
-        now = time.monotonic()
         state = self.state
         full = len(self._backlog) >= self._backlog.limit
         if state == "running" and (full or self.counters.behind > self._behind_reported):
@@ -665,7 +656,7 @@ class LabellerWorker:
             version=__version__,
             state=state,
             t=time.time(),
-            uptime_s=now - self._t0,
+            uptime_s=self.uptime_s(),
             peers=sorted(self.peers),
             received=c.received,
             owned=c.owned,
@@ -702,16 +693,8 @@ def class_labels(label: ClassLabel) -> protocol.ClassLabels:
 # Command line.
 
 
-def default_name() -> str:
-    """``<host>-<pid>``, made a valid name: unique enough on a lab network."""
-    raw = f"{socket.gethostname()}-{os.getpid()}"
-    name = re.sub(r"[^A-Za-z0-9_-]+", "-", raw).strip("-")
-    return name[-64:] or f"labeller-{os.getpid()}"
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
-    p.add_argument("--name", default=None, help="this worker's name, [A-Za-z0-9_-]{1,64} (default: host-pid)")
+    add_common_arguments(p, name_default="host-pid")
     p.add_argument(
         "--inbox",
         type=int,
@@ -726,12 +709,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--window-s", type=float, default=DEFAULT_WINDOW_S, help=f"seconds they are kept (default {DEFAULT_WINDOW_S:g})"
-    )
-    p.add_argument(
-        "--status-period",
-        type=float,
-        default=None,
-        help="seconds between status messages (default: the rig's publish.status_period_s)",
     )
 
 
@@ -756,13 +733,12 @@ def add_command(sub: Subcommands) -> None:
 
 
 def settings_from(args: argparse.Namespace, cfg: RigConfig) -> WorkerSettings:
-    period = args.status_period if args.status_period is not None else cfg.publish.status_period_s
     return WorkerSettings(
-        name=args.name or default_name(),
+        name=args.name or default_name("labeller"),
         inbox=args.inbox,
         window=args.window,
         window_s=args.window_s,
-        status_period_s=period,
+        status_period_s=status_period(args, cfg),
     )
 
 

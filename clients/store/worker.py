@@ -52,12 +52,12 @@ from collections import Counter, OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, TypeVar
+from typing import Any, Literal, TypeVar
 
 import zenoh
 
 from luvd import __version__, protocol
-from luvd.bus import Bus, Inbox, Message, client_config, reaching
+from luvd.bus import Bus, Inbox, Message
 from luvd.commands import Subcommands
 from luvd.config import RigConfig, ZenohConfig, load_rig
 from luvd.dataset import (
@@ -69,8 +69,9 @@ from luvd.dataset import (
 )
 from luvd.dataset.records import Draft
 from luvd.errors import LuvdError
-from luvd.runtime.tasks import cancel_all, run_until_signalled, until_stopped
+from luvd.runtime.tasks import cancel_all, run_until_signalled
 
+from ..worker import Worker, add_common_arguments, status_period
 from .admission import FETCH_TRIES, GapTracker, Gate
 
 log = logging.getLogger(__name__)
@@ -227,8 +228,17 @@ class Counters:
     recovered: int = 0
 
 
-class StoreWorker:
-    """One storage writer of one rig; :meth:`run` serves until ``stop`` is set."""
+class StoreWorker(Worker[StoreSettings]):
+    """One storage writer of one rig; :meth:`run` serves until ``stop`` is set.
+
+    It reports while it waits for a dataset the storage refuses; on stop it
+    writes what is queued (within ``drain_s``) and leaves the rest in the
+    publishers' retention.
+    """
+
+    kind = KIND
+    error = StoreError
+    initial_state = "starting"
 
     def __init__(
         self,
@@ -236,14 +246,9 @@ class StoreWorker:
         settings: StoreSettings,
         zenoh_cfg: ZenohConfig | None = None,
     ) -> None:
-        self.cfg = cfg
-        self.rig = cfg.rig
-        self.settings = settings
-        self.name = settings.name
+        super().__init__(cfg, settings, zenoh_cfg)
         self.out = settings.out.resolve()
-        self.zenoh_cfg = zenoh_cfg or client_config(cfg.zenoh)
         self.counters = Counters()
-        self.state = "starting"
         self.disk = "ok"
         self.last_error: str | None = None
         self._queue: asyncio.Queue[Message] = asyncio.Queue()
@@ -255,49 +260,45 @@ class StoreWorker:
         self._idle.set()
         self._in_hand = 0
         self._freed = asyncio.Event()  # set when a slot was freed
-        self._t0 = time.monotonic()
+        self._work_task: asyncio.Task[None] | None = None
+        self._watch_task: asyncio.Task[None] | None = None
 
     # -- lifecycle -----------------------------------------------------------
 
-    async def run(self, stop: asyncio.Event) -> None:
-        """Serve until ``stop`` is set, then write what is queued (within ``drain_s``) and leave."""
-        self._t0 = time.monotonic()
-        loop = asyncio.get_running_loop()
-        async with contextlib.AsyncExitStack() as stack:
-            bus = await stack.enter_async_context(reaching(self.zenoh_cfg))
-            reporter = asyncio.create_task(self._report(bus), name="status")
-            stack.push_async_callback(cancel_all, [reporter])
-            dataset = await self._open(stop)
-            if dataset is None:
-                return  # stopped before the dataset could be opened
-            stack.push_async_callback(asyncio.to_thread, dataset.close)
-            sink = Sink(self.rig, dataset)
-            self._gaps.present = await asyncio.to_thread(_all_seqs, dataset)
-            self._gate = gate = Gate(loop, self.settings.queue, self.settings.wait_s, self._accept, self._defer)
-            stack.callback(gate.close)
-            daemon = bus.subscribe(protocol.status_key(self.rig), capacity=1, policy="ring")
-            # Labels first: a pair's labels should not wait for the pair's history.
-            bus.advanced_subscriber(protocol.labels_selector(self.rig), gate.offer, history=True)
-            bus.advanced_subscriber(protocol.pairs_selector(self.rig), gate.offer, history=True)
-            bus.liveliness_token(protocol.worker_token_key(self.rig, KIND, self.name))
-            self.state, self.disk = "running", "ok"
-            log.info(
-                "store %r on rig %r writing %s (%d pairs there already)",
-                self.name,
-                self.rig,
-                self.out,
-                len(self._gaps.present),
-            )
-            work = asyncio.create_task(self._write(sink), name="write")
-            watch = asyncio.create_task(self._watch(bus, daemon), name="gaps")
-            stack.push_async_callback(cancel_all, [work, watch])
-            await until_stopped(stop, [work, watch, reporter], error=StoreError, what="store")
-            self.state = "stopping"
-            gate.close()
-            await cancel_all([watch])
-            await self._drain(work)
-            with contextlib.suppress(zenoh.ZError):
-                await self._publish_status(bus)
+    async def start(
+        self, bus: Bus, stack: contextlib.AsyncExitStack, stop: asyncio.Event
+    ) -> list[asyncio.Task[Any]] | None:
+        dataset = await self._open(stop)
+        if dataset is None:
+            return None  # stopped before the dataset could be opened
+        stack.push_async_callback(asyncio.to_thread, dataset.close)
+        sink = Sink(self.rig, dataset)
+        self._gaps.present = await asyncio.to_thread(_all_seqs, dataset)
+        gate = Gate(asyncio.get_running_loop(), self.settings.queue, self.settings.wait_s, self._accept, self._defer)
+        self._gate = gate
+        stack.callback(gate.close)
+        daemon = bus.subscribe(protocol.status_key(self.rig), capacity=1, policy="ring")
+        # Labels first: a pair's labels should not wait for the pair's history.
+        bus.advanced_subscriber(protocol.labels_selector(self.rig), gate.offer, history=True)
+        bus.advanced_subscriber(protocol.pairs_selector(self.rig), gate.offer, history=True)
+        self.declare_token(bus)
+        self.state, self.disk = "running", "ok"
+        log.info(
+            "store %r on rig %r writing %s (%d pairs there already)",
+            self.name,
+            self.rig,
+            self.out,
+            len(self._gaps.present),
+        )
+        self._work_task = asyncio.create_task(self._write(sink), name="write")
+        self._watch_task = asyncio.create_task(self._watch(bus, daemon), name="gaps")
+        return [self._work_task, self._watch_task]
+
+    async def finish(self, tasks: list[asyncio.Task[Any]]) -> None:
+        assert self._gate is not None and self._work_task is not None and self._watch_task is not None
+        self._gate.close()
+        await cancel_all([self._watch_task])
+        await self._drain(self._work_task)
 
     async def _open(self, stop: asyncio.Event) -> DatasetWriter | None:
         """Open (or resume) the dataset, retrying while the storage refuses."""
@@ -518,14 +519,6 @@ class StoreWorker:
 
     # -- status --------------------------------------------------------------
 
-    async def _report(self, bus: Bus) -> None:
-        while True:
-            await self._publish_status(bus)
-            await asyncio.sleep(self.settings.status_period_s)  # the publication period
-
-    async def _publish_status(self, bus: Bus) -> None:
-        await bus.put_control(protocol.worker_status_key(self.rig, KIND, self.name), self.status().encode())
-
     def status(self) -> protocol.StoreStatus:
         c = self.counters
         return protocol.StoreStatus(
@@ -534,7 +527,7 @@ class StoreWorker:
             version=__version__,
             state=self.state,
             t=time.time(),
-            uptime_s=time.monotonic() - self._t0,
+            uptime_s=self.uptime_s(),
             out=str(self.out),
             disk=self.disk,
             last_error=self.last_error,
@@ -597,9 +590,8 @@ def _spans(seqs: list[int]) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=Path, help="rig TOML file (default: the embedded simulated rig)")
+    add_common_arguments(p, name_default="store")
     p.add_argument("--out", type=Path, required=True, help="the dataset directory (created, or resumed)")
-    p.add_argument("--name", default="store", help="this writer's name, [A-Za-z0-9_-]{1,64} (default: store)")
     p.add_argument(
         "--queue",
         type=int,
@@ -618,12 +610,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=DEFAULT_RETRY_S,
         help=f"seconds between retries while the disk refuses writes (default {DEFAULT_RETRY_S:g})",
     )
-    p.add_argument(
-        "--status-period",
-        type=float,
-        default=None,
-        help="seconds between status messages (default: the rig's publish.status_period_s)",
-    )
 
 
 def add_command(sub: Subcommands) -> None:
@@ -634,9 +620,13 @@ def add_command(sub: Subcommands) -> None:
 
 
 def settings_from(args: argparse.Namespace, cfg: RigConfig) -> StoreSettings:
-    period = args.status_period if args.status_period is not None else cfg.publish.status_period_s
     return StoreSettings(
-        out=args.out, name=args.name, queue=args.queue, wait_s=args.wait, retry_s=args.retry, status_period_s=period
+        out=args.out,
+        name=args.name or "store",
+        queue=args.queue,
+        wait_s=args.wait,
+        retry_s=args.retry,
+        status_period_s=status_period(args, cfg),
     )
 
 
