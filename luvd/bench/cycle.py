@@ -46,7 +46,7 @@ from luvd.programs import program_attr
 from luvd.runtime.tasks import terminate
 from luvd.sim.harness import SimRig, free_port
 
-#: The simulated hardware the bench is defined on (the issue's settings).
+#: The simulated hardware the bench's targets were set on.
 BENCH_SIM: dict[str, Any] = {
     "fps": 30.0,
     "exposure_delay_frames": 2,
@@ -59,7 +59,7 @@ BENCH_SIM: dict[str, Any] = {
     "uv_gain": 20.0,
 }
 
-#: The original code's schedule (FACTS.md): std exposure 100 / gain 20 then
+#: The original LUV code's schedule: std exposure 100 / gain 20 then
 #: 0.7 s; per UV exposure 0.3 s before and 0.2 s after the grab.
 ORIGINAL_STD_WAIT_S = 0.7
 ORIGINAL_UV_WAIT_S = (0.3, 0.2)

@@ -234,7 +234,7 @@ def measure_fps(model: Model, image: np.ndarray, *, repeats: int = REPEATS) -> d
 
 
 def targets(result: dict[str, Any]) -> dict[str, bool]:
-    """The issue's target, and that the ring keeps latency bounded under overload."""
+    """The target, and that the ring keeps latency bounded under overload."""
     overload = result["overload"]
     return {
         f"fps_640x360 >= {TARGET_FPS:g}": result["fps_640x360"] >= TARGET_FPS,

@@ -37,7 +37,7 @@ from __future__ import annotations
 import platform
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -52,7 +52,7 @@ from luvd.config import LabelConfig, LeakModel, RigConfig, load_rig
 from luvd.labelling import Labeller
 from luvd.labelling.evaluate import render_uv
 from luvd.labelling.hdr import Fuser
-from luvd.scenes import generate_scene
+from luvd.scenes import generate_scene, render
 
 PAPER_MS = 178.0
 SIZES = {"720p": (1280, 720), "2k": (2208, 1242)}
@@ -60,7 +60,7 @@ SIZES = {"720p": (1280, 720), "2k": (2208, 1242)}
 TARGET_MS = {"720p": 4.0, "2k": 12.0}
 #: Labelling may cost at most this multiple of its primitive floor.
 FLOOR_RATIO = 1.3
-#: The three classes the labelling issue's targets were set for (the sim's
+#: The three classes the labelling targets were set for (the sim's
 #: before its towel was painted all over): timed for the targets when the rig
 #: has them all; every class of the rig is timed as well (``*_all``).
 TARGET_CLASSES = ("towel_corner", "cable", "needle")
@@ -183,11 +183,43 @@ def measure_hard(*, repeats: int, width: int = 1280, height: int = 720) -> dict[
 
 
 def _hdr() -> dict[str, Any]:
-    try:
-        from luvd.labelling.hdr import bench_hdr
-    except ImportError:
-        return {}
     return {k: round(v, 3) for k, v in bench_hdr().items()}
+
+
+def bench_hdr(
+    width: int = 1280,
+    height: int = 720,
+    exposures: Sequence[float] = (1.0, 0.8, 0.6, 0.4, 0.2),
+    repeats: int = 10,
+) -> dict[str, float]:
+    """Median milliseconds per fused set: ``{"hdr_best_ms", "hdr_mertens_ms"}``.
+
+    On a simulated HDR mixed scene (wide paint glow range) at 1280x720, five
+    exposures, OpenCV on one thread as in the daemon (the caller's thread
+    count is restored afterwards). Each method reuses its :class:`Fuser`, as
+    a labeller does, so the figures are steady-state.
+    """
+    scene = generate_scene("mixed", 0, width, height, glow_range=(0.8, 5.0))
+    rng = np.random.default_rng(0)
+    images = [
+        render(scene, white=0.0, uv=1.0, ambient=0.02, exposure=e, gain=1.0, noise=2.0, rng=rng) for e in exposures
+    ]
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return {f"hdr_{m}_ms": _median_ms(Fuser(m), images, exposures, repeats) for m in ("best", "mertens")}
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _median_ms(fuser: Fuser, images: Sequence[np.ndarray], exposures: Sequence[float], repeats: int) -> float:
+    fuser.fuse(images, exposures)  # warm-up: buffers, the Mertens object
+    times = []
+    for _ in range(max(repeats, 1)):
+        t0 = time.perf_counter()
+        fuser.fuse(images, exposures)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
 
 
 def target_config(cfg: RigConfig) -> RigConfig:

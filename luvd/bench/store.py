@@ -416,7 +416,7 @@ async def run_store_bench(*, pairs: int, runs: int, as_json: bool, out: Path, di
 
 
 def targets(result: dict[str, Any]) -> dict[str, bool]:
-    """The issue's targets. Memory is bounded when, while the second half of
+    """The targets. Memory is bounded when, while the second half of
     the pairs comes in, the writer's peak grows by less than its own queue's
     worth (allocator slack); unbounded, it would grow by all of them."""
 

@@ -35,8 +35,9 @@ from luvd.bench.report import report
 from luvd.learn.losses import bce_dice_loss
 from luvd.learn.model import Model, bf16_supported, fast_cpu
 
-#: ../shared/FACTS.md: a batch of 8 at 256² with bf16 + channels_last on this CPU.
-FACTS_S_PER_STEP = 0.42
+#: The reference step of the original recipe: a batch of 8 at 256² with bf16 and
+#: channels_last, on a CPU with AMX (JSON field ``reference.facts_s_per_step``).
+REFERENCE_S_PER_STEP = 0.42
 
 
 def make_step(
@@ -150,10 +151,10 @@ def run_train_bench(
         figures = measure(batch=batch, size=size, base=base, depth=depth, steps=steps, warmup=warmup)
     finally:
         torch.set_num_threads(threads_before)
-    result = {**figures, "machine": info, "reference": {"facts_s_per_step": FACTS_S_PER_STEP}}
+    result = {**figures, "machine": info, "reference": {"facts_s_per_step": REFERENCE_S_PER_STEP}}
     if (batch, size, base, depth) == (8, 256, 16, 4):
         result["targets"] = {
-            f"s_per_step <= 1.25 x {FACTS_S_PER_STEP}": figures["s_per_step"] <= 1.25 * FACTS_S_PER_STEP
+            f"s_per_step <= 1.25 x {REFERENCE_S_PER_STEP}": figures["s_per_step"] <= 1.25 * REFERENCE_S_PER_STEP
         }
     return report(
         result,

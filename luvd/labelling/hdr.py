@@ -18,13 +18,12 @@ code) and fuses them. Three methods, picked by ``labels.hdr``:
     A few cheap full-frame passes, several times faster than Mertens.
 
 All of it is vectorised OpenCV; callers that own the process keep OpenCV to
-one thread (``cv2.setNumThreads(1)``), as :func:`bench_hdr` does.
+one thread (``cv2.setNumThreads(1)``), as the labeller and ``luvd bench label`` do.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -32,7 +31,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-__all__ = ["METHODS", "SATURATED_AT", "Fuser", "Over", "bench_hdr", "fuse"]
+__all__ = ["METHODS", "SATURATED_AT", "Fuser", "Over", "fuse"]
 
 Method = Literal["first", "mertens", "best"]
 METHODS: tuple[str, ...] = ("first", "mertens", "best")
@@ -42,7 +41,7 @@ METHODS: tuple[str, ...] = ("first", "mertens", "best")
 #: down by a few levels, and a value that close to the rail is unreliable.
 SATURATED_AT = 250
 
-#: The original LUV code's Mertens weights (FACTS.md): saturation 1,
+#: The original LUV code's Mertens weights: saturation 1,
 #: exposure 2, contrast 0.1. OpenCV's argument order is (contrast, saturation,
 #: exposure).
 MERTENS_WEIGHTS = {"contrast_weight": 0.1, "saturation_weight": 1.0, "exposure_weight": 2.0}
@@ -242,41 +241,3 @@ def _check(images: Sequence[np.ndarray], exposures: Sequence[float]) -> None:
                 f"fuse: images[{i}] is {img.shape[1]}x{img.shape[0]}, images[0] is {ref.shape[1]}x{ref.shape[0]};"
                 " every exposure of a set must have the same size"
             )
-
-
-def bench_hdr(
-    width: int = 1280,
-    height: int = 720,
-    exposures: Sequence[float] = (1.0, 0.8, 0.6, 0.4, 0.2),
-    repeats: int = 10,
-) -> dict[str, float]:
-    """Median milliseconds per fused set: ``{"hdr_best_ms", "hdr_mertens_ms"}``.
-
-    On a simulated HDR mixed scene (wide paint glow range) at 1280x720, five
-    exposures, OpenCV on one thread as in the daemon (the caller's thread
-    count is restored afterwards). Each method reuses its :class:`Fuser`, as
-    a labeller does, so the figures are steady-state.
-    """
-    from luvd.scenes import generate_scene, render
-
-    scene = generate_scene("mixed", 0, width, height, glow_range=(0.8, 5.0))
-    rng = np.random.default_rng(0)
-    images = [
-        render(scene, white=0.0, uv=1.0, ambient=0.02, exposure=e, gain=1.0, noise=2.0, rng=rng) for e in exposures
-    ]
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        return {f"hdr_{m}_ms": _median_ms(Fuser(m), images, exposures, repeats) for m in ("best", "mertens")}
-    finally:
-        cv2.setNumThreads(threads)
-
-
-def _median_ms(fuser: Fuser, images: Sequence[np.ndarray], exposures: Sequence[float], repeats: int) -> float:
-    fuser.fuse(images, exposures)  # warm-up: buffers, the Mertens object
-    times = []
-    for _ in range(max(repeats, 1)):
-        t0 = time.perf_counter()
-        fuser.fuse(images, exposures)
-        times.append((time.perf_counter() - t0) * 1e3)
-    return float(np.median(times))

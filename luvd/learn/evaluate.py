@@ -63,7 +63,7 @@ __all__ = [
     "run",
 ]
 
-#: The issue's targets for a model trained from 500 simulated pairs: (class, minimum micro IoU).
+#: The targets for a model trained from 500 simulated pairs: (class, minimum micro IoU).
 #: Towels are judged on the whole painted cloth; its corner dots, a keypoint
 #: class, are judged by keypoint error (``kp_err_px``), which has no target.
 TARGETS: Final[dict[str, tuple[str, float]]] = {

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-from luvd.bench.label import TARGET_CLASSES, target_config
+import math
+
+import cv2
+
+from luvd.bench.label import TARGET_CLASSES, bench_hdr, target_config
 from luvd.config import load_rig
 
 
@@ -17,3 +21,17 @@ def test_the_targets_are_timed_on_the_issues_three_classes_and_every_class_besid
         update={"labels": rig.labels.model_copy(update={"classes": {"cable": rig.labels.classes["cable"]}})}
     )
     assert target_config(other) is other
+
+
+def test_bench_hdr_times_both_methods_and_restores_opencv_threads():
+    """How much faster ``best`` is lives in the bench's figures; here only
+    that it measures both methods and leaves OpenCV as it found it."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        t = bench_hdr(320, 180, repeats=2)
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(before)
+    assert set(t) == {"hdr_best_ms", "hdr_mertens_ms"}
+    assert all(math.isfinite(v) and v > 0 for v in t.values())

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from functools import cache
 
 import cv2
@@ -11,7 +10,7 @@ import pytest
 
 from luvd.config import load_rig
 from luvd.labelling.evaluate import DEFAULT_EXPOSURES, HDR_GLOW_RANGE, hdr_comparison
-from luvd.labelling.hdr import MERTENS_WEIGHTS, SATURATED_AT, Fuser, bench_hdr, fuse
+from luvd.labelling.hdr import MERTENS_WEIGHTS, SATURATED_AT, Fuser, fuse
 from luvd.scenes import TASKS, generate_scene, render
 
 EXPOSURES = list(DEFAULT_EXPOSURES)
@@ -187,20 +186,3 @@ def test_fusion_beats_single_exposures_over_many_scenes():
     assert r["best_mean"] > max(r["single_mean"])  # no one exposure suits these scenes
     assert r["best_mean"] > r["single_mean"][0] + 0.05
     assert r["mertens_mean"] > r["single_mean"][0] + 0.02
-
-
-# --------------------------------------------------------------------------- bench
-
-
-def test_bench_hdr_times_both_methods_and_restores_opencv_threads():
-    """How much faster ``best`` is lives in ``luvd bench label``; here only
-    that the bench measures both methods and leaves OpenCV as it found it."""
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(2)
-    try:
-        t = bench_hdr(320, 180, repeats=2)
-        assert cv2.getNumThreads() == 2
-    finally:
-        cv2.setNumThreads(before)
-    assert set(t) == {"hdr_best_ms", "hdr_mertens_ms"}
-    assert all(math.isfinite(v) and v > 0 for v in t.values())
