@@ -27,12 +27,13 @@ import zenoh
 
 from luvd import __version__, protocol
 from luvd.bus import Bus, RetainingPublisher
+from luvd.capture.calibration import Calibration
 from luvd.capture.drivers import make_camera, make_lights
 from luvd.capture.feed import CameraFeed
 from luvd.capture.lighting import LightController
 from luvd.capture.photometry import Look
 from luvd.capture.scheduler import Scheduler, Ticket
-from luvd.capture.sequencer import Calibration, Cycle, Sequencer
+from luvd.capture.sequencer import Cycle, Sequencer
 from luvd.config import PublishConfig, RigConfig
 from luvd.errors import (
     CameraUnavailable,

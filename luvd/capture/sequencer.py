@@ -3,13 +3,9 @@ exposure, verified, from every camera involved.
 
 Nothing here sleeps to let things settle. Each step sends its command and
 then reads frames until their statistics and timestamps show the command
-took effect, bounded by ``settle_timeout_s``:
-
-- a frame is used only if its exposure *started* after the command that it
-  depends on (buffered frames are skipped by timestamp);
-- light has settled when two consecutive frames agree in brightness;
-- an exposure has taken effect when the frame's brightness relative to the
-  settled UV frame matches the ratio measured at start-up.
+took effect, bounded by ``settle_timeout_s`` (:mod:`.settling`); an exposure
+has taken effect when the frame's brightness relative to the settled UV
+frame matches the ratio measured at start-up (:mod:`.calibration`).
 
 Speed comes from pipelining exposures: once UV has settled, the next
 exposure is sent while the current one is still being exposed, so each UV
@@ -35,14 +31,17 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import AsyncGenerator, Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from contextlib import aclosing
 from dataclasses import dataclass, field
 from typing import TypeVar
 
+from luvd.capture import calibration
+from luvd.capture.calibration import Calibration
 from luvd.capture.feed import CameraFeed, ExposureChange
 from luvd.capture.lighting import LightController
 from luvd.capture.photometry import Look, glowing, motion, ratio
+from luvd.capture.settling import Settling, frames
 from luvd.config import CameraConfig, CaptureConfig
 from luvd.errors import CameraUnavailable, LightingNotVerified, SceneMoved
 
@@ -52,28 +51,6 @@ T = TypeVar("T")
 
 #: Slack on top of the longest relay latency seen, for plug jitter.
 LATENCY_MARGIN_S = 0.010
-#: Frames past its deadline that a settling loop still waits for the next
-#: frame: a live camera delivers one by then, so a loop that runs out of time
-#: reports its own reason (LightingNotVerified), not a camera that is fine.
-DEADLINE_FRAMES = 2
-
-
-@dataclass(frozen=True)
-class Calibration:
-    """What one camera sees under each lighting, measured at start-up.
-
-    Levels are thumbnail means at the std settings. Gains are brightness
-    ratios to those settings, per UV exposure; they describe the sensor, not
-    the scene, so they hold when the robots change what is on the table.
-    """
-
-    white: float
-    dark: float
-    uv: float
-    white_gain: tuple[float, ...]  # under white: level at uv exposure i / level at std
-    uv_gain: tuple[float, ...]  # under UV: level at uv exposure i / level at uv exposure 0
-    uv_std_gain: float  # under UV: level at std settings / level at uv exposure 0
-    delay_frames: int
 
 
 @dataclass
@@ -121,6 +98,7 @@ class Sequencer:
         self.cameras = cameras
         self.cfg = capture
         self.verify = capture.verify
+        self.settling = Settling(feeds, cameras, capture.verify)
         self.calibration: dict[str, Calibration] = {}
         #: Longest time seen from a light command to the first frame fully
         #: under the new light (relay latency, LED ramp and up to one frame).
@@ -152,93 +130,20 @@ class Sequencer:
 
     # ----------------------------------------------------------- calibration
     async def calibrate(self) -> None:
-        """Measure white, dark and UV levels and exposure ratios for every camera.
-
-        UV is on for a few hundred milliseconds here, within ``max_uv_s``.
-        """
+        """Measure every camera's levels and exposure ratios (:mod:`.calibration`), then go idle."""
         names = [n for n, f in self.feeds.items() if f.ok]
         if not names:
             raise CameraUnavailable("no camera is available to calibrate")
-        timeout = self.cfg.settle_timeout_s
         try:
-            # Frames from before a switch agree with each other too, and a
-            # relay may take many frames to act. So when white was off, the
-            # white level must differ from what the camera saw before it,
-            # measured at the same settings.
-            before = await asyncio.gather(*(self._settle_at(n, self._std(n), 0.0, timeout) for n in names))
-            was_white = await self.lights.white_is_on()
-            t = await self.lights.to_white()
-            std_looks = await asyncio.gather(
-                *(
-                    self._settle_at(n, self._std(n), t, timeout, unlike=None if was_white else before[k])
-                    for k, n in enumerate(names)
-                )
-            )
-            white_gain: dict[str, list[float]] = {n: [] for n in names}
-            delay: dict[str, int] = {}
-            for i in range(self._max_exposures(names)):
-                # From the std frame on, not from the switch: a setting the
-                # camera already has is "settled" by any two agreeing frames.
-                looks = await asyncio.gather(
-                    *(
-                        self._settle_at(n, self._uv_setting(n, i), std_looks[k].t_start, timeout, learn=delay)
-                        for k, n in enumerate(names)
-                        if i < len(self._uv_settings(n))
-                    )
-                )
-                for n, lk in zip([n for n in names if i < len(self._uv_settings(n))], looks):
-                    white_gain[n].append(ratio(std_looks[names.index(n)], lk))
-            # A relay closes tens of milliseconds after its command, so the
-            # first frames after it can still agree on the old light: each
-            # level must differ from the one before the switch.
-            t = await self.lights.to_off()
-            dark = await asyncio.gather(
-                *(self._settle_at(n, self._std(n), t, timeout, unlike=std_looks[k]) for k, n in enumerate(names))
-            )
-            self._learn_latency(t, dark)
-            t = await self.lights.to_uv()
-            uv0 = await asyncio.gather(
-                *(self._settle_at(n, self._uv_setting(n, 0), t, timeout, unlike=dark[k]) for k, n in enumerate(names))
-            )
-            self._learn_latency(t, uv0)
-            uv_gain: dict[str, list[float]] = {n: [1.0] for n in names}
-            for i in range(1, self._max_exposures(names)):
-                has = [n for n in names if i < len(self._uv_settings(n))]
-                looks = await asyncio.gather(
-                    *(self._settle_at(n, self._uv_setting(n, i), uv0[names.index(n)].t_start, timeout) for n in has)
-                )
-                for n, lk in zip(has, looks):
-                    uv_gain[n].append(ratio(uv0[names.index(n)], lk))
-            uv_std = await asyncio.gather(
-                *(self._settle_at(n, self._std(n), uv0[k].t_start, timeout) for k, n in enumerate(names))
-            )
+            measured, latency = await calibration.measure(self.lights, self.settling, names, self.cfg.settle_timeout_s)
         finally:
             await self.lights.safe()
+        self.latency_bound = max(self.latency_bound, latency)
         await self.to_idle()
-        for k, n in enumerate(names):
-            cal = Calibration(
-                white=std_looks[k].level,
-                dark=dark[k].level,
-                uv=uv0[k].level,
-                white_gain=tuple(white_gain[n]),
-                uv_gain=tuple(uv_gain[n]),
-                uv_std_gain=ratio(uv0[k], uv_std[k]),
-                delay_frames=delay.get(n, self.feeds[n].delay_frames),
-            )
+        for n, cal in measured.items():
             self.calibration[n] = cal
             self.feeds[n].delay_frames = cal.delay_frames
-            log.info(
-                "camera %r calibrated: white %.1f, UV %.1f, dark %.1f, exposure delay %d frames",
-                n,
-                cal.white,
-                cal.uv,
-                cal.dark,
-                cal.delay_frames,
-            )
-            if cal.uv >= self.verify.uv_max_white_ratio * cal.white * cal.white_gain[0]:
-                log.warning("camera %r: UV frames are nearly as bright as white ones; check the white plug", n)
-            if cal.uv < self.verify.uv_min_dark_ratio * cal.dark * cal.white_gain[0]:
-                log.warning("camera %r: UV frames are barely brighter than darkness; check the UV plug", n)
+            calibration.report(n, cal, self.verify)
 
     def _learn_latency(self, t_cmd: float, looks: Sequence[Look]) -> None:
         for item in looks:
@@ -248,84 +153,6 @@ class Sequencer:
         """Frames starting from this time cannot hold light from UV we switched off."""
         off = self.lights.uv_off_at
         return 0.0 if off is None else off + self.latency_bound + LATENCY_MARGIN_S
-
-    def _max_exposures(self, names: Sequence[str]) -> int:
-        return max(len(self._uv_settings(n)) for n in names)
-
-    def _std(self, name: str) -> tuple[float, float]:
-        cam = self.cameras[name]
-        return (cam.std_exposure, cam.std_gain)
-
-    def _uv_settings(self, name: str) -> list[tuple[float, float]]:
-        cam = self.cameras[name]
-        return [(e, cam.uv_gain) for e in cam.uv_exposures]
-
-    def _uv_setting(self, name: str, i: int) -> tuple[float, float]:
-        return self._uv_settings(name)[i]
-
-    async def _settle_at(
-        self,
-        name: str,
-        setting: tuple[float, float],
-        t_light: float,
-        timeout: float,
-        *,
-        learn: dict[str, int] | None = None,
-        unlike: Look | None = None,
-    ) -> Look:
-        """Set ``setting`` if needed and return the first frame confirmed stable.
-
-        With ``unlike``, frames as bright as it (the light before a switch)
-        do not count: the switch has not shown yet.
-        """
-        feed = self.feeds[name]
-        after = t_light
-        if feed.settings != setting:
-            before = feed.latest
-            change = await feed.set_exposure(*setting)
-            after = max(after, change.t_effect - feed.period / 2)
-            if learn is not None and name not in learn and before is not None:
-                measured = await self._learn_delay(feed, before, change.t_sent, timeout)
-                if measured is not None:
-                    learn[name] = measured
-        return await self._settled(feed, after, timeout, unlike=unlike)
-
-    async def _learn_delay(self, feed: CameraFeed, before: Look, t_sent: float, timeout: float) -> int | None:
-        """Frames between a setting and the first frame that shows it.
-
-        ``None`` when a frame went missing on the way (a busy machine can
-        make the driver drop one): then the count would be too high, and the
-        next exposure change measures again.
-        """
-        start = feed.frame_start_at(t_sent)
-        item = await feed.next(after=start - feed.period / 2, timeout=timeout)
-        deadline = time.monotonic() + timeout
-        while abs(ratio(before, item) - 1.0) <= self.verify.settle_tolerance:
-            if time.monotonic() > deadline:
-                return None
-            prev = item
-            item = await feed.next(after=item.t_start + feed.period / 2, timeout=timeout)
-            if item.frame.index != prev.frame.index + 1:
-                return None
-        return max(1, round((item.t_start - start) / feed.period))
-
-    async def _settled(self, feed: CameraFeed, after: float, timeout: float, *, unlike: Look | None = None) -> Look:
-        """The second of the first two agreeing frames at or after ``after``.
-
-        The second, because the first of a pair that agrees within the
-        tolerance may still have caught the last per cent of a lamp's ramp.
-        With ``unlike``, a pair that also agrees with it does not count.
-        """
-        tol = self.verify.settle_tolerance
-        prev: Look | None = None
-        failure = f"camera {feed.name!r}: light or exposure did not settle within {timeout:.2f} s"
-        async with aclosing(_frames(feed, after, timeout, lambda _: failure)) as frames:
-            async for cur in frames:
-                settled = prev is not None and abs(ratio(prev, cur) - 1.0) <= tol
-                if settled and (unlike is None or abs(ratio(unlike, cur) - 1.0) > tol):
-                    return cur
-                prev = cur
-        raise AssertionError("unreachable: _frames ends by raising")
 
     # --------------------------------------------------------------- capture
     async def capture(
@@ -349,7 +176,9 @@ class Sequencer:
             raise CameraUnavailable(f"camera(s) {', '.join(map(repr, missing))} unavailable")
         toggles0 = self.lights.toggles
         t_start = time.monotonic()
-        uv_first = self.lights.state == "uv" and all(self.feeds[c].settings == self._uv_setting(c, 0) for c in cameras)
+        uv_first = self.lights.state == "uv" and all(
+            self.feeds[c].settings == self.settling.uv_setting(c, 0) for c in cameras
+        )
         try:
             async with asyncio.timeout_at(_loop_time(deadline)):
                 if uv_first:
@@ -388,7 +217,7 @@ class Sequencer:
         # latency hides the exposure's.
         t_uv_cmd, changes = await asyncio.gather(
             self.lights.to_uv(),
-            asyncio.gather(*(self.feeds[c].set_exposure(*self._uv_setting(c, 0)) for c in cameras)),
+            asyncio.gather(*(self.feeds[c].set_exposure(*self.settling.uv_setting(c, 0)) for c in cameras)),
         )
         series = await self._read_back_during(
             asyncio.gather(
@@ -418,7 +247,7 @@ class Sequencer:
         t_uv = time.monotonic()
         t_white, _ = await asyncio.gather(
             self.lights.to_white(),
-            asyncio.gather(*(self.feeds[c].set_exposure(*self._std(c)) for c in cameras)),
+            asyncio.gather(*(self.feeds[c].set_exposure(*self.settling.std(c)) for c in cameras)),
         )
         stds = await self._read_back_during(asyncio.gather(*(self._settled_std(c, t_white, timeout) for c in cameras)))
         t_std = time.monotonic()
@@ -457,7 +286,7 @@ class Sequencer:
         usable_from = max(self.lights.since, feed.effective_since, self.uv_free_from())
         after = max(after, usable_from)
         prev = feed.before(after)
-        if prev is not None and (prev.t_start < usable_from or feed.settings != self._std(name)):
+        if prev is not None and (prev.t_start < usable_from or feed.settings != self.settling.std(name)):
             prev = None
 
         def failure(cur: Look) -> str:
@@ -466,14 +295,14 @@ class Sequencer:
                 f"(last level {cur.level:.1f}, calibrated white {cal.white:.1f})"
             )
 
-        async with aclosing(_frames(feed, after, timeout, failure)) as frames:
-            async for cur in frames:
+        async with aclosing(frames(feed, after, timeout, failure)) as looks:
+            async for cur in looks:
                 if prev is not None and prev.level >= floor and abs(ratio(prev, cur) - 1.0) <= tol:
                     # The later of two agreeing frames: the earlier may still
                     # have caught the end of a lamp's ramp.
                     return cur
                 prev = cur
-        raise AssertionError("unreachable: _frames ends by raising")
+        raise AssertionError("unreachable: frames() ends by raising")
 
     async def _uv_series(
         self, name: str, t_cmd: float, t_effect: float, *, std: Look | None
@@ -492,7 +321,7 @@ class Sequencer:
         """
         feed = self.feeds[name]
         cal = self.calibration[name]
-        settings = self._uv_settings(name)
+        settings = self.settling.uv_settings(name)
         timeout = self.cfg.settle_timeout_s
         tol = self.verify.settle_tolerance
         half = feed.period / 2
@@ -509,8 +338,8 @@ class Sequencer:
             )
 
         bridge: list[Look] = []
-        async with aclosing(_frames(feed, usable if std is None else std.t_start + half, timeout, failure)) as frames:
-            async for first in frames:
+        async with aclosing(frames(feed, usable if std is None else std.t_start + half, timeout, failure)) as looks:
+            async for first in looks:
                 if first.t_start >= usable and self._uv_lit(name, first, 0, std):
                     break
                 if std is not None:
@@ -625,11 +454,11 @@ class Sequencer:
         """
         feed = self.feeds[name]
         cal = self.calibration[name]
-        settings = self._uv_settings(name)
+        settings = self.settling.uv_settings(name)
         half = feed.period / 2
         timeout = self.cfg.settle_timeout_s
         log.info("camera %r: exposure pipeline slipped; taking the series one exposure at a time", name)
-        uv0 = await self._settle_at(name, settings[0], time.monotonic(), timeout)
+        uv0 = await self.settling.settle_at(name, settings[0], time.monotonic(), timeout)
         results: dict[int, Look] = {0: uv0}
         for idx in [*range(1, len(settings)), 0]:
             ch = await feed.set_exposure(*settings[idx])
@@ -674,8 +503,8 @@ class Sequencer:
             )
 
         prev: Look | None = None
-        async with aclosing(_frames(feed, max(t_white, feed.effective_since - half), timeout, failure)) as frames:
-            async for item in frames:
+        async with aclosing(frames(feed, max(t_white, feed.effective_since - half), timeout, failure)) as looks:
+            async for item in looks:
                 gain = ratio(std, item, ignore=glow)
                 steady = prev is not None and gain >= lit_gain and abs(ratio(prev, item, ignore=glow) - 1.0) <= tol
                 # UV still on (a slow UV relay) makes the paint brighter than the rest: wait until it is gone.
@@ -692,7 +521,7 @@ class Sequencer:
                         )
                     return score
                 prev = item
-        raise AssertionError("unreachable: _frames ends by raising")
+        raise AssertionError("unreachable: frames() ends by raising")
 
     def _uv_lit(self, name: str, item: Look, idx: int, std: Look | None) -> bool:
         cal = self.calibration[name]
@@ -714,32 +543,12 @@ class Sequencer:
             camera=name,
             std=std,
             uv=uv,
-            exposures=self._uv_settings(name),
-            std_settings=self._std(name),
+            exposures=self.settling.uv_settings(name),
+            std_settings=self.settling.std(name),
             white_ratio=std.level / cal.white,
             uv_ratio=uv[0].level / (std.level * cal.white_gain[0]),
             motion=score,
         )
-
-
-async def _frames(
-    feed: CameraFeed, after: float, timeout: float, failure: Callable[[Look], str]
-) -> AsyncGenerator[Look, None]:
-    """Each new frame starting at or after ``after``, until ``timeout`` has passed.
-
-    Then it raises ``LightingNotVerified(failure(last frame))``: every
-    closed-loop wait here ends either with the frame it wanted or with the
-    reason it never came. Past the deadline it still waits a couple of frame
-    periods for a frame, so that a live camera gets its turn to speak.
-    """
-    deadline = time.monotonic() + timeout
-    item = await feed.next(after=after, timeout=timeout)
-    while True:
-        yield item
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            raise LightingNotVerified(failure(item))
-        item = await feed.next(after=item.t_start + feed.period / 2, timeout=remaining + DEADLINE_FRAMES * feed.period)
 
 
 def _raise_readback_failure(readback: asyncio.Task[None], exc: Exception) -> None:
