@@ -19,7 +19,6 @@ import time
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Any, Self
 
 import zenoh
@@ -28,6 +27,7 @@ from luvd import protocol
 from luvd.bus import Bus, zenoh_config
 from luvd.config import ZenohConfig
 from luvd.errors import RigUnreachable
+from luvd.runtime.resource import AsyncResource
 
 #: Extra time the query waits beyond the request's deadline, so that the
 #: daemon's own DEADLINE_EXCEEDED answer arrives instead of a bare timeout.
@@ -102,7 +102,7 @@ def _is_daemon_answer(reply: zenoh.Reply) -> bool:
     return reply.ok is not None or (reply.err is not None and reply.err.payload.to_bytes() != b"Timeout")
 
 
-class RigClient:
+class RigClient(AsyncResource):
     """Async client. Opens its own Zenoh session unless handed a :class:`Bus`."""
 
     def __init__(self, rig: str, zenoh_cfg: ZenohConfig | None = None, *, bus: Bus | None = None) -> None:
@@ -110,17 +110,11 @@ class RigClient:
         self._own = bus is None
         self._bus = bus if bus is not None else Bus(zenoh_cfg or ZenohConfig())
 
-    async def __aenter__(self) -> Self:
+    async def open(self) -> None:
         if self._own:
-            await self._bus.__aenter__()
-        return self
+            await self._bus.open()
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    async def close(self) -> None:
         if self._own:
             await self._bus.close()
 

@@ -20,14 +20,14 @@ import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
-from types import TracebackType
-from typing import Any, Generic, Literal, Self, TypeVar
+from typing import Any, Generic, Literal, TypeVar
 
 import zenoh
 import zenoh.ext
 
 from luvd.config import ZenohConfig
 from luvd.errors import RigUnreachable
+from luvd.runtime.resource import AsyncResource
 
 log = logging.getLogger(__name__)
 
@@ -245,7 +245,7 @@ class Inbox(Generic[T]):
         return await self.get()
 
 
-class Bus:
+class Bus(AsyncResource):
     """One Zenoh session, opened and closed as an async context manager.
 
     A session with Python-callback subscribers that is never closed hangs the
@@ -266,7 +266,7 @@ class Bus:
             raise RuntimeError("the bus is not open")
         return self._session
 
-    async def __aenter__(self) -> Self:
+    async def open(self) -> None:
         self._loop = asyncio.get_running_loop()
         try:
             self._session = await asyncio.to_thread(zenoh.open, zenoh_config(self.cfg))
@@ -277,15 +277,6 @@ class Bus:
                     f"nothing answers at {where}: is the luvd daemon (or the Zenoh router) running and reachable? ({exc})"
                 ) from None
             raise
-        return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.close()
 
     async def close(self) -> None:
         for inbox in self._inboxes:

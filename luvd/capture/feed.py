@@ -16,12 +16,11 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import TracebackType
-from typing import Self
 
 from luvd.cameras.base import Camera
 from luvd.capture.photometry import Look, look
 from luvd.errors import CameraUnavailable
+from luvd.runtime.resource import AsyncResource
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +35,7 @@ class ExposureChange:
     t_effect: float
 
 
-class CameraFeed:
+class CameraFeed(AsyncResource):
     """Owns one camera while the daemon runs."""
 
     def __init__(
@@ -81,21 +80,15 @@ class CameraFeed:
         """Call ``fn`` (on the event loop, cheaply) for every new frame."""
         self._listeners.append(fn)
 
-    async def __aenter__(self) -> Self:
+    async def open(self) -> None:
         try:
             await self.camera.open()
         except CameraUnavailable as exc:
             self.error = str(exc)
             log.warning("%s; retrying in the background", exc)
         self._task = asyncio.create_task(self._read(), name=f"feed-{self.name}")
-        return self
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    async def close(self) -> None:
         task, self._task = self._task, None
         if task is not None:
             task.cancel()

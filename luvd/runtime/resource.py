@@ -1,4 +1,4 @@
-"""The shape every hardware resource shares: open, close, and ``async with``."""
+"""The shape every resource shares, hardware or session: open, close, and ``async with``."""
 
 from __future__ import annotations
 

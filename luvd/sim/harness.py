@@ -20,8 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Literal, Self
+from typing import Any, Literal
 
 import tomli_w
 
@@ -29,6 +28,7 @@ from luvd import protocol
 from luvd.bus import Bus, client_config, reaching
 from luvd.config import RigConfig, load_rig, validate
 from luvd.errors import LuvdError, RigUnreachable
+from luvd.runtime.resource import AsyncResource
 from luvd.runtime.tasks import terminate
 from luvd.sim.plug import SimPlug
 
@@ -95,7 +95,7 @@ def write_rig(cfg: RigConfig, path: Path) -> Path:
     return path
 
 
-class SimRig:
+class SimRig(AsyncResource):
     """Plugs, world and (optionally) a daemon for one simulated rig."""
 
     def __init__(
@@ -127,7 +127,7 @@ class SimRig:
         self._stop = asyncio.Event()
         self._log: Any = None
 
-    async def __aenter__(self) -> Self:
+    async def open(self) -> None:
         try:
             await self.start_plugs()
             if self.mode != "none":
@@ -135,15 +135,6 @@ class SimRig:
         except BaseException:
             await self.close()
             raise
-        return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.close()
 
     async def start_plugs(self) -> None:
         sim = self.cfg.sim

@@ -33,9 +33,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Literal, Self, TypeAlias
+from typing import Any, Literal, TypeAlias
 
+from luvd.runtime.resource import AsyncResource
 from luvd.sim.world import LampWriter, default_world_dir, lamp_file
 
 log = logging.getLogger(__name__)
@@ -166,7 +166,7 @@ _WRITES = frozenset(
 )
 
 
-class SimPlug:
+class SimPlug(AsyncResource):
     """One simulated plug: relay, countdown rules, lamp, faults.
 
     Rules and the lamp belong to the plug, not to a connection, so they keep
@@ -340,16 +340,10 @@ class SimPlug:
         if previous != mode:
             log.info("sim plug %s: fault %s -> %s", self.alias, previous, mode)
 
-    async def __aenter__(self) -> Self:
+    async def open(self) -> None:
         await self.start()
-        return self
 
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    async def close(self) -> None:
         await self.stop()
 
     # -- listening ----------------------------------------------------------
