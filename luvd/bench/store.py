@@ -2,7 +2,7 @@
 
 The bench plays the daemon and a labeller, as the store's tests do: it
 listens where the daemon would, publishes pairs through the daemon's own
-:class:`~luvd.capture.daemon.PairOutlet` (advanced publishers, retention, congestion
+:class:`~luvd.capture.outlets.PairOutlet` (advanced publishers, retention, congestion
 control BLOCK) with the daemon's status beside them, and publishes each
 pair's labels as a labeller does. The storage writer is a real ``luvd
 store`` process. A pair is what the simulated rig captures, at 1280x720: a
@@ -50,7 +50,7 @@ from luvd.bench import BenchError
 from luvd.bench.cycle import BENCH_SIM, bench_rig, measure_throughput
 from luvd.bench.report import report
 from luvd.bus import Bus, Inbox, Message, RetainingPublisher
-from luvd.capture.daemon import PairOutlet
+from luvd.capture.outlets import PairOutlet
 from luvd.config import RigConfig
 from luvd.dataset import layout
 from luvd.dataset.files import commit_files

@@ -506,7 +506,7 @@ def test_a_jump_in_seq_the_inbox_did_not_cause_is_a_gap_to_fetch(tmp_path: Path)
 async def test_pairs_that_went_by_while_the_link_was_down_are_fetched_and_labelled(tmp_path: Path) -> None:
     """Daemon side and worker both dial a router; a pair published while it is down is caught up."""
     from luvd.bus import client_config
-    from luvd.capture.daemon import PairOutlet
+    from luvd.capture.outlets import PairOutlet
     from luvd.config import ZenohConfig
     from luvd.runtime.tasks import terminate
     from luvd.sim.harness import free_port, wait_for_port

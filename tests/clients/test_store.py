@@ -4,7 +4,7 @@ Everything is real: Zenoh sessions on loopback, the real DatasetWriter on a
 real filesystem (a 4 MiB tmpfs for the full disk: root only, skipped with
 the reason otherwise), writers as their own processes where they must be
 killed or measured (``luvd store``). Most tests play the daemon themselves: a session listening where the daemon would, publishing
-pairs through the daemon's own :class:`~luvd.capture.daemon.PairOutlet` (the
+pairs through the daemon's own :class:`~luvd.capture.outlets.PairOutlet` (the
 advanced publishers and their retention window) and labels through a
 retaining publisher like the labeller's, and publishing the daemon's status
 with its retention figures.
@@ -45,7 +45,7 @@ from luvd_clients.store import (
 
 from luvd import __version__, protocol
 from luvd.bus import Bus, RetainingPublisher, client_config
-from luvd.capture.daemon import PairOutlet
+from luvd.capture.outlets import PairOutlet
 from luvd.config import RigConfig
 from luvd.dataset import open_dataset
 from luvd.dataset.index import read_index

@@ -140,7 +140,7 @@ def uv_switched_on_since(rig: Rig, t: float) -> list[float]:
 def scene_moved_attempts(caplog: pytest.LogCaptureFixture) -> list[str]:
     """The daemon's log of attempts that failed SCENE_MOVED (retried ones included)."""
     return [
-        r.getMessage() for r in caplog.records if r.name == "luvd.capture.daemon" and "SCENE_MOVED" in r.getMessage()
+        r.getMessage() for r in caplog.records if r.name == "luvd.capture.attempts" and "SCENE_MOVED" in r.getMessage()
     ]
 
 
@@ -287,7 +287,7 @@ async def test_a_uv_plug_that_ignores_commands_gets_lighting_not_verified_and_no
 
 
 async def test_motion_during_capture_is_caught_or_retried_cleanly(caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.INFO, logger="luvd.capture.daemon")
+    caplog.set_level(logging.INFO, logger="luvd.capture.attempts")
     async with sim_rig(capture={"max_attempts": 2}, cameras={"cam0": {"sim": {"motion_during_capture": 1.0}}}) as rig:
         pairs = rig.pairs()
         audit = LightingAudit(rig.sim.cfg, rig.sim.world_dir)
@@ -313,7 +313,7 @@ async def test_motion_during_capture_is_caught_or_retried_cleanly(caplog: pytest
 
 
 async def test_a_still_scene_never_counts_as_moved(caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.INFO, logger="luvd.capture.daemon")
+    caplog.set_level(logging.INFO, logger="luvd.capture.attempts")
     async with sim_rig(capture={"max_attempts": 2}, cameras={"cam0": {"sim": {"motion_during_capture": 0.0}}}) as rig:
         for _ in range(6):
             await rig.robot.capture("r1", timeout=CAPTURE_DEADLINE_S)
@@ -323,7 +323,7 @@ async def test_a_still_scene_never_counts_as_moved(caplog: pytest.LogCaptureFixt
 async def test_a_robot_that_moves_the_scene_before_each_request_gets_clean_pairs(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
-    caplog.set_level(logging.INFO, logger="luvd.capture.daemon")
+    caplog.set_level(logging.INFO, logger="luvd.capture.attempts")
     async with sim_rig() as rig:
         pairs = rig.pairs()
         offset = time.time() - time.monotonic()
