@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -798,16 +798,16 @@ def test_pair_with_a_different_image_does_not_compare_equal() -> None:
 
 
 def test_coalesced_pairs_encode_each_shot_once(monkeypatch: pytest.MonkeyPatch) -> None:
-    from luvd import protocol
+    from luvd.protocol import images as image_module
 
     calls: list[str] = []
-    real = protocol.encode_image
+    real = image_module.encode_image
 
     def counting(array: np.ndarray, enc: str) -> dict[str, Any]:
         calls.append(enc)
         return real(array, enc)
 
-    monkeypatch.setattr(protocol, "encode_image", counting)
+    monkeypatch.setattr(image_module, "encode_image", counting)
     pair = make_pair()
     twin = PairMessage(
         **{
@@ -858,7 +858,7 @@ def test_numpy_scalars_are_encoded_as_floats() -> None:
 def test_messages_with_images_compare_by_identity() -> None:
     pair = make_pair()
     assert pair == pair and pair != make_pair()  # noqa: PLR0124 - reflexivity is what is tested
-    assert pair != dataclasses.replace(pair)  # same fields, another message
+    assert pair != msgspec.structs.replace(pair)  # same fields, another message
     assert make_shot() != make_shot()
     assert make_live() != make_live()  # a field-wise == would raise on the arrays
 

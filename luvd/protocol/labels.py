@@ -1,0 +1,174 @@
+"""Labels (labeller workers -> storage, viewers): every class's mask on every camera of one pair."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, ClassVar, Final, Literal, Self, get_args
+
+import msgspec
+import numpy as np
+
+from . import images
+from .codec import (
+    CameraName,
+    Checked,
+    ClassName,
+    Codec,
+    Count,
+    Fraction,
+    NonEmpty,
+    NonNegative,
+    Part,
+    Point,
+    ProtocolError,
+    Shape2,
+    WorkerName,
+    got,
+    worded,
+)
+from .images import WireImage
+from .names import label_key
+from .pairs import PairHeader
+
+#: What one labelled class is: a segmentation mask, or keypoints at the
+#: centroids of its blobs (with the mask of those blobs).
+LabelKind = Literal["mask", "keypoints"]
+LABEL_KINDS: Final = get_args(LabelKind)
+#: How a pair's UV exposures were fused into the image the thresholds saw.
+HdrMethod = Literal["best", "mertens", "first"]
+HDR_METHODS: Final = get_args(HdrMethod)
+
+
+class MaskPart(Part, frozen=True, kw_only=True, eq=False):
+    """A class's mask on one image, as labels and predictions carry it.
+
+    ``mask_png`` is an 8-bit greyscale PNG of 0 and 255 at ``shape``:
+    lossless, a storage writer saves it as it came, and a decoder checks its
+    header against ``shape`` but leaves the pixels compressed until
+    :meth:`mask`. ``area`` counts its 255 pixels; ``keypoints`` are ``(x, y)``
+    in pixels. On the wire the PNG and its shape travel as one image map,
+    ``mask``, so the subclasses decode themselves (``_Wire``, ``_from_wire``).
+    """
+
+    _Wire: ClassVar[type[Checked]]
+
+    shape: Shape2
+    mask_png: bytes
+    area: Count
+    keypoints: tuple[Point, ...] = ()
+
+    def _check(self) -> None:
+        (h, w), png = self.shape, self.mask_png
+        images.check_mask_png(png, self.shape, "field 'mask'")
+        if self.area > h * w:
+            raise ProtocolError(f"field 'area' must be an int from 0 to {h * w} (pixels), {got(self.area)}")
+        for i, point in enumerate(self.keypoints):
+            for axis, value, side in zip("xy", point, (w, h), strict=True):
+                if not 0.0 <= value <= side:
+                    raise ProtocolError(
+                        f"field 'keypoints'[{i}] {axis} must be a finite float between 0.0 and {float(side)}, {got(value)}"
+                    )
+
+    @classmethod
+    def from_mask(cls, mask: np.ndarray, **fields: Any) -> Self:
+        """Build from a 0/255 ``uint8`` mask, PNG-encoding it (OpenCV defaults); ``area`` defaults to its count."""
+        shape, png = images.mask_png(mask)
+        fields.setdefault("area", int(np.count_nonzero(mask)))
+        return cls(shape=shape, mask_png=png, **fields)
+
+    def mask(self) -> np.ndarray:
+        """The mask, decompressed and checked: ``uint8``, ``shape``, only 0 and 255."""
+        return images.mask_pixels(self.mask_png, self.shape)
+
+    def to_map(self, enc: str = "raw") -> dict[str, Any]:
+        fields = super().to_map(enc)
+        fields["mask"] = {"enc": "png", "shape": list(self.shape), "dtype": "uint8", "data": self.mask_png}
+        return {key: fields[key] for key in self._Wire.__struct_fields__}
+
+    @classmethod
+    def _from_wire(cls, wire: Checked, path: str) -> Self:
+        shape, png = images.mask_from_wire(wire.mask, f"{path}.mask")  # type: ignore[attr-defined]
+        fields = {key: getattr(wire, key) for key in wire.__struct_fields__ if key != "mask"}
+        return cls(shape=shape, mask_png=png, **fields)
+
+
+class _ClassWire(Checked, frozen=True, kw_only=True):
+    kind: str
+    mask: WireImage
+    area: int
+    bbox: list[int] | None = None
+    keypoints: list[Point]
+    contrast: float
+    saturated: float
+    count_ok: bool | None = None
+
+
+class ClassLabels(MaskPart, frozen=True, kw_only=True, eq=False):
+    """One class's labels on one camera's image (see :class:`MaskPart` and docs/protocol.md, Label message).
+
+    ``bbox`` is ``None`` exactly when ``area`` is 0, and keypoints belong to
+    ``kind == "keypoints"`` only.
+    """
+
+    _Wire = _ClassWire
+
+    kind: LabelKind
+    bbox: Annotated[tuple[int, int, int, int], worded("{field} must be [x, y, w, h] (4 ints) or nil, {got}")] | None
+    contrast: NonNegative = 1.0
+    saturated: Fraction = 0.0
+    count_ok: bool | None = None
+
+    def _check(self) -> None:
+        super()._check()
+        (h, w), box = self.shape, self.bbox
+        if box is None and self.area:
+            raise ProtocolError(f"field 'bbox' is nil but 'area' is {self.area}: a non-empty mask has a box")
+        if box is not None:
+            x, y, bw, bh = box
+            if not (0 <= x and 0 <= y and bw >= 1 and bh >= 1 and x + bw <= w and y + bh <= h):
+                raise ProtocolError(f"field 'bbox' {list(box)} does not lie within the {w} x {h} image")
+            if not self.area:
+                raise ProtocolError("field 'bbox' must be nil when 'area' is 0")
+        if self.keypoints and self.kind != "keypoints":
+            raise ProtocolError(f"field 'keypoints' must be empty for a class of kind {self.kind!r}")
+
+
+class CameraLabels(Part, frozen=True, kw_only=True, eq=False):
+    """Every class's labels on one camera of a pair; every class's mask has the camera's ``shape``."""
+
+    shape: Shape2
+    classes: dict[ClassName, ClassLabels]
+    fuse_ms: NonNegative = 0.0
+    label_ms: NonNegative = 0.0
+
+    def _check(self) -> None:
+        for name, labels in self.classes.items():
+            if labels.shape != self.shape:
+                raise ProtocolError(f"class {name!r} has a {labels.shape} mask on a {self.shape} image")
+
+
+class LabelMessage(PairHeader, frozen=True, kw_only=True, eq=False):
+    """The labels of one pair, every camera in one message, at :func:`~luvd.protocol.label_key`.
+
+    ``labeller_version`` and ``threshold_hash`` say which code and which
+    colour rules made the masks, so a dataset can tell labels made with
+    other rules apart; ``hdr`` is the fusion actually applied.
+    """
+
+    worker: WorkerName
+    labeller_version: NonEmpty
+    threshold_hash: NonEmpty
+    hdr: HdrMethod
+    t_labelled: NonNegative
+    label_ms: NonNegative
+    cameras: Annotated[dict[CameraName, CameraLabels], msgspec.Meta(min_length=1)]
+
+    @property
+    def key(self) -> str:
+        return label_key(self.rig, self.robot, self.seq)
+
+    @classmethod
+    def decode(cls, data: bytes) -> Self:
+        return _LABEL.decode(data)  # type: ignore[return-value]
+
+
+_LABEL: Final = Codec(LabelMessage, "label", "label")

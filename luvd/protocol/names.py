@@ -1,0 +1,174 @@
+"""Names and key expressions. Built only from validated names; see docs/protocol.md.
+
+A name holding ``/``, ``*`` or ``$*`` would address other keys or become a
+wildcard, so every key is built here, from names that passed
+:func:`validate_name`, and nowhere else.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Final
+
+from ..errors import InvalidRequest, LuvdError
+from .codec import UINT64_MAX, ProtocolError, check_name, got, show
+
+
+def validate_name(kind: str, value: object) -> str:
+    """Return ``value`` if it is a valid rig, robot or camera name.
+
+    Names become single chunks of key expressions, so they may hold only
+    ``[A-Za-z0-9_-]``, 1 to 64 of them: never ``/`` (another level), ``*``,
+    ``**`` or ``$*`` (wildcards), nor anything that Zenoh would reject.
+    Anything else raises :class:`~luvd.errors.InvalidRequest` naming ``kind``
+    and showing the bad value.
+    """
+    return check_name(kind, value, InvalidRequest)
+
+
+def check_seq(value: object, err: type[LuvdError] = InvalidRequest, where: str = "seq") -> int:
+    if type(value) is not int:
+        raise err(f"{where} must be an int, {got(value)}")
+    if not 0 <= value <= UINT64_MAX:
+        raise err(f"{where} must be between 0 and 2**64-1, got {value}")
+    return value
+
+
+def _rig(rig: str) -> str:
+    return f"luv/{validate_name('rig', rig)}"
+
+
+def _who(robot: str | None) -> str:
+    return "*" if robot is None else validate_name("robot", robot)
+
+
+def capture_key(rig: str) -> str:
+    """The queryable robots send capture requests to (a Zenoh ``get``)."""
+    return f"{_rig(rig)}/capture"
+
+
+def pair_key(rig: str, robot: str, seq: int) -> str:
+    """Where the pair with daemon sequence number ``seq`` is published."""
+    return f"{_rig(rig)}/pair/{validate_name('robot', robot)}/{check_seq(seq)}"
+
+
+def pairs_selector(rig: str, robot: str | None = None) -> str:
+    """Subscribe to every pair of one robot, or of all robots when ``None``."""
+    return f"{_rig(rig)}/pair/{_who(robot)}/*"
+
+
+def live_key(rig: str, camera: str) -> str:
+    """One camera's live stream (white-lit frames only)."""
+    return f"{_rig(rig)}/live/{validate_name('camera', camera)}"
+
+
+def live_selector(rig: str) -> str:
+    """Every camera's live stream."""
+    return f"{_rig(rig)}/live/*"
+
+
+def status_key(rig: str) -> str:
+    """The daemon's periodic :class:`~luvd.protocol.Status`."""
+    return f"{_rig(rig)}/status"
+
+
+def daemon_token_key(rig: str) -> str:
+    """The liveliness token the daemon holds while it serves the rig."""
+    return f"{_rig(rig)}/@daemon"
+
+
+def label_key(rig: str, robot: str, seq: int) -> str:
+    """Where the labeller publishes the labels of pair ``seq``."""
+    return f"{_rig(rig)}/label/{validate_name('robot', robot)}/{check_seq(seq)}"
+
+
+def labels_selector(rig: str, robot: str | None = None) -> str:
+    """Subscribe to the labels of one robot's pairs, or of every robot's when ``None``."""
+    return f"{_rig(rig)}/label/{_who(robot)}/*"
+
+
+def pred_key(rig: str, camera: str) -> str:
+    """Where live inference publishes predictions for one camera."""
+    return f"{_rig(rig)}/pred/{validate_name('camera', camera)}"
+
+
+def pred_selector(rig: str) -> str:
+    """Every camera's predictions (not the quality metrics, which are deeper)."""
+    return f"{_rig(rig)}/pred/*"
+
+
+def pred_quality_key(rig: str, robot: str, seq: int) -> str:
+    """Where live inference publishes its IoU against the labels of pair ``seq``.
+
+    Under ``pred/quality/``, with the pair's robot and seq, so a dashboard
+    subscribes to ``luv/<rig>/pred/quality/**`` and storage can match each
+    metric to its pair by key alone, as for labels.
+    """
+    return f"{_rig(rig)}/pred/quality/{validate_name('robot', robot)}/{check_seq(seq)}"
+
+
+def pred_quality_selector(rig: str, robot: str | None = None) -> str:
+    """The quality metrics of one robot's pairs, or of every robot's when ``None``."""
+    return f"{_rig(rig)}/pred/quality/{_who(robot)}/*"
+
+
+def _worker(kind: str) -> str:
+    return validate_name("worker kind", kind)
+
+
+def worker_token_key(rig: str, kind: str, name: str) -> str:
+    """The liveliness token of one worker (``kind`` e.g. ``labeller``)."""
+    return f"{_rig(rig)}/@worker/{_worker(kind)}/{validate_name('worker', name)}"
+
+
+def worker_tokens_selector(rig: str, kind: str) -> str:
+    """Every liveliness token of one kind of worker: who is alive to share the work."""
+    return f"{_rig(rig)}/@worker/{_worker(kind)}/*"
+
+
+def worker_status_key(rig: str, kind: str, name: str) -> str:
+    """Where one worker publishes its periodic status (a :class:`~luvd.protocol.LabellerStatus` for labellers)."""
+    return f"{_rig(rig)}/worker/{_worker(kind)}/{validate_name('worker', name)}/status"
+
+
+def worker_status_selector(rig: str, kind: str) -> str:
+    """The status of every worker of one kind."""
+    return f"{_rig(rig)}/worker/{_worker(kind)}/*/status"
+
+
+_CHUNK: Final = "([A-Za-z0-9_-]{1,64})"
+_SEQ: Final = "(0|[1-9][0-9]{0,19})"
+_LABEL_KEY_RE: Final = re.compile(f"luv/{_CHUNK}/label/{_CHUNK}/{_SEQ}")
+_PAIR_KEY_RE: Final = re.compile(f"luv/{_CHUNK}/pair/{_CHUNK}/{_SEQ}")
+_WORKER_TOKEN_RE: Final = re.compile(f"luv/{_CHUNK}/@worker/{_CHUNK}/{_CHUNK}")
+
+
+def _parse_seq_key(regex: re.Pattern[str], key: object, what: str) -> tuple[str, str, int]:
+    match = regex.fullmatch(key) if type(key) is str else None
+    if match is None or int(match.group(3)) > UINT64_MAX:
+        raise ProtocolError(f"{show(key)} is not a {what} key (luv/<rig>/{what}/<robot>/<seq>)")
+    return match.group(1), match.group(2), int(match.group(3))
+
+
+def parse_pair_key(key: str) -> tuple[str, str, int]:
+    """``(rig, robot, seq)`` of a pair key, as :func:`pair_key` builds it.
+
+    Subscribers learn which pair a sample is from its key alone, without
+    unpacking megabytes of images. ``seq`` must be written as
+    :func:`pair_key` writes it (no sign, no leading zeros); anything else is
+    a :class:`ProtocolError`.
+    """
+    return _parse_seq_key(_PAIR_KEY_RE, key, "pair")
+
+
+def parse_label_key(key: str) -> tuple[str, str, int]:
+    """``(rig, robot, seq)`` of a label key, as :func:`label_key` builds it."""
+    return _parse_seq_key(_LABEL_KEY_RE, key, "label")
+
+
+def parse_worker_token_key(key: str) -> tuple[str, str, str]:
+    """``(rig, kind, name)`` of a worker's liveliness token key."""
+    match = _WORKER_TOKEN_RE.fullmatch(key) if type(key) is str else None
+    if match is None:
+        raise ProtocolError(f"{show(key)} is not a worker token key (luv/<rig>/@worker/<kind>/<name>)")
+    return match.group(1), match.group(2), match.group(3)
