@@ -1,15 +1,13 @@
-"""What every message shares: its field types, the checks behind them, and the way in and out of msgpack.
+"""What every message shares: its field types, the checks behind them, the way in and out of msgpack.
 
-msgspec parses and type-checks a message in C against the ``Struct`` that
-describes it; what it does not do is here. It checks nothing when a
-message is built in Python, so :class:`Part` compiles each class's
-annotations (``Meta`` ranges and patterns included) into checks that run in
-``__post_init__``, which msgspec also calls after decoding: one set of
-rules for both paths. Its errors name paths like ``$.lights[...]``, so a
-rejected message is walked again by the same checks, for a reason naming
-the field, its key and its value. And it treats a field with a default as
-optional, so a message is decoded through a generated *wire form* in
-which only a field that admits nil (or is marked :data:`ADDED`) may be absent.
+msgspec parses and type-checks in C; the rest is here. It checks nothing
+when a message is built in Python, so :class:`Part` compiles each class's
+annotations (``Meta`` ranges and patterns too) into checks that
+``__post_init__`` runs after building and after decoding alike. Its errors
+name paths like ``$.lights[...]``, so a rejected message is walked again by
+those checks for a reason naming the field, its key and its value. And it
+takes a field with a default for optional, so a message decodes through a
+generated *wire form* where only a field that admits nil (or is :data:`ADDED`) may be absent.
 """
 
 from __future__ import annotations
@@ -20,9 +18,9 @@ import operator
 import re
 import sys
 import types
+import typing
 from collections.abc import Callable
-from typing import Annotated, Any, ClassVar, Final, Generic, Literal, NoReturn, TypeVar, Union, get_args, get_origin
-from typing import get_type_hints as hints
+from typing import Annotated, Any, ClassVar, Final, Literal, Self, TypeVar, get_args, get_origin
 
 import msgpack
 import msgspec
@@ -34,9 +32,8 @@ from ..errors import LuvdError
 PROTOCOL_VERSION: Final = 1
 UINT64_MAX: Final = (1 << 64) - 1
 _INT64_MIN: Final = -(1 << 63)
-#: Nesting depth of ``meta`` (the map itself is depth 1): deep nesting has no use in a label sidecar.
+#: Nesting depth of ``meta`` (the map itself is depth 1), and the largest containers a request may hold.
 MAX_META_DEPTH: Final = 8
-#: The largest msgpack containers a capture request may hold (see docs/protocol.md, Limits).
 MAX_ARRAY_LEN: Final = 4096
 MAX_MAP_LEN: Final = 1024
 MAX_IMAGE_SIDE: Final = 16384
@@ -46,11 +43,7 @@ _NUMBER: Final = (int, float, np.integer, np.floating)
 
 
 class ProtocolError(LuvdError):
-    """A message received from the daemon side does not follow the protocol.
-
-    Clients raise it for malformed replies, pairs, live frames and status
-    messages; it is never sent on the wire (robots get ``INVALID_REQUEST``).
-    """
+    """A message from the daemon side breaks the protocol; never sent on the wire (robots get ``INVALID_REQUEST``)."""
 
     code = "PROTOCOL"
 
@@ -67,12 +60,11 @@ _KINDS.update(dict.fromkeys((msgpack.ExtType, msgpack.Timestamp, msgspec.msgpack
 
 
 def got(value: object) -> str:
-    """The value as a robot author knows it: its msgpack type name and its ``repr``."""
+    """A bad value as a robot author knows it: its msgpack type, then its ``repr``."""
     return f"got {_KINDS.get(type(value), type(value).__name__)} {show(value)}"
 
 
-# fullmatch, never match: with match, "$" would accept a trailing newline.
-_NAME_RE: Final = re.compile(NAME_PATTERN)
+_NAME_RE: Final = re.compile(NAME_PATTERN)  # fullmatch only: with match, "$" would accept a trailing newline
 
 
 def check_name(kind: str, value: object, err: type[Exception], where: str = "") -> str:
@@ -86,35 +78,34 @@ def check_name(kind: str, value: object, err: type[Exception], where: str = "") 
     return value
 
 
-def check_meta(meta: object, err: type[LuvdError], path: str = "meta", depth: int = 1) -> None:
-    """``meta`` is copied into the pair and the dataset sidecar: plain data only.
+def check_meta(meta: Any, err: type[LuvdError], path: str = "meta", depth: int = 1) -> None:
+    """``meta`` goes into the pair and the dataset sidecar: plain data, str keys, no ext, ints of 64 bits.
 
-    Maps need str keys at every level, there is no ext type (a timestamp ext
-    has no meaning to a labeller), ints fit in msgpack's 64 bits, and depth
-    and container sizes stay within what a request's parser takes.
+    Scalars are judged in their container's loop and paths are built only
+    for containers, since a request's ``meta`` is checked on every capture.
     """
     if depth > MAX_META_DEPTH:
         raise err(f"field {path!r} nests deeper than {MAX_META_DEPTH} levels")
-    if type(meta) is dict or type(meta) is list or type(meta) is tuple:  # not isinstance: ExtType is a tuple
-        limit = MAX_MAP_LEN if type(meta) is dict else MAX_ARRAY_LEN
-        if len(meta) > limit:
-            raise err(f"field {path!r} holds {len(meta)} entries; the limit is {limit}")
-        for key, value in meta.items() if type(meta) is dict else enumerate(meta):
-            if type(meta) is dict and type(key) is not str:
-                raise err(f"field {path!r} must have str keys, {got(key)}")
-            check_meta(value, err, f"{path}.{key}" if type(meta) is dict else f"{path}[{key}]", depth + 1)
-    elif type(meta) is int:
-        if not _INT64_MIN <= meta <= UINT64_MAX:
-            raise err(f"field {path!r} holds an int outside msgpack's 64-bit range")
-    elif meta is not None and type(meta) not in (bool, float, str, bytes):
+    if (kind := type(meta)) not in (dict, list, tuple):  # not isinstance: ExtType is a tuple
         raise err(f"field {path!r} must hold only nil, bool, int, float, str, bin, array or map, {got(meta)}")
+    if len(meta) > (limit := MAX_MAP_LEN if kind is dict else MAX_ARRAY_LEN):
+        raise err(f"field {path!r} holds {len(meta)} entries; the limit is {limit}")
+    for key, value in meta.items() if kind is dict else enumerate(meta):
+        if kind is dict and type(key) is not str:
+            raise err(f"field {path!r} must have str keys, {got(key)}")
+        if value is None or type(value) in (bool, float, str, bytes):
+            continue
+        if type(value) is not int:
+            check_meta(value, err, f"{path}.{key}" if kind is dict else f"{path}[{key}]", depth + 1)
+        elif not _INT64_MIN <= value <= UINT64_MAX:
+            raise err(f"field {path!r} holds an int outside msgpack's 64-bit range")
 
 
 # --------------------------------------------------------------------------
 # Field types. ``Meta`` states a rule to msgspec and to the checks below;
-# its ``extra`` words the reason: "name" is the kind of name, "reason" a
-# template for a value out of range, "wire" the struct a value travels as
-# and "from_wire" what turns that back into the value.
+# its ``extra`` words the reason ("name": the kind of name; "reason": a
+# template for a value out of range) or maps a value that travels as a
+# struct ("wire": that struct; "from_wire": what rebuilds the value).
 
 
 def name(kind: str) -> Any:
@@ -123,7 +114,7 @@ def name(kind: str) -> Any:
 
 
 def worded(text: str, **rule: Any) -> msgspec.Meta:
-    """``Meta(**rule)``, whose values out of range get the reason ``text`` (``{field}``, ``{got}``, ``{value}``)."""
+    """``Meta(**rule)`` whose values out of range get the reason ``text`` (with ``{field}``, ``{got}``, ``{value}``)."""
     return msgspec.Meta(**rule, extra={"reason": text})
 
 
@@ -131,20 +122,14 @@ RigName, RobotName, CameraName = name("rig"), name("robot"), name("camera")
 LightName, WorkerName, ClassName = name("light"), name("worker"), name("class")
 Seq = Annotated[int, worded("{field} must be between 0 and 2**64-1, {got}", ge=0)]
 Count = Annotated[int, msgspec.Meta(ge=0)]
-#: At least 1: a limit, or a number of attempts.
 Positive = Annotated[int, msgspec.Meta(ge=1)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0, le=_FLOAT_MAX)]
 Fraction = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 NonEmpty = Annotated[str, msgspec.Meta(min_length=1)]
 PairId = Annotated[str, worded("{field} must be 32 lowercase hex digits, {got}", pattern=r"\A[0-9a-f]{32}\Z")]
 REQUEST_ID_RE: Final = re.compile(r"\A[A-Za-z0-9_.:-]{1,128}\Z")
-RequestId = Annotated[
-    str,
-    worded(
-        "{field} is invalid ({value}): a request id is 1 to 128 characters, each a letter, a digit, '_', '.', ':' or '-'",
-        pattern=REQUEST_ID_RE.pattern,
-    ),
-]
+ID_RULE: Final = "a request id is 1 to 128 characters, each a letter, a digit, '_', '.', ':' or '-'"
+RequestId = Annotated[str, worded("{field} is invalid ({value}): " + ID_RULE, pattern=REQUEST_ID_RE.pattern)]
 Side = Annotated[int, msgspec.Meta(ge=1, le=MAX_IMAGE_SIDE)]
 Shape2 = Annotated[tuple[Side, Side], worded(f"{{field}} must be [h, w] with sides 1 to {MAX_IMAGE_SIDE}, {{got}}")]
 Point = Annotated[tuple[float, float], worded("{field} must be [x, y], {got}")]
@@ -154,8 +139,8 @@ ADDED: Final = msgspec.Meta(extra={"added": True})
 
 # --------------------------------------------------------------------------
 # Checks compiled from annotations: (value, path, local) -> the value as it
-# travels. A type error names ``path``, from the message's root; a value
-# out of range names ``local``, the field as its constructor knows it.
+# travels. A wrong type names ``path``, from the message's root; a value out
+# of range names ``local``, the field as its constructor knows it.
 
 _Check = Callable[[Any, str, str], Any]
 
@@ -168,28 +153,25 @@ class _Bad(Exception):
         self.content = content
 
 
-def _wrong(noun: str, value: object, path: str) -> NoReturn:
-    raise _Bad(
-        f"field {path!r} " + ("must not be nil" if value is None else f"must be {noun}, {got(value)}"), content=False
-    )
+def _wrong(noun: str, value: object, path: str) -> typing.NoReturn:
+    reason = "must not be nil" if value is None else f"must be {noun}, {got(value)}"
+    raise _Bad(f"field {path!r} {reason}", content=False)
 
 
 def _split(tp: Any) -> tuple[Any, dict[str, Any], dict[str, Any]]:
-    """``(type, rule, extra)`` of a possibly ``Annotated`` type, its ``Meta`` merged."""
-    metas = [m for m in get_args(tp)[1:] if isinstance(m, msgspec.Meta)] if get_origin(tp) is Annotated else []
-    rule = {
-        k: getattr(m, k) for m in metas for k in ("ge", "le", "min_length", "max_length") if getattr(m, k) is not None
-    }
+    """``(type, rule, extra)`` of a type, its ``Meta`` merged if it is ``Annotated``."""
+    if get_origin(tp) is not Annotated:
+        return tp, {}, {}
+    metas = [m for m in get_args(tp)[1:] if isinstance(m, msgspec.Meta)]
+    rule = {k: getattr(m, k) for m in metas for k in ("ge", "le", "min_length", "max_length")}
     extra = {k: v for m in metas for k, v in (m.extra or {}).items()}
-    return (get_args(tp)[0] if get_origin(tp) is Annotated else tp), rule, extra
+    return get_args(tp)[0], {k: v for k, v in rule.items() if v is not None}, extra
 
 
 def _rule(tp: Any, wire: bool) -> _Check:
-    """``wire``: check decoded plain data (a part is a map) rather than a value built in Python."""
-    base, rule, extra = _split(tp)
-    if wire and "wire" in extra:
-        base = extra["wire"]
-    check = _base(base, rule, extra, wire)
+    """The check of a field: of decoded plain data if ``wire`` (where a part is a map), else of a built value."""
+    tp, rule, extra = _split(tp)
+    check = _base(extra["wire"] if wire and "wire" in extra else tp, rule, extra, wire)
     if "reason" not in extra:
         return check
 
@@ -204,12 +186,9 @@ def _rule(tp: Any, wire: bool) -> _Check:
     return reworded
 
 
-def _base(tp: Any, rule: dict[str, Any], extra: dict[str, Any], wire: bool) -> _Check:  # noqa: C901 - a case per kind
+def _base(tp: Any, rule: dict[str, Any], extra: dict[str, Any], wire: bool) -> _Check:
     origin, args = get_origin(tp), get_args(tp)
-    lo, hi = rule.get("min_length"), rule.get("max_length")
-    if tp is Any:
-        return lambda value, path, local: value
-    if origin in (Union, types.UnionType):
+    if origin in (typing.Union, types.UnionType):
         members = [a for a in args if a is not type(None)]
         inner = _rule(members[0], wire) if len(members) == 1 else _instance(tuple(members))
         return lambda value, path, local: value if value is None else inner(value, path, local)
@@ -221,42 +200,9 @@ def _base(tp: Any, rule: dict[str, Any], extra: dict[str, Any], wire: bool) -> _
             return value
 
         return literal
-    if origin in (list, tuple):
-        fixed = origin is tuple and args[-1] is not Ellipsis
-        items = [_rule(a, wire) for a in (args if fixed else args[:1])]
-        noun = _split(args[0])[2].get("name", "entry")
-
-        def array(value: Any, path: str, local: str) -> Any:
-            if type(value) is not list and type(value) is not tuple:
-                _wrong("an array", value, path)
-            if fixed and len(value) != len(items):
-                raise _Bad(f"field {local!r} must be an array of {len(items)}, {got(value)}")
-            if lo is not None and len(value) < lo:
-                raise _Bad(f"field {local!r} must hold at least one {noun}")
-            if hi is not None and len(value) > hi:
-                raise _Bad(f"field {local!r} holds at most {hi} entries, got {len(value)}")
-            out = [items[i if fixed else 0](v, f"{path}[{i}]", f"{local}[{i}]") for i, v in enumerate(value)]
-            same = type(value) is origin and all(a is b for a, b in zip(out, value, strict=True))
-            return value if same else origin(out)
-
-        return array
-    if origin is dict:
-        key, item, noun = _rule(args[0], wire), _rule(args[1], wire), _split(args[0])[2].get("name", "entry")
-
-        def mapping(value: Any, path: str, local: str) -> Any:
-            if type(value) is not dict:
-                _wrong("a map", value, path)
-            if lo is not None and len(value) < lo:
-                raise _Bad(f"field {local!r} must hold at least one {noun}")
-            out = {}
-            for k, v in value.items():
-                if type(k) is not str:
-                    raise _Bad(f"field {path!r} must have str map keys, {got(k)}", content=False)
-                out[key(k, path, local)] = item(v, f"{path}.{k}", f"{local}.{k}")
-            return value if all(out[k] is v for k, v in value.items()) else out
-
-        return mapping
-    if isinstance(tp, type) and issubclass(tp, msgspec.Struct) and wire:
+    if origin in (list, tuple, dict):
+        return _container(origin, args, rule, wire)
+    if wire and isinstance(tp, type) and issubclass(tp, msgspec.Struct):
 
         def struct(value: Any, path: str, local: str) -> Any:
             if type(value) is not dict:
@@ -265,16 +211,9 @@ def _base(tp: Any, rule: dict[str, Any], extra: dict[str, Any], wire: bool) -> _
             return value
 
         return struct
-    if tp is int:
-        return _int(rule)
-    if tp is float:
-        return _float(rule)
-    if tp is str:
-        return _str(rule, extra.get("name"))
-    nouns = {bool: "a bool", bytes: "bin"}
-    if tp in nouns:
-        return lambda value, path, local: value if type(value) is tp else _wrong(nouns[tp], value, path)
-    return _instance((tp,))
+    if tp in (int, float, str, bool, bytes):
+        return _scalar(tp, rule, extra.get("name"))
+    return (lambda value, path, local: value) if tp is Any else _instance((tp,))
 
 
 def _instance(classes: tuple[type, ...]) -> _Check:
@@ -287,47 +226,57 @@ def _instance(classes: tuple[type, ...]) -> _Check:
     return check
 
 
-def _int(rule: dict[str, Any]) -> _Check:
-    """Within its bounds, and within msgpack's 64 bits (msgspec decodes no other ints)."""
-    ge, le = rule.get("ge", _INT64_MIN), rule.get("le", UINT64_MAX)
-    words = f">= {ge}" if le == UINT64_MAX else f"from {ge} to {le}"
+def _container(origin: type, args: tuple[Any, ...], rule: dict[str, Any], wire: bool) -> _Check:
+    """A list, tuple or map; one that comes in another container type or with other items leaves as a new one."""
+    fixed = origin is tuple and args[-1] is not Ellipsis
+    items = [_rule(a, wire) for a in (args if fixed or origin is dict else args[:1])]
+    lo, hi, noun = rule.get("min_length"), rule.get("max_length"), _split(args[0])[2].get("name", "entry")
 
     def check(value: Any, path: str, local: str) -> Any:
-        if type(value) is not int:
-            _wrong("an int", value, path)
-        if not ge <= value <= le or not _INT64_MIN <= value <= UINT64_MAX:
-            raise _Bad(f"field {local!r} must be an int {words}, {got(value)}")
-        return value
+        if type(value) not in ((dict,) if origin is dict else (list, tuple)):
+            _wrong("a map" if origin is dict else "an array", value, path)
+        if fixed and len(value) != len(items):
+            raise _Bad(f"field {local!r} must be an array of {len(items)}, {got(value)}")
+        if lo is not None and len(value) < lo:
+            raise _Bad(f"field {local!r} must hold at least one {noun}")
+        if hi is not None and len(value) > hi:
+            raise _Bad(f"field {local!r} holds at most {hi} entries, got {len(value)}")
+        if origin is not dict:
+            out = [items[i if fixed else 0](v, f"{path}[{i}]", f"{local}[{i}]") for i, v in enumerate(value)]
+            return value if type(value) is origin and all(map(operator.is_, out, value)) else origin(out)
+        for k in value:
+            if type(k) is not str:
+                raise _Bad(f"field {path!r} must have str map keys, {got(k)}", content=False)
+            items[0](k, path, local)
+        entries = {k: items[1](v, f"{path}.{k}", f"{local}.{k}") for k, v in value.items()}
+        return value if all(entries[k] is v for k, v in value.items()) else entries
 
     return check
 
 
-def _float(rule: dict[str, Any]) -> _Check:
-    """Any real number passes, and leaves as a float: an int is accepted where a float is meant, as on the wire."""
-    ge, le = rule.get("ge"), rule.get("le", _FLOAT_MAX)
-    words = f"at least {ge}" if le == _FLOAT_MAX else f"between {ge} and {le}"
+def _scalar(tp: type, rule: dict[str, Any], kind: str | None) -> _Check:
+    """An int within msgpack's 64 bits; any real number is a float, and leaves as one (an int too, as on the wire)."""
+    noun = {int: "an int", float: "a float", str: "a str", bool: "a bool", bytes: "bin"}[tp]
+    ge, le, lo, hi = (rule.get(k) for k in ("ge", "le", "min_length", "max_length"))
+    ge, le = (_INT64_MIN if ge is None else ge, le or UINT64_MAX) if tp is int else (ge, le or _FLOAT_MAX)
+    words = {
+        int: f"an int >= {ge}" if le == UINT64_MAX else f"an int from {ge} to {le}",
+        float: f"a finite float at least {ge}" if le == _FLOAT_MAX else f"a finite float between {ge} and {le}",
+        str: "a non-empty str" if hi is None else f"a str of {lo} to {hi} characters",
+    }.get(tp)
 
     def check(value: Any, path: str, local: str) -> Any:
-        if type(value) is bool or not isinstance(value, _NUMBER):
-            _wrong("a float", value, path)
-        value = float(value)
-        if ge is not None and not ge <= value <= le:  # false for nan too
-            raise _Bad(f"field {local!r} must be a finite float {words}, {got(value)}")
-        return value
-
-    return check
-
-
-def _str(rule: dict[str, Any], kind: str | None) -> _Check:
-    lo, hi = rule.get("min_length"), rule.get("max_length")
-    words = "a non-empty str" if hi is None else f"a str of {lo} to {hi} characters"
-
-    def check(value: Any, path: str, local: str) -> Any:
-        if type(value) is not str:
-            _wrong("a str", value, path)
+        if tp is float and type(value) is not bool and isinstance(value, _NUMBER):
+            value = float(value)
+        elif type(value) is not tp:
+            _wrong(noun, value, path)
         if kind is not None:
             check_name(kind, value, _Bad, f"field {local!r}: ")
-        elif (lo is not None and len(value) < lo) or (hi is not None and len(value) > hi):
+        elif (
+            (tp is int and not (ge <= value <= le and _INT64_MIN <= value <= UINT64_MAX))
+            or (tp is float and ge is not None and not ge <= value <= le)  # false for nan too
+            or (tp is str and (len(value) < (lo or 0) or (hi is not None and len(value) > hi)))
+        ):
             raise _Bad(f"field {local!r} must be {words}, {got(value)}")
         return value
 
@@ -347,8 +296,7 @@ def _walk(cls: type[msgspec.Struct], value: dict[Any, Any], path: str, local: st
         if type(key) is not str:
             raise _Bad(f"field {path!r} must have str map keys, {got(key)}", content=False)
     for field in msgspec.structs.fields(cls):
-        key = field.encode_name
-        if key not in value and not _optional(field) and not key.startswith("_"):
+        if (key := field.encode_name) not in value and not _optional(field) and not key.startswith("_"):
             raise _Bad(f"field '{path}.{key}' is missing", content=False)
         if key in value and (value[key] is not None or not _optional(field)):
             checks[field.name](value[key], f"{path}.{key}", f"{local}.{key}" if local else key)
@@ -379,7 +327,8 @@ class Checked(msgspec.Struct, frozen=True, kw_only=True):
 
     def __init_subclass__(cls, **config: Any) -> None:
         super().__init_subclass__(**config)
-        fields = {n: tp for n, tp in hints(cls, include_extras=True).items() if get_origin(tp) is not ClassVar}
+        hints = typing.get_type_hints(cls, include_extras=True)
+        fields = {n: tp for n, tp in hints.items() if get_origin(tp) is not ClassVar}
         cls.__checks__ = tuple((n, _rule(tp, wire=False)) for n, tp in fields.items())
         cls.__wire_checks__ = tuple((n, _rule(tp, wire=True)) for n, tp in fields.items())
 
@@ -390,18 +339,17 @@ class Part(Checked, frozen=True, kw_only=True):
     def __post_init__(self) -> None:
         try:
             for field, check in self.__checks__:
-                value = getattr(self, field)
-                if (checked := check(value, field, field)) is not value:
+                if (checked := check(value := getattr(self, field), field, field)) is not value:
                     msgspec.structs.force_setattr(self, field, checked)
         except _Bad as bad:
             raise ProtocolError(str(bad)) from None
         self._check()
 
     def _check(self) -> None:
-        """The rules that relate fields to each other, which no annotation can state."""
+        """The rules that relate fields to each other, which no annotation states."""
 
     def to_map(self, enc: str = "raw") -> dict[str, Any]:
-        """The wire map as plain Python data; ``enc`` is how images travel (see :func:`~luvd.protocol.encode_image`)."""
+        """The wire map as plain Python data; ``enc`` says how images travel (see :func:`~luvd.protocol.encode_image`)."""
         return {f: _plain(getattr(self, f), enc) for f in self.__struct_fields__ if not f.startswith("_")}
 
 
@@ -410,14 +358,13 @@ def _plain(value: Any, enc: str) -> Any:
         return value.to_map(enc)
     if type(value) is dict:
         return {k: _plain(v, enc) for k, v in value.items()}
-    if type(value) is list or type(value) is tuple:
-        return [_plain(v, enc) for v in value]
-    return value
+    return [_plain(v, enc) for v in value] if type(value) in (list, tuple) else value
 
 
 class Message(Part, frozen=True, kw_only=True):
     """A whole message: its version comes first on the wire."""
 
+    _codec: ClassVar[Any]  # its Codec
     v: int = PROTOCOL_VERSION
 
     def __post_init__(self) -> None:
@@ -428,14 +375,19 @@ class Message(Part, frozen=True, kw_only=True):
     def encode(self, enc: str = "raw") -> bytes:
         return ENCODER.encode(self.to_map(enc))
 
+    @classmethod
+    def decode(cls, data: bytes) -> Self:
+        """One message of this kind, checked as :class:`Codec` does; a defect is a :class:`ProtocolError`."""
+        return cls._codec.decode(data)  # type: ignore[no-any-return]
+
 
 # --------------------------------------------------------------------------
 # Decoding.
 
 ENCODER: Final = msgspec.msgpack.Encoder()
-#: Any msgpack value as Python data, for explaining a rejected message.
 ANY: Final = msgspec.msgpack.Decoder()
 M = TypeVar("M", bound=Part)
+_Convert = Callable[[Any, str, dict[str, Any]], Any]
 
 
 class _Head(msgspec.Struct):
@@ -457,17 +409,21 @@ def check_version(v: object, err: type[LuvdError], what: str) -> None:
         raise err(f"unsupported protocol version v={v} in {what}; this side speaks v{PROTOCOL_VERSION}")
 
 
-class Codec(Generic[M]):
-    """The decoder of one kind of message, made once at import; ``what`` names it in reasons, ``where`` roots paths."""
+class Codec(typing.Generic[M]):
+    """The decoder of one kind of message, made once at import; that class's ``decode`` reads through it.
+
+    ``what`` names the message in reasons, ``where`` roots its field paths.
+    """
 
     def __init__(self, cls: type[M], what: str, where: str) -> None:
         self.cls, self.what, self.where = cls, what, where
+        cls._codec = self  # type: ignore[attr-defined]
         wire, convert = _wire_form(cls)
         self._decoder = msgspec.msgpack.Decoder(wire)
-        self._convert = convert or (lambda value, path, context: value)
+        self._convert: _Convert = convert or (lambda value, path, context: value)
 
     def head(self, data: object) -> _Head:
-        """The message's head, its version checked: the first thing judged, whatever else is wrong."""
+        """The message's head, its version checked: judged first, whatever else is wrong."""
         if not isinstance(data, (bytes, bytearray, memoryview)):
             raise ProtocolError(f"{self.what} must be bytes (msgpack), got {type(data).__name__}")
         head: _Head = self._parse(_HEAD, data)
@@ -475,7 +431,7 @@ class Codec(Generic[M]):
         return head
 
     def decode(self, data: bytes, **context: Any) -> M:
-        """``context`` reaches the ``from_wire`` of each part (``pixels``, for images)."""
+        """``context`` reaches each field's ``from_wire`` (``pixels``, for images)."""
         self.head(data)
         return self._convert(self._parse(self._decoder, data), self.where, context)  # type: ignore[no-any-return]
 
@@ -505,30 +461,29 @@ class Codec(Generic[M]):
         return None
 
 
-_Convert = Callable[[Any, str, dict[str, Any]], Any]
-
-
 def _wire_form(tp: Any) -> tuple[Any, _Convert | None]:
-    """The type msgspec decodes for ``tp``, and what turns its result into a ``tp`` (``None``: nothing to do).
+    """The type msgspec decodes for ``tp``, and what makes a ``tp`` of its result (``None``: nothing to do).
 
-    A field marked with a "wire" struct travels as that struct; a part with
-    a ``_Wire`` struct as that, rebuilt by its ``_from_wire``; any other part
-    as a generated twin in which a field the publisher must send has no default.
+    A field marked with a "wire" struct travels as that; a part with a
+    ``_Wire`` struct as that, rebuilt by its ``_from_wire``; any other part
+    as a generated twin where a field the publisher must send has no default.
     """
-    base, _, extra = _split(tp)
+    extra, origin, args = _split(tp)[2], get_origin(tp), get_args(tp)
     if "wire" in extra:
         return extra["wire"], lambda value, path, ctx: extra["from_wire"](value, path, **ctx)
-    origin, args = get_origin(tp), get_args(tp)
-    if origin in (Annotated, Union, types.UnionType, list, tuple, dict):
+    if origin in (Annotated, typing.Union, types.UnionType, list, tuple, dict):
         forms = [(a, None) if a is Ellipsis or isinstance(a, msgspec.Meta) else _wire_form(a) for a in args]
-        wires = tuple(f for f, _ in forms)
-        if origin is Annotated:
-            return Annotated[wires], forms[0][1]
-        union = origin in (Union, types.UnionType)
-        wire = functools.reduce(operator.or_, wires) if union else origin[wires]
+        wires, union = tuple(f for f, _ in forms), origin in (typing.Union, types.UnionType)
+        wire = (
+            functools.reduce(operator.or_, wires)
+            if union
+            else Annotated[wires]
+            if origin is Annotated
+            else origin[wires]
+        )
         convert = forms[-1][1] if origin is dict else next((c for _, c in forms if c), None)
-        if convert is None:
-            return wire, None
+        if convert is None or origin is Annotated:
+            return wire, convert
         if origin is dict:
             return wire, lambda value, path, ctx: {k: convert(v, f"{path}.{k}", ctx) for k, v in value.items()}
         if union:
@@ -538,28 +493,19 @@ def _wire_form(tp: Any) -> tuple[Any, _Convert | None]:
         return tp, None
     if hasattr(tp, "_Wire"):
         return tp._Wire, lambda value, path, ctx: tp._from_wire(value, path)  # type: ignore[attr-defined]
-    return _twin(tp)
+    hints = typing.get_type_hints(tp, include_extras=True)
+    fields = [(f.name, *_wire_form(hints[f.name]), _optional(f), f.required) for f in msgspec.structs.fields(tp)]
+    fields = [field for field in fields if not field[0].startswith("_")]
+    twin = msgspec.defstruct(
+        f"{tp.__name__}Wire", [(n, w | None, None) if opt else (n, w) for n, w, _, opt, _ in fields], kw_only=True
+    )
 
-
-def _twin(cls: type[Part]) -> tuple[Any, _Convert]:
-    types_of = hints(cls, include_extras=True)
-    fields, converts = [], []
-    for field in msgspec.structs.fields(cls):
-        if field.name.startswith("_"):
-            continue
-        wire, convert = _wire_form(types_of[field.name])
-        optional = _optional(field)
-        fields.append((field.name, wire | None, None) if optional else (field.name, wire))
-        converts.append((field.name, convert, optional and not field.required))
-    twin = msgspec.defstruct(f"{cls.__name__}Wire", fields, kw_only=True, module=cls.__module__)
-
-    def convert(value: Any, path: str, context: dict[str, Any]) -> Any:
+    def build(value: Any, path: str, ctx: dict[str, Any]) -> Any:
         kwargs = {}
-        for field, item, defaulted in converts:
-            wire = getattr(value, field)
-            if wire is None and defaulted:
+        for field, _, convert, optional, required in fields:
+            if (wire := getattr(value, field)) is None and optional and not required:
                 continue  # absent or nil: the field's default
-            kwargs[field] = wire if item is None else item(wire, f"{path}.{field}", context)
-        return cls(**kwargs)
+            kwargs[field] = wire if convert is None else convert(wire, f"{path}.{field}", ctx)
+        return tp(**kwargs)
 
-    return twin, convert
+    return twin, build

@@ -2,30 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Final, Literal, Self, get_args
+from typing import Annotated, Final, Literal, get_args
 
 import msgspec
 
-from .codec import (
-    ADDED,
-    CameraName,
-    Checked,
-    ClassName,
-    Codec,
-    Count,
-    Fraction,
-    Message,
-    NonEmpty,
-    NonNegative,
-    Point,
-    Positive,
-    ProtocolError,
-    RigName,
-    Seq,
-    Shape2,
-    WorkerName,
-    worded,
-)
+from . import codec
 from .images import WireImage
 from .labels import MaskPart
 from .names import pred_key, pred_quality_key
@@ -44,66 +25,58 @@ PRED_TASKS: Final = get_args(PredTask)
 MAX_PRED_KEYPOINTS: Final = 256
 #: ``model`` names the model for humans; ``model_hash`` tells two models apart.
 ModelName = Annotated[str, msgspec.Meta(min_length=1, max_length=256)]
-ModelHash = Annotated[str, worded("{field} must be 16 lowercase hex digits, {got}", pattern=r"\A[0-9a-f]{16}\Z")]
+ModelHash = Annotated[str, codec.worded("{field} must be 16 lowercase hex digits, {got}", pattern=r"\A[0-9a-f]{16}\Z")]
 
 
-class _PredClassWire(Checked, frozen=True, kw_only=True):
+class _PredClassWire(codec.Checked, frozen=True, kw_only=True):
     mask: WireImage
     area: int
     score: float
-    keypoints: Annotated[list[Point], msgspec.Meta(max_length=MAX_PRED_KEYPOINTS)]
+    keypoints: Annotated[list[codec.Point], msgspec.Meta(max_length=MAX_PRED_KEYPOINTS)]
 
 
 class PredClass(MaskPart, frozen=True, kw_only=True, eq=False):
-    """One class's prediction on one frame (see :class:`~luvd.protocol.labels.MaskPart`).
+    """One class on one frame: the probability thresholded into a mask (overlaid as a label's is), and its peaks.
 
-    The mask is the probability thresholded at the message's ``threshold``,
-    so a viewer overlays it as it does a label's. ``score``, the highest
-    probability anywhere in the frame, is a confidence that needs no mask
-    decoding. ``keypoints`` are heatmap peaks, strongest first.
+    ``score``, the highest probability anywhere in the frame, is a confidence that needs no mask decoding.
     """
 
     _Wire = _PredClassWire
 
-    score: Fraction
-    keypoints: Annotated[tuple[Point, ...], msgspec.Meta(max_length=MAX_PRED_KEYPOINTS)] = ()
+    score: codec.Fraction
+    keypoints: Annotated[tuple[codec.Point, ...], msgspec.Meta(max_length=MAX_PRED_KEYPOINTS)] = ()
 
 
-class PredMessage(Message, frozen=True, kw_only=True, eq=False):
-    """A model's prediction on one live frame, at :func:`~luvd.protocol.pred_key` ``(rig, camera)``.
+class PredMessage(codec.Message, frozen=True, kw_only=True, eq=False):
+    """A model's prediction on one live frame, at :func:`~luvd.protocol.pred_key` (see docs/protocol.md, Prediction).
 
-    ``seq`` and ``t`` are the source :class:`~luvd.protocol.LiveFrame`'s, so
-    a viewer lays the masks over the very frame they came from, and
-    ``t_pred - t`` is the latency from exposure to prediction. ``skipped``
-    counts this camera's frames since the previous prediction that were
-    never predicted: the worker always takes the newest frame, and says how
-    many it passed over. ``infer_ms`` is the network alone; ``total_ms``
-    adds decoding the frame and encoding the masks. Every class of the
-    model has an entry.
+    ``seq`` and ``t`` are the frame's, so a viewer lays the masks over the
+    very frame they came from; ``skipped`` counts the frames passed over for
+    a newer one since the previous prediction.
     """
 
-    rig: RigName
-    camera: CameraName
-    seq: Seq
-    t: NonNegative
-    t_pred: NonNegative
-    worker: WorkerName
+    rig: codec.RigName
+    camera: codec.CameraName
+    seq: codec.Seq
+    t: codec.NonNegative
+    t_pred: codec.NonNegative
+    worker: codec.WorkerName
     model: ModelName
     model_hash: ModelHash
     task: PredTask
-    threshold: Fraction
-    shape: Shape2
-    classes: Annotated[dict[ClassName, PredClass], msgspec.Meta(min_length=1)]
-    infer_ms: NonNegative
-    total_ms: NonNegative
-    skipped: Annotated[Count, ADDED] = 0
+    threshold: codec.Fraction
+    shape: codec.Shape2
+    classes: Annotated[dict[codec.ClassName, PredClass], msgspec.Meta(min_length=1)]
+    infer_ms: codec.NonNegative
+    total_ms: codec.NonNegative
+    skipped: Annotated[codec.Count, codec.ADDED] = 0
 
     def _check(self) -> None:
         for name, pred in self.classes.items():
             if pred.shape != self.shape:
-                raise ProtocolError(f"class {name!r} has a {pred.shape} mask on a {self.shape} frame")
+                raise codec.ProtocolError(f"class {name!r} has a {pred.shape} mask on a {self.shape} frame")
             if pred.keypoints and self.task != "keypoints":
-                raise ProtocolError(f"class {name!r} has keypoints, but task {self.task!r} predicts none")
+                raise codec.ProtocolError(f"class {name!r} has keypoints, but task {self.task!r} predicts none")
 
     @property
     def key(self) -> str:
@@ -114,84 +87,59 @@ class PredMessage(Message, frozen=True, kw_only=True, eq=False):
         """From the frame's exposure to this prediction (clocks of two hosts, if two)."""
         return (self.t_pred - self.t) * 1e3
 
-    @classmethod
-    def decode(cls, data: bytes) -> Self:
-        return _PRED.decode(data)  # type: ignore[return-value]
-
 
 class PredQuality(PairHeader, frozen=True, kw_only=True):
-    """How well the deployed model agrees with the fresh UV labels of one pair.
+    """How well the deployed model agrees with the fresh UV labels of one pair (docs/protocol.md, Prediction quality).
 
-    Published by an inference worker at :func:`~luvd.protocol.pred_quality_key`
-    once it has both a pair and its :class:`~luvd.protocol.LabelMessage`
-    (same ``pair_id``): it predicts on each camera's std image and compares
-    the thresholded masks with the label's. ``cameras`` maps camera -> class
-    -> IoU, for the classes both the model and the labels have; an IoU is
-    ``None`` when neither mask has a pixel (nothing to agree on). ``miou``
-    is the mean of the defined IoUs, ``None`` if there is none.
-    ``threshold_hash`` is the label's, so a change of colour rules is told
-    from a change of model.
+    ``cameras`` maps camera -> class -> IoU, ``None`` where neither mask has
+    a pixel (nothing to agree on); ``threshold_hash`` is the label's, so a
+    change of colour rules is told from a change of model.
     """
 
-    worker: WorkerName
+    worker: codec.WorkerName
     model: ModelName
     model_hash: ModelHash
-    threshold: Fraction
-    threshold_hash: NonEmpty
-    t: NonNegative
-    infer_ms: NonNegative
-    cameras: Annotated[dict[CameraName, dict[ClassName, Fraction | None]], msgspec.Meta(min_length=1)]
-    miou: Fraction | None = None
+    threshold: codec.Fraction
+    threshold_hash: codec.NonEmpty
+    t: codec.NonNegative
+    infer_ms: codec.NonNegative
+    cameras: Annotated[dict[codec.CameraName, dict[codec.ClassName, codec.Fraction | None]], msgspec.Meta(min_length=1)]
+    miou: codec.Fraction | None = None
 
     @property
     def key(self) -> str:
         return pred_quality_key(self.rig, self.robot, self.seq)
 
-    @classmethod
-    def decode(cls, data: bytes) -> Self:
-        return _QUALITY.decode(data)  # type: ignore[return-value]
-
 
 class InferStatus(WorkerStatus, frozen=True, kw_only=True):
-    """An inference worker's periodic report, at :func:`~luvd.protocol.worker_status_key` with kind ``infer``.
+    """An inference worker's periodic report; counters run since it started (docs/protocol.md, Inference status).
 
-    Counters run since the worker started. ``frames_received`` live frames
-    reached it; each was predicted (``frames_predicted``), passed over for a
-    newer one (``frames_skipped``: the ring held one frame, and a newer one
-    took its place), ``malformed`` or ``failed``. ``unmatched`` counts pairs
-    and labels that left the worker's small matching window without their
-    partner (no labeller runs, or a label came very late). ``iou`` is the
-    mean IoU per class over the last ``quality_n`` quality measurements (at
-    most ``quality_window``), and ``miou`` their mean: the deployed model's
-    running agreement with the UV labels.
+    ``iou`` is the mean IoU per class over the last ``quality_n`` quality
+    measurements: the deployed model's running agreement with the UV labels.
     """
 
     state: InferState
-    camera: CameraName
+    camera: codec.CameraName
     model: ModelName
     model_hash: ModelHash
     task: PredTask
-    threshold: Fraction
-    frames_received: Count = 0
-    frames_predicted: Count = 0
-    frames_skipped: Count = 0
-    pairs_received: Count = 0
-    labels_received: Count = 0
-    quality_published: Count = 0
-    unmatched: Count = 0
-    malformed: Count = 0
-    failed: Count = 0
-    quality_n: Count = 0
-    last_infer_ms: NonNegative | None = None
-    iou: dict[ClassName, Fraction | None] = {}
-    miou: Fraction | None = None
-    quality_window: Positive = 1
-
-    @classmethod
-    def decode(cls, data: bytes) -> Self:
-        return _INFER.decode(data)  # type: ignore[return-value]
+    threshold: codec.Fraction
+    frames_received: codec.Count = 0
+    frames_predicted: codec.Count = 0
+    frames_skipped: codec.Count = 0
+    pairs_received: codec.Count = 0
+    labels_received: codec.Count = 0
+    quality_published: codec.Count = 0
+    unmatched: codec.Count = 0
+    malformed: codec.Count = 0
+    failed: codec.Count = 0
+    quality_n: codec.Count = 0
+    last_infer_ms: codec.NonNegative | None = None
+    iou: dict[codec.ClassName, codec.Fraction | None] = {}
+    miou: codec.Fraction | None = None
+    quality_window: codec.Positive = 1
 
 
-_PRED: Final = Codec(PredMessage, "prediction", "pred")
-_QUALITY: Final = Codec(PredQuality, "prediction quality", "pred_quality")
-_INFER: Final = Codec(InferStatus, "infer status", "infer_status")
+_PRED: Final = codec.Codec(PredMessage, "prediction", "pred")
+_QUALITY: Final = codec.Codec(PredQuality, "prediction quality", "pred_quality")
+_INFER: Final = codec.Codec(InferStatus, "infer status", "infer_status")

@@ -7,24 +7,7 @@ from typing import Annotated, Any, ClassVar, Final, Literal, Self, get_args
 import msgspec
 import numpy as np
 
-from . import images
-from .codec import (
-    CameraName,
-    Checked,
-    ClassName,
-    Codec,
-    Count,
-    Fraction,
-    NonEmpty,
-    NonNegative,
-    Part,
-    Point,
-    ProtocolError,
-    Shape2,
-    WorkerName,
-    got,
-    worded,
-)
+from . import codec, images
 from .images import WireImage
 from .names import label_key
 from .pairs import PairHeader
@@ -38,7 +21,7 @@ HdrMethod = Literal["best", "mertens", "first"]
 HDR_METHODS: Final = get_args(HdrMethod)
 
 
-class MaskPart(Part, frozen=True, kw_only=True, eq=False):
+class MaskPart(codec.Part, frozen=True, kw_only=True, eq=False):
     """A class's mask on one image, as labels and predictions carry it.
 
     ``mask_png`` is an 8-bit greyscale PNG of 0 and 255 at ``shape``:
@@ -49,23 +32,23 @@ class MaskPart(Part, frozen=True, kw_only=True, eq=False):
     ``mask``, so the subclasses decode themselves (``_Wire``, ``_from_wire``).
     """
 
-    _Wire: ClassVar[type[Checked]]
+    _Wire: ClassVar[type[codec.Checked]]
 
-    shape: Shape2
+    shape: codec.Shape2
     mask_png: bytes
-    area: Count
-    keypoints: tuple[Point, ...] = ()
+    area: codec.Count
+    keypoints: tuple[codec.Point, ...] = ()
 
     def _check(self) -> None:
         (h, w), png = self.shape, self.mask_png
         images.check_mask_png(png, self.shape, "field 'mask'")
         if self.area > h * w:
-            raise ProtocolError(f"field 'area' must be an int from 0 to {h * w} (pixels), {got(self.area)}")
+            raise codec.ProtocolError(f"field 'area' must be an int from 0 to {h * w} (pixels), {codec.got(self.area)}")
         for i, point in enumerate(self.keypoints):
             for axis, value, side in zip("xy", point, (w, h), strict=True):
                 if not 0.0 <= value <= side:
-                    raise ProtocolError(
-                        f"field 'keypoints'[{i}] {axis} must be a finite float between 0.0 and {float(side)}, {got(value)}"
+                    raise codec.ProtocolError(
+                        f"field 'keypoints'[{i}] {axis} must be a finite float between 0.0 and {float(side)}, {codec.got(value)}"
                     )
 
     @classmethod
@@ -85,18 +68,18 @@ class MaskPart(Part, frozen=True, kw_only=True, eq=False):
         return {key: fields[key] for key in self._Wire.__struct_fields__}
 
     @classmethod
-    def _from_wire(cls, wire: Checked, path: str) -> Self:
+    def _from_wire(cls, wire: codec.Checked, path: str) -> Self:
         shape, png = images.mask_from_wire(wire.mask, f"{path}.mask")  # type: ignore[attr-defined]
         fields = {key: getattr(wire, key) for key in wire.__struct_fields__ if key != "mask"}
         return cls(shape=shape, mask_png=png, **fields)
 
 
-class _ClassWire(Checked, frozen=True, kw_only=True):
+class _ClassWire(codec.Checked, frozen=True, kw_only=True):
     kind: str
     mask: WireImage
     area: int
     bbox: list[int] | None = None
-    keypoints: list[Point]
+    keypoints: list[codec.Point]
     contrast: float
     saturated: float
     count_ok: bool | None = None
@@ -112,38 +95,40 @@ class ClassLabels(MaskPart, frozen=True, kw_only=True, eq=False):
     _Wire = _ClassWire
 
     kind: LabelKind
-    bbox: Annotated[tuple[int, int, int, int], worded("{field} must be [x, y, w, h] (4 ints) or nil, {got}")] | None
-    contrast: NonNegative = 1.0
-    saturated: Fraction = 0.0
+    bbox: (
+        Annotated[tuple[int, int, int, int], codec.worded("{field} must be [x, y, w, h] (4 ints) or nil, {got}")] | None
+    )
+    contrast: codec.NonNegative = 1.0
+    saturated: codec.Fraction = 0.0
     count_ok: bool | None = None
 
     def _check(self) -> None:
         super()._check()
         (h, w), box = self.shape, self.bbox
         if box is None and self.area:
-            raise ProtocolError(f"field 'bbox' is nil but 'area' is {self.area}: a non-empty mask has a box")
+            raise codec.ProtocolError(f"field 'bbox' is nil but 'area' is {self.area}: a non-empty mask has a box")
         if box is not None:
             x, y, bw, bh = box
             if not (0 <= x and 0 <= y and bw >= 1 and bh >= 1 and x + bw <= w and y + bh <= h):
-                raise ProtocolError(f"field 'bbox' {list(box)} does not lie within the {w} x {h} image")
+                raise codec.ProtocolError(f"field 'bbox' {list(box)} does not lie within the {w} x {h} image")
             if not self.area:
-                raise ProtocolError("field 'bbox' must be nil when 'area' is 0")
+                raise codec.ProtocolError("field 'bbox' must be nil when 'area' is 0")
         if self.keypoints and self.kind != "keypoints":
-            raise ProtocolError(f"field 'keypoints' must be empty for a class of kind {self.kind!r}")
+            raise codec.ProtocolError(f"field 'keypoints' must be empty for a class of kind {self.kind!r}")
 
 
-class CameraLabels(Part, frozen=True, kw_only=True, eq=False):
+class CameraLabels(codec.Part, frozen=True, kw_only=True, eq=False):
     """Every class's labels on one camera of a pair; every class's mask has the camera's ``shape``."""
 
-    shape: Shape2
-    classes: dict[ClassName, ClassLabels]
-    fuse_ms: NonNegative = 0.0
-    label_ms: NonNegative = 0.0
+    shape: codec.Shape2
+    classes: dict[codec.ClassName, ClassLabels]
+    fuse_ms: codec.NonNegative = 0.0
+    label_ms: codec.NonNegative = 0.0
 
     def _check(self) -> None:
         for name, labels in self.classes.items():
             if labels.shape != self.shape:
-                raise ProtocolError(f"class {name!r} has a {labels.shape} mask on a {self.shape} image")
+                raise codec.ProtocolError(f"class {name!r} has a {labels.shape} mask on a {self.shape} image")
 
 
 class LabelMessage(PairHeader, frozen=True, kw_only=True, eq=False):
@@ -154,21 +139,17 @@ class LabelMessage(PairHeader, frozen=True, kw_only=True, eq=False):
     other rules apart; ``hdr`` is the fusion actually applied.
     """
 
-    worker: WorkerName
-    labeller_version: NonEmpty
-    threshold_hash: NonEmpty
+    worker: codec.WorkerName
+    labeller_version: codec.NonEmpty
+    threshold_hash: codec.NonEmpty
     hdr: HdrMethod
-    t_labelled: NonNegative
-    label_ms: NonNegative
-    cameras: Annotated[dict[CameraName, CameraLabels], msgspec.Meta(min_length=1)]
+    t_labelled: codec.NonNegative
+    label_ms: codec.NonNegative
+    cameras: Annotated[dict[codec.CameraName, CameraLabels], msgspec.Meta(min_length=1)]
 
     @property
     def key(self) -> str:
         return label_key(self.rig, self.robot, self.seq)
 
-    @classmethod
-    def decode(cls, data: bytes) -> Self:
-        return _LABEL.decode(data)  # type: ignore[return-value]
 
-
-_LABEL: Final = Codec(LabelMessage, "label", "label")
+_LABEL: Final = codec.Codec(LabelMessage, "label", "label")

@@ -2,27 +2,26 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Final, Literal, Self
+from typing import Annotated, Any, Final, Literal
 
-from . import images
-from .codec import CameraName, Codec, Message, RigName, Seq, worded
+from . import codec, images
 from .images import ArrayField, check_array
 from .names import live_key
 
 
-class LiveFrame(Message, frozen=True, kw_only=True, eq=False):
+class LiveFrame(codec.Message, frozen=True, kw_only=True, eq=False):
     """A white-lit frame from the idle stream; never a UV frame.
 
     ``seq`` counts this camera's live frames; ``t`` is the exposure start in
     unix seconds; exposure and gain are in the driver's units.
     """
 
-    rig: RigName
-    camera: CameraName
-    seq: Seq
+    rig: codec.RigName
+    camera: codec.CameraName
+    seq: codec.Seq
     t: float
     lighting: Annotated[
-        Literal["white"], worded("{field} must be 'white' (the live stream never carries UV), got {value}")
+        Literal["white"], codec.worded("{field} must be 'white' (the live stream never carries UV), got {value}")
     ] = "white"
     exposure: float
     gain: float
@@ -38,9 +37,5 @@ class LiveFrame(Message, frozen=True, kw_only=True, eq=False):
     def to_map(self, enc: str = "raw") -> dict[str, Any]:
         return super().to_map(enc) | {"image": images.encode_image(self.image, enc)}
 
-    @classmethod
-    def decode(cls, data: bytes) -> Self:
-        return _LIVE.decode(data)  # type: ignore[return-value]
 
-
-_LIVE: Final = Codec(LiveFrame, "live frame", "live")
+_LIVE: Final = codec.Codec(LiveFrame, "live frame", "live")

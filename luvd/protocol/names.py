@@ -1,8 +1,7 @@
-"""Names and key expressions. Built only from validated names; see docs/protocol.md.
+"""Names and key expressions: every key is built here, from names that passed :func:`validate_name`.
 
 A name holding ``/``, ``*`` or ``$*`` would address other keys or become a
-wildcard, so every key is built here, from names that passed
-:func:`validate_name`, and nowhere else.
+wildcard; see docs/protocol.md for the key space.
 """
 
 from __future__ import annotations
@@ -10,27 +9,23 @@ from __future__ import annotations
 import re
 from typing import Final
 
-from ..errors import InvalidRequest, LuvdError
+from ..errors import InvalidRequest
 from .codec import UINT64_MAX, ProtocolError, check_name, got, show
 
 
 def validate_name(kind: str, value: object) -> str:
-    """Return ``value`` if it is a valid rig, robot or camera name.
+    """``value`` if it is a valid rig, robot or camera name: 1 to 64 of ``[A-Za-z0-9_-]``, never a level or wildcard.
 
-    Names become single chunks of key expressions, so they may hold only
-    ``[A-Za-z0-9_-]``, 1 to 64 of them: never ``/`` (another level), ``*``,
-    ``**`` or ``$*`` (wildcards), nor anything that Zenoh would reject.
-    Anything else raises :class:`~luvd.errors.InvalidRequest` naming ``kind``
-    and showing the bad value.
+    Anything else raises :class:`~luvd.errors.InvalidRequest` naming ``kind`` and showing the bad value.
     """
     return check_name(kind, value, InvalidRequest)
 
 
-def check_seq(value: object, err: type[LuvdError] = InvalidRequest, where: str = "seq") -> int:
+def _seq(value: object) -> int:
     if type(value) is not int:
-        raise err(f"{where} must be an int, {got(value)}")
+        raise InvalidRequest(f"seq must be an int, {got(value)}")
     if not 0 <= value <= UINT64_MAX:
-        raise err(f"{where} must be between 0 and 2**64-1, got {value}")
+        raise InvalidRequest(f"seq must be between 0 and 2**64-1, got {value}")
     return value
 
 
@@ -49,11 +44,11 @@ def capture_key(rig: str) -> str:
 
 def pair_key(rig: str, robot: str, seq: int) -> str:
     """Where the pair with daemon sequence number ``seq`` is published."""
-    return f"{_rig(rig)}/pair/{validate_name('robot', robot)}/{check_seq(seq)}"
+    return f"{_rig(rig)}/pair/{validate_name('robot', robot)}/{_seq(seq)}"
 
 
 def pairs_selector(rig: str, robot: str | None = None) -> str:
-    """Subscribe to every pair of one robot, or of all robots when ``None``."""
+    """Every pair of one robot, or of all robots when ``None``."""
     return f"{_rig(rig)}/pair/{_who(robot)}/*"
 
 
@@ -63,7 +58,6 @@ def live_key(rig: str, camera: str) -> str:
 
 
 def live_selector(rig: str) -> str:
-    """Every camera's live stream."""
     return f"{_rig(rig)}/live/*"
 
 
@@ -79,11 +73,11 @@ def daemon_token_key(rig: str) -> str:
 
 def label_key(rig: str, robot: str, seq: int) -> str:
     """Where the labeller publishes the labels of pair ``seq``."""
-    return f"{_rig(rig)}/label/{validate_name('robot', robot)}/{check_seq(seq)}"
+    return f"{_rig(rig)}/label/{validate_name('robot', robot)}/{_seq(seq)}"
 
 
 def labels_selector(rig: str, robot: str | None = None) -> str:
-    """Subscribe to the labels of one robot's pairs, or of every robot's when ``None``."""
+    """The labels of one robot's pairs, or of every robot's when ``None``."""
     return f"{_rig(rig)}/label/{_who(robot)}/*"
 
 
@@ -98,13 +92,8 @@ def pred_selector(rig: str) -> str:
 
 
 def pred_quality_key(rig: str, robot: str, seq: int) -> str:
-    """Where live inference publishes its IoU against the labels of pair ``seq``.
-
-    Under ``pred/quality/``, with the pair's robot and seq, so a dashboard
-    subscribes to ``luv/<rig>/pred/quality/**`` and storage can match each
-    metric to its pair by key alone, as for labels.
-    """
-    return f"{_rig(rig)}/pred/quality/{validate_name('robot', robot)}/{check_seq(seq)}"
+    """The model's IoU against the labels of pair ``seq``: matched to its pair by key alone, as labels are."""
+    return f"{_rig(rig)}/pred/quality/{validate_name('robot', robot)}/{_seq(seq)}"
 
 
 def pred_quality_selector(rig: str, robot: str | None = None) -> str:
@@ -112,63 +101,55 @@ def pred_quality_selector(rig: str, robot: str | None = None) -> str:
     return f"{_rig(rig)}/pred/quality/{_who(robot)}/*"
 
 
-def _worker(kind: str) -> str:
-    return validate_name("worker kind", kind)
-
-
 def worker_token_key(rig: str, kind: str, name: str) -> str:
     """The liveliness token of one worker (``kind`` e.g. ``labeller``)."""
-    return f"{_rig(rig)}/@worker/{_worker(kind)}/{validate_name('worker', name)}"
+    return f"{_rig(rig)}/@worker/{validate_name('worker kind', kind)}/{validate_name('worker', name)}"
 
 
 def worker_tokens_selector(rig: str, kind: str) -> str:
     """Every liveliness token of one kind of worker: who is alive to share the work."""
-    return f"{_rig(rig)}/@worker/{_worker(kind)}/*"
+    return f"{_rig(rig)}/@worker/{validate_name('worker kind', kind)}/*"
 
 
 def worker_status_key(rig: str, kind: str, name: str) -> str:
-    """Where one worker publishes its periodic status (a :class:`~luvd.protocol.LabellerStatus` for labellers)."""
-    return f"{_rig(rig)}/worker/{_worker(kind)}/{validate_name('worker', name)}/status"
+    """Where one worker publishes its periodic status."""
+    return f"{_rig(rig)}/worker/{validate_name('worker kind', kind)}/{validate_name('worker', name)}/status"
 
 
 def worker_status_selector(rig: str, kind: str) -> str:
-    """The status of every worker of one kind."""
-    return f"{_rig(rig)}/worker/{_worker(kind)}/*/status"
+    return f"{_rig(rig)}/worker/{validate_name('worker kind', kind)}/*/status"
 
 
 _CHUNK: Final = "([A-Za-z0-9_-]{1,64})"
 _SEQ: Final = "(0|[1-9][0-9]{0,19})"
-_LABEL_KEY_RE: Final = re.compile(f"luv/{_CHUNK}/label/{_CHUNK}/{_SEQ}")
-_PAIR_KEY_RE: Final = re.compile(f"luv/{_CHUNK}/pair/{_CHUNK}/{_SEQ}")
-_WORKER_TOKEN_RE: Final = re.compile(f"luv/{_CHUNK}/@worker/{_CHUNK}/{_CHUNK}")
+_KEYS: Final = {what: re.compile(f"luv/{_CHUNK}/{what}/{_CHUNK}/{_SEQ}") for what in ("pair", "label")}
+_WORKER_TOKEN: Final = re.compile(f"luv/{_CHUNK}/@worker/{_CHUNK}/{_CHUNK}")
 
 
-def _parse_seq_key(regex: re.Pattern[str], key: object, what: str) -> tuple[str, str, int]:
-    match = regex.fullmatch(key) if type(key) is str else None
+def _parse(what: str, key: object) -> tuple[str, str, int]:
+    match = _KEYS[what].fullmatch(key) if type(key) is str else None
     if match is None or int(match.group(3)) > UINT64_MAX:
         raise ProtocolError(f"{show(key)} is not a {what} key (luv/<rig>/{what}/<robot>/<seq>)")
     return match.group(1), match.group(2), int(match.group(3))
 
 
 def parse_pair_key(key: str) -> tuple[str, str, int]:
-    """``(rig, robot, seq)`` of a pair key, as :func:`pair_key` builds it.
+    """``(rig, robot, seq)`` of a pair key: subscribers learn which pair a sample is without unpacking it.
 
-    Subscribers learn which pair a sample is from its key alone, without
-    unpacking megabytes of images. ``seq`` must be written as
-    :func:`pair_key` writes it (no sign, no leading zeros); anything else is
-    a :class:`ProtocolError`.
+    ``seq`` must be written as :func:`pair_key` writes it (no sign, no
+    leading zeros); anything else is a :class:`ProtocolError`.
     """
-    return _parse_seq_key(_PAIR_KEY_RE, key, "pair")
+    return _parse("pair", key)
 
 
 def parse_label_key(key: str) -> tuple[str, str, int]:
     """``(rig, robot, seq)`` of a label key, as :func:`label_key` builds it."""
-    return _parse_seq_key(_LABEL_KEY_RE, key, "label")
+    return _parse("label", key)
 
 
 def parse_worker_token_key(key: str) -> tuple[str, str, str]:
     """``(rig, kind, name)`` of a worker's liveliness token key."""
-    match = _WORKER_TOKEN_RE.fullmatch(key) if type(key) is str else None
+    match = _WORKER_TOKEN.fullmatch(key) if type(key) is str else None
     if match is None:
         raise ProtocolError(f"{show(key)} is not a worker token key (luv/<rig>/@worker/<kind>/<name>)")
     return match.group(1), match.group(2), match.group(3)

@@ -6,24 +6,7 @@ from typing import Annotated, Any, Final, Self
 
 import msgspec
 
-from . import images
-from .codec import (
-    ADDED,
-    CameraName,
-    Codec,
-    LightName,
-    Message,
-    PairId,
-    Part,
-    Positive,
-    ProtocolError,
-    RequestId,
-    RigName,
-    RobotName,
-    Seq,
-    check_meta,
-    show,
-)
+from . import codec, images
 from .images import ImageField, check_array
 from .names import pair_key
 
@@ -31,16 +14,16 @@ VERIFY_KEYS: Final = ("white_ratio", "uv_ratio", "motion")
 LIGHT_ROLES: Final = ("uv", "white")
 
 
-class PairHeader(Message, frozen=True, kw_only=True):
+class PairHeader(codec.Message, frozen=True, kw_only=True):
     """The fields a pair and everything about a pair carry, first on the wire after ``v``."""
 
-    pair_id: PairId
-    seq: Seq
-    rig: RigName
-    robot: RobotName
+    pair_id: codec.PairId
+    seq: codec.Seq
+    rig: codec.RigName
+    robot: codec.RobotName
 
 
-class CameraShot(Part, frozen=True, kw_only=True, eq=False):
+class CameraShot(codec.Part, frozen=True, kw_only=True, eq=False):
     """One camera's part of a pair (see docs/protocol.md, Pair message).
 
     A shot is an immutable snapshot: its wire form is computed once per
@@ -57,7 +40,7 @@ class CameraShot(Part, frozen=True, kw_only=True, eq=False):
     uv_exposures: list[float]
     uv_gain: float
     t_uv: list[float]
-    white_balance_k: Positive | None = None
+    white_balance_k: codec.Positive | None = None
     uv_fused: ImageField | None = None
     verify: dict[str, float]
     _wire: dict[str, dict[str, Any]] = {}
@@ -69,7 +52,7 @@ class CameraShot(Part, frozen=True, kw_only=True, eq=False):
         for what, image in [("std image", self.std), *((f"uv image {i}", uv) for i, uv in enumerate(self.uv))]:
             check_array(image, what, encoded=True)
         if len(self.uv_exposures) != len(self.uv) or len(self.t_uv) != len(self.uv):
-            raise ProtocolError(
+            raise codec.ProtocolError(
                 f"fields 'uv', 'uv_exposures' and 't_uv' must have one entry per UV exposure,"
                 f" got {len(self.uv)}, {len(self.uv_exposures)} and {len(self.t_uv)}"
             )
@@ -77,7 +60,7 @@ class CameraShot(Part, frozen=True, kw_only=True, eq=False):
             check_array(self.uv_fused, "fused uv image", encoded=True)
         for key in VERIFY_KEYS:
             if key not in self.verify:
-                raise ProtocolError(f"field 'verify' has no {key!r}")
+                raise codec.ProtocolError(f"field 'verify' has no {key!r}")
         msgspec.structs.force_setattr(self, "verify", {key: self.verify[key] for key in VERIFY_KEYS})
 
     def to_map(self, enc: str = "raw") -> dict[str, Any]:
@@ -99,20 +82,20 @@ class PairMessage(PairHeader, frozen=True, kw_only=True, eq=False):
     name to ``{"role": "uv" | "white"}``. Equality is identity, as for shots.
     """
 
-    request_id: RequestId
-    meta: Annotated[dict[str, Any], ADDED] = {}
+    request_id: codec.RequestId
+    meta: Annotated[dict[str, Any], codec.ADDED] = {}
     t_request: float
     t_published: float
-    coalesced_with: Annotated[list[RobotName], ADDED] = []
-    lights: dict[LightName, dict[str, Any]]
-    cameras: Annotated[dict[CameraName, CameraShot], msgspec.Meta(min_length=1)]
+    coalesced_with: Annotated[list[codec.RobotName], codec.ADDED] = []
+    lights: dict[codec.LightName, dict[str, Any]]
+    cameras: Annotated[dict[codec.CameraName, CameraShot], msgspec.Meta(min_length=1)]
 
     def _check(self) -> None:
-        check_meta(self.meta, ProtocolError)
+        codec.check_meta(self.meta, codec.ProtocolError)
         for name, light in self.lights.items():
             if light.get("role") not in LIGHT_ROLES:
-                raise ProtocolError(
-                    f"field 'lights.{name}.role' must be one of {LIGHT_ROLES}, got {show(light.get('role'))}"
+                raise codec.ProtocolError(
+                    f"field 'lights.{name}.role' must be one of {LIGHT_ROLES}, got {codec.show(light.get('role'))}"
                 )
         msgspec.structs.force_setattr(self, "lights", {n: {"role": light["role"]} for n, light in self.lights.items()})
 
@@ -130,4 +113,4 @@ class PairMessage(PairHeader, frozen=True, kw_only=True, eq=False):
         return _PAIR.decode(data, pixels=pixels)  # type: ignore[return-value]
 
 
-_PAIR: Final = Codec(PairMessage, "pair", "pair")
+_PAIR: Final = codec.Codec(PairMessage, "pair", "pair")

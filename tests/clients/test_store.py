@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import dataclasses
 import errno
 import os
 import subprocess
@@ -29,6 +28,7 @@ from collections.abc import AsyncIterator, Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any, Self
 
+import msgspec
 import numpy as np
 import pytest
 import zenoh
@@ -495,7 +495,7 @@ async def test_memory_stays_bounded_when_the_disk_is_slower_than_capture(tmp_pat
         baseline = rss_mib(proc.pid)
         assert daemon.outlet is not None
         for seq in range(SEQ0, SEQ0 + n):
-            message = dataclasses.replace(pair(cfg.rig, seq), cameras={"cam0": big})
+            message = msgspec.structs.replace(pair(cfg.rig, seq), cameras={"cam0": big})
             data = message.encode()
             await daemon.outlet.publish(message, data)
         done = await statuses.until(
