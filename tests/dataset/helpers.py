@@ -1,4 +1,4 @@
-"""Small synthetic pairs and labels for the dataset tests (the pattern of tests/test_protocol.py)."""
+"""Small synthetic pairs and labels for the dataset tests (the pattern of tests/protocol/helpers.py)."""
 
 from __future__ import annotations
 
