@@ -184,6 +184,16 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the results as JSON")
     b.add_argument("--out", type=Path, default=Path("bench-infer.json"), help="where to write the JSON")
     b.set_defaults(run=deferred("luvd.bench.infer", "run_bench"), command="bench infer")
+    b = bench.add_parser("protocol", help="microseconds per message of the protocol's codecs, beside bare msgpack")
+    b.add_argument(
+        "--baseline",
+        type=Path,
+        help="another implementation of luvd/protocol.py to time in the same run (git show REV:luvd/protocol.py > FILE)",
+    )
+    b.add_argument("--repeats", type=int, default=7, help="timed runs per figure, the median is the figure (default 7)")
+    b.add_argument("--json", action="store_true", help="print the results as JSON")
+    b.add_argument("--out", type=Path, default=Path("bench-protocol.json"), help="where to write the JSON")
+    b.set_defaults(run=deferred("luvd.bench.protocol", "run_bench"), command="bench protocol")
     return p
 
 
