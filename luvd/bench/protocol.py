@@ -40,14 +40,14 @@ from ..errors import LuvdError
 from .cpu import cpu_info
 
 LIMITS = {"max_meta_bytes": 4096, "max_deadline_ms": 120_000}
-REQUEST = {
+REQUEST: dict[str, Any] = {
     "robot": "arm-1",
     "request_id": "arm-1:9f3c2a7e41b84d2c",
     "cameras": ["cam0", "cam1"],
     "meta": {"task": "towel", "pose": [0.41, -0.12, 0.33], "episode": 17},
     "deadline_ms": 8000,
 }
-REPLY = {
+REPLY: dict[str, Any] = {
     "request_id": REQUEST["request_id"],
     "robot": "arm-1",
     "pair_id": "9f3c2a7e41b84d2c9f3c2a7e41b84d2c",

@@ -226,7 +226,7 @@ def _instance(classes: tuple[type, ...]) -> _Check:
     return check
 
 
-def _container(origin: type, args: tuple[Any, ...], rule: dict[str, Any], wire: bool) -> _Check:
+def _container(origin: Any, args: tuple[Any, ...], rule: dict[str, Any], wire: bool) -> _Check:
     """A list, tuple or map; one that comes in another container type or with other items leaves as a new one."""
     fixed = origin is tuple and args[-1] is not Ellipsis
     items = [_rule(a, wire) for a in (args if fixed or origin is dict else args[:1])]
@@ -243,7 +243,9 @@ def _container(origin: type, args: tuple[Any, ...], rule: dict[str, Any], wire: 
             raise _Bad(f"field {local!r} holds at most {hi} entries, got {len(value)}")
         if origin is not dict:
             out = [items[i if fixed else 0](v, f"{path}[{i}]", f"{local}[{i}]") for i, v in enumerate(value)]
-            return value if type(value) is origin and all(map(operator.is_, out, value)) else origin(out)
+            return (
+                value if type(value) is origin and all(a is b for a, b in zip(out, value, strict=True)) else origin(out)
+            )
         for k in value:
             if type(k) is not str:
                 raise _Bad(f"field {path!r} must have str map keys, {got(k)}", content=False)
@@ -435,7 +437,7 @@ class Codec(typing.Generic[M]):
         self.head(data)
         return self._convert(self._parse(self._decoder, data), self.where, context)  # type: ignore[no-any-return]
 
-    def _parse(self, decoder: msgspec.msgpack.Decoder[Any], data: bytes) -> Any:
+    def _parse(self, decoder: msgspec.msgpack.Decoder[Any], data: bytes | bytearray | memoryview) -> Any:
         try:
             return decoder.decode(data)
         except msgspec.ValidationError as exc:
@@ -447,7 +449,7 @@ class Codec(typing.Generic[M]):
     def _garbled(self, exc: Exception) -> str:
         return f"{self.what} is not valid msgpack ({type(exc).__name__}: {show(str(exc), 120)})"
 
-    def _explain(self, data: bytes) -> str | None:
+    def _explain(self, data: bytes | bytearray | memoryview) -> str | None:
         try:
             value = ANY.decode(data)
         except (msgspec.DecodeError, RecursionError) as exc:

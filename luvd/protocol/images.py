@@ -19,7 +19,10 @@ from .codec import MAX_IMAGE_SIDE, Checked, ProtocolError, convert, show
 MAX_IMAGE_BYTES: Final = 1 << 28
 IMAGE_ENCODINGS: Final = ("raw", "png")
 IMAGE_DTYPES: Final = ("uint8", "uint16")
-_DTYPES: Final = {"uint8": np.dtype("u1"), "uint16": np.dtype("<u2")}  # little-endian on the wire, whatever the host
+_DTYPES: Final[dict[str, np.dtype[Any]]] = {
+    "uint8": np.dtype("u1"),
+    "uint16": np.dtype("<u2"),
+}  # little-endian on the wire, whatever the host
 _CHANNELS: Final = (1, 3, 4)
 _PNG_COLOUR_TYPES: Final = {1: 0, 3: 2, 4: 6}  # grey, RGB, RGBA
 #: Every PNG file ends with this chunk: length 0, type IEND, and its (fixed) CRC.

@@ -95,8 +95,8 @@ class _Sent(msgspec.Struct, forbid_unknown_fields=True):
     """A request as sent: a field left out is ``UNSET``, so that presence (and so duplicates) can be told.
 
     Names and ids are matched once, by :class:`CaptureRequest`: msgspec
-    would match each pattern again, through Python's ``re``, at thrice the
-    cost of the rest of the decode.
+    would match each pattern again, through Python's ``re``, at several
+    times the cost of the rest of the decode.
     """
 
     v: int | msgspec.UnsetType = msgspec.UNSET
@@ -158,7 +158,11 @@ def _vouched(data: bytes | bytearray | memoryview) -> tuple[CaptureRequest, int]
     keys = data[0] & 0x0F if data[0] & 0xF0 == 0x80 else int.from_bytes(data[1 : 3 if data[0] == 0xDE else 5], "big")
     packed = codec.ENCODER.encode(request.meta) if request.meta else b""
     fields = msgspec.structs.astuple(sent)
-    if len(fields) - fields.count(msgspec.UNSET) != keys or sent.v != codec.PROTOCOL_VERSION or (packed and packed != memoryview(sent.meta)):
+    if (
+        len(fields) - fields.count(msgspec.UNSET) != keys
+        or sent.v != codec.PROTOCOL_VERSION
+        or (packed and packed != memoryview(sent.meta))  # type: ignore[arg-type]
+    ):
         return None
     return request, len(packed)
 
