@@ -33,7 +33,7 @@ def _version() -> int:
     return codec.PROTOCOL_VERSION  # a factory, not a default: omit_defaults must never leave the version out
 
 
-class CaptureRequest(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True):
+class CaptureRequest(msgspec.Struct, frozen=True, kw_only=True, omit_defaults=True, forbid_unknown_fields=True):
     """A robot asks for one verified pair; fields at their defaults stay off the wire.
 
     ``cameras`` ``None`` means every camera; ``deadline_ms`` ``None`` means
