@@ -241,17 +241,27 @@ def _container(origin: Any, args: tuple[Any, ...], rule: dict[str, Any], wire: b
             raise _Bad(f"field {local!r} must hold at least one {noun}")
         if hi is not None and len(value) > hi:
             raise _Bad(f"field {local!r} holds at most {hi} entries, got {len(value)}")
-        if origin is not dict:
+        try:  # the entries' own paths only once one fails: building them costs more than checking
+            return entries(value, path, local, False)
+        except _Bad:
+            return entries(value, path, local, True)
+
+    def entries(value: Any, path: str, local: str, named: bool) -> Any:
+        if origin is dict:
+            for k in value:
+                if type(k) is not str:
+                    raise _Bad(f"field {path!r} must have str map keys, {got(k)}", content=False)
+                items[0](k, path, local)
+            if named:
+                out: Any = {k: items[1](v, f"{path}.{k}", f"{local}.{k}") for k, v in value.items()}
+            else:
+                out = {k: items[1](v, path, local) for k, v in value.items()}
+            return value if all(out[k] is v for k, v in value.items()) else out
+        if fixed or named:
             out = [items[i if fixed else 0](v, f"{path}[{i}]", f"{local}[{i}]") for i, v in enumerate(value)]
-            return (
-                value if type(value) is origin and all(a is b for a, b in zip(out, value, strict=True)) else origin(out)
-            )
-        for k in value:
-            if type(k) is not str:
-                raise _Bad(f"field {path!r} must have str map keys, {got(k)}", content=False)
-            items[0](k, path, local)
-        entries = {k: items[1](v, f"{path}.{k}", f"{local}.{k}") for k, v in value.items()}
-        return value if all(entries[k] is v for k, v in value.items()) else entries
+        else:
+            out = [items[0](v, path, local) for v in value]
+        return value if type(value) is origin and all(a is b for a, b in zip(out, value, strict=True)) else origin(out)
 
     return check
 
@@ -273,7 +283,8 @@ def _scalar(tp: type, rule: dict[str, Any], kind: str | None) -> _Check:
         elif type(value) is not tp:
             _wrong(noun, value, path)
         if kind is not None:
-            check_name(kind, value, _Bad, f"field {local!r}: ")
+            if _NAME_RE.fullmatch(value) is None:
+                check_name(kind, value, _Bad, f"field {local!r}: ")
         elif (
             (tp is int and not (ge <= value <= le and _INT64_MIN <= value <= UINT64_MAX))
             or (tp is float and ge is not None and not ge <= value <= le)  # false for nan too
