@@ -159,7 +159,12 @@ async def capture_sweep(
             result = await client.capture(robot, meta={"purpose": "calibrate", "n": n}, cameras=[cam], timeout=timeout)
             got.append(await _pair_shot(inbox, result.pair_id, cam, timeout))
     return [
-        Sweep(s.std, tuple(s.uv), tuple(float(e) for e in s.uv_exposures), source=f"{cfg.rig}-{cam}-{n}")
+        Sweep(
+            protocol.pixels(s.std),
+            tuple(protocol.pixels(image) for image in s.uv),
+            tuple(float(e) for e in s.uv_exposures),
+            source=f"{cfg.rig}-{cam}-{n}",
+        )
         for n, s in enumerate(got)
     ]
 

@@ -146,7 +146,7 @@ class Predictor:
         from luvd.learn.model import bf16_supported
 
         self.model = model
-        self.task: str = model.task
+        self.task: protocol.PredTask = model.task
         self.classes: list[str] = list(model.classes)
         self.name = name or str(model.card.get("name") or "model")
         self.hash = model_hash(model)
@@ -377,6 +377,7 @@ class InferWorker(Worker[InferSettings]):
 
     kind = KIND
     error = InferError
+    state: protocol.InferState
 
     def __init__(
         self, cfg: RigConfig, settings: InferSettings, predictor: Predictor, zenoh_cfg: ZenohConfig | None = None

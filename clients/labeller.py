@@ -335,6 +335,7 @@ class LabellerWorker(Worker[WorkerSettings]):
 
     kind = KIND
     error = LabellerError
+    state: protocol.LabellerState
 
     def __init__(self, cfg: RigConfig, settings: WorkerSettings, zenoh_cfg: ZenohConfig | None = None) -> None:
         super().__init__(cfg, settings, zenoh_cfg)
@@ -616,12 +617,12 @@ class LabellerWorker(Worker[WorkerSettings]):
 
     def _label_camera(self, camera: str, shot: protocol.CameraShot) -> protocol.CameraLabels:
         t0 = time.perf_counter()
-        uv = self._fuser.fuse(shot.uv, shot.uv_exposures)
+        uv = self._fuser.fuse([protocol.pixels(image) for image in shot.uv], shot.uv_exposures)
         fuse_ms = (time.perf_counter() - t0) * 1e3
         labeller = self._labellers.get(camera)
         if labeller is None:
             labeller = self._labellers[camera] = Labeller(self.cfg.labels, self.cfg.labels.leak_for(camera))
-        result = labeller.label(uv, shot.std, over=self._fuser.over)
+        result = labeller.label(uv, protocol.pixels(shot.std), over=self._fuser.over)
         return protocol.CameraLabels(
             shape=(int(uv.shape[0]), int(uv.shape[1])),
             classes={name: class_labels(label) for name, label in result.classes.items()},

@@ -26,6 +26,7 @@ from luvd.programs import GROUP as PROGRAMS
 from luvd.programs import program
 
 REPO = Path(__file__).resolve().parents[1]
+MAX_LINES = 800
 LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
 
 
@@ -70,6 +71,16 @@ def test_a_function_level_import_of_a_client_program_breaks_its_contract(tmp_pat
     out = _lint_imports(_broken_copy(tmp_path, "luvd/dataset/layout.py", line))
     assert out.returncode != 0
     assert "luvd never imports the client programs BROKEN" in out.stdout
+
+
+def test_no_source_module_is_over_800_lines() -> None:
+    sizes = {
+        str(path.relative_to(REPO)): len(path.read_text(encoding="utf-8").splitlines())
+        for top in ("luvd", "clients")
+        for path in (REPO / top).rglob("*.py")
+    }
+    assert sizes, "no source found"
+    assert {name: n for name, n in sizes.items() if n > MAX_LINES} == {}
 
 
 def test_pyproject_lists_every_package_folder() -> None:

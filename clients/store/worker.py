@@ -164,7 +164,7 @@ def _check_key(what: str, msg: protocol.PairMessage | protocol.LabelMessage, rig
         )
 
 
-def disk_state(exc: DatasetError) -> str:
+def disk_state(exc: DatasetError) -> protocol.DiskState:
     """The status's ``disk`` for a write error."""
     if isinstance(exc, DiskFullError):
         return "full"
@@ -239,6 +239,8 @@ class StoreWorker(Worker[StoreSettings]):
     kind = KIND
     error = StoreError
     initial_state = "starting"
+    state: protocol.StoreState
+    disk: protocol.DiskState
 
     def __init__(
         self,

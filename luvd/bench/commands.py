@@ -63,6 +63,15 @@ def add_command(sub: Subcommands) -> None:
     b = bench.add_parser("infer", help="live inference fps at 640x360 and frame-to-prediction latency over Zenoh")
     _json_flags(b, "infer")
     b.set_defaults(run=deferred("luvd.bench.infer", "run_bench"), command="bench infer")
+    b = bench.add_parser("protocol", help="microseconds per message of the protocol's codecs, beside bare msgpack")
+    b.add_argument(
+        "--baseline",
+        type=Path,
+        help="another implementation of luvd/protocol.py to time in the same run (git show REV:luvd/protocol.py > FILE)",
+    )
+    b.add_argument("--repeats", type=int, default=7, help="timed runs per figure, the median is the figure (default 7)")
+    _json_flags(b, "protocol")
+    b.set_defaults(run=deferred("luvd.bench.protocol", "run_bench"), command="bench protocol")
 
 
 async def _bench_cycle(args: argparse.Namespace) -> int:

@@ -62,7 +62,7 @@ class Daemon:
         self.notifier = notifier or Notifier()
         self.scheduler = Scheduler(cfg.capture)
         self.intake = Intake(cfg, self.scheduler)
-        self.state = "starting"
+        self.state: protocol.StatusState = "starting"
         self.capturing = False
         self.started = time.monotonic()
         self.ready = asyncio.Event()

@@ -26,7 +26,7 @@ WATCH_PERIOD_S = 1.0
 def daemon_status(
     *,
     rig: str,
-    state: str,
+    state: protocol.StatusState,
     uptime_s: float,
     scheduler: Scheduler,
     lights: Sequence[Light],

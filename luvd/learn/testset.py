@@ -141,7 +141,7 @@ def scene_pair(
         t_std=t,
         std_exposure=float(camera.std_exposure),
         std_gain=float(camera.std_gain),
-        uv=uvs,
+        uv=list[protocol.Image](uvs),
         uv_exposures=[float(e) for e in uv_exposures],
         uv_gain=float(camera.uv_gain),
         t_uv=[t + 0.05 * (i + 1) for i in range(len(uvs))],

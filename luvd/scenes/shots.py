@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from luvd.config import CameraConfig
-from luvd.protocol import CameraShot
+from luvd.protocol import CameraShot, Image
 from luvd.scenes import Scene, render
 
 __all__ = ["EXPOSURE_FULL", "GAIN_NOMINAL", "camera_frames", "painted_shot"]
@@ -58,7 +58,7 @@ def painted_shot(
 ) -> CameraShot:
     """The std frame under white light and one UV frame per exposure (percent of the frame period), taken at ``t``."""
     std = render(scene, white=1.0, uv=0.0, exposure=1.0, rng=rng, **_LOOK)
-    uv = [render(scene, white=0.0, uv=1.0, exposure=e / 100.0, rng=rng, **_LOOK) for e in uv_exposures]
+    uv: list[Image] = [render(scene, white=0.0, uv=1.0, exposure=e / 100.0, rng=rng, **_LOOK) for e in uv_exposures]
     return CameraShot(
         std=std,
         t_std=t,
