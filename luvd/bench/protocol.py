@@ -20,7 +20,6 @@ relative imports resolve. ``ratio`` is baseline over ours: above 1, ours is fast
 from __future__ import annotations
 
 import importlib.util
-import json
 import platform
 import statistics
 import sys
@@ -37,6 +36,7 @@ from rich.console import Console
 
 from luvd import protocol
 from luvd.bench.cpu import cpu_info
+from luvd.bench.report import report
 from luvd.errors import LuvdError
 
 LIMITS = {"max_meta_bytes": 4096, "max_deadline_ms": 120_000}
@@ -180,13 +180,5 @@ async def run_bench(args: Any) -> int:
     }
     if baseline is not None:
         result["targets"]["request_decode at least as fast as the baseline"] = figures["request_decode"]["ratio"] >= 1.0
-    args.out.write_text(json.dumps(result, indent=2))
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        for case, row in figures.items():
-            console.print(f"{case:>26}: " + ", ".join(f"{k} {v}" for k, v in row.items()))
-        for target, ok in result["targets"].items():
-            console.print(f"  {'PASS' if ok else 'MISS'}  {target}")
-    console.print(f"written to {args.out}")
-    return 0
+    shown = {case: ", ".join(f"{k} {v}" for k, v in row.items()) for case, row in figures.items()}
+    return report(result, out=args.out, as_json=args.json, figures=shown, console=console)
