@@ -8,7 +8,7 @@ truth is known to be empty decides itself what that is worth, and says so.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -26,3 +26,16 @@ def mean(values: Iterable[float | None]) -> float | None:
     """The mean of the defined values; ``None`` if none is."""
     defined = [v for v in values if v is not None]
     return sum(defined) / len(defined) if defined else None
+
+
+def percentile(values: Sequence[float], q: float) -> float | None:
+    """The ``q``-th percentile by nearest rank (a value that occurred), to 4 decimals; ``None`` if empty.
+
+    Nearest rank, not interpolation: a latency figure should be one a
+    request really saw.
+    """
+    if not values:
+        return None
+    ordered = sorted(values)
+    k = min(len(ordered) - 1, max(0, round(q / 100 * (len(ordered) - 1))))
+    return round(ordered[k], 4)

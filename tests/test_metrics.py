@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from luvd.metrics import iou, mean
+from luvd.metrics import iou, mean, percentile
 
 
 def test_iou_of_overlapping_masks_of_any_dtype() -> None:
@@ -28,3 +28,10 @@ def test_the_mean_skips_undefined_values() -> None:
     assert mean([0.5, None, 1.0]) == pytest.approx(0.75)
     assert mean([None, None]) is None
     assert mean([]) is None
+
+
+def test_a_percentile_is_a_value_that_occurred() -> None:
+    values = [5.0, 1.0, 3.0, 2.0, 4.0]
+    assert (percentile(values, 0), percentile(values, 50), percentile(values, 100)) == (1.0, 3.0, 5.0)
+    assert percentile([1.0, 2.0], 50) in (1.0, 2.0)
+    assert percentile([], 95) is None

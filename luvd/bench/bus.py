@@ -37,7 +37,7 @@ from luvd import protocol
 from luvd.bench.report import report
 from luvd.bus import client_config, reaching
 from luvd.config import TlsConfig, ZenohConfig, load_rig
-from luvd.demo.run import _pct
+from luvd.metrics import percentile
 from luvd.runtime.tasks import terminate
 from luvd.sim import netns
 from luvd.sim.harness import free_port
@@ -97,7 +97,7 @@ async def subscriber(cfg: ZenohConfig, burst: int, paced: int) -> dict[str, Any]
     return {
         "pairs_per_s": round(len(first) / window, 2),
         "latency_ms_p50": round(statistics.median(latencies), 3),
-        "latency_ms_p95": _pct(latencies, 95),
+        "latency_ms_p95": percentile(latencies, 95),
         "received": len(arrivals),
     }
 

@@ -39,9 +39,10 @@ from luvd.bench.report import report
 from luvd.bus import Bus, client_config
 from luvd.capture.drivers import make_camera
 from luvd.config import RigConfig, ZenohConfig, load_rig
-from luvd.demo.run import PairWatcher, _pct
+from luvd.demo.run import PairWatcher
 from luvd.errors import CaptureError
 from luvd.lights.kasa import KasaLight
+from luvd.metrics import percentile
 from luvd.programs import program_attr
 from luvd.runtime.tasks import terminate
 from luvd.sim.harness import SimRig, free_port
@@ -140,10 +141,10 @@ async def measure_luvd(cfg: RigConfig, pairs: int) -> dict[str, Any]:
     unverified = sum(1 for p in watcher.pairs.values() if p.robot == "bench" and p.pair_id not in ids)
     return {
         "cycle_s": statistics.median(cycles),
-        "cycle_s_p95": _pct(cycles, 95),
+        "cycle_s_p95": percentile(cycles, 95),
         "cycle_s_back_to_back": statistics.median(back_to_back),
         "overhead_ms_p50": statistics.median(overheads),
-        "overhead_ms_p95": _pct(overheads, 95),
+        "overhead_ms_p95": percentile(overheads, 95),
         "unverified": unverified + len(watcher.audit_failures),
         "unverified_details": watcher.audit_failures,
         "audited": watcher.audit.checked,
@@ -215,7 +216,7 @@ async def measure_reply_floor(cfg: RigConfig, pairs: int) -> dict[str, Any]:
                 trips.append((await client.capture("bench", timeout=10.0)).round_trip_ms)
     finally:
         await terminate(proc)
-    return {"reply_floor_ms_p50": statistics.median(trips), "reply_floor_ms_p95": _pct(trips, 95)}
+    return {"reply_floor_ms_p50": statistics.median(trips), "reply_floor_ms_p95": percentile(trips, 95)}
 
 
 async def measure_original(cfg: RigConfig, cycles: int) -> float:

@@ -35,8 +35,8 @@ from luvd.bench.cycle import ROBOT_MOVE_S
 from luvd.bench.report import report
 from luvd.bus import Bus, Inbox, Message, client_config
 from luvd.config import load_rig
-from luvd.demo.run import _pct
 from luvd.errors import LuvdError
+from luvd.metrics import percentile
 from luvd.programs import program_attr
 from luvd.sim.harness import SimRig, free_port, wait_for_port
 
@@ -87,7 +87,7 @@ async def _captures(
     cpu = {k: round(100 * (cpu_s(p) - cpu0[k]) / wall, 1) for k, p in pids.items()}
     return {
         "cycle_s": statistics.median(cycles),
-        "cycle_s_p95": _pct(cycles, 95),
+        "cycle_s_p95": percentile(cycles, 95),
         "cpu_pct": cpu,
         "wall_s": wall,
         "live_published": live[0],

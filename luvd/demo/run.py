@@ -27,6 +27,7 @@ from luvd.bus import Bus, client_config
 from luvd.config import RigConfig
 from luvd.demo.labels import LabelWatcher, SceneLog, stored, worker_process
 from luvd.errors import CaptureError, LightingNotVerified, LuvdError, SceneMoved
+from luvd.metrics import percentile
 from luvd.programs import program_attr
 from luvd.runtime.tasks import run_until_signalled, until_stopped
 from luvd.sim.audit import LightingAudit
@@ -48,21 +49,13 @@ class RobotStats:
     def summary(self, toggles_per_pair: float) -> dict[str, Any]:
         return {
             "pairs": self.pairs,
-            "cycle_s_p50": _pct(self.cycle_s, 50),
-            "cycle_s_p95": _pct(self.cycle_s, 95),
-            "round_trip_s_p50": _pct(self.round_trip_s, 50),
+            "cycle_s_p50": percentile(self.cycle_s, 50),
+            "cycle_s_p95": percentile(self.cycle_s, 95),
+            "round_trip_s_p50": percentile(self.round_trip_s, 50),
             "verification_failures": self.verification_failures,
             "errors": self.errors,
             "toggles_per_pair": toggles_per_pair,
         }
-
-
-def _pct(values: list[float], q: float) -> float | None:
-    if not values:
-        return None
-    ordered = sorted(values)
-    k = min(len(ordered) - 1, max(0, round(q / 100 * (len(ordered) - 1))))
-    return round(ordered[k], 4)
 
 
 async def robot_loop(
@@ -186,8 +179,8 @@ async def run_demo(
     summary = {
         "pairs_total": total,
         "pairs_per_robot": {n: s.pairs for n, s in stats.items()},
-        "cycle_s_p50": _pct([c for s in stats.values() for c in s.cycle_s], 50),
-        "cycle_s_p95": _pct([c for s in stats.values() for c in s.cycle_s], 95),
+        "cycle_s_p50": percentile([c for s in stats.values() for c in s.cycle_s], 50),
+        "cycle_s_p95": percentile([c for s in stats.values() for c in s.cycle_s], 95),
         "unverified_published": len(unverified),
         # Which, and why (the audit's words, or "no robot got it"): a failure seen once must be explainable.
         "unverified_details": [
@@ -238,7 +231,7 @@ def _progress(stats: dict[str, RobotStats], pairs: int, t0: float) -> Table:
         table.add_row(
             s.name,
             f"{s.pairs}/{pairs}",
-            f"{_pct(s.cycle_s, 50) or 0:.3f}",
+            f"{percentile(s.cycle_s, 50) or 0:.3f}",
             str(s.verification_failures),
             ", ".join(f"{k} {v}" for k, v in s.errors.items()) or "-",
         )
