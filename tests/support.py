@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import time
 from collections.abc import AsyncIterator, Callable
 
@@ -13,6 +14,8 @@ import zenoh
 
 from luvd import __version__, protocol
 from luvd.bus import Bus, Inbox
+from luvd.sim.plug import SimPlug
+from luvd.sim.world import LampReader
 
 #: Bound for waits that should end at once; only there so a broken daemon fails instead of hanging.
 HANG_S = 15.0
@@ -126,3 +129,18 @@ def label_message(rig: str, seq: int, robot: str = "arm-1", pair_id: str | None 
         label_ms=1.0,
         cameras={"cam0": protocol.CameraLabels(shape=(H, W), classes={"cable": cable, "towel": towel})},
     )
+
+
+def on_intervals(plug: SimPlug) -> list[tuple[float, float]]:
+    """When the plug's lamp was on, from the world file it writes (the last span open-ended)."""
+    out: list[tuple[float, float]] = []
+    start: float | None = None
+    for tr in LampReader(plug.lamp_path).state().transitions:
+        if tr.on and start is None:
+            start = tr.t
+        elif not tr.on and start is not None:
+            out.append((start, tr.t))
+            start = None
+    if start is not None:
+        out.append((start, math.inf))
+    return out

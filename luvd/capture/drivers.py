@@ -24,11 +24,6 @@ GROUP = "luvd.cameras"
 CameraDriver = Callable[[str, RigConfig], Camera]
 
 
-def camera_drivers() -> dict[str, CameraDriver]:
-    """Every registered camera driver, by name, loaded."""
-    return {ep.name: ep.load() for ep in entry_points(group=GROUP)}
-
-
 def make_camera(rig: RigConfig, name: str) -> Camera:
     """Camera ``name`` of ``rig``, from the driver its config names."""
     driver = rig.cameras[name].driver

@@ -24,6 +24,7 @@ from luvd.errors import LightingNotVerified, LightsUnavailable
 from luvd.lights.kasa import KasaLight
 from luvd.sim.plug import SimPlug
 from luvd.sim.world import LampReader
+from tests.support import on_intervals
 
 FAST = (0.001, 0.002)
 TIMEOUT_S = 0.3
@@ -37,21 +38,6 @@ async def wait_until(predicate: Callable[[], bool], what: str, timeout: float = 
             pytest.fail(f"not true within {timeout} s: {what}")
         await asyncio.sleep(0.005)
     return time.monotonic()
-
-
-def on_intervals(plug: SimPlug) -> list[tuple[float, float]]:
-    """When the plug's lamp was on, from the world file it writes."""
-    out: list[tuple[float, float]] = []
-    start: float | None = None
-    for tr in LampReader(plug.lamp_path).state().transitions:
-        if tr.on and start is None:
-            start = tr.t
-        elif not tr.on and start is not None:
-            out.append((start, tr.t))
-            start = None
-    if start is not None:
-        out.append((start, math.inf))
-    return out
 
 
 def overlaps(a: SimPlug, b: SimPlug) -> list[tuple[tuple[float, float], tuple[float, float]]]:

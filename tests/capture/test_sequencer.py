@@ -7,7 +7,6 @@ the frames' own timestamps, never the sequencer's idea of what it did.
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
@@ -24,7 +23,7 @@ from luvd.errors import SceneMoved
 from luvd.lights.kasa import KasaLight
 from luvd.sim.camera import SimCamera
 from luvd.sim.plug import SimPlug
-from luvd.sim.world import LampReader
+from tests.support import on_intervals
 
 FAST = (0.005, 0.015)
 EXPOSURES = [100.0, 50.0, 25.0]
@@ -35,20 +34,6 @@ class Rig:
     seq: Sequencer
     uv: SimPlug
     white: SimPlug
-
-    def on(self, plug: SimPlug) -> list[tuple[float, float]]:
-        """When the plug's lamp was on, from the world file it writes."""
-        out: list[tuple[float, float]] = []
-        start: float | None = None
-        for tr in LampReader(plug.lamp_path).state().transitions:
-            if tr.on and start is None:
-                start = tr.t
-            elif not tr.on and start is not None:
-                out.append((start, tr.t))
-                start = None
-        if start is not None:
-            out.append((start, math.inf))
-        return out
 
 
 @contextlib.asynccontextmanager
@@ -110,7 +95,7 @@ async def test_a_cycle_takes_std_under_white_alone_and_every_uv_frame_under_uv_a
         shot = cycle.shots["cam0"]
         assert cycle.order == "white_first" and cycle.t_request <= cycle.t_std <= cycle.t_uv <= cycle.t_end
         assert [e for e, _ in shot.exposures] == EXPOSURES and len(shot.uv) == len(EXPOSURES)
-        white_on, uv_on = rig.on(rig.white), rig.on(rig.uv)
+        white_on, uv_on = on_intervals(rig.white), on_intervals(rig.uv)
         std = shot.std.frame
         assert inside(std.t_start, std.t_end, white_on) and not inside(std.t_start, std.t_end, uv_on)
         for look in shot.uv:
