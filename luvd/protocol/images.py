@@ -13,7 +13,7 @@ from typing import Annotated, Any, Final, Literal
 import msgspec
 import numpy as np
 
-from luvd.protocol.codec import MAX_IMAGE_SIDE, Checked, ProtocolError, convert, show
+from luvd.protocol.codec import MAX_IMAGE_SIDE, ProtocolError, Wire, convert, show
 
 #: Checked before a PNG is decompressed, so that a small message cannot make a client allocate gigabytes.
 MAX_IMAGE_BYTES: Final = 1 << 28
@@ -60,13 +60,16 @@ def pixels(image: Image) -> np.ndarray:
     return image.decode() if isinstance(image, EncodedImage) else image
 
 
-class WireImage(Checked, frozen=True, kw_only=True):
+class WireImage(Wire, kw_only=True):
     """One image map as it travels; :func:`image_from_wire` judges its content."""
 
     enc: Literal["raw", "png"]
     shape: list[int]
     dtype: Literal["uint8", "uint16"]
     data: bytes
+
+    def build(self, path: str, context: dict[str, Any]) -> Image:
+        return image_from_wire(self, path, **context)
 
 
 def check_array(array: object, what: str = "image", *, encoded: bool = False) -> None:
@@ -181,8 +184,8 @@ def _pixels(data: bytes, shape: tuple[int, ...], dtype_name: str, where: str) ->
 
 
 #: An image field: an :data:`Image` in Python, a :class:`WireImage` map on the wire; :data:`ArrayField` holds pixels always.
-ImageField = Annotated[Image, msgspec.Meta(extra={"wire": WireImage, "from_wire": image_from_wire})]
-ArrayField = Annotated[np.ndarray, msgspec.Meta(extra={"wire": WireImage, "from_wire": image_from_wire})]
+ImageField = Annotated[Image, msgspec.Meta(extra={"wire": WireImage})]
+ArrayField = Annotated[np.ndarray, msgspec.Meta(extra={"wire": WireImage})]
 
 
 # --------------------------------------------------------------------------

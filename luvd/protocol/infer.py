@@ -8,7 +8,7 @@ import msgspec
 
 from luvd.protocol import codec
 from luvd.protocol.images import WireImage
-from luvd.protocol.labels import MaskPart
+from luvd.protocol.labels import MaskPart, MaskWire
 from luvd.protocol.names import pred_key, pred_quality_key
 from luvd.protocol.pairs import PairHeader
 from luvd.protocol.workers import WorkerStatus
@@ -25,13 +25,12 @@ PRED_TASKS: Final = get_args(PredTask)
 MAX_PRED_KEYPOINTS: Final = 256
 #: ``model`` names the model for humans; ``model_hash`` tells two models apart.
 ModelName = Annotated[str, msgspec.Meta(min_length=1, max_length=256)]
-ModelHash = Annotated[str, codec.worded("{field} must be 16 lowercase hex digits, {got}", pattern=r"\A[0-9a-f]{16}\Z")]
 
 
-class _PredClassWire(codec.Checked, frozen=True, kw_only=True):
+class _PredClassWire(MaskWire, kw_only=True):
     mask: WireImage
-    area: int
-    score: float
+    area: codec.Count
+    score: codec.Fraction
     keypoints: Annotated[list[codec.Point], msgspec.Meta(max_length=MAX_PRED_KEYPOINTS)]
 
 
@@ -62,7 +61,7 @@ class PredMessage(codec.Message, frozen=True, kw_only=True, eq=False):
     t_pred: codec.NonNegative
     worker: codec.WorkerName
     model: ModelName
-    model_hash: ModelHash
+    model_hash: codec.ModelHash
     task: PredTask
     threshold: codec.Fraction
     shape: codec.Shape2
@@ -98,7 +97,7 @@ class PredQuality(PairHeader, frozen=True, kw_only=True):
 
     worker: codec.WorkerName
     model: ModelName
-    model_hash: ModelHash
+    model_hash: codec.ModelHash
     threshold: codec.Fraction
     threshold_hash: codec.NonEmpty
     t: codec.NonNegative
@@ -121,7 +120,7 @@ class InferStatus(WorkerStatus, frozen=True, kw_only=True):
     state: InferState
     camera: codec.CameraName
     model: ModelName
-    model_hash: ModelHash
+    model_hash: codec.ModelHash
     task: PredTask
     threshold: codec.Fraction
     frames_received: codec.Count = 0

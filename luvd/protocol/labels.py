@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar, Final, Literal, Self, get_args
+from typing import Annotated, Any, Final, Literal, Self, get_args
 
 import msgspec
 import numpy as np
@@ -29,10 +29,8 @@ class MaskPart(codec.Part, frozen=True, kw_only=True, eq=False):
     header against ``shape`` but leaves the pixels compressed until
     :meth:`mask`. ``area`` counts its 255 pixels; ``keypoints`` are ``(x, y)``
     in pixels. On the wire the PNG and its shape travel as one image map,
-    ``mask``, so the subclasses decode themselves (``_Wire``, ``_from_wire``).
+    ``mask``, so each subclass names its wire form (``_Wire``, a :class:`MaskWire`).
     """
-
-    _Wire: ClassVar[type[codec.Checked]]
 
     shape: codec.Shape2
     mask_png: bytes
@@ -67,21 +65,24 @@ class MaskPart(codec.Part, frozen=True, kw_only=True, eq=False):
         fields["mask"] = {"enc": "png", "shape": list(self.shape), "dtype": "uint8", "data": self.mask_png}
         return {key: fields[key] for key in self._Wire.__struct_fields__}
 
-    @classmethod
-    def _from_wire(cls, wire: codec.Checked, path: str) -> Self:
-        shape, png = images.mask_from_wire(wire.mask, f"{path}.mask")  # type: ignore[attr-defined]
-        fields = {key: getattr(wire, key) for key in wire.__struct_fields__ if key != "mask"}
-        return cls(shape=shape, mask_png=png, **fields)
+
+class MaskWire(codec.Wire, kw_only=True):
+    """A :class:`MaskPart` as it travels: its PNG and shape as one image map, ``mask``, checked but never inflated."""
+
+    def build(self, path: str, context: dict[str, Any]) -> Any:
+        shape, png = images.mask_from_wire(getattr(self, "mask"), f"{path}.mask")  # noqa: B009 - declared by subclasses
+        fields = {key: getattr(self, key) for key in self.__struct_fields__ if key != "mask"}
+        return self.__real__(shape=shape, mask_png=png, **fields)
 
 
-class _ClassWire(codec.Checked, frozen=True, kw_only=True):
-    kind: str
+class _ClassWire(MaskWire, kw_only=True):
+    kind: LabelKind
     mask: WireImage
-    area: int
-    bbox: list[int] | None = None
+    area: codec.Count
+    bbox: tuple[int, int, int, int] | None = None
     keypoints: list[codec.Point]
-    contrast: float
-    saturated: float
+    contrast: codec.NonNegative
+    saturated: codec.Fraction
     count_ok: bool | None = None
 
 
@@ -95,9 +96,7 @@ class ClassLabels(MaskPart, frozen=True, kw_only=True, eq=False):
     _Wire = _ClassWire
 
     kind: LabelKind
-    bbox: (
-        Annotated[tuple[int, int, int, int], codec.worded("{field} must be [x, y, w, h] (4 ints) or nil, {got}")] | None
-    )
+    bbox: tuple[int, int, int, int] | None
     contrast: codec.NonNegative = 1.0
     saturated: codec.Fraction = 0.0
     count_ok: bool | None = None

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Final, Literal
+from typing import Any, Final, Literal
 
 from luvd.protocol import codec, images
 from luvd.protocol.images import ArrayField, check_array
@@ -20,9 +20,7 @@ class LiveFrame(codec.Message, frozen=True, kw_only=True, eq=False):
     camera: codec.CameraName
     seq: codec.Seq
     t: float
-    lighting: Annotated[
-        Literal["white"], codec.worded("{field} must be 'white' (the live stream never carries UV), got {value}")
-    ] = "white"
+    lighting: Literal["white"] = "white"  # the live stream never carries UV
     exposure: float
     gain: float
     image: ArrayField

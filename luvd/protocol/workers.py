@@ -23,7 +23,7 @@ DiskState = Literal["ok", "full", "unwritable", "error"]
 DISK_STATES: Final = get_args(DiskState)
 #: At most this many gap ranges travel in a status (the most recent).
 MAX_GAP_RANGES: Final = 16
-_Span = Annotated[tuple[Count, Count], codec.worded("{field} must be [first, last] with 0 <= first <= last, {got}")]
+_Span = tuple[Count, Count]
 
 
 class WorkerStatus(codec.Message, frozen=True, kw_only=True):

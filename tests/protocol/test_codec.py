@@ -69,3 +69,30 @@ def test_daemon_message_decoders_raise_only_protocol_error(data: bytes) -> None:
             decoder(data)
         except ProtocolError:
             pass
+
+
+def test_a_reason_names_the_map_entry_and_shows_the_value() -> None:
+    wire = make_pair().to_map()
+    wire["cameras"]["cam1"]["t_std"] = "now"
+    with pytest.raises(ProtocolError) as info:
+        PairMessage.decode(pack(wire))
+    assert str(info.value) == "field 'pair.cameras.cam1.t_std' must be a float, got a str"
+
+
+def test_a_bad_map_key_is_shown_with_the_rule_it_breaks() -> None:
+    wire = make_pair().to_map()
+    wire["cameras"]["c*"] = wire["cameras"].pop("cam1")
+    with pytest.raises(
+        ProtocolError, match=r"'pair.cameras' has a map key that must be a camera name .* got str 'c\*'"
+    ):
+        PairMessage.decode(pack(wire))
+
+
+def test_what_python_builds_wrongly_is_refused_before_it_reaches_the_wire() -> None:
+    pair = make_pair()
+    fields = {f: getattr(pair, f) for f in pair.__struct_fields__ if not f.startswith("_")}
+    odd = PairMessage(**{**fields, "cameras": {"cam0": {"std": None}}})  # a map where a shot belongs
+    with pytest.raises(ProtocolError, match=r"'pair.cameras.cam0.std' must be a map, got nil"):
+        odd.encode()
+    with pytest.raises(ProtocolError, match="'seq' must be an int >= 0"):
+        PairMessage(**{**fields, "seq": -1})
