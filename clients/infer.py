@@ -50,7 +50,7 @@ import cv2
 import numpy as np
 import zenoh
 
-from luvd import __version__, protocol
+from luvd import protocol
 from luvd.bus import Bus, Inbox, Message
 from luvd.commands import Subcommands
 from luvd.config import RigConfig, ZenohConfig, load_rig
@@ -634,12 +634,7 @@ class InferWorker(Worker[InferSettings]):
         skipped = self._frames.dropped if self._frames is not None else 0
         ious, miou = self.quality.means()
         return protocol.InferStatus(
-            rig=self.rig,
-            worker=self.name,
-            version=__version__,
-            state=self.state,
-            t=time.time(),
-            uptime_s=self.uptime_s(),
+            **self.status_head(),
             camera=self.camera,
             model=self.predictor.name,
             model_hash=self.predictor.hash,

@@ -652,12 +652,7 @@ class LabellerWorker(Worker[WorkerSettings]):
         if overflow:
             dropped["overflow"] = overflow
         return protocol.LabellerStatus(
-            rig=self.rig,
-            worker=self.name,
-            version=__version__,
-            state=state,
-            t=time.time(),
-            uptime_s=self.uptime_s(),
+            **self.status_head(state),
             peers=sorted(self.peers),
             received=c.received,
             owned=c.owned,

@@ -28,7 +28,7 @@ from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 import zenoh
 
-from luvd import protocol
+from luvd import __version__, protocol
 from luvd.bus import Bus, client_config, reaching
 from luvd.config import RigConfig, ZenohConfig
 from luvd.errors import LuvdError
@@ -114,6 +114,17 @@ class Worker(ABC, Generic[S]):
 
     def uptime_s(self) -> float:
         return time.monotonic() - self._t0
+
+    def status_head(self, state: str | None = None) -> dict[str, Any]:
+        """The fields every worker's status starts with (see :class:`~luvd.protocol.WorkerStatus`)."""
+        return {
+            "rig": self.rig,
+            "worker": self.name,
+            "version": __version__,
+            "state": self.state if state is None else state,
+            "t": time.time(),
+            "uptime_s": self.uptime_s(),
+        }
 
     async def publish_status(self, bus: Bus) -> None:
         status = self.status()

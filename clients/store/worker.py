@@ -56,7 +56,7 @@ from typing import Any, Literal, TypeVar
 
 import zenoh
 
-from luvd import __version__, protocol
+from luvd import protocol
 from luvd.bus import Bus, Inbox, Message
 from luvd.commands import Subcommands
 from luvd.config import RigConfig, ZenohConfig, load_rig
@@ -524,12 +524,7 @@ class StoreWorker(Worker[StoreSettings]):
     def status(self) -> protocol.StoreStatus:
         c = self.counters
         return protocol.StoreStatus(
-            rig=self.rig,
-            worker=self.name,
-            version=__version__,
-            state=self.state,
-            t=time.time(),
-            uptime_s=self.uptime_s(),
+            **self.status_head(),
             out=str(self.out),
             disk=self.disk,
             last_error=self.last_error,

@@ -30,7 +30,7 @@ import sys
 import time
 import uuid
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from rich.console import Console
 
@@ -46,6 +46,17 @@ from luvd.metrics import percentile
 from luvd.programs import program_attr
 from luvd.runtime.tasks import terminate
 from luvd.sim.harness import SimRig, free_port
+
+#: The figures its report prints, besides the targets.
+FIGURES: Final = (
+    "cycle_s",
+    "floor_s",
+    "original_s",
+    "overhead_ms_p50",
+    "reply_floor_ms_p50",
+    "coalesced_speedup",
+    "unverified_published",
+)
 
 #: The simulated hardware the bench's targets were set on.
 BENCH_SIM: dict[str, Any] = {
@@ -352,21 +363,7 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
         "overhead_ms_p50 <= 3": result["overhead_ms_p50"] <= 3,
         "unverified_published == 0": result["unverified_published"] == 0,
     }
-    return report(
-        result,
-        out=out,
-        as_json=as_json,
-        figures=(
-            "cycle_s",
-            "floor_s",
-            "original_s",
-            "overhead_ms_p50",
-            "reply_floor_ms_p50",
-            "coalesced_speedup",
-            "unverified_published",
-        ),
-        console=console,
-    )
+    return report(result, out=out, as_json=as_json, figures=FIGURES, console=console)
 
 
 if __name__ == "__main__":

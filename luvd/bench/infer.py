@@ -33,7 +33,7 @@ import tempfile
 import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import torch
@@ -48,6 +48,16 @@ from luvd.config import RigConfig
 from luvd.learn.model import Model, bf16_supported
 from luvd.programs import program_attr
 from luvd.sim.harness import sim_rig_config
+
+#: The figures its report prints, besides the targets.
+FIGURES: Final = (
+    "fps_640x360",
+    "latency_ms_p50",
+    "latency_ms_p95",
+    "fps_640x360_model_predict",
+    "fps_640x360_fp32",
+    "ring_skipped",
+)
 
 WIDTH, HEIGHT = 640, 360
 #: A segmentation model of the simulated rig learns its mask classes.
@@ -301,20 +311,7 @@ async def run_infer_bench(*, as_json: bool, out: Path) -> int:
         },
     }
     result["targets"] = targets(result)
-    return report(
-        result,
-        out=out,
-        as_json=as_json,
-        figures=(
-            "fps_640x360",
-            "latency_ms_p50",
-            "latency_ms_p95",
-            "fps_640x360_model_predict",
-            "fps_640x360_fp32",
-            "ring_skipped",
-        ),
-        console=console,
-    )
+    return report(result, out=out, as_json=as_json, figures=FIGURES, console=console)
 
 
 async def run_bench(args: argparse.Namespace) -> int:

@@ -39,7 +39,7 @@ import tempfile
 import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 from rich.console import Console
@@ -60,6 +60,17 @@ from luvd.programs import program_attr
 from luvd.scenes import generate_scene
 from luvd.scenes.shots import painted_shot
 from luvd.sim.harness import sim_rig_config, write_rig
+
+#: The figures its report prints, besides the targets.
+FIGURES: Final = (
+    "pairs_per_s",
+    "pairs_per_s_raw",
+    "peak_rss_mb",
+    "capture_pairs_per_s",
+    "over_capture",
+    "disk_pairs_per_s",
+    "store_over_disk",
+)
 
 WIDTH, HEIGHT = 1280, 720
 #: Distinct scenes the published pairs cycle through.
@@ -398,21 +409,7 @@ async def run_store_bench(*, pairs: int, runs: int, as_json: bool, out: Path, di
         "disk": {k: round(v, 3) for k, v in disk.items()},
     }
     result["targets"] = targets(result)
-    return report(
-        result,
-        out=out,
-        as_json=as_json,
-        figures=(
-            "pairs_per_s",
-            "pairs_per_s_raw",
-            "peak_rss_mb",
-            "capture_pairs_per_s",
-            "over_capture",
-            "disk_pairs_per_s",
-            "store_over_disk",
-        ),
-        console=console,
-    )
+    return report(result, out=out, as_json=as_json, figures=FIGURES, console=console)
 
 
 def targets(result: dict[str, Any]) -> dict[str, bool]:

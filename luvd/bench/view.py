@@ -26,7 +26,7 @@ import sys
 import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from rich.console import Console
 
@@ -39,6 +39,17 @@ from luvd.errors import LuvdError
 from luvd.metrics import percentile
 from luvd.programs import program_attr
 from luvd.sim.harness import SimRig, free_port, wait_for_port
+
+#: The figures its report prints, besides the targets.
+FIGURES: Final = (
+    "cycle_s",
+    "cycle_ratio",
+    "cycle_ratio_stalled",
+    "daemon_cpu_pct",
+    "viewer_cpu_pct",
+    "live_fps_published",
+    "live_shown",
+)
 
 #: Counts the live previews a page shows: a MutationObserver on each live image's ``data-seq``.
 COUNT_FRAMES = """() => {
@@ -182,18 +193,4 @@ async def run_view_bench(*, pairs: int, browsers: int, as_json: bool, out: Path)
         "cycle_ratio_stalled <= 1.05": result["cycle_ratio_stalled"] <= 1.05,
         "every browser shows >= 80% of the live frames": min(s or 0.0 for s in result["live_shown"]) >= 0.8,
     }
-    return report(
-        result,
-        out=out,
-        as_json=as_json,
-        figures=(
-            "cycle_s",
-            "cycle_ratio",
-            "cycle_ratio_stalled",
-            "daemon_cpu_pct",
-            "viewer_cpu_pct",
-            "live_fps_published",
-            "live_shown",
-        ),
-        console=console,
-    )
+    return report(result, out=out, as_json=as_json, figures=FIGURES, console=console)

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from luvd.dataset.digest import ALGORITHMS, BLAKE3, HEX_LENGTH
-from luvd.dataset.layout import INDEX, KINDS, is_safe_relative
+from luvd.dataset.layout import INDEX, KINDS, Placed, is_safe_relative
 
 INDEX_VERSION: Final = 1
 
@@ -48,7 +48,7 @@ class FileEntry:
 
 
 @dataclass(frozen=True, slots=True)
-class Record:
+class Record(Placed):
     """One index line: a committed pair or a committed set of labels.
 
     ``t`` is ``t_published`` for a pair and ``t_labelled`` for labels, unix
@@ -56,13 +56,6 @@ class Record:
     record not read from disk).
     """
 
-    kind: str
-    pair_id: str
-    seq: int
-    robot: str
-    rig: str
-    t: float
-    dir: str
     files: tuple[FileEntry, ...]
     line: int = 0
 

@@ -15,6 +15,7 @@ One module decides every name, so that the writer, the reader and
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import PurePosixPath
 from typing import Final
 
@@ -40,6 +41,19 @@ TEMP_PREFIX: Final = ".tmp-"
 KIND_PAIR: Final = "pair"
 KIND_LABELS: Final = "labels"
 KINDS: Final = (KIND_PAIR, KIND_LABELS)
+
+
+@dataclass(frozen=True, slots=True)
+class Placed:
+    """What names a record and where it lives, before it is written (a draft) and after (an index line)."""
+
+    kind: str
+    pair_id: str
+    seq: int
+    robot: str
+    rig: str
+    t: float
+    dir: str
 
 
 def pair_dir(robot: str, seq: int, pair_id: str) -> str:

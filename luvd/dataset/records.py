@@ -31,20 +31,13 @@ Mapper = Callable[[Callable[[np.ndarray], bytes], Iterable[np.ndarray]], Iterato
 
 
 @dataclass(frozen=True, slots=True)
-class Draft:
+class Draft(layout.Placed):
     """A record before it is committed: where it goes and every file's bytes.
 
     The JSON sidecar is last in ``files`` so that it is the last to be
     renamed into place.
     """
 
-    kind: str
-    pair_id: str
-    seq: int
-    robot: str
-    rig: str
-    t: float
-    dir: str
     files: dict[str, bytes]
     #: The digest algorithm and each file's digest (hex): filled by :meth:`hashed`, else computed at commit.
     algorithm: str = ""

@@ -13,7 +13,7 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -123,6 +123,25 @@ class _Fit:
     sigma: float | None
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class _Pooled:
+    """The pairs one fit pools (a source name, the std and the UV image each), and what it is asked for."""
+
+    names: Sequence[str]
+    stds: Sequence[np.ndarray]
+    images: Sequence[np.ndarray]
+    base: LabelConfig
+    hints: dict[str, float]
+    kinds: dict[str, str]
+    camera: str
+
+    def without(self, i: int) -> _Pooled:
+        def rest(items: Sequence[Any]) -> list[Any]:
+            return [item for j, item in enumerate(items) if j != i]
+
+        return dataclasses.replace(self, names=rest(self.names), stds=rest(self.stds), images=rest(self.images))
+
+
 def calibrate(
     sweeps: Sweep | Sequence[Sweep],
     base: LabelConfig | None = None,
@@ -159,7 +178,8 @@ def calibrate(
     best, scores = score_exposures(pairs)
     images, described = zip(*(_target_image(sw, best, base.hdr, on) for sw in pairs))
     names = [sw.source for sw in pairs]
-    fit = _fit(names, [sw.std for sw in pairs], list(images), base, dict(hints or {}), dict(kinds or {}), camera)
+    pooled = _Pooled(names, [sw.std for sw in pairs], list(images), base, dict(hints or {}), dict(kinds or {}), camera)
+    fit = _fit(pooled)
     warnings = list(fit.warnings) + _exposure_warnings(best, scores)
     if on == "labeller" and base.hdr == "first" and best.index != 0:
         warnings.append(
@@ -168,17 +188,7 @@ def calibrate(
         )
     expected = None
     if leave_one_out and len(pairs) > 1:
-        expected = _leave_one_out(
-            names,
-            [sw.std for sw in pairs],
-            list(images),
-            base,
-            dict(hints or {}),
-            dict(kinds or {}),
-            camera,
-            fit.labels,
-            list(fit.picks),
-        )
+        expected = _leave_one_out(pooled, fit.labels, list(fit.picks))
     return Calibration(
         labels=fit.labels,
         picks=fit.picks,
@@ -202,16 +212,9 @@ def calibrate(
     )
 
 
-def _fit(
-    names: Sequence[str],
-    stds: Sequence[np.ndarray],
-    images: Sequence[np.ndarray],
-    base: LabelConfig,
-    hints: dict[str, float],
-    kinds: dict[str, str],
-    camera: str,
-) -> _Fit:
-    model = analyse(list(zip(names, stds, images)))
+def _fit(pooled: _Pooled) -> _Fit:
+    names, base, hints, kinds, camera = pooled.names, pooled.base, pooled.hints, pooled.kinds, pooled.camera
+    model = analyse(list(zip(names, pooled.stds, pooled.images)))
     hues = np.concatenate([p.h[p.paint] for p in model.pairs])
     values = np.concatenate([p.v[p.paint] for p in model.pairs])
     peaks, hist = hue_peaks(hues, values)
@@ -314,17 +317,7 @@ def _painted_on(markers: Mapping[str, list[np.ndarray]], masks: Mapping[str, lis
     return {n: p for n, p in out.items() if out.get(p) != n}  # two classes cannot each lie on the other
 
 
-def _leave_one_out(
-    names: Sequence[str],
-    stds: Sequence[np.ndarray],
-    images: Sequence[np.ndarray],
-    base: LabelConfig,
-    hints: dict[str, float],
-    kinds: dict[str, str],
-    camera: str,
-    full: LabelConfig,
-    picked: Sequence[str],
-) -> dict[str, float | None]:
+def _leave_one_out(pooled: _Pooled, full: LabelConfig, picked: Sequence[str]) -> dict[str, float | None]:
     """Per class, the pooled IoU on each pair of the rules fitted without it against the rules fitted with all.
 
     No ground truth is needed: it measures how much the rules depend on
@@ -333,13 +326,11 @@ def _leave_one_out(
     inter: dict[str, int] = {n: 0 for n in picked}
     union: dict[str, int] = {n: 0 for n in picked}
     seen: dict[str, bool] = {n: False for n in picked}
+    camera, images, stds = pooled.camera, pooled.images, pooled.stds
     reference = Labeller(full, full.leak_for(camera))
-    for i in range(len(names)):
-        rest = [j for j in range(len(names)) if j != i]
+    for i in range(len(pooled.names)):
         try:
-            fit = _fit(
-                [names[j] for j in rest], [stds[j] for j in rest], [images[j] for j in rest], base, hints, kinds, camera
-            )
+            fit = _fit(pooled.without(i))
         except CalibrationError:
             continue  # some paint is only in pair i
         held = Labeller(fit.labels, fit.labels.leak_for(camera)).label(images[i], stds[i]).classes
