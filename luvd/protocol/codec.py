@@ -214,6 +214,9 @@ def convert(value: object, cls: type[S], where: str) -> S:
         raise ProtocolError(explain(exc, value, cls, where)) from None
 
 
+_SCALARS: Final = frozenset({str, int, float, bool, bytes, type(None)})
+
+
 class Wire(msgspec.Struct, kw_only=True):
     """A part as it travels: msgspec decodes it and checks it in C, then :meth:`build` makes the Python form."""
 
@@ -231,6 +234,8 @@ class Wire(msgspec.Struct, kw_only=True):
 
 
 def _built(value: Any, path: str, context: dict[str, Any]) -> Any:
+    if type(value) in _SCALARS:
+        return value
     if isinstance(value, Wire):
         return value.build(path, context)
     if type(value) is dict:
@@ -284,6 +289,8 @@ def _optional(tp: Any) -> bool:
 
 def _py(value: Any) -> Any:
     """Numbers from numpy as Python's, which msgspec checks and msgpack packs; containers looked into."""
+    if type(value) in _SCALARS:
+        return value
     if isinstance(value, np.generic):
         return value.item()
     if type(value) is dict:
