@@ -8,9 +8,8 @@ babbles or lies. This simulator reproduces exactly those behaviours so the
 daemon can be tested against them over real TCP with the real client
 library.
 
-The lamp behind the relay is published through :mod:`luvd.sim.world`, so a
-simulated camera in another process sees the light whatever state the plug's
-network stack is in.
+The relay, its lamp and its countdown rules are :mod:`luvd.sim.relay`'s;
+this module is the IOT network side in front of them.
 
 Wire format (what python-kasa's ``XorTransport`` speaks): each message is a
 4-byte big-endian length, then that many bytes of JSON encrypted with the XOR
@@ -30,13 +29,13 @@ import socket
 import struct
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal, TypeAlias
 
 from luvd.runtime.resource import AsyncResource
-from luvd.sim.world import LampWriter, default_world_dir, lamp_file
+from luvd.sim.relay import Countdown, CountdownRule, Relay
+from luvd.sim.world import default_world_dir, lamp_file
 
 log = logging.getLogger(__name__)
 
@@ -90,52 +89,6 @@ def encode_frame(message: dict[str, Any]) -> bytes:
     return _HEADER.pack(len(payload)) + xor_encrypt(payload)
 
 
-@dataclass(frozen=True)
-class CountdownRule:
-    """A countdown rule as the plug holds it; ``remain_s`` is 0 unless armed."""
-
-    id: str
-    name: str
-    enabled: bool
-    delay_s: float
-    turn_on: bool
-    remain_s: float
-
-
-@dataclass
-class _Rule:
-    id: str
-    name: str
-    enable: int
-    delay: float
-    act: int
-    deadline: float | None = None
-    timer: asyncio.TimerHandle | None = None
-
-    def remain(self, now: float) -> float:
-        if self.deadline is None:
-            return 0
-        left = max(0.0, self.deadline - now)
-        # Firmware counts whole seconds; keep fractions only for fractional delays.
-        return math.ceil(left) if isinstance(self.delay, int) else round(left, 3)
-
-    def wire(self, now: float) -> dict[str, Any]:
-        return {
-            "id": self.id,
-            "name": self.name,
-            "enable": self.enable,
-            "delay": self.delay,
-            "act": self.act,
-            "remain": self.remain(now),
-        }
-
-    def disarm(self) -> None:
-        if self.timer is not None:
-            self.timer.cancel()
-        self.timer = None
-        self.deadline = None
-
-
 class _DeviceError(Exception):
     """A method failed the way firmware reports it: an err_code in the reply."""
 
@@ -184,27 +137,14 @@ class SimPlug(AsyncResource):
         led_ramp_s: float = 0.010,
         rng_seed: int | None = None,
     ) -> None:
-        lo, hi = relay_latency_s
-        if not 0 <= lo <= hi:
-            raise ValueError(f"relay_latency_s must be 0 <= low <= high, got {relay_latency_s!r}")
-        if led_ramp_s < 0:
-            raise ValueError(f"led_ramp_s must be >= 0, got {led_ramp_s!r}")
+        self._rng = random.Random(rng_seed)
+        self.relay = Relay(alias, relay_latency_s, led_ramp_s, self._rng)
         self.host = host
         self.alias = alias
         self._port = port
         self._world_dir = world_dir
-        self._latency = (float(lo), float(hi))
-        self._ramp_s = led_ramp_s
-        self._rng = random.Random(rng_seed)
-
-        self._relay_on = False
-        #: Relay changes commanded so far (a toggle counter for benchmarks).
-        self.flips = 0
-        self._on_since: float | None = None
         self._led_off = 0
-        self._rules: dict[str, _Rule] = {}
         self._fault: FaultMode = None
-        self._lamp: LampWriter | None = None
         self._identity: dict[str, str] = {}
 
         self._started = False
@@ -247,7 +187,12 @@ class SimPlug(AsyncResource):
     @property
     def relay_on(self) -> bool:
         """The commanded relay state, as sysinfo reports it."""
-        return self._relay_on
+        return self.relay.on
+
+    @property
+    def flips(self) -> int:
+        """Relay changes commanded so far (a toggle counter for benchmarks)."""
+        return self.relay.flips
 
     @property
     def fault(self) -> FaultMode:
@@ -262,11 +207,7 @@ class SimPlug(AsyncResource):
     @property
     def countdown_rules(self) -> tuple[CountdownRule, ...]:
         """A snapshot of the rules, fired (disabled) ones included."""
-        now = time.monotonic()
-        return tuple(
-            CountdownRule(r.id, r.name, bool(r.enable), float(r.delay), r.act == 1, float(r.remain(now)))
-            for r in self._rules.values()
-        )
+        return self.relay.snapshot()
 
     @property
     def connection_count(self) -> int:
@@ -282,8 +223,7 @@ class SimPlug(AsyncResource):
         try:
             # Before the first await: no request may find the plug half-built.
             self._identity = _identity(self.host, self.port)
-            self._lamp = LampWriter(self.lamp_path, self._ramp_s)
-            self._lamp.record(time.monotonic(), False)
+            self.relay.attach(self.lamp_path)
             await self._await_starting()
         except BaseException:
             self._unlisten()
@@ -304,7 +244,7 @@ class SimPlug(AsyncResource):
         self._started = False
         self._unlisten()
         await self._close_connections()
-        self._power_cut()
+        self.relay.power_cut()
 
     async def restart(self) -> None:
         """A power cycle: connections drop, rules vanish, the relay comes back off.
@@ -316,7 +256,7 @@ class SimPlug(AsyncResource):
             raise RuntimeError("SimPlug is not started")
         self._unlisten()
         await self._close_connections()
-        self._power_cut()
+        self.relay.power_cut()
         if self._fault != "refuse":
             self._listen()
             await self._await_starting()
@@ -474,7 +414,7 @@ class SimPlug(AsyncResource):
         if not isinstance(args, dict):
             return _error(ERR_ARG, "invalid argument")
         if ignore and (module, method) in _WRITES:
-            fake = {"id": self._new_rule_id()} if method == "add_rule" else {}
+            fake = {"id": self.relay.new_rule_id()} if method == "add_rule" else {}
             return {**fake, "err_code": 0}
         try:
             return {**handler(args), "err_code": 0}
@@ -484,9 +424,6 @@ class SimPlug(AsyncResource):
     # system
 
     def _get_sysinfo(self, args: dict[str, Any]) -> dict[str, Any]:
-        now = time.monotonic()
-        on_time = int(now - self._on_since) if self._relay_on and self._on_since is not None else 0
-        active = any(r.deadline is not None for r in self._rules.values())
         return {
             "sw_ver": "1.0.5 Build 240101 Rel.000000",
             "hw_ver": "5.0",
@@ -502,14 +439,14 @@ class SimPlug(AsyncResource):
             "feature": "TIM",  # no "ENE": no energy meter
             "updating": 0,
             "led_off": self._led_off,
-            "relay_state": int(self._relay_on),
-            "on_time": on_time,
-            "active_mode": "count_down" if active else "none",
+            "relay_state": int(self.relay.on),
+            "on_time": self.relay.on_time_s,
+            "active_mode": "count_down" if self.relay.counting else "none",
             "next_action": {"type": -1},
         }
 
     def _set_relay_state(self, args: dict[str, Any]) -> dict[str, Any]:
-        self._switch(_flag(args, "state"))
+        self.relay.switch(_flag(args, "state"))
         return {}
 
     def _set_led_off(self, args: dict[str, Any]) -> dict[str, Any]:
@@ -543,98 +480,51 @@ class SimPlug(AsyncResource):
 
     def _get_rules(self, args: dict[str, Any]) -> dict[str, Any]:
         now = time.monotonic()
-        return {"rule_list": [rule.wire(now) for rule in self._rules.values()]}
+        return {"rule_list": [_wire(rule, now) for rule in self.relay.rules.values()]}
 
     def _add_rule(self, args: dict[str, Any]) -> dict[str, Any]:
-        if self._rules:
+        if self.relay.rules:
             # Real plugs hold one countdown, fired or not: replace it with
             # delete_all_rules + add_rule, or edit_rule.
             raise _DeviceError(ERR_TABLE_FULL, "table is full")
-        rule = _Rule(
-            id=self._new_rule_id(),
+        rule = Countdown(
+            id=self.relay.new_rule_id(),
             name=_name(args.get("name", "")),
-            enable=int(_flag(args, "enable")) if "enable" in args else 1,
+            enabled=_flag(args, "enable") if "enable" in args else True,
             delay=_delay(args),
-            act=int(_flag(args, "act")),
+            turn_on=_flag(args, "act"),
         )
-        self._rules[rule.id] = rule
-        self._arm(rule)
+        self.relay.rules[rule.id] = rule
+        self.relay.arm(rule)
         return {"id": rule.id}
 
     def _edit_rule(self, args: dict[str, Any]) -> dict[str, Any]:
         rule = self._rule(args)
         # Validate everything before changing anything.
         name = _name(args["name"]) if "name" in args else rule.name
-        enable = int(_flag(args, "enable")) if "enable" in args else rule.enable
+        enabled = _flag(args, "enable") if "enable" in args else rule.enabled
         delay = _delay(args) if "delay" in args else rule.delay
-        act = int(_flag(args, "act")) if "act" in args else rule.act
-        rule.name, rule.enable, rule.delay, rule.act = name, enable, delay, act
-        self._arm(rule)
+        turn_on = _flag(args, "act") if "act" in args else rule.turn_on
+        rule.name, rule.enabled, rule.delay, rule.turn_on = name, enabled, delay, turn_on
+        self.relay.arm(rule)
         return {}
 
     def _delete_rule(self, args: dict[str, Any]) -> dict[str, Any]:
         rule = self._rule(args)
         rule.disarm()
-        del self._rules[rule.id]
+        del self.relay.rules[rule.id]
         return {}
 
     def _delete_all_rules(self, args: dict[str, Any]) -> dict[str, Any]:
-        self._clear_rules()
+        self.relay.clear_rules()
         return {}
 
-    def _rule(self, args: dict[str, Any]) -> _Rule:
+    def _rule(self, args: dict[str, Any]) -> Countdown:
         rule_id = args.get("id")
-        rule = self._rules.get(rule_id) if isinstance(rule_id, str) else None
+        rule = self.relay.rules.get(rule_id) if isinstance(rule_id, str) else None
         if rule is None:
             raise _DeviceError(ERR_NO_ENTRY, "entry not exist")
         return rule
-
-    def _new_rule_id(self) -> str:
-        return f"{self._rng.getrandbits(128):032X}"
-
-    # -- the physical side --------------------------------------------------
-
-    def _arm(self, rule: _Rule) -> None:
-        """(Re)start a rule's timer from now; a timer, not a task, so nothing to leak."""
-        rule.disarm()
-        if rule.enable:
-            loop = asyncio.get_running_loop()
-            rule.deadline = time.monotonic() + rule.delay
-            rule.timer = loop.call_later(rule.delay, self._fire, rule.id)
-
-    def _fire(self, rule_id: str) -> None:
-        rule = self._rules.get(rule_id)
-        if rule is None:
-            return
-        # Like firmware: the rule stays, disabled, until someone deletes it.
-        rule.disarm()
-        rule.enable = 0
-        log.info("sim plug %s: countdown %r fired, relay %s", self.alias, rule.name, "on" if rule.act else "off")
-        self._switch(rule.act == 1)
-
-    def _clear_rules(self) -> None:
-        for rule in self._rules.values():
-            rule.disarm()
-        self._rules.clear()
-
-    def _switch(self, on: bool) -> None:
-        """The relay reports the new state at once; the contacts follow later."""
-        now = time.monotonic()
-        if on and not self._relay_on:
-            self._on_since = now
-        if on != self._relay_on:
-            self.flips += 1
-        self._relay_on = on
-        assert self._lamp is not None
-        self._lamp.record(now + self._rng.uniform(*self._latency), on)
-
-    def _power_cut(self) -> None:
-        """Power goes: no relay latency, the lamp is dark from now on."""
-        self._clear_rules()
-        self._relay_on = False
-        self._on_since = None
-        if self._lamp is not None:
-            self._lamp.record(time.monotonic(), False)
 
     def _world_dir_resolved(self) -> Path:
         return self._world_dir if self._world_dir is not None else default_world_dir()
@@ -681,6 +571,18 @@ def _identity(host: str, port: int) -> dict[str, str]:
     digest = hashlib.sha256(f"luvd-sim-plug:{host}:{port}".encode()).hexdigest().upper()
     mac = ":".join(["02", *(digest[i : i + 2] for i in range(0, 10, 2))])
     return {"mac": mac, "deviceId": digest[:40], "hwId": digest[40:56] * 2, "oemId": digest[56:64] * 4}
+
+
+def _wire(rule: Countdown, now: float) -> dict[str, Any]:
+    """A rule as IOT firmware lists it."""
+    return {
+        "id": rule.id,
+        "name": rule.name,
+        "enable": int(rule.enabled),
+        "delay": rule.delay,
+        "act": int(rule.turn_on),
+        "remain": rule.remain(now),
+    }
 
 
 def _decode(body: bytes) -> dict[str, Any]:

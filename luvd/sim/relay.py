@@ -1,0 +1,147 @@
+"""The physical side of a simulated plug, whatever protocol its network side speaks.
+
+A relay answers at once but its contacts close tens of milliseconds later;
+a countdown rule belongs to the plug, not to a connection, and switches the
+relay when its time is up even if whoever armed it has died. The lamp behind
+the relay is published through :mod:`luvd.sim.world`, so a simulated camera
+in another process sees the light whatever state the network side is in.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import random
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from luvd.sim.world import LampWriter
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class CountdownRule:
+    """A countdown rule as the plug holds it; ``remain_s`` is 0 unless armed."""
+
+    id: str
+    name: str
+    enabled: bool
+    delay_s: float
+    turn_on: bool
+    remain_s: float
+
+
+@dataclass
+class Countdown:
+    """One rule: after ``delay`` seconds switch the relay to ``turn_on``, once, then stay disabled."""
+
+    id: str
+    name: str
+    enabled: bool
+    delay: float
+    turn_on: bool
+    deadline: float | None = None
+    timer: asyncio.TimerHandle | None = None
+
+    def remain(self, now: float) -> float:
+        if self.deadline is None:
+            return 0
+        left = max(0.0, self.deadline - now)
+        # Firmware counts whole seconds; keep fractions only for fractional delays.
+        return math.ceil(left) if isinstance(self.delay, int) else round(left, 3)
+
+    def disarm(self) -> None:
+        if self.timer is not None:
+            self.timer.cancel()
+        self.timer = None
+        self.deadline = None
+
+
+class Relay:
+    """The relay, its lamp and its countdown rules; the protocol front ends only word them."""
+
+    def __init__(self, alias: str, latency_s: tuple[float, float], ramp_s: float, rng: random.Random) -> None:
+        lo, hi = latency_s
+        if not 0 <= lo <= hi:
+            raise ValueError(f"relay_latency_s must be 0 <= low <= high, got {latency_s!r}")
+        if ramp_s < 0:
+            raise ValueError(f"led_ramp_s must be >= 0, got {ramp_s!r}")
+        self.alias = alias
+        self._latency = (float(lo), float(hi))
+        self._ramp_s = ramp_s
+        self._rng = rng
+        self.on = False
+        #: Relay changes commanded so far (a toggle counter for benchmarks).
+        self.flips = 0
+        self.on_since: float | None = None
+        self.rules: dict[str, Countdown] = {}
+        self._lamp: LampWriter | None = None
+
+    def attach(self, lamp_path: Path) -> None:
+        """Start publishing the lamp, dark."""
+        self._lamp = LampWriter(lamp_path, self._ramp_s)
+        self._lamp.record(time.monotonic(), False)
+
+    @property
+    def on_time_s(self) -> int:
+        return int(time.monotonic() - self.on_since) if self.on and self.on_since is not None else 0
+
+    @property
+    def counting(self) -> bool:
+        """Whether a rule is armed."""
+        return any(rule.deadline is not None for rule in self.rules.values())
+
+    def snapshot(self) -> tuple[CountdownRule, ...]:
+        """The rules, fired (disabled) ones included."""
+        now = time.monotonic()
+        return tuple(
+            CountdownRule(r.id, r.name, r.enabled, float(r.delay), r.turn_on, float(r.remain(now)))
+            for r in self.rules.values()
+        )
+
+    def new_rule_id(self) -> str:
+        return f"{self._rng.getrandbits(128):032X}"
+
+    def arm(self, rule: Countdown) -> None:
+        """(Re)start a rule's timer from now; a timer, not a task, so nothing to leak."""
+        rule.disarm()
+        if rule.enabled:
+            rule.deadline = time.monotonic() + rule.delay
+            rule.timer = asyncio.get_running_loop().call_later(rule.delay, self._fire, rule.id)
+
+    def clear_rules(self) -> None:
+        for rule in self.rules.values():
+            rule.disarm()
+        self.rules.clear()
+
+    def switch(self, on: bool) -> None:
+        """The relay reports the new state at once; the contacts follow later."""
+        now = time.monotonic()
+        if on and not self.on:
+            self.on_since = now
+        if on != self.on:
+            self.flips += 1
+        self.on = on
+        assert self._lamp is not None, "attach() the lamp first"
+        self._lamp.record(now + self._rng.uniform(*self._latency), on)
+
+    def power_cut(self) -> None:
+        """Power goes: rules vanish, no relay latency, the lamp is dark from now on."""
+        self.clear_rules()
+        self.on = False
+        self.on_since = None
+        if self._lamp is not None:
+            self._lamp.record(time.monotonic(), False)
+
+    def _fire(self, rule_id: str) -> None:
+        rule = self.rules.get(rule_id)
+        if rule is None:
+            return
+        # Like firmware: the rule stays, disabled, until someone deletes it.
+        rule.disarm()
+        rule.enabled = False
+        log.info("sim plug %s: countdown %r fired, relay %s", self.alias, rule.name, "on" if rule.turn_on else "off")
+        self.switch(rule.turn_on)
