@@ -5,8 +5,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import os
+import sys
 import time
 from collections.abc import AsyncIterator, Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -144,3 +147,38 @@ def on_intervals(plug: SimPlug) -> list[tuple[float, float]]:
     if start is not None:
         out.append((start, math.inf))
     return out
+
+
+async def wait_until(predicate: Callable[[], bool], what: str, timeout: float = 2.0, interval: float = 0.005) -> float:
+    """Bounded poll, for state that nothing announces (a relay, a lamp file): when it held; fails at the deadline."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f"not true within {timeout} s: {what}")
+        await asyncio.sleep(interval)
+    return time.monotonic()
+
+
+async def run_kasa_cli(port: int, *args: str) -> tuple[int, str]:
+    """python-kasa's own command line tool against a plug on loopback: ``(exit code, output)``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("KASA_")}
+    kasa_cli = Path(sys.executable).parent / "kasa"
+    proc = await asyncio.create_subprocess_exec(
+        str(kasa_cli),
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        *args,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.STDOUT,
+        env=env,
+    )
+    try:
+        async with asyncio.timeout(15):
+            out, _ = await proc.communicate()
+    except TimeoutError:
+        proc.kill()
+        await proc.wait()
+        raise
+    return proc.returncode or 0, out.decode(errors="replace")

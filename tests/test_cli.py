@@ -15,6 +15,7 @@ import pytest
 from luvd.dataset.reader import open_dataset
 from luvd.sim.harness import free_port, wait_for_port
 from luvd.sim.world import LampReader, lamp_file
+from tests.support import run_kasa_cli
 
 KASA = Path(sys.executable).parent / "kasa"
 
@@ -59,6 +60,34 @@ async def test_sim_plug_command_serves_the_kasa_cli(tmp_path: Path) -> None:
     finally:
         proc.terminate()
         assert await asyncio.wait_for(proc.wait(), 10) in (0, -15)
+
+
+async def test_sim_plug_command_serves_a_smart_plug_to_the_kasa_cli(tmp_path: Path) -> None:
+    port = free_port()
+    account = ["--username", "lab@example.org", "--password", "uv-s3cret"]
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "luvd", "sim-plug", "--protocol", "smart", "--model", "KP125M", "--port", str(port),
+        "--world", str(tmp_path), *account,
+    )  # fmt: skip
+    try:
+        await wait_for_port("127.0.0.1", port, timeout=20)
+        code, out = await run_kasa_cli(port, "--type", "smart", *account, "on")
+        assert code == 0, out
+        code, out = await run_kasa_cli(port, "--type", "smart", *account, "state")
+        assert code == 0 and "KP125M" in out and "State (state): True" in out, out
+        assert LampReader(lamp_file(tmp_path, "127.0.0.1", port)).state().transitions[-1].on is True
+    finally:
+        proc.terminate()
+        assert await asyncio.wait_for(proc.wait(), 10) in (0, -15)
+
+
+def test_sim_plug_smart_without_an_account_says_what_it_needs() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "luvd", "sim-plug", "--protocol", "smart", "--port", "1"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert out.returncode == 2
+    assert "--protocol smart needs --username and --password" in out.stderr
 
 
 @pytest.mark.slow

@@ -1,8 +1,9 @@
-"""The simulator's command: ``luvd sim-plug``, one simulated Kasa plug on loopback."""
+"""The simulator's command: ``luvd sim-plug``, one simulated Kasa (IOT) or Tapo-style (SMART) plug on loopback."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from luvd.commands import Subcommands
@@ -12,6 +13,15 @@ def add_command(sub: Subcommands) -> None:
     s = sub.add_parser("sim-plug", help="run one simulated Kasa plug on loopback")
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, required=True)
+    s.add_argument(
+        "--protocol",
+        choices=("iot", "smart"),
+        default="iot",
+        help="iot: legacy Kasa, XOR over TCP; smart: Tapo and newer Kasa, KLAP v2 over HTTP (needs credentials)",
+    )
+    s.add_argument("--model", choices=("P110", "KP125M"), default="P110", help="the SMART device to answer as")
+    s.add_argument("--username", default=None, help="the SMART plug's account e-mail")
+    s.add_argument("--password", default=None, help="the SMART plug's account password")
     s.add_argument("--alias", default=None)
     s.add_argument("--world", type=Path, default=None, help="world directory shared with simulated cameras")
     s.add_argument("--latency-ms", type=float, nargs=2, default=(40.0, 80.0), metavar=("LOW", "HIGH"))
@@ -21,13 +31,33 @@ def add_command(sub: Subcommands) -> None:
 
 async def _sim_plug(args: argparse.Namespace) -> int:
     from luvd.sim.plug import run_plug
+    from luvd.sim.smart import run_smart_plug
 
+    latency_s = (args.latency_ms[0] / 1000.0, args.latency_ms[1] / 1000.0)
+    if args.protocol == "smart":
+        if args.username is None or args.password is None:
+            print(
+                "luvd sim-plug: --protocol smart needs --username and --password (the plug's account)", file=sys.stderr
+            )
+            return 2
+        await run_smart_plug(
+            args.host,
+            args.port,
+            username=args.username,
+            password=args.password,
+            model=args.model,
+            alias=args.alias or f"luvd-sim-{args.port}",
+            world_dir=args.world,
+            relay_latency_s=latency_s,
+            led_ramp_s=args.ramp_ms / 1000.0,
+        )
+        return 0
     await run_plug(
         args.host,
         args.port,
         alias=args.alias or f"luvd-sim-{args.port}",
         world_dir=args.world,
-        relay_latency_s=(args.latency_ms[0] / 1000.0, args.latency_ms[1] / 1000.0),
+        relay_latency_s=latency_s,
         led_ramp_s=args.ramp_ms / 1000.0,
     )
     return 0

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import asyncio
 import functools
-import hashlib
 import json
 import logging
 import math
@@ -34,6 +33,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeAlias
 
 from luvd.runtime.resource import AsyncResource
+from luvd.sim.listen import bind, identity
 from luvd.sim.relay import Countdown, CountdownRule, Relay
 from luvd.sim.world import default_world_dir, lamp_file
 
@@ -290,7 +290,7 @@ class SimPlug(AsyncResource):
 
     def _listen(self) -> None:
         """Bind and listen synchronously; asyncio starts accepting in a moment."""
-        sock = _bind(self.host, self._port)
+        sock = bind(self.host, self._port)
         self._port = sock.getsockname()[1]
         task = asyncio.get_running_loop().create_task(self._serve(sock, self._generation))
         self._starting.add(task)
@@ -547,29 +547,8 @@ async def run_plug(
         await asyncio.get_running_loop().create_future()
 
 
-def _bind(host: str, port: int) -> socket.socket:
-    """A listening socket; SO_REUSEADDR so a restart gets the same port back."""
-    family, type_, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)[0]
-    sock = socket.socket(family, type_, proto)
-    try:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        sock.bind(addr)
-        sock.listen(16)
-        sock.setblocking(False)
-    except BaseException:
-        sock.close()
-        raise
-    return sock
-
-
 def _identity(host: str, port: int) -> dict[str, str]:
-    """Stable ids per host:port, so a restarted plug is recognisably the same plug.
-
-    The MAC is locally administered (02:...), so it can never clash with a
-    real TP-Link plug on the same network.
-    """
-    digest = hashlib.sha256(f"luvd-sim-plug:{host}:{port}".encode()).hexdigest().upper()
-    mac = ":".join(["02", *(digest[i : i + 2] for i in range(0, 10, 2))])
+    mac, digest = identity(host, port)
     return {"mac": mac, "deviceId": digest[:40], "hwId": digest[40:56] * 2, "oemId": digest[56:64] * 4}
 
 

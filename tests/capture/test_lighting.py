@@ -7,12 +7,11 @@ lamp files, never the controller's own idea of what it did.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import logging
 import math
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,20 +23,11 @@ from luvd.errors import LightingNotVerified, LightsUnavailable
 from luvd.lights.kasa import KasaLight
 from luvd.sim.plug import SimPlug
 from luvd.sim.world import LampReader
-from tests.support import on_intervals
+from tests.support import on_intervals, wait_until
 
 FAST = (0.001, 0.002)
 TIMEOUT_S = 0.3
 MAX_UV_S = 5.0
-
-
-async def wait_until(predicate: Callable[[], bool], what: str, timeout: float = 2.0) -> float:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            pytest.fail(f"not true within {timeout} s: {what}")
-        await asyncio.sleep(0.005)
-    return time.monotonic()
 
 
 def overlaps(a: SimPlug, b: SimPlug) -> list[tuple[tuple[float, float], tuple[float, float]]]:

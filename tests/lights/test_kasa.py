@@ -8,10 +8,9 @@ actually did.
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
@@ -21,22 +20,13 @@ from luvd.errors import LightsUnavailable
 from luvd.lights.kasa import DEADMAN_RULE_NAME, KasaLight
 from luvd.sim.plug import SimPlug
 from luvd.sim.world import LampReader
+from tests.support import wait_until
 
 FAST = (0.001, 0.002)
 TIMEOUT_S = 0.3
 
 
 # -- helpers -----------------------------------------------------------------
-
-
-async def wait_until(predicate: Callable[[], bool], what: str, timeout: float = 2.0) -> float:
-    """Poll ``predicate`` until it holds; fail the test at the deadline."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            pytest.fail(f"not true within {timeout} s: {what}")
-        await asyncio.sleep(0.005)
-    return time.monotonic()
 
 
 def light_config(port: int, role: str = "uv") -> LightConfig:

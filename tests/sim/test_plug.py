@@ -12,11 +12,9 @@ import asyncio
 import itertools
 import json
 import logging
-import os
 import struct
-import sys
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -35,9 +33,9 @@ from luvd.sim.plug import (
     xor_encrypt,
 )
 from luvd.sim.world import LampReader, Transition, lamp_file
+from tests.support import run_kasa_cli, wait_until
 
 LATENCY = (0.040, 0.080)
-KASA_CLI = Path(sys.executable).parent / "kasa"
 
 
 # -- helpers -----------------------------------------------------------------
@@ -45,16 +43,6 @@ KASA_CLI = Path(sys.executable).parent / "kasa"
 
 def kasa_config(port: int) -> kasa.DeviceConfig:
     return kasa.DeviceConfig(host="127.0.0.1", port_override=port, timeout=1)
-
-
-async def wait_until(predicate: Callable[[], bool], what: str, timeout: float = 2.0) -> float:
-    """Poll until ``predicate`` holds; returns when it did, fails at the deadline."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            pytest.fail(f"not true within {timeout} s: {what}")
-        await asyncio.sleep(0.005)
-    return time.monotonic()
 
 
 async def raw_query(port: int, request: dict[str, Any]) -> dict[str, Any]:
@@ -84,28 +72,7 @@ def causes(exc: BaseException) -> list[BaseException]:
 
 
 async def run_cli(port: int, *args: str) -> tuple[int, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("KASA_")}
-    proc = await asyncio.create_subprocess_exec(
-        str(KASA_CLI),
-        "--host",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--type",
-        "plug",
-        *args,
-        stdout=asyncio.subprocess.PIPE,
-        stderr=asyncio.subprocess.STDOUT,
-        env=env,
-    )
-    try:
-        async with asyncio.timeout(15):
-            out, _ = await proc.communicate()
-    except TimeoutError:
-        proc.kill()
-        await proc.wait()
-        raise
-    return proc.returncode or 0, out.decode(errors="replace")
+    return await run_kasa_cli(port, "--type", "plug", *args)
 
 
 def arm(delay: float, act: int = 0, name: str = "test") -> dict[str, Any]:

@@ -34,7 +34,7 @@ from luvd.sim.audit import LightingAudit
 from luvd.sim.harness import SimRig
 from luvd.sim.plug import SimPlug
 from luvd.sim.world import LampReader, camera_fault_file, move_scene
-from tests.support import wait_status
+from tests.support import wait_status, wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -109,16 +109,6 @@ def mixes_scenes(rig: Rig, pair: protocol.PairMessage, t_move: float) -> dict[st
     ]
     after = {name: t - offset + period * exposure / 100.0 / 2 >= t_move for name, t, exposure in frames}
     return after if len(set(after.values())) > 1 else {}
-
-
-async def wait_until(predicate: Callable[[], bool], what: str, timeout: float, interval: float = 0.005) -> float:
-    """Bounded poll, for state that nothing announces (a relay, a lamp file)."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            pytest.fail(f"not true within {timeout} s: {what}")
-        await asyncio.sleep(interval)
-    return time.monotonic()
 
 
 async def pair_of(inbox: Inbox[Any], result: CaptureResult, timeout: float = 5.0) -> protocol.PairMessage:

@@ -16,7 +16,7 @@ import logging
 import math
 import signal
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,6 +32,7 @@ from luvd.lights.kasa import DEADMAN_RULE_NAME
 from luvd.sim.harness import SimRig
 from luvd.sim.plug import CountdownRule, SimPlug
 from luvd.sim.world import LampReader, camera_fault_file
+from tests.support import wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -54,16 +55,6 @@ async def sim_rig(daemon: str = "task", **overrides: Any) -> AsyncIterator[Rig]:
     overrides["publish"] = {"status_period_s": 0.25, **overrides.get("publish", {})}
     async with SimRig(daemon=daemon, **overrides) as sim, Bus(client_config(sim.cfg.zenoh)) as bus:  # type: ignore[arg-type]
         yield Rig(sim, bus, RigClient(sim.cfg.rig, bus=bus))
-
-
-async def wait_until(predicate: Callable[[], bool], what: str, timeout: float, interval: float = 0.005) -> float:
-    """Bounded poll, for state that nothing announces (a relay, a lamp file)."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            pytest.fail(f"not true within {timeout} s: {what}")
-        await asyncio.sleep(interval)
-    return time.monotonic()
 
 
 def armed_deadman(plug: SimPlug, max_uv_s: float) -> CountdownRule | None:

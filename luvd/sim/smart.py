@@ -1,0 +1,377 @@
+"""A Tapo or newer Kasa plug on loopback, speaking python-kasa's SMART protocol over KLAP v2 on HTTP.
+
+The physical plug is :mod:`luvd.sim.relay`'s, as for the IOT simulator; this
+is the network side most plugs sold since 2023 have in front of it. Each
+request is JSON, ``{"method": ..., "params": ...}``, or a
+``multipleRequest`` of several, inside the KLAP session of
+:mod:`luvd.sim.klap`. Its answers follow a P110's (or a KP125M's): the
+device info and components python-kasa reads on connecting, the relay in
+``device_on``, one countdown rule with ``desired_states``, and an auto-off
+timer in whole minutes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import logging
+import random
+import secrets
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Final, Literal
+
+from aiohttp import web
+
+from luvd.runtime.resource import AsyncResource
+from luvd.sim.klap import KlapError, KlapSession, auth_hash
+from luvd.sim.listen import bind, identity
+from luvd.sim.relay import Countdown, CountdownRule, Relay
+from luvd.sim.world import default_world_dir, lamp_file
+
+log = logging.getLogger(__name__)
+
+#: The port SMART plugs serve HTTP on.
+DEFAULT_PORT: Final = 80
+SmartModel = Literal["P110", "KP125M"]
+SMART_MODELS: Final[dict[str, dict[str, str]]] = {
+    "P110": {"type": "SMART.TAPOPLUG", "hw_ver": "1.0", "fw_ver": "1.3.1 Build 240621 Rel.162048"},
+    "KP125M": {"type": "SMART.KASAPLUG", "hw_ver": "1.0", "fw_ver": "1.1.3 Build 230801 Rel.092557"},
+}
+#: Error codes as SMART firmware reports them (the names are python-kasa's ``SmartErrorCode``).
+ERR_UNKNOWN_METHOD: Final = -1002
+ERR_PARAMS: Final = -1008
+ERR_COUNTDOWN: Final = -1901  # no rule with that id
+ERR_COUNTDOWN_CONFLICT: Final = -1902  # the one rule a plug holds is there, spent or not
+#: What the plug lists in ``component_nego``: python-kasa builds its modules from it.
+_COMPONENTS: Final = {"device": 2, "time": 1, "countdown": 1, "auto_off": 1, "cloud_connect": 1}
+_COOKIE: Final = "TP_SESSIONID"
+#: Sessions kept at once; a client past this many handshakes again.
+_MAX_SESSIONS: Final = 32
+_MAX_REQUEST_BYTES: Final = 64 * 1024
+
+
+class _DeviceError(Exception):
+    def __init__(self, code: int) -> None:
+        super().__init__(code)
+        self.code = code
+
+
+Handler = Callable[[dict[str, Any]], dict[str, Any]]
+
+
+class SmartSimPlug(AsyncResource):
+    """One simulated SMART plug: its credentials, relay, countdown rule, auto-off and lamp."""
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        username: str,
+        password: str,
+        model: SmartModel = "P110",
+        alias: str = "luvd-sim",
+        world_dir: Path | None = None,
+        relay_latency_s: tuple[float, float] = (0.040, 0.080),
+        led_ramp_s: float = 0.010,
+        rng_seed: int | None = None,
+    ) -> None:
+        if model not in SMART_MODELS:
+            raise ValueError(f"unknown SMART model {model!r}; expected one of {sorted(SMART_MODELS)}")
+        self._rng = random.Random(rng_seed)
+        self.relay = Relay(alias, relay_latency_s, led_ramp_s, self._rng)
+        self.host, self.alias, self.model = host, alias, model
+        self._port = port
+        self._world_dir = world_dir
+        self._auth = auth_hash(username, password)
+        self._sessions: OrderedDict[str, KlapSession] = OrderedDict()
+        self._auto_off = {"enable": False, "delay_min": 120}
+        self._auto_off_timer: asyncio.TimerHandle | None = None
+        self._runner: web.AppRunner | None = None
+        self._ids: tuple[str, str] = ("", "")
+        self._methods: dict[str, Handler] = {
+            "component_nego": self._component_nego,
+            "get_device_info": self._get_device_info,
+            "set_device_info": self._set_device_info,
+            "get_device_usage": lambda args: {"time_usage": {"today": 0, "past7": 0, "past30": 0}},
+            "get_device_time": lambda args: {"time_diff": 0, "timestamp": int(time.time()), "region": "UTC"},
+            "get_connect_cloud_state": lambda args: {"status": 0},
+            "get_countdown_rules": self._get_countdown_rules,
+            "add_countdown_rule": self._add_countdown_rule,
+            "edit_countdown_rule": self._edit_countdown_rule,
+            "remove_countdown_rules": self._remove_countdown_rules,
+            "get_auto_off_config": lambda args: dict(self._auto_off),
+            "set_auto_off_config": self._set_auto_off_config,
+        }
+
+    # -- public state -------------------------------------------------------
+
+    @property
+    def port(self) -> int:
+        if self._port == 0:
+            raise RuntimeError("SmartSimPlug was asked for a free port and has not started yet")
+        return self._port
+
+    @property
+    def relay_on(self) -> bool:
+        return self.relay.on
+
+    @property
+    def countdown_rules(self) -> tuple[CountdownRule, ...]:
+        return self.relay.snapshot()
+
+    @property
+    def auto_off(self) -> tuple[bool, int]:
+        """``(enabled, minutes)`` as the plug holds its auto-off setting."""
+        return bool(self._auto_off["enable"]), int(self._auto_off["delay_min"])
+
+    @property
+    def lamp_path(self) -> Path:
+        world = self._world_dir if self._world_dir is not None else default_world_dir()
+        return lamp_file(world, self.host, self.port)
+
+    # -- lifecycle ----------------------------------------------------------
+
+    async def open(self) -> None:
+        sock = bind(self.host, self._port)
+        self._port = sock.getsockname()[1]
+        self._ids = identity(self.host, self.port)
+        self.relay.attach(self.lamp_path)
+        app = web.Application(client_max_size=_MAX_REQUEST_BYTES)
+        app.router.add_post("/app/handshake1", self._handshake1)
+        app.router.add_post("/app/handshake2", self._handshake2)
+        app.router.add_post("/app/request", self._request)
+        self._runner = web.AppRunner(app, access_log=None)
+        await self._runner.setup()
+        await web.SockSite(self._runner, sock).start()
+
+    async def close(self) -> None:
+        """Unplug it: the network goes, rules and sessions are gone and the lamp goes dark."""
+        runner, self._runner = self._runner, None
+        if runner is not None:
+            await runner.cleanup()
+        self._sessions.clear()
+        self._cancel_auto_off()
+        self.relay.power_cut()
+
+    # -- HTTP and KLAP ------------------------------------------------------
+
+    async def _handshake1(self, request: web.Request) -> web.Response:
+        try:
+            session = KlapSession(await request.read(), self._auth)
+        except KlapError:
+            return web.Response(status=400)
+        cookie = secrets.token_hex(16).upper()
+        self._sessions[cookie] = session
+        while len(self._sessions) > _MAX_SESSIONS:
+            self._sessions.popitem(last=False)
+        response = web.Response(body=session.handshake1_reply())
+        response.set_cookie(_COOKIE, cookie)
+        response.set_cookie("TIMEOUT", "86400")
+        return response
+
+    async def _handshake2(self, request: web.Request) -> web.Response:
+        session = self._sessions.get(request.cookies.get(_COOKIE, ""))
+        if session is None or not session.confirm(await request.read()):
+            return web.Response(status=403)
+        return web.Response()
+
+    async def _request(self, request: web.Request) -> web.Response:
+        session = self._sessions.get(request.cookies.get(_COOKIE, ""))
+        try:
+            seq = int(request.query["seq"])
+        except (KeyError, ValueError):
+            return web.Response(status=400)
+        if session is None or not session.confirmed:
+            return web.Response(status=403)
+        try:
+            message = json.loads(session.decrypt(seq, await request.read()))
+        except KlapError:
+            return web.Response(status=403)  # python-kasa handshakes again after a 403
+        except ValueError:
+            message = None
+        answer = self.handle(message) if isinstance(message, dict) else {"error_code": -1003}
+        return web.Response(body=session.encrypt(seq, json.dumps(answer).encode()))
+
+    # -- requests -----------------------------------------------------------
+
+    def handle(self, message: dict[str, Any]) -> dict[str, Any]:
+        """One SMART request, or a ``multipleRequest`` answered in order until the first failure, as firmware does."""
+        if message.get("method") != "multipleRequest":
+            return self._call(message)
+        requests = (message.get("params") or {}).get("requests")
+        if not isinstance(requests, list):
+            return {"error_code": ERR_PARAMS}
+        responses = []
+        for one in requests:
+            answer = self._call(one if isinstance(one, dict) else {}) | {"method": one.get("method")}
+            responses.append(answer)
+            if answer["error_code"] != 0:
+                break
+        return {"error_code": 0, "result": {"responses": responses}}
+
+    def _call(self, request: dict[str, Any]) -> dict[str, Any]:
+        handler = self._methods.get(request.get("method", ""))
+        if handler is None:
+            return {"error_code": ERR_UNKNOWN_METHOD}
+        params = request.get("params", {})
+        if not isinstance(params, dict):
+            return {"error_code": ERR_PARAMS}
+        try:
+            return {"error_code": 0, "result": handler(params)}
+        except _DeviceError as exc:
+            return {"error_code": exc.code}
+
+    def _component_nego(self, args: dict[str, Any]) -> dict[str, Any]:
+        return {"component_list": [{"id": name, "ver_code": version} for name, version in _COMPONENTS.items()]}
+
+    def _get_device_info(self, args: dict[str, Any]) -> dict[str, Any]:
+        mac, digest = self._ids
+        return {
+            "device_id": digest[:32],
+            **SMART_MODELS[self.model],
+            "model": self.model,
+            "mac": mac.replace(":", "-"),
+            "hw_id": digest[32:64],
+            "fw_id": digest[:32][::-1],
+            "oem_id": digest[32:64][::-1],
+            "ip": self.host,
+            "time_diff": 0,
+            "ssid": _b64("luvd-sim"),
+            "rssi": -40,
+            "signal_level": 3,
+            "latitude": 0,
+            "longitude": 0,
+            "lang": "en_US",
+            "avatar": "plug",
+            "region": "UTC",
+            "specs": "",
+            "nickname": _b64(self.alias),
+            "has_set_location_info": False,
+            "device_on": self.relay.on,
+            "on_time": self.relay.on_time_s,
+            "auto_off_status": "on" if self._auto_off_timer is not None else "off",
+            "default_states": {"type": "last_states", "state": {}},
+            "overheated": False,
+        }
+
+    def _set_device_info(self, args: dict[str, Any]) -> dict[str, Any]:
+        if "device_on" in args:
+            on = _bool(args, "device_on")
+            self.relay.switch(on)
+            self._cancel_auto_off()
+            if on and self._auto_off["enable"]:
+                delay = 60 * int(self._auto_off["delay_min"])
+                self._auto_off_timer = asyncio.get_running_loop().call_later(delay, self._auto_off_fired)
+        if "nickname" in args:
+            self.alias = base64.b64decode(str(args["nickname"])).decode()
+        return {}
+
+    def _get_countdown_rules(self, args: dict[str, Any]) -> dict[str, Any]:
+        if not args:
+            raise _DeviceError(ERR_PARAMS)  # as a P110 answers null params
+        now = time.monotonic()
+        rules = [_wire(rule, now) for rule in self.relay.rules.values()]
+        enabled = any(rule.enabled for rule in self.relay.rules.values())
+        return {
+            "enable": enabled,
+            "countdown_rule_max_count": 1,
+            "rule_list": rules,
+            "start_index": 0,
+            "sum": len(rules),
+        }
+
+    def _add_countdown_rule(self, args: dict[str, Any]) -> dict[str, Any]:
+        if self.relay.rules:
+            raise _DeviceError(ERR_COUNTDOWN_CONFLICT)  # remove it first
+        rule = Countdown(self.relay.new_rule_id(), "", _bool(args, "enable"), _delay(args), _desired_on(args))
+        self.relay.rules[rule.id] = rule
+        self.relay.arm(rule)
+        return {"id": rule.id}
+
+    def _edit_countdown_rule(self, args: dict[str, Any]) -> dict[str, Any]:
+        rule = self.relay.rules.get(str(args.get("id")))
+        if rule is None:
+            raise _DeviceError(ERR_COUNTDOWN)
+        enabled = _bool(args, "enable") if "enable" in args else rule.enabled
+        delay = _delay(args) if "delay" in args else rule.delay
+        turn_on = _desired_on(args) if "desired_states" in args else rule.turn_on
+        rule.enabled, rule.delay, rule.turn_on = enabled, delay, turn_on
+        self.relay.arm(rule)
+        return {}
+
+    def _remove_countdown_rules(self, args: dict[str, Any]) -> dict[str, Any]:
+        if args.get("remove_all") is True:
+            self.relay.clear_rules()
+            return {}
+        rule = self.relay.rules.pop(str(args.get("id")), None)
+        if rule is None:
+            raise _DeviceError(ERR_COUNTDOWN)
+        rule.disarm()
+        return {}
+
+    def _set_auto_off_config(self, args: dict[str, Any]) -> dict[str, Any]:
+        enable = _bool(args, "enable") if "enable" in args else self._auto_off["enable"]
+        minutes = args.get("delay_min", self._auto_off["delay_min"])
+        if isinstance(minutes, bool) or not isinstance(minutes, int) or not 1 <= minutes <= 24 * 60:
+            raise _DeviceError(ERR_PARAMS)
+        self._auto_off = {"enable": enable, "delay_min": minutes}
+        return {}
+
+    def _auto_off_fired(self) -> None:
+        self._auto_off_timer = None
+        log.info("sim plug %s: auto-off after %d min", self.alias, self._auto_off["delay_min"])
+        self.relay.switch(False)
+
+    def _cancel_auto_off(self) -> None:
+        if self._auto_off_timer is not None:
+            self._auto_off_timer.cancel()
+            self._auto_off_timer = None
+
+
+def _wire(rule: Countdown, now: float) -> dict[str, Any]:
+    """A rule as SMART firmware lists it."""
+    return {
+        "id": rule.id,
+        "enable": rule.enabled,
+        "delay": rule.delay,
+        "desired_states": {"on": rule.turn_on},
+        "remain": rule.remain(now),
+    }
+
+
+def _b64(text: str) -> str:
+    return base64.b64encode(text.encode()).decode()
+
+
+def _bool(args: dict[str, Any], key: str) -> bool:
+    value = args.get(key)
+    if not isinstance(value, bool):
+        raise _DeviceError(ERR_PARAMS)
+    return value
+
+
+def _delay(args: dict[str, Any]) -> float:
+    """Seconds; firmware takes whole seconds, fractions are for fast tests."""
+    value = args.get("delay")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 86400:
+        raise _DeviceError(ERR_PARAMS)
+    return value
+
+
+def _desired_on(args: dict[str, Any]) -> bool:
+    states = args.get("desired_states")
+    if not isinstance(states, dict):
+        raise _DeviceError(ERR_PARAMS)
+    return _bool(states, "on")
+
+
+async def run_smart_plug(host: str, port: int, *, username: str, password: str, **options: Any) -> None:
+    """Serve one SMART plug until cancelled, for ``luvd sim-plug --protocol smart``."""
+    async with SmartSimPlug(host, port, username=username, password=password, **options) as plug:
+        log.info("sim SMART plug %s (%s) listening on %s:%d", plug.alias, plug.model, host, plug.port)
+        await asyncio.get_running_loop().create_future()
