@@ -23,19 +23,15 @@ import functools
 import json
 import logging
 import math
-import random
 import socket
 import struct
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
-from pathlib import Path
 from typing import Any, Literal, TypeAlias
 
-from luvd.runtime.resource import AsyncResource
 from luvd.sim.listen import bind, identity
-from luvd.sim.relay import Countdown, CountdownRule, Relay
-from luvd.sim.world import default_world_dir, lamp_file
+from luvd.sim.relay import Countdown, SimulatedPlug
 
 log = logging.getLogger(__name__)
 
@@ -119,30 +115,16 @@ _WRITES = frozenset(
 )
 
 
-class SimPlug(AsyncResource):
+class SimPlug(SimulatedPlug):
     """One simulated plug: relay, countdown rules, lamp, faults.
 
     Rules and the lamp belong to the plug, not to a connection, so they keep
     going while clients come and go, and while the network side is faulty.
     """
 
-    def __init__(
-        self,
-        host: str = "127.0.0.1",
-        port: int = 0,
-        *,
-        alias: str = "luvd-sim",
-        world_dir: Path | None = None,
-        relay_latency_s: tuple[float, float] = (0.040, 0.080),
-        led_ramp_s: float = 0.010,
-        rng_seed: int | None = None,
-    ) -> None:
-        self._rng = random.Random(rng_seed)
-        self.relay = Relay(alias, relay_latency_s, led_ramp_s, self._rng)
-        self.host = host
-        self.alias = alias
-        self._port = port
-        self._world_dir = world_dir
+    def __init__(self, host: str = "127.0.0.1", port: int = 0, **physical: Any) -> None:
+        """``physical``: the relay and lamp, as :class:`~luvd.sim.relay.SimulatedPlug` takes them."""
+        super().__init__(host, port, **physical)
         self._led_off = 0
         self._fault: FaultMode = None
         self._identity: dict[str, str] = {}
@@ -178,36 +160,9 @@ class SimPlug(AsyncResource):
     # -- public state -------------------------------------------------------
 
     @property
-    def port(self) -> int:
-        """The TCP port; with ``port=0`` known only once started."""
-        if self._port == 0:
-            raise RuntimeError("SimPlug was asked for a free port and has not started yet")
-        return self._port
-
-    @property
-    def relay_on(self) -> bool:
-        """The commanded relay state, as sysinfo reports it."""
-        return self.relay.on
-
-    @property
-    def flips(self) -> int:
-        """Relay changes commanded so far (a toggle counter for benchmarks)."""
-        return self.relay.flips
-
-    @property
     def fault(self) -> FaultMode:
         """The current fault mode; None when the plug behaves."""
         return self._fault
-
-    @property
-    def lamp_path(self) -> Path:
-        """The world file this plug's lamp is published in."""
-        return lamp_file(self._world_dir_resolved(), self.host, self.port)
-
-    @property
-    def countdown_rules(self) -> tuple[CountdownRule, ...]:
-        """A snapshot of the rules, fired (disabled) ones included."""
-        return self.relay.snapshot()
 
     @property
     def connection_count(self) -> int:
@@ -526,24 +481,11 @@ class SimPlug(AsyncResource):
             raise _DeviceError(ERR_NO_ENTRY, "entry not exist")
         return rule
 
-    def _world_dir_resolved(self) -> Path:
-        return self._world_dir if self._world_dir is not None else default_world_dir()
 
-
-async def run_plug(
-    host: str,
-    port: int,
-    *,
-    alias: str,
-    world_dir: Path | None,
-    relay_latency_s: tuple[float, float],
-    led_ramp_s: float,
-) -> None:
+async def run_plug(host: str, port: int, **physical: Any) -> None:
     """Serve one plug until cancelled, for ``luvd sim-plug``."""
-    async with SimPlug(
-        host, port, alias=alias, world_dir=world_dir, relay_latency_s=relay_latency_s, led_ramp_s=led_ramp_s
-    ) as plug:
-        log.info("sim plug %s listening on %s:%d", alias, host, plug.port)
+    async with SimPlug(host, port, **physical) as plug:
+        log.info("sim plug %s listening on %s:%d", plug.alias, host, plug.port)
         await asyncio.get_running_loop().create_future()
 
 

@@ -17,7 +17,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from luvd.sim.world import LampWriter
+from luvd.runtime.resource import AsyncResource
+from luvd.sim.world import LampWriter, default_world_dir, lamp_file
 
 log = logging.getLogger(__name__)
 
@@ -145,3 +146,52 @@ class Relay:
         rule.enabled = False
         log.info("sim plug %s: countdown %r fired, relay %s", self.alias, rule.name, "on" if rule.turn_on else "off")
         self.switch(rule.turn_on)
+
+
+class SimulatedPlug(AsyncResource):
+    """What every simulated plug is, whatever protocol its network side speaks: a host, a port and a relay."""
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        alias: str = "luvd-sim",
+        world_dir: Path | None = None,
+        relay_latency_s: tuple[float, float] = (0.040, 0.080),
+        led_ramp_s: float = 0.010,
+        rng_seed: int | None = None,
+    ) -> None:
+        self._rng = random.Random(rng_seed)
+        self.relay = Relay(alias, relay_latency_s, led_ramp_s, self._rng)
+        self.host, self.alias = host, alias
+        self._port = port
+        self._world_dir = world_dir
+
+    @property
+    def port(self) -> int:
+        """The TCP port; with ``port=0`` known only once started."""
+        if self._port == 0:
+            raise RuntimeError(f"{type(self).__name__} was asked for a free port and has not started yet")
+        return self._port
+
+    @property
+    def relay_on(self) -> bool:
+        """The commanded relay state, as the plug reports it."""
+        return self.relay.on
+
+    @property
+    def flips(self) -> int:
+        """Relay changes commanded so far (a toggle counter for benchmarks)."""
+        return self.relay.flips
+
+    @property
+    def countdown_rules(self) -> tuple[CountdownRule, ...]:
+        """A snapshot of the rules, fired (disabled) ones included."""
+        return self.relay.snapshot()
+
+    @property
+    def lamp_path(self) -> Path:
+        """The world file this plug's lamp is published in."""
+        world = self._world_dir if self._world_dir is not None else default_world_dir()
+        return lamp_file(world, self.host, self.port)

@@ -16,21 +16,17 @@ import asyncio
 import base64
 import json
 import logging
-import random
 import secrets
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any, Final, Literal
 
 from aiohttp import web
 
-from luvd.runtime.resource import AsyncResource
 from luvd.sim.klap import KlapError, KlapSession, auth_hash
 from luvd.sim.listen import bind, identity
-from luvd.sim.relay import Countdown, CountdownRule, Relay
-from luvd.sim.world import default_world_dir, lamp_file
+from luvd.sim.relay import Countdown, SimulatedPlug
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +59,7 @@ class _DeviceError(Exception):
 Handler = Callable[[dict[str, Any]], dict[str, Any]]
 
 
-class SmartSimPlug(AsyncResource):
+class SmartSimPlug(SimulatedPlug):
     """One simulated SMART plug: its credentials, relay, countdown rule, auto-off and lamp."""
 
     def __init__(
@@ -74,19 +70,13 @@ class SmartSimPlug(AsyncResource):
         username: str,
         password: str,
         model: SmartModel = "P110",
-        alias: str = "luvd-sim",
-        world_dir: Path | None = None,
-        relay_latency_s: tuple[float, float] = (0.040, 0.080),
-        led_ramp_s: float = 0.010,
-        rng_seed: int | None = None,
+        **physical: Any,
     ) -> None:
+        """``physical``: the relay and lamp, as :class:`~luvd.sim.relay.SimulatedPlug` takes them."""
         if model not in SMART_MODELS:
             raise ValueError(f"unknown SMART model {model!r}; expected one of {sorted(SMART_MODELS)}")
-        self._rng = random.Random(rng_seed)
-        self.relay = Relay(alias, relay_latency_s, led_ramp_s, self._rng)
-        self.host, self.alias, self.model = host, alias, model
-        self._port = port
-        self._world_dir = world_dir
+        super().__init__(host, port, **physical)
+        self.model = model
         self._auth = auth_hash(username, password)
         self._sessions: OrderedDict[str, KlapSession] = OrderedDict()
         self._auto_off = {"enable": False, "delay_min": 120}
@@ -111,28 +101,9 @@ class SmartSimPlug(AsyncResource):
     # -- public state -------------------------------------------------------
 
     @property
-    def port(self) -> int:
-        if self._port == 0:
-            raise RuntimeError("SmartSimPlug was asked for a free port and has not started yet")
-        return self._port
-
-    @property
-    def relay_on(self) -> bool:
-        return self.relay.on
-
-    @property
-    def countdown_rules(self) -> tuple[CountdownRule, ...]:
-        return self.relay.snapshot()
-
-    @property
     def auto_off(self) -> tuple[bool, int]:
         """``(enabled, minutes)`` as the plug holds its auto-off setting."""
         return bool(self._auto_off["enable"]), int(self._auto_off["delay_min"])
-
-    @property
-    def lamp_path(self) -> Path:
-        world = self._world_dir if self._world_dir is not None else default_world_dir()
-        return lamp_file(world, self.host, self.port)
 
     # -- lifecycle ----------------------------------------------------------
 

@@ -30,7 +30,8 @@ from luvd.config import LightConfig
 from luvd.errors import RigUnreachable, ShuttingDown
 from luvd.lights.kasa import DEADMAN_RULE_NAME
 from luvd.sim.harness import SimRig
-from luvd.sim.plug import CountdownRule, SimPlug
+from luvd.sim.plug import SimPlug
+from luvd.sim.relay import CountdownRule
 from luvd.sim.world import LampReader, camera_fault_file
 from tests.support import wait_until
 
