@@ -37,11 +37,10 @@ from rich.console import Console
 from luvd import protocol
 from luvd.bench.report import report
 from luvd.bus import Bus, client_config
-from luvd.capture.drivers import make_camera
+from luvd.capture.drivers import make_camera, make_lights
 from luvd.config import RigConfig, ZenohConfig, load_rig
 from luvd.demo.run import PairWatcher
 from luvd.errors import CaptureError
-from luvd.lights.kasa import KasaLight
 from luvd.metrics import percentile
 from luvd.programs import program_attr
 from luvd.runtime.tasks import terminate
@@ -235,7 +234,7 @@ async def measure_original(cfg: RigConfig, cycles: int) -> float:
     async with SimRig(cfg, daemon="none", plugs="process") as rig:
         name = next(iter(rig.cfg.cameras))
         cam_cfg = rig.cfg.cameras[name]
-        lights = {n: KasaLight(n, c) for n, c in rig.cfg.lights.items()}
+        lights = {lamp.name: lamp for lamp in make_lights(rig.cfg)}
         uv = [lamp for lamp in lights.values() if lamp.role == "uv"]
         white = [lamp for lamp in lights.values() if lamp.role == "white"]
         camera = make_camera(rig.cfg, name)

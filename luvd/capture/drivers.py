@@ -17,7 +17,8 @@ from luvd.cameras.base import Camera
 from luvd.config import RigConfig
 from luvd.errors import ConfigError
 from luvd.lights.base import Light
-from luvd.lights.kasa import KasaLight
+from luvd.lights.iot import IotLight
+from luvd.lights.smart import SmartLight
 
 GROUP = "luvd.cameras"
 
@@ -40,4 +41,5 @@ def make_camera(rig: RigConfig, name: str) -> Camera:
 
 
 def make_lights(rig: RigConfig) -> list[Light]:
-    return [KasaLight(name, cfg) for name, cfg in rig.lights.items()]
+    """Every plug of ``rig``, each by its protocol family."""
+    return [(SmartLight if cfg.protocol == "smart" else IotLight)(name, cfg) for name, cfg in rig.lights.items()]

@@ -1,12 +1,13 @@
-"""Kasa smart plugs through python-kasa.
+"""TP-Link plugs through python-kasa: what the IOT and SMART drivers share.
 
-Two things shape this driver. python-kasa retries internally with a one
+Two things shape these drivers. python-kasa retries internally with a one
 second back-off, so a frozen plug would stall a call for many seconds: every
 call here is bounded by an outer ``asyncio.timeout``, after which the
 ``Device`` is still usable. And python-kasa reports every failure as a
-``KasaException`` whose real cause (timeout, refused, garbage) sits in
-``__cause__``: the message we raise names that cause, because "connection
-refused" and "no answer" send the person at the rig to different places.
+``KasaException`` whose real cause (timeout, refused, garbage, a challenge
+that does not match) sits in ``__cause__``: the message we raise names that
+cause and the fix, because "connection refused", "no answer" and "wrong
+password" send the person at the rig to different places.
 """
 
 from __future__ import annotations
@@ -14,11 +15,12 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import math
 import time
+from abc import abstractmethod
 from typing import Any
 
 import kasa
+from aiohttp import ServerDisconnectedError
 
 from luvd.config import LightConfig
 from luvd.errors import LightsUnavailable
@@ -29,12 +31,16 @@ log = logging.getLogger(__name__)
 #: Internal retries per call: one, so that a connection the plug closed (a
 #: restart) is reopened transparently; more would only stretch a failure.
 _RETRIES = 1
+#: Connecting is up to three requests on HTTP plugs (KLAP's two handshakes, then
+#: the query), each with python-kasa's own retry: a budget of its own.
+_CONNECT_CALLS = 4
 
-DEADMAN_RULE_NAME = "luvd-uv-deadman"
 
+class KasaPlug(Light):
+    """One plug, one persistent connection reused for every call; the protocol family says what to send."""
 
-class KasaLight(Light):
-    """One plug, one persistent connection, reused for every call."""
+    #: python-kasa's name for the family, for the connection parameters.
+    family: kasa.DeviceFamily
 
     def __init__(self, name: str, config: LightConfig) -> None:
         super().__init__(name, config.role, f"{config.host}:{config.port}")
@@ -84,49 +90,8 @@ class KasaLight(Light):
             except (TimeoutError, kasa.KasaException, OSError):
                 pass
 
-    async def set(self, on: bool, *, deadman_s: float | None = None) -> None:
-        request: dict[str, Any] = {"system": {"set_relay_state": {"state": int(on)}}}
-        arm = on and deadman_s is not None and self._deadman is not False
-        if arm:
-            assert deadman_s is not None
-            request["count_down"] = {
-                "delete_all_rules": {},
-                "add_rule": {
-                    "enable": 1,
-                    # Plugs count whole seconds; rounding down keeps the bound.
-                    "delay": max(1, math.floor(deadman_s)),
-                    "act": 0,
-                    "name": DEADMAN_RULE_NAME,
-                },
-            }
-        elif not on and self._deadman:
-            # Clear the rule so it cannot cut a later, manual switch-on.
-            request["count_down"] = {"delete_all_rules": {}}
-        self._wanted = on
-        self._deadman_until = time.monotonic() + deadman_s if on and deadman_s is not None else None
-        response = await self._query(request)
-        _check(response, "system", "set_relay_state", self)
-        if arm:
-            self._note_deadman(response)
-
-    async def state(self) -> bool:
-        response = await self._query({"system": {"get_sysinfo": {}}})
-        info = _check(response, "system", "get_sysinfo", self)
-        relay = info.get("relay_state")
-        if relay not in (0, 1):
-            raise LightsUnavailable(f"plug {self.name!r} at {self.where} sent sysinfo without a relay_state")
-        return relay == 1
-
-    async def probe_deadman(self) -> bool:
-        """Ask whether the plug takes countdown rules, and clear any stale one.
-
-        A rule left by a daemon that died would otherwise fire later, in the
-        middle of someone else's exposure.
-        """
-        response = await self._query({"count_down": {"delete_all_rules": {}}})
-        result = response.get("count_down", {}).get("delete_all_rules", {})
-        self._deadman = isinstance(result, dict) and result.get("err_code") == 0
-        return self._deadman
+    @abstractmethod
+    async def state(self) -> bool: ...
 
     async def ensure(self) -> bool:
         """Read the relay back and re-send the wanted state if the plug lost it.
@@ -147,11 +112,7 @@ class KasaLight(Light):
             # the first, and restore the second only with the time that is left.
             deadman_s = self._deadman_until - time.monotonic()
             if deadman_s < 1:  # plugs count whole seconds
-                log.warning(
-                    "plug %r at %s is off and its dead-man time is up; leaving it off",
-                    self.name,
-                    self.where,
-                )
+                log.warning("plug %r at %s is off and its dead-man time is up; leaving it off", self.name, self.where)
                 self._wanted = False
                 self._deadman_until = None
                 return actual
@@ -165,13 +126,12 @@ class KasaLight(Light):
         await self.set(self._wanted, deadman_s=deadman_s)
         return self._wanted
 
-    def _note_deadman(self, response: dict[str, Any]) -> None:
-        result = response.get("count_down", {})
-        ok = (
-            isinstance(result, dict)
-            and all(isinstance(v, dict) and v.get("err_code") == 0 for v in result.values())
-            and bool(result)
-        )
+    def _asked(self, on: bool, deadman_s: float | None) -> None:
+        """Remember a switch luvd asked for, before it is sent: a plug that comes back gets it again."""
+        self._wanted = on
+        self._deadman_until = time.monotonic() + deadman_s if on and deadman_s is not None else None
+
+    def _note_deadman(self, ok: bool) -> None:
         if self._deadman is None or ok != self._deadman:
             if ok:
                 log.info("plug %r at %s: UV dead-man countdown armed", self.name, self.where)
@@ -189,10 +149,17 @@ class KasaLight(Light):
         if self._device is not None:
             return self._device
         cfg = self.config
-        credentials = kasa.Credentials(cfg.username, cfg.password or "") if cfg.username else None
+        try:
+            password = cfg.secret()
+        except ValueError as exc:
+            self._healthy = False
+            raise LightsUnavailable(f"plug {self.name!r}: lights.{self.name}.{exc}") from None
+        credentials = kasa.Credentials(cfg.username, password or "") if cfg.username else None
+        encryption = {"xor": kasa.DeviceEncryptionType.Xor, "klap": kasa.DeviceEncryptionType.Klap}
         connection = kasa.DeviceConnectionParameters(
-            kasa.DeviceFamily.IotSmartPlugSwitch,
-            kasa.DeviceEncryptionType.Klap if cfg.encryption == "klap" else kasa.DeviceEncryptionType.Xor,
+            self.family,
+            encryption.get(cfg.encryption, kasa.DeviceEncryptionType.Aes),
+            login_version=cfg.klap_version if cfg.encryption == "klap" else None,
         )
         device_config = kasa.DeviceConfig(
             host=cfg.host,
@@ -203,16 +170,35 @@ class KasaLight(Light):
             connection_type=connection,
         )
         try:
-            async with asyncio.timeout(self._budget * 4):
+            async with asyncio.timeout(self._budget * _CONNECT_CALLS):
                 self._device = await kasa.Device.connect(config=device_config)
         except TimeoutError:
             self._healthy = False
             raise LightsUnavailable(f"plug {self.name!r} at {self.where}: no answer while connecting") from None
+        except kasa.AuthenticationError as exc:
+            self._healthy = False
+            raise LightsUnavailable(
+                f"plug {self.name!r} at {self.where} does not accept the account: check lights.{self.name}.username "
+                f"and its password (the plug's Kasa or Tapo app login, case-sensitive) ({exc})"
+            ) from exc
         except kasa.KasaException as exc:
             self._healthy = False
-            raise LightsUnavailable(f"plug {self.name!r} at {self.where}: {_cause(exc)}") from exc
+            raise LightsUnavailable(f"plug {self.name!r} at {self.where}: {self._explain(exc)}") from exc
+        self._healthy = True
         log.info("plug %r at %s: %s %r", self.name, self.where, self._device.model, self._device.alias)
         return self._device
+
+    def _explain(self, exc: kasa.KasaException) -> str:
+        """Why connecting failed, and where a wrong protocol, port or encryption would show."""
+        cause = _cause(exc)
+        cfg = self.config
+        hint = (
+            f" (lights.{self.name} says protocol = {cfg.protocol!r}, encryption = {cfg.encryption!r}, port {cfg.port}:"
+            f" if the plug speaks another, `luvd plugs discover --host {cfg.host}` tells which)"
+        )
+        if cause.startswith(("connection refused", "the plug closed", "the plug sent")) or "responded with" in cause:
+            return cause + hint
+        return cause
 
     async def _query(self, request: dict[str, Any]) -> dict[str, Any]:
         async with self._lock:
@@ -233,20 +219,15 @@ class KasaLight(Light):
                 self._healthy = False
                 raise LightsUnavailable(f"plug {self.name!r} at {self.where}: answer is not a JSON object")
             self._healthy = True
-        if recovering and "set_relay_state" not in json.dumps(request):
+        if recovering and not self._switches(request):
             log.info("plug %r at %s is back", self.name, self.where)
         return response
 
-
-def _check(response: dict[str, Any], module: str, method: str, light: KasaLight) -> dict[str, Any]:
-    result = response.get(module, {}).get(method) if isinstance(response.get(module), dict) else None
-    if not isinstance(result, dict):
-        raise LightsUnavailable(f"plug {light.name!r} at {light.where}: no {module}.{method} in its answer")
-    if result.get("err_code", 0) != 0:
-        raise LightsUnavailable(
-            f"plug {light.name!r} at {light.where}: {module}.{method} failed: {result.get('err_msg', result.get('err_code'))}"
-        )
-    return result
+    @staticmethod
+    def _switches(request: dict[str, Any]) -> bool:
+        """Whether ``request`` switches the relay (which logs of its own)."""
+        text = json.dumps(request)
+        return "set_relay_state" in text or "device_on" in text
 
 
 def _cause(exc: BaseException) -> str:
@@ -258,7 +239,7 @@ def _cause(exc: BaseException) -> str:
         return "connection refused (is the plug powered and on this port?)"
     if isinstance(cause, (TimeoutError, asyncio.TimeoutError)):
         return "timed out"
-    if isinstance(cause, (asyncio.IncompleteReadError, ConnectionResetError, BrokenPipeError)):
+    if isinstance(cause, (asyncio.IncompleteReadError, ConnectionResetError, BrokenPipeError, ServerDisconnectedError)):
         return "the plug closed the connection"
     if isinstance(cause, (ValueError, UnicodeDecodeError)):
         return f"the plug sent something that is not a Kasa answer ({type(cause).__name__})"

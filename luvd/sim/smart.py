@@ -80,6 +80,8 @@ class SmartSimPlug(SimulatedPlug):
         self._auth = auth_hash(username, password)
         self._sessions: OrderedDict[str, KlapSession] = OrderedDict()
         self._auto_off = {"enable": False, "delay_min": 120}
+        #: Encrypted requests answered: round trips, as a client's latency counts them.
+        self.requests = 0
         self._auto_off_timer: asyncio.TimerHandle | None = None
         self._runner: web.AppRunner | None = None
         self._ids: tuple[str, str] = ("", "")
@@ -165,6 +167,7 @@ class SmartSimPlug(SimulatedPlug):
             return web.Response(status=403)  # python-kasa handshakes again after a 403
         except ValueError:
             message = None
+        self.requests += 1
         answer = self.handle(message) if isinstance(message, dict) else {"error_code": -1003}
         return web.Response(body=session.encrypt(seq, json.dumps(answer).encode()))
 

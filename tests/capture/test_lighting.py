@@ -1,4 +1,4 @@
-"""LightController over real KasaLights and live SimPlugs on loopback.
+"""LightController over real IOT plug drivers and live SimPlugs on loopback.
 
 One UV plug and one white plug, each a simulator speaking the Kasa IOT
 protocol over TCP; the assertions read the plugs' relays, countdown rules and
@@ -20,7 +20,7 @@ import pytest
 from luvd.capture.lighting import LightController
 from luvd.config import LightConfig
 from luvd.errors import LightingNotVerified, LightsUnavailable
-from luvd.lights.kasa import KasaLight
+from luvd.lights.iot import IotLight
 from luvd.sim.plug import SimPlug
 from luvd.sim.world import LampReader
 from tests.support import on_intervals, wait_until
@@ -38,8 +38,8 @@ def overlaps(a: SimPlug, b: SimPlug) -> list[tuple[tuple[float, float], tuple[fl
 class Rig:
     uv_plug: SimPlug
     white_plug: SimPlug
-    uv: KasaLight
-    white: KasaLight
+    uv: IotLight
+    white: IotLight
 
     def controller(self, max_uv_s: float = MAX_UV_S) -> LightController:
         return LightController([self.uv], [self.white], max_uv_s=max_uv_s)
@@ -53,7 +53,7 @@ async def make_rig(tmp_path: Path, latency: tuple[float, float] = FAST) -> Async
     ):
         uv_cfg = LightConfig(role="uv", host="127.0.0.1", port=uv_plug.port, timeout_s=TIMEOUT_S)
         white_cfg = LightConfig(role="white", host="127.0.0.1", port=white_plug.port, timeout_s=TIMEOUT_S)
-        async with KasaLight("uv1", uv_cfg) as uv, KasaLight("white1", white_cfg) as white:
+        async with IotLight("uv1", uv_cfg) as uv, IotLight("white1", white_cfg) as white:
             yield Rig(uv_plug, white_plug, uv, white)
 
 

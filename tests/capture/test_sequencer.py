@@ -1,4 +1,4 @@
-"""The sequencer on real parts: KasaLights talking to simulated plugs over TCP, the simulated camera.
+"""The sequencer on real parts: IOT plug drivers talking to simulated plugs over TCP, the simulated camera.
 
 Every assertion reads the world the plugs wrote (when each lamp was on) or
 the frames' own timestamps, never the sequencer's idea of what it did.
@@ -20,7 +20,7 @@ from luvd.capture.sequencer import Sequencer
 from luvd.config import CaptureConfig, LightConfig
 from luvd.config.cameras import CameraConfig, SimCameraConfig
 from luvd.errors import SceneMoved
-from luvd.lights.kasa import KasaLight
+from luvd.lights.iot import IotLight
 from luvd.sim.camera import SimCamera
 from luvd.sim.plug import SimPlug
 from tests.support import on_intervals
@@ -56,8 +56,8 @@ async def make_rig(world: Path, *, motion: float = 0.0) -> AsyncIterator[Rig]:
             "cam0", cam_cfg, world_dir=world, uv_lamps=[uv_plug.lamp_path], white_lamps=[white_plug.lamp_path]
         )
         async with (
-            KasaLight("uv1", uv_cfg) as uv,
-            KasaLight("white1", white_cfg) as white,
+            IotLight("uv1", uv_cfg) as uv,
+            IotLight("white1", white_cfg) as white,
             CameraFeed(camera, delay_frames=cam_cfg.exposure_delay_frames) as feed,
         ):
             lights = LightController([uv], [white], max_uv_s=5.0)

@@ -10,7 +10,7 @@ import pytest
 
 from luvd.capture.uv_off import uv_off
 from luvd.errors import LightsUnavailable
-from luvd.lights.kasa import KasaLight
+from luvd.lights.iot import IotLight
 from luvd.sim.harness import SimRig, free_port, write_rig
 
 REPO = Path(__file__).resolve().parents[2]
@@ -38,7 +38,7 @@ async def luvd(*args: str) -> tuple[int, str, str]:
 
 async def uv_on(rig: SimRig) -> None:
     name = next(n for n, c in rig.cfg.lights.items() if c.role == "uv")
-    async with KasaLight(name, rig.cfg.lights[name]) as light:
+    async with IotLight(name, rig.cfg.lights[name]) as light:
         await light.set(True)
     assert rig.plug("uv").relay_on
 
@@ -47,7 +47,7 @@ async def test_uv_goes_off_and_white_is_left_as_it_was(tmp_path: Path) -> None:
     async with SimRig(daemon="none") as rig:
         for role in ("uv", "white"):
             name = next(n for n, c in rig.cfg.lights.items() if c.role == role)
-            async with KasaLight(name, rig.cfg.lights[name]) as light:
+            async with IotLight(name, rig.cfg.lights[name]) as light:
                 await light.set(True)  # as a daemon that died mid-exposure left them
         assert rig.plug("uv").relay_on and rig.plug("white").relay_on
         code, out, err = await luvd("uv-off", "--config", str(write_rig(rig.cfg, tmp_path / "rig.toml")))

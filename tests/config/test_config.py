@@ -182,13 +182,15 @@ def test_example_real_rig_commented_examples_are_valid(tmp_path: Path) -> None:
     for line in REAL_TOML.read_text(encoding="utf-8").splitlines():
         if line == 'encryption = "xor"' and not any(row.startswith("[lights.white]") for row in out):
             continue  # the uv plug switches to klap below
+        if line.endswith("# instead of password_env"):
+            continue  # one of three ways to give the password
         m = re.match(r"^# ((?:\[zenoh\.tls\])|(?:[a-z_]+ = .*))$", line)
         out.append(m.group(1) if m else line)
     path = write(tmp_path, "\n".join(out) + "\n")
     cfg = load_rig(path)
     assert cfg.zenoh.tls is not None and cfg.zenoh.tls.mtls
     uv = cfg.lights["uv"]
-    assert uv.encryption == "klap" and uv.username and uv.password
+    assert uv.encryption == "klap" and uv.login_version == 2 and uv.username and uv.password_env
     z = zenoh_config(cfg.zenoh)
     assert json.loads(z.get_json("transport/link/tls/enable_mtls")) is True
     assert json.loads(z.get_json("transport/link/tls/root_ca_certificate")) == cfg.zenoh.tls.root_ca

@@ -28,7 +28,7 @@ from luvd import protocol
 from luvd.bus import Bus, client_config
 from luvd.config import LightConfig
 from luvd.errors import RigUnreachable, ShuttingDown
-from luvd.lights.kasa import DEADMAN_RULE_NAME
+from luvd.lights.iot import DEADMAN_RULE_NAME
 from luvd.sim.harness import SimRig
 from luvd.sim.plug import SimPlug
 from luvd.sim.relay import CountdownRule

@@ -1,4 +1,4 @@
-"""KasaLight against a live SimPlug: real python-kasa, real TCP on loopback.
+"""IotLight against a live SimPlug: real python-kasa, real TCP on loopback.
 
 Nothing here is mocked. The plug is the simulator from ``luvd.sim.plug``,
 which speaks the IOT protocol, runs countdown rules on real timers and
@@ -17,7 +17,7 @@ import pytest
 
 from luvd.config import LightConfig
 from luvd.errors import LightsUnavailable
-from luvd.lights.kasa import DEADMAN_RULE_NAME, KasaLight
+from luvd.lights.iot import DEADMAN_RULE_NAME, IotLight
 from luvd.sim.plug import SimPlug
 from luvd.sim.world import LampReader
 from tests.support import wait_until
@@ -52,15 +52,15 @@ async def plug(tmp_path: Path) -> AsyncIterator[SimPlug]:
 
 
 @pytest.fixture
-async def light(plug: SimPlug) -> AsyncIterator[KasaLight]:
-    async with KasaLight("uv1", light_config(plug.port)) as lt:
+async def light(plug: SimPlug) -> AsyncIterator[IotLight]:
+    async with IotLight("uv1", light_config(plug.port)) as lt:
         yield lt
 
 
 # -- switching ---------------------------------------------------------------
 
 
-async def test_on_off_read_back_over_one_connection(plug: SimPlug, light: KasaLight) -> None:
+async def test_on_off_read_back_over_one_connection(plug: SimPlug, light: IotLight) -> None:
     assert light.role == "uv"
     assert plug.connection_count == 1
     assert await light.state() is False
@@ -85,18 +85,18 @@ async def test_on_off_read_back_over_one_connection(plug: SimPlug, light: KasaLi
 
 
 async def test_context_manager_opens_and_closes(plug: SimPlug) -> None:
-    async with KasaLight("white1", light_config(plug.port, "white")) as lt:
+    async with IotLight("white1", light_config(plug.port, "white")) as lt:
         assert lt.role == "white"
         await wait_until(lambda: plug.connection_count == 1, "connected on open()")
     await wait_until(lambda: plug.connection_count == 0, "disconnected on exit")
 
 
 async def test_close_is_idempotent(plug: SimPlug) -> None:
-    never_opened = KasaLight("spare", light_config(plug.port))
+    never_opened = IotLight("spare", light_config(plug.port))
     await never_opened.close()
     await never_opened.close()
 
-    lt = KasaLight("uv1", light_config(plug.port))
+    lt = IotLight("uv1", light_config(plug.port))
     await lt.open()
     await lt.set(True)
     await lt.close()
@@ -110,7 +110,7 @@ async def test_close_is_idempotent(plug: SimPlug) -> None:
 # -- the dead-man countdown --------------------------------------------------
 
 
-async def test_deadman_arms_a_countdown_rule_and_set_false_clears_it(plug: SimPlug, light: KasaLight) -> None:
+async def test_deadman_arms_a_countdown_rule_and_set_false_clears_it(plug: SimPlug, light: IotLight) -> None:
     assert light.supports_deadman is None
     await light.set(True, deadman_s=7.9)
     assert plug.relay_on is True
@@ -131,7 +131,7 @@ async def test_deadman_arms_a_countdown_rule_and_set_false_clears_it(plug: SimPl
     assert plug.countdown_rules == (), "a stale rule could cut a later manual switch-on"
 
 
-async def test_deadman_really_fires(plug: SimPlug, light: KasaLight) -> None:
+async def test_deadman_really_fires(plug: SimPlug, light: IotLight) -> None:
     t0 = time.monotonic()
     await light.set(True, deadman_s=1)
     assert plug.relay_on is True
@@ -142,7 +142,7 @@ async def test_deadman_really_fires(plug: SimPlug, light: KasaLight) -> None:
     assert not rule.enabled  # fired rules stay, disabled, like firmware
 
 
-async def test_probe_deadman_clears_a_stale_rule(plug: SimPlug, light: KasaLight) -> None:
+async def test_probe_deadman_clears_a_stale_rule(plug: SimPlug, light: IotLight) -> None:
     # A rule left behind by a daemon that died.
     plug.handle({"count_down": {"add_rule": {"enable": 1, "delay": 30, "act": 0, "name": "stale"}}})
     assert len(plug.countdown_rules) == 1
@@ -155,7 +155,7 @@ async def test_plug_without_countdown_still_switches(tmp_path: Path, caplog: pyt
     caplog.set_level(logging.INFO, logger="luvd.lights.kasa")
     async with (
         NoCountdownPlug(port=0, world_dir=tmp_path, relay_latency_s=FAST) as plug,
-        KasaLight("uv-old", light_config(plug.port)) as lt,
+        IotLight("uv-old", light_config(plug.port)) as lt,
     ):
         await lt.set(True, deadman_s=5)
         assert plug.relay_on is True
@@ -179,7 +179,7 @@ async def test_plug_without_countdown_still_switches(tmp_path: Path, caplog: pyt
 async def test_probe_deadman_on_a_plug_without_countdown(tmp_path: Path) -> None:
     async with (
         NoCountdownPlug(port=0, world_dir=tmp_path, relay_latency_s=FAST) as plug,
-        KasaLight("uv-old", light_config(plug.port)) as lt,
+        IotLight("uv-old", light_config(plug.port)) as lt,
     ):
         assert await lt.probe_deadman() is False
         assert lt.supports_deadman is False
@@ -198,7 +198,7 @@ CAUSES = {
 
 
 @pytest.mark.parametrize("mode", sorted(CAUSES))
-async def test_fault_is_bounded_named_and_recovers(plug: SimPlug, light: KasaLight, mode: str) -> None:
+async def test_fault_is_bounded_named_and_recovers(plug: SimPlug, light: IotLight, mode: str) -> None:
     await light.set(True)
     assert light.reachable is True
     plug.set_fault(mode)  # type: ignore[arg-type]
@@ -226,7 +226,7 @@ async def test_fault_is_bounded_named_and_recovers(plug: SimPlug, light: KasaLig
     await wait_until(lambda: plug.connection_count == 1, "back to one connection")
 
 
-async def test_ignore_fault_acknowledges_but_relay_stays(plug: SimPlug, light: KasaLight) -> None:
+async def test_ignore_fault_acknowledges_but_relay_stays(plug: SimPlug, light: IotLight) -> None:
     plug.set_fault("ignore")
     await light.set(True)  # the plug says ok
     assert light.reachable is True
@@ -242,7 +242,7 @@ async def test_ignore_fault_acknowledges_but_relay_stays(plug: SimPlug, light: K
 
 async def test_restart_is_noticed_and_wanted_state_restored(plug: SimPlug, caplog: pytest.LogCaptureFixture) -> None:
     caplog.set_level(logging.INFO, logger="luvd.lights.kasa")
-    async with KasaLight("white1", light_config(plug.port, "white")) as lt:
+    async with IotLight("white1", light_config(plug.port, "white")) as lt:
         await lt.set(True)
         assert await lt.ensure() is True
         assert kasa_warnings(caplog) == [], "nothing to restore yet"
@@ -264,7 +264,7 @@ async def test_restart_is_noticed_and_wanted_state_restored(plug: SimPlug, caplo
         assert len(kasa_warnings(caplog)) == 1
 
 
-async def test_restart_restores_uv_with_its_deadman(plug: SimPlug, light: KasaLight) -> None:
+async def test_restart_restores_uv_with_its_deadman(plug: SimPlug, light: IotLight) -> None:
     await light.set(True, deadman_s=5)
     await plug.restart()  # rules vanish with the power
     assert plug.relay_on is False and plug.countdown_rules == ()
@@ -276,7 +276,7 @@ async def test_restart_restores_uv_with_its_deadman(plug: SimPlug, light: KasaLi
     assert 1 <= rule.delay_s <= 4
 
 
-async def test_ensure_does_not_undo_a_fired_deadman(plug: SimPlug, light: KasaLight) -> None:
+async def test_ensure_does_not_undo_a_fired_deadman(plug: SimPlug, light: IotLight) -> None:
     await light.set(True, deadman_s=1)
     await wait_until(lambda: not plug.relay_on, "countdown fired", timeout=2.5)
     assert await light.ensure() is False
@@ -292,7 +292,7 @@ async def test_plug_down_at_open_connects_later(tmp_path: Path, caplog: pytest.L
     port = plug.port
     await plug.stop()  # the port is free again: nothing listens there
 
-    lt = KasaLight("uv1", light_config(port))
+    lt = IotLight("uv1", light_config(port))
     try:
         t0 = time.monotonic()
         await lt.open()  # must not raise
