@@ -91,6 +91,18 @@ def test_sim_plug_smart_without_an_account_says_what_it_needs() -> None:
 
 
 @pytest.mark.slow
+def test_demo_runs_on_smart_plugs() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "luvd", "demo", "--plugs", "smart", "--robots", "1", "--pairs", "2", "--json"],
+        capture_output=True, text=True, timeout=240, check=False,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads(out.stdout)
+    assert summary["plugs"] == ["smart"] and summary["problems"] == []
+    assert summary["pairs_total"] == 2 and summary["unverified_published"] == 0 and summary["uv_off_at_exit"] is True
+
+
+@pytest.mark.slow
 def test_demo_json_summary() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "luvd", "demo", "--robots", "2", "--pairs", "3", "--json"],

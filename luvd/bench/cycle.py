@@ -44,12 +44,14 @@ from luvd.errors import CaptureError
 from luvd.metrics import percentile
 from luvd.programs import program_attr
 from luvd.runtime.tasks import terminate
-from luvd.sim.harness import SimRig, free_port
+from luvd.sim.harness import PlugProtocol, SimRig, free_port
 
 #: The figures its report prints, besides the targets.
 FIGURES: Final = (
     "cycle_s",
     "floor_s",
+    "cycle_s_smart",
+    "smart_over_iot",
     "original_s",
     "overhead_ms_p50",
     "reply_floor_ms_p50",
@@ -119,17 +121,20 @@ def floor_s(cfg: RigConfig) -> tuple[float, str]:
 ROBOT_MOVE_S = 0.25
 
 
-async def measure_luvd(cfg: RigConfig, pairs: int) -> dict[str, Any]:
+async def measure_luvd(cfg: RigConfig, pairs: int, protocol: PlugProtocol = "iot") -> dict[str, Any]:
     """One robot that moves its scene between captures, and one that does not.
 
     The moving robot finds the rig idle and settled, which is the situation
     the floor describes, so its cycles are the ones compared with the floor;
     its round trips give the reply overhead. The back-to-back robot shows
     what waiting for the lights to come back from UV costs on top.
+    ``protocol`` is the plugs' family: the same rig on SMART plugs costs
+    KLAP's HTTP round trips instead of IOT's TCP frames.
     """
     RigClient = program_attr("robot", "RigClient")
 
-    async with SimRig(cfg, daemon="process", plugs="process") as rig, Bus(client_config(rig.cfg.zenoh)) as bus:
+    rig_cm = SimRig(cfg, daemon="process", plugs="process", protocol=protocol)
+    async with rig_cm as rig, Bus(client_config(rig.cfg.zenoh)) as bus:
         watcher = PairWatcher(rig)
         watch = asyncio.create_task(watcher.run(bus))
         cycles, overheads, back_to_back, ids = [], [], [], set()
@@ -320,6 +325,9 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
     console.print(f"luvd: {pairs} sequential captures ...")
     luvd = await measure_luvd(cfg, pairs)
     console.print(f"  cycle {luvd['cycle_s'] * 1e3:.0f} ms, overhead p50 {luvd['overhead_ms_p50']:.2f} ms")
+    console.print(f"luvd on SMART plugs (KLAP v2 over HTTP): {pairs} sequential captures ...")
+    smart = await measure_luvd(cfg, pairs, "smart")
+    console.print(f"  cycle {smart['cycle_s'] * 1e3:.0f} ms, overhead p50 {smart['overhead_ms_p50']:.2f} ms")
     console.print(f"reply floor: {pairs} round trips to a bare responder ...")
     reply_floor = await measure_reply_floor(cfg, pairs)
     console.print(f"  p50 {reply_floor['reply_floor_ms_p50']:.2f} ms")
@@ -334,6 +342,11 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
         "cycle_s": round(luvd["cycle_s"], 4),
         "cycle_s_p95": luvd["cycle_s_p95"],
         "cycle_s_back_to_back": round(luvd["cycle_s_back_to_back"], 4),
+        # The same captures on SMART plugs, in the same run: what KLAP over HTTP costs against IOT's TCP.
+        "cycle_s_smart": round(smart["cycle_s"], 4),
+        "cycle_s_back_to_back_smart": round(smart["cycle_s_back_to_back"], 4),
+        "overhead_ms_p50_smart": round(smart["overhead_ms_p50"], 3),
+        "smart_over_iot": round(smart["cycle_s"] / luvd["cycle_s"], 3),
         "floor_s": round(floor, 4),
         "floor_computation": how,
         "cycle_over_floor": round(luvd["cycle_s"] / floor, 3),
@@ -350,9 +363,9 @@ async def run_cycle_bench(*, pairs: int, as_json: bool, out: Path) -> int:
             "coalesced": round(with_c["light_changes_per_pair"], 2),
             "serial": round(without["light_changes_per_pair"], 2),
         },
-        "unverified_published": luvd["unverified"] + with_c["unverified"] + without["unverified"],
-        "unverified_details": luvd["unverified_details"] + with_c["unverified_details"] + without["unverified_details"],
-        "pairs_audited": luvd["audited"],
+        "unverified_published": sum(m["unverified"] for m in (luvd, smart, with_c, without)),
+        "unverified_details": [d for m in (luvd, smart, with_c, without) for d in m["unverified_details"]],
+        "pairs_audited": luvd["audited"] + smart["audited"],
         "settings": {k: list(v) if isinstance(v, tuple) else v for k, v in BENCH_SIM.items()},
         "pairs": pairs,
     }

@@ -29,6 +29,13 @@ def add_command(sub: Subcommands) -> None:
         default=None,
         help="run live inference with this model file (from luvd train), for the page's overlay",
     )
+    s.add_argument(
+        "--plugs",
+        choices=("iot", "smart"),
+        default=None,
+        help="make every simulated plug speak this protocol: iot (legacy Kasa, XOR over TCP) or smart "
+        "(Tapo and newer Kasa, KLAP v2 over HTTP); default: as the rig file says",
+    )
     s.set_defaults(run=_demo)
 
 
@@ -43,4 +50,5 @@ async def _demo(args: argparse.Namespace) -> int:
         out=args.out,
         view_port=args.view,
         model=args.model,
+        plugs=args.plugs,
     )

@@ -31,7 +31,7 @@ from luvd.metrics import percentile
 from luvd.programs import program_attr
 from luvd.runtime.tasks import run_until_signalled, until_stopped
 from luvd.sim.audit import LightingAudit
-from luvd.sim.harness import SimRig
+from luvd.sim.harness import PlugProtocol, SimRig
 from luvd.sim.world import move_scene
 
 
@@ -114,9 +114,11 @@ async def run_demo(
     out: Path | None = None,
     view_port: int | None = None,
     model: Path | None = None,
+    plugs: PlugProtocol | None = None,
 ) -> int:
     """The demo; with ``view_port`` the rig is also served as a web page (``luvd view``), and with
-    ``model`` a live inference worker runs on it, so the page shows predictions too."""
+    ``model`` a live inference worker runs on it, so the page shows predictions too; ``plugs`` makes every
+    plug speak that protocol family (``smart``: KLAP v2 over HTTP, as Tapo plugs do)."""
     if robots < 1 or pairs < 1:
         raise ValueError("--robots and --pairs must be at least 1")
     if model is not None and not model.is_file():
@@ -126,7 +128,7 @@ async def run_demo(
     names = [f"robot{i}" for i in range(robots)]
     stats = {n: RobotStats(n) for n in names}
     t0 = time.monotonic()
-    async with SimRig(base, daemon="process", plugs="process") as rig:
+    async with SimRig(base, daemon="process", plugs="process", protocol=plugs) as rig:
         async with contextlib.AsyncExitStack() as extras:
             bus = await extras.enter_async_context(Bus(client_config(rig.cfg.zenoh)))
             await extras.enter_async_context(worker_process(rig, bus, "label", "demo-labeller"))
@@ -178,6 +180,7 @@ async def run_demo(
     toggles_per_pair = round(toggles / total, 2) if total else None
     summary = {
         "pairs_total": total,
+        "plugs": sorted({light.protocol for light in rig.cfg.lights.values()}),
         "pairs_per_robot": {n: s.pairs for n, s in stats.items()},
         "cycle_s_p50": percentile([c for s in stats.values() for c in s.cycle_s], 50),
         "cycle_s_p95": percentile([c for s in stats.values() for c in s.cycle_s], 95),

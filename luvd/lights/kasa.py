@@ -34,6 +34,8 @@ _RETRIES = 1
 #: Connecting is up to three requests on HTTP plugs (KLAP's two handshakes, then
 #: the query), each with python-kasa's own retry: a budget of its own.
 _CONNECT_CALLS = 4
+#: How python-kasa words a KLAP answer that is not one (garbage, or another transport's).
+_NOT_KLAP = ("unexpected klap response", "not a KLAP message", "invalid signature", "Error trying to decrypt")
 
 
 class KasaPlug(Light):
@@ -243,6 +245,9 @@ def _cause(exc: BaseException) -> str:
         return "the plug closed the connection"
     if isinstance(cause, (ValueError, UnicodeDecodeError)):
         return f"the plug sent something that is not a Kasa answer ({type(cause).__name__})"
+    text = str(cause or exc)
+    if any(sign in text for sign in _NOT_KLAP):
+        return "the plug sent something that is not a Kasa answer (no valid KLAP message)"
     return str(exc)
 
 

@@ -31,9 +31,14 @@ from luvd.errors import LuvdError, RigUnreachable
 from luvd.runtime.resource import AsyncResource
 from luvd.runtime.tasks import terminate
 from luvd.sim.plug import SimPlug
+from luvd.sim.relay import SimulatedPlug
+from luvd.sim.smart import SmartSimPlug
 
 DaemonMode = Literal["process", "task", "none"]
 PlugMode = Literal["task", "process"]
+PlugProtocol = Literal["iot", "smart"]
+#: The account every simulated SMART plug is set up with.
+SIM_ACCOUNT = ("lab@example.org", "luvd-sim-password")
 
 
 def free_port() -> int:
@@ -61,11 +66,14 @@ async def wait_for_port(host: str, port: int, *, timeout: float, procs: list[Any
         return
 
 
-def sim_rig_config(base: RigConfig | None = None, *, world_dir: Path, **overrides: Any) -> RigConfig:
+def sim_rig_config(
+    base: RigConfig | None = None, *, world_dir: Path, plugs: PlugProtocol | None = None, **overrides: Any
+) -> RigConfig:
     """The embedded sim rig (or ``base``) moved to free ports and ``world_dir``.
 
-    ``overrides`` are merged into the config's dict form, section by section
-    (e.g. ``capture={"coalesce": False}``).
+    ``plugs`` makes every plug speak that protocol family (SMART ones with
+    :data:`SIM_ACCOUNT`); ``overrides`` are merged into the config's dict
+    form, section by section (e.g. ``capture={"coalesce": False}``).
     """
     data = (base or load_rig()).model_dump(mode="json", exclude_none=True)
     data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
@@ -73,6 +81,14 @@ def sim_rig_config(base: RigConfig | None = None, *, world_dir: Path, **override
     for light in data["lights"].values():
         light["host"] = "127.0.0.1"
         light["port"] = free_port()
+        if plugs == "smart":
+            for key in ("encryption", "login_version", "password", "password_env", "password_file"):
+                light.pop(key, None)
+            light |= {"protocol": "smart", "username": SIM_ACCOUNT[0], "password": SIM_ACCOUNT[1]}
+        elif plugs == "iot":
+            for key in ("login_version", "username", "password", "password_env", "password_file"):
+                light.pop(key, None)
+            light |= {"protocol": "iot", "encryption": "xor"}
     data["sim"]["world_dir"] = str(world_dir)
     for key, value in overrides.items():
         if isinstance(value, dict) and isinstance(data.get(key), dict):
@@ -104,13 +120,14 @@ class SimRig(AsyncResource):
         *,
         daemon: DaemonMode = "process",
         plugs: PlugMode = "task",
+        protocol: PlugProtocol | None = None,
         world_dir: Path | None = None,
         ready_timeout: float = 30.0,
         **overrides: Any,
     ) -> None:
         self._own_world = world_dir is None
         self.world_dir = world_dir or Path(tempfile.mkdtemp(prefix="luvd-sim-"))
-        self.cfg = sim_rig_config(base, world_dir=self.world_dir, **overrides)
+        self.cfg = sim_rig_config(base, world_dir=self.world_dir, plugs=protocol, **overrides)
         self.mode = daemon
         #: ``task``: plugs in this process, for tests that inject faults;
         #: ``process``: each plug its own ``luvd sim-plug``, as real plugs are
@@ -120,7 +137,7 @@ class SimRig(AsyncResource):
         self.ready_timeout = ready_timeout
         self.config_path = write_rig(self.cfg, self.world_dir / "rig.toml")
         self.log_path = self.world_dir / "daemon.log"
-        self.plugs: dict[str, SimPlug] = {}
+        self.plugs: dict[str, SimulatedPlug] = {}
         self.process: asyncio.subprocess.Process | None = None
         self.daemon_obj: Any = None
         self._task: asyncio.Task[None] | None = None
@@ -142,15 +159,20 @@ class SimRig(AsyncResource):
             await self._start_plug_processes()
             return
         for name, light in self.cfg.lights.items():
-            plug = SimPlug(
-                light.host,
-                light.port,
-                alias=name,
-                world_dir=self.world_dir,
-                relay_latency_s=sim.latency_s(light.role),
-                led_ramp_s=sim.led_ramp_ms / 1000.0,
-            )
-            await plug.start()
+            physical: dict[str, Any] = {
+                "alias": name,
+                "world_dir": self.world_dir,
+                "relay_latency_s": sim.latency_s(light.role),
+                "led_ramp_s": sim.led_ramp_ms / 1000.0,
+            }
+            if light.protocol == "smart":
+                username, password = light.username or "", light.secret() or ""
+                plug: SimulatedPlug = SmartSimPlug(
+                    light.host, light.port, username=username, password=password, **physical
+                )
+            else:
+                plug = SimPlug(light.host, light.port, **physical)
+            await plug.open()
             self.plugs[name] = plug
 
     async def _start_plug_processes(self) -> None:
@@ -175,6 +197,11 @@ class SimRig(AsyncResource):
                 str(latency[1] * 1e3),
                 "--ramp-ms",
                 str(self.cfg.sim.led_ramp_ms),
+                *(
+                    ("--protocol", "smart", "--username", light.username or "", "--password", light.secret() or "")
+                    if light.protocol == "smart"
+                    else ()
+                ),
                 stdout=log,
                 stderr=asyncio.subprocess.STDOUT,
             )
@@ -204,7 +231,7 @@ class SimRig(AsyncResource):
                 raise LuvdError(f"no status from the daemon within {timeout:.0f} s") from None
             return protocol.Status.decode(sample.payload.to_bytes())
 
-    def plug(self, role: str) -> SimPlug:
+    def plug(self, role: str) -> SimulatedPlug:
         """The (first) plug with a role."""
         for name, light in self.cfg.lights.items():
             if light.role == role:
@@ -302,7 +329,7 @@ class SimRig(AsyncResource):
             await self.stop_daemon()
         for plug in self.plugs.values():
             with contextlib.suppress(Exception):
-                await plug.stop()
+                await plug.close()
         self.plugs.clear()
         for proc in self.plug_processes:
             await terminate(proc, 5.0)

@@ -28,18 +28,15 @@ import struct
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
-from typing import Any, Literal, TypeAlias
+from typing import Any, TypeAlias
 
 from luvd.sim.listen import bind, identity
-from luvd.sim.relay import Countdown, SimulatedPlug
+from luvd.sim.relay import Countdown, FaultMode, SimulatedPlug
 
 log = logging.getLogger(__name__)
 
 #: The port real IOT plugs listen on.
 DEFAULT_PORT = 9999
-
-FaultMode: TypeAlias = Literal["refuse", "freeze", "garbage", "drop", "ignore"] | None
-FAULT_MODES: frozenset[FaultMode] = frozenset({None, "refuse", "freeze", "garbage", "drop", "ignore"})
 
 #: Error codes as IOT firmware reports them.
 ERR_MODULE = -1  # "module not support"
@@ -126,7 +123,6 @@ class SimPlug(SimulatedPlug):
         """``physical``: the relay and lamp, as :class:`~luvd.sim.relay.SimulatedPlug` takes them."""
         super().__init__(host, port, **physical)
         self._led_off = 0
-        self._fault: FaultMode = None
         self._identity: dict[str, str] = {}
 
         self._started = False
@@ -158,11 +154,6 @@ class SimPlug(SimulatedPlug):
         }
 
     # -- public state -------------------------------------------------------
-
-    @property
-    def fault(self) -> FaultMode:
-        """The current fault mode; None when the plug behaves."""
-        return self._fault
 
     @property
     def connection_count(self) -> int:
@@ -216,24 +207,12 @@ class SimPlug(SimulatedPlug):
             self._listen()
             await self._await_starting()
 
-    def set_fault(self, mode: FaultMode) -> None:
-        """Change how the network side misbehaves, effective immediately.
-
-        Synchronous on purpose: from the moment it returns a "refuse" port
-        refuses and a cleared port accepts (into the kernel backlog, served
-        as soon as the loop runs), so tests need no settling time.
-        """
-        if mode not in FAULT_MODES:
-            raise ValueError(f"unknown fault mode {mode!r}; expected one of {sorted(map(str, FAULT_MODES))}")
-        previous = self._fault
+    def _refault(self, previous: FaultMode, mode: FaultMode) -> None:
         if self._started and mode == "refuse" and previous != "refuse":
             self._unlisten()
             self._hang_up_all()
         elif self._started and previous == "refuse" and mode != "refuse":
             self._listen()  # may raise if someone took the port; the fault stays then
-        self._fault = mode
-        if previous != mode:
-            log.info("sim plug %s: fault %s -> %s", self.alias, previous, mode)
 
     async def open(self) -> None:
         await self.start()

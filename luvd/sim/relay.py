@@ -14,13 +14,20 @@ import logging
 import math
 import random
 import time
+from abc import abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, TypeAlias
 
 from luvd.runtime.resource import AsyncResource
 from luvd.sim.world import LampWriter, default_world_dir, lamp_file
 
 log = logging.getLogger(__name__)
+
+#: How a plug's network side misbehaves: it refuses connections, swallows
+#: requests, answers garbage, hangs up, or acknowledges writes without acting.
+FaultMode: TypeAlias = Literal["refuse", "freeze", "garbage", "drop", "ignore"] | None
+FAULT_MODES: frozenset[FaultMode] = frozenset({None, "refuse", "freeze", "garbage", "drop", "ignore"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,6 +174,7 @@ class SimulatedPlug(AsyncResource):
         self.host, self.alias = host, alias
         self._port = port
         self._world_dir = world_dir
+        self._fault: FaultMode = None
 
     @property
     def port(self) -> int:
@@ -195,3 +203,32 @@ class SimulatedPlug(AsyncResource):
         """The world file this plug's lamp is published in."""
         world = self._world_dir if self._world_dir is not None else default_world_dir()
         return lamp_file(world, self.host, self.port)
+
+    @property
+    def fault(self) -> FaultMode:
+        """The current fault mode; None when the plug behaves."""
+        return self._fault
+
+    def set_fault(self, mode: FaultMode) -> None:
+        """Change how the network side misbehaves, effective immediately.
+
+        Synchronous on purpose: from the moment it returns a "refuse" port
+        refuses and a cleared port accepts (into the kernel backlog, served
+        as soon as the loop runs), so tests need no settling time. The fault
+        is the test's knob, not the plug's state: it survives a restart.
+        """
+        if mode not in FAULT_MODES:
+            raise ValueError(f"unknown fault mode {mode!r}; expected one of {sorted(map(str, FAULT_MODES))}")
+        previous = self._fault
+        self._refault(previous, mode)
+        self._fault = mode
+        if previous != mode:
+            log.info("sim plug %s: fault %s -> %s", self.alias, previous, mode)
+
+    @abstractmethod
+    def _refault(self, previous: FaultMode, mode: FaultMode) -> None:
+        """Make the network side follow a new fault mode (listen again, hang up, ...)."""
+
+    @abstractmethod
+    async def restart(self) -> None:
+        """A power cycle: connections drop, rules vanish, the relay comes back off."""

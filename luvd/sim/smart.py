@@ -17,6 +17,7 @@ import base64
 import json
 import logging
 import secrets
+import socket
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -26,7 +27,7 @@ from aiohttp import web
 
 from luvd.sim.klap import KlapError, KlapSession, auth_hash
 from luvd.sim.listen import bind, identity
-from luvd.sim.relay import Countdown, SimulatedPlug
+from luvd.sim.relay import Countdown, FaultMode, SimulatedPlug
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +49,10 @@ _COOKIE: Final = "TP_SESSIONID"
 #: Sessions kept at once; a client past this many handshakes again.
 _MAX_SESSIONS: Final = 32
 _MAX_REQUEST_BYTES: Final = 64 * 1024
+#: Methods that change the plug; a plug in "ignore" mode acknowledges them without acting.
+_WRITES: Final = frozenset(
+    {"set_device_info", "add_countdown_rule", "edit_countdown_rule", "remove_countdown_rules", "set_auto_off_config"}
+)
 
 
 class _DeviceError(Exception):
@@ -84,6 +89,10 @@ class SmartSimPlug(SimulatedPlug):
         self.requests = 0
         self._auto_off_timer: asyncio.TimerHandle | None = None
         self._runner: web.AppRunner | None = None
+        self._site: web.SockSite | None = None
+        self._starting: set[asyncio.Task[None]] = set()
+        #: Set when a freeze ends (or the plug goes): the requests it swallowed are hung up on.
+        self._thaw = asyncio.Event()
         self._ids: tuple[str, str] = ("", "")
         self._methods: dict[str, Handler] = {
             "component_nego": self._component_nego,
@@ -114,22 +123,78 @@ class SmartSimPlug(SimulatedPlug):
         self._port = sock.getsockname()[1]
         self._ids = identity(self.host, self.port)
         self.relay.attach(self.lamp_path)
-        app = web.Application(client_max_size=_MAX_REQUEST_BYTES)
+        app = web.Application(client_max_size=_MAX_REQUEST_BYTES, middlewares=[self._faults])
         app.router.add_post("/app/handshake1", self._handshake1)
         app.router.add_post("/app/handshake2", self._handshake2)
         app.router.add_post("/app/request", self._request)
-        self._runner = web.AppRunner(app, access_log=None)
+        # A client that hangs up cancels its handler: a frozen plug holds nothing for it.
+        self._runner = web.AppRunner(app, access_log=None, handler_cancellation=True, shutdown_timeout=0.1)
         await self._runner.setup()
-        await web.SockSite(self._runner, sock).start()
+        await self._serve(sock)
+        if self._fault == "refuse":
+            self._unlisten()
 
     async def close(self) -> None:
         """Unplug it: the network goes, rules and sessions are gone and the lamp goes dark."""
         runner, self._runner = self._runner, None
+        self._thaw.set()
         if runner is not None:
             await runner.cleanup()
+        self._power_cut()
+
+    async def restart(self) -> None:
+        """A power cycle: sessions are gone (a client's next request is refused and it handshakes again),
+        rules and auto-off vanish, and the relay comes back off."""
+        self._power_cut()
+
+    def _power_cut(self) -> None:
         self._sessions.clear()
         self._cancel_auto_off()
         self.relay.power_cut()
+
+    async def _serve(self, sock: socket.socket) -> None:
+        assert self._runner is not None
+        site = web.SockSite(self._runner, sock)
+        await site.start()
+        self._site = site
+
+    def _unlisten(self) -> None:
+        """Close the listening socket now; connections already open are hung up on their next request."""
+        server = getattr(self._site, "_server", None)
+        if server is not None:
+            server.close()
+
+    def _refault(self, previous: FaultMode, mode: FaultMode) -> None:
+        if previous == "freeze":
+            self._thaw.set()
+        if mode == "freeze":
+            self._thaw = asyncio.Event()
+        if self._runner is None:
+            return
+        if mode == "refuse" and previous != "refuse":
+            self._unlisten()
+        elif previous == "refuse" and mode != "refuse":
+            sock = bind(self.host, self.port)  # accepts into the backlog from now on
+            task = asyncio.get_running_loop().create_task(self._serve(sock))
+            self._starting.add(task)
+            task.add_done_callback(self._starting.discard)
+
+    @web.middleware
+    async def _faults(self, request: web.Request, handler: Any) -> web.StreamResponse:
+        """The network side's faults, before any handler sees the request."""
+        fault = self._fault
+        if fault in ("refuse", "drop") and request.transport is not None:
+            request.transport.abort()  # a refusing plug hangs up on connections it had
+            return web.Response(status=503)
+        if fault == "freeze":
+            await self._thaw.wait()  # swallowed: the relay never hears of it
+            if request.transport is not None:
+                request.transport.abort()
+            return web.Response(status=503)
+        if fault == "garbage":
+            return web.Response(body=self._rng.randbytes(64))  # a KLAP length, never a KLAP signature
+        response: web.StreamResponse = await handler(request)
+        return response
 
     # -- HTTP and KLAP ------------------------------------------------------
 
@@ -160,41 +225,54 @@ class SmartSimPlug(SimulatedPlug):
         except (KeyError, ValueError):
             return web.Response(status=400)
         if session is None or not session.confirmed:
-            return web.Response(status=403)
+            return web.Response(status=403)  # python-kasa handshakes again after a 403
         try:
             message = json.loads(session.decrypt(seq, await request.read()))
         except KlapError:
-            return web.Response(status=403)  # python-kasa handshakes again after a 403
+            return web.Response(status=403)
         except ValueError:
             message = None
         self.requests += 1
-        answer = self.handle(message) if isinstance(message, dict) else {"error_code": -1003}
+        if isinstance(message, dict):
+            answer = self.handle(message, ignore=self._fault == "ignore")
+        else:
+            answer = {"error_code": -1003}
         return web.Response(body=session.encrypt(seq, json.dumps(answer).encode()))
 
     # -- requests -----------------------------------------------------------
 
-    def handle(self, message: dict[str, Any]) -> dict[str, Any]:
-        """One SMART request, or a ``multipleRequest`` answered in order until the first failure, as firmware does."""
+    def handle(self, message: dict[str, Any], *, ignore: bool = False) -> dict[str, Any]:
+        """One SMART request, or a ``multipleRequest`` answered in order until the first failure, as firmware does.
+
+        With ``ignore``, a write is acknowledged and not carried out: the
+        failure a client only notices by reading state back.
+        """
         if message.get("method") != "multipleRequest":
-            return self._call(message)
+            return self._call(message, ignore)
         requests = (message.get("params") or {}).get("requests")
         if not isinstance(requests, list):
             return {"error_code": ERR_PARAMS}
         responses = []
         for one in requests:
-            answer = self._call(one if isinstance(one, dict) else {}) | {"method": one.get("method")}
+            answer = self._call(one if isinstance(one, dict) else {}, ignore) | {"method": one.get("method")}
             responses.append(answer)
             if answer["error_code"] != 0:
                 break
         return {"error_code": 0, "result": {"responses": responses}}
 
-    def _call(self, request: dict[str, Any]) -> dict[str, Any]:
-        handler = self._methods.get(request.get("method", ""))
+    def _call(self, request: dict[str, Any], ignore: bool) -> dict[str, Any]:
+        method = request.get("method", "")
+        handler = self._methods.get(method)
         if handler is None:
             return {"error_code": ERR_UNKNOWN_METHOD}
         params = request.get("params", {})
         if not isinstance(params, dict):
             return {"error_code": ERR_PARAMS}
+        if ignore and method in _WRITES:
+            return {
+                "error_code": 0,
+                "result": {"id": self.relay.new_rule_id()} if method == "add_countdown_rule" else {},
+            }
         try:
             return {"error_code": 0, "result": handler(params)}
         except _DeviceError as exc:

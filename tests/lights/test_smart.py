@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import stat
+import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -141,3 +142,58 @@ def test_make_lights_picks_the_driver_by_protocol() -> None:
         lights={"uv": smart_config(80), "white": LightConfig(role="white", host="127.0.0.1", port=9999)}
     )
     assert [type(light).__name__ for light in make_lights(rig)] == ["SmartLight", "IotLight"]
+
+
+# -- faults and restarts -------------------------------------------------------
+
+CAUSES = {
+    "refuse": "refused",
+    "freeze": "no answer",
+    "garbage": "not a Kasa answer",
+    "drop": "closed|disconnected",
+}
+
+
+@pytest.mark.parametrize("mode", sorted(CAUSES))
+async def test_fault_is_bounded_named_and_recovers(plug: SmartSimPlug, light: SmartLight, mode: str) -> None:
+    await light.set(True)
+    plug.set_fault(mode)  # type: ignore[arg-type]
+    for call in (light.state, lambda: light.set(False)):
+        t0 = time.monotonic()
+        with pytest.raises(LightsUnavailable, match=CAUSES[mode]) as info:
+            await call()
+        assert "'uv1'" in str(info.value) and f"127.0.0.1:{plug.port}" in str(info.value)
+        assert time.monotonic() - t0 < TIMEOUT_S * 2 + 0.5, "bounded, whatever the fault"
+        assert light.reachable is False
+    assert plug.relay_on is True, "no command got through the fault"
+    plug.set_fault(None)
+    await light.set(False)
+    assert light.reachable and not plug.relay_on and await light.state() is False
+
+
+async def test_ignore_fault_acknowledges_but_the_relay_stays(plug: SmartSimPlug, light: SmartLight) -> None:
+    plug.set_fault("ignore")
+    await light.set(True)  # the plug says ok
+    assert not plug.relay_on and await light.state() is False, "state() reads the relay, never echoes the command"
+    plug.set_fault(None)
+    await light.set(True)
+    assert await light.state() is True
+
+
+async def test_restart_is_noticed_and_uv_comes_back_only_with_its_dead_man(
+    plug: SmartSimPlug, light: SmartLight
+) -> None:
+    await light.set(True, deadman_s=5)
+    await plug.restart()  # sessions, rules and relay go with the power
+    assert not plug.relay_on and plug.countdown_rules == ()
+    assert await light.ensure() is True, "a new KLAP handshake, then the wanted state again"
+    assert plug.relay_on
+    [rule] = plug.countdown_rules
+    assert rule.enabled and not rule.turn_on and 1 <= rule.delay_s <= 4
+
+
+async def test_ensure_does_not_undo_a_fired_dead_man(plug: SmartSimPlug, light: SmartLight) -> None:
+    await light.set(True, deadman_s=1)
+    await wait_until(lambda: not plug.relay_on, "countdown fired", timeout=2.5)
+    assert await light.ensure() is False
+    assert not plug.relay_on and light.wanted is False
