@@ -22,6 +22,11 @@ def add_command(sub: Subcommands) -> None:
     s.add_argument("--model", choices=("P110", "KP125M"), default="P110", help="the SMART device to answer as")
     s.add_argument("--username", default=None, help="the SMART plug's account e-mail")
     s.add_argument("--password", default=None, help="the SMART plug's account password")
+    s.add_argument(
+        "--discoverable",
+        action="store_true",
+        help="answer python-kasa's discovery (UDP: the plug's own port for IOT, 20002 for SMART; one such plug a host)",
+    )
     s.add_argument("--alias", default=None)
     s.add_argument("--world", type=Path, default=None, help="world directory shared with simulated cameras")
     s.add_argument("--latency-ms", type=float, nargs=2, default=(40.0, 80.0), metavar=("LOW", "HIGH"))
@@ -50,6 +55,7 @@ async def _sim_plug(args: argparse.Namespace) -> int:
             world_dir=args.world,
             relay_latency_s=latency_s,
             led_ramp_s=args.ramp_ms / 1000.0,
+            discoverable=args.discoverable,
         )
         return 0
     await run_plug(
@@ -59,5 +65,6 @@ async def _sim_plug(args: argparse.Namespace) -> int:
         world_dir=args.world,
         relay_latency_s=latency_s,
         led_ramp_s=args.ramp_ms / 1000.0,
+        discoverable=args.discoverable,
     )
     return 0

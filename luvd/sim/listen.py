@@ -1,9 +1,15 @@
-"""What every simulated plug's network side needs: a listening socket, and ids that survive a restart."""
+"""What every simulated plug's network side needs: a listening socket, discovery answers, ids that survive a restart."""
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
+import logging
 import socket
+from collections.abc import Callable
+from typing import Any
+
+log = logging.getLogger(__name__)
 
 
 def bind(host: str, port: int) -> socket.socket:
@@ -30,3 +36,29 @@ def identity(host: str, port: int) -> tuple[str, str]:
     """
     digest = hashlib.sha256(f"luvd-sim-plug:{host}:{port}".encode()).hexdigest().upper()
     return ":".join(["02", *(digest[i : i + 2] for i in range(0, 10, 2))]), digest
+
+
+class _Answering(asyncio.DatagramProtocol):
+    def __init__(self, answer: Callable[[bytes], bytes | None]) -> None:
+        self.answer = answer
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
+        try:
+            reply = self.answer(data)
+        except Exception:  # noqa: BLE001 - a bad datagram costs its answer, never the plug
+            log.debug("discovery datagram from %s not answered", addr, exc_info=True)
+            return
+        if reply is not None and self.transport is not None:
+            self.transport.sendto(reply, addr)
+
+
+async def answer_datagrams(host: str, port: int, answer: Callable[[bytes], bytes | None]) -> asyncio.DatagramTransport:
+    """Answer discovery datagrams sent to ``host:port`` (UDP) with ``answer`` (``None``: stay silent)."""
+    transport, _ = await asyncio.get_running_loop().create_datagram_endpoint(
+        lambda: _Answering(answer), local_addr=(host, port)
+    )
+    return transport

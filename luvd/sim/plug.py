@@ -171,6 +171,7 @@ class SimPlug(SimulatedPlug):
             self._identity = _identity(self.host, self.port)
             self.relay.attach(self.lamp_path)
             await self._await_starting()
+            await self._listen_for_discovery(self.port)  # IOT discovery goes to the plug's own port, over UDP
         except BaseException:
             self._unlisten()
             await self._close_connections()
@@ -188,6 +189,7 @@ class SimPlug(SimulatedPlug):
         if not self._started:
             return
         self._started = False
+        self._stop_discovery()
         self._unlisten()
         await self._close_connections()
         self.relay.power_cut()
@@ -206,6 +208,10 @@ class SimPlug(SimulatedPlug):
         if self._fault != "refuse":
             self._listen()
             await self._await_starting()
+
+    def _discovered(self, data: bytes) -> bytes | None:
+        """Discovery is a request without its length prefix (``system.get_sysinfo``), answered the same way."""
+        return xor_encrypt(json.dumps(self.handle(_decode(data))).encode())
 
     def _refault(self, previous: FaultMode, mode: FaultMode) -> None:
         if self._started and mode == "refuse" and previous != "refuse":

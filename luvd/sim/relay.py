@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Literal, TypeAlias
 
 from luvd.runtime.resource import AsyncResource
+from luvd.sim.listen import answer_datagrams
 from luvd.sim.world import LampWriter, default_world_dir, lamp_file
 
 log = logging.getLogger(__name__)
@@ -168,8 +169,12 @@ class SimulatedPlug(AsyncResource):
         relay_latency_s: tuple[float, float] = (0.040, 0.080),
         led_ramp_s: float = 0.010,
         rng_seed: int | None = None,
+        discoverable: bool = False,
     ) -> None:
         self._rng = random.Random(rng_seed)
+        #: Whether it answers python-kasa's discovery (UDP, on a port fixed per protocol, so one such plug a host).
+        self.discoverable = discoverable
+        self._discovery: asyncio.DatagramTransport | None = None
         self.relay = Relay(alias, relay_latency_s, led_ramp_s, self._rng)
         self.host, self.alias = host, alias
         self._port = port
@@ -224,6 +229,23 @@ class SimulatedPlug(AsyncResource):
         self._fault = mode
         if previous != mode:
             log.info("sim plug %s: fault %s -> %s", self.alias, previous, mode)
+
+    async def _listen_for_discovery(self, port: int) -> None:
+        if self.discoverable:
+            self._discovery = await answer_datagrams(self.host, port, self._discovery_answer)
+
+    def _stop_discovery(self) -> None:
+        transport, self._discovery = self._discovery, None
+        if transport is not None:
+            transport.close()
+
+    def _discovery_answer(self, data: bytes) -> bytes | None:
+        """The answer to one discovery datagram; ``None`` for silence (a faulty network side says nothing)."""
+        return None if self._fault in ("refuse", "freeze", "drop") else self._discovered(data)
+
+    @abstractmethod
+    def _discovered(self, data: bytes) -> bytes | None:
+        """What this plug answers python-kasa's discovery with."""
 
     @abstractmethod
     def _refault(self, previous: FaultMode, mode: FaultMode) -> None:

@@ -31,8 +31,9 @@ from luvd.sim.relay import Countdown, FaultMode, SimulatedPlug
 
 log = logging.getLogger(__name__)
 
-#: The port SMART plugs serve HTTP on.
+#: The port SMART plugs serve HTTP on, and the UDP port they answer discovery on.
 DEFAULT_PORT: Final = 80
+DISCOVERY_PORT: Final = 20002
 SmartModel = Literal["P110", "KP125M"]
 SMART_MODELS: Final[dict[str, dict[str, str]]] = {
     "P110": {"type": "SMART.TAPOPLUG", "hw_ver": "1.0", "fw_ver": "1.3.1 Build 240621 Rel.162048"},
@@ -131,6 +132,7 @@ class SmartSimPlug(SimulatedPlug):
         self._runner = web.AppRunner(app, access_log=None, handler_cancellation=True, shutdown_timeout=0.1)
         await self._runner.setup()
         await self._serve(sock)
+        await self._listen_for_discovery(DISCOVERY_PORT)
         if self._fault == "refuse":
             self._unlisten()
 
@@ -138,6 +140,7 @@ class SmartSimPlug(SimulatedPlug):
         """Unplug it: the network goes, rules and sessions are gone and the lamp goes dark."""
         runner, self._runner = self._runner, None
         self._thaw.set()
+        self._stop_discovery()
         if runner is not None:
             await runner.cleanup()
         self._power_cut()
@@ -163,6 +166,25 @@ class SmartSimPlug(SimulatedPlug):
         server = getattr(self._site, "_server", None)
         if server is not None:
             server.close()
+
+    def _discovered(self, data: bytes) -> bytes | None:
+        """A discovery reply as SMART firmware sends it: a 16-byte header, then JSON naming the transport."""
+        if len(data) < 16:
+            return None
+        mac, digest = self._ids
+        result = {
+            "device_id": digest[:32],
+            "owner": "",
+            "device_type": SMART_MODELS[self.model]["type"],
+            "device_model": f"{self.model}(EU)",
+            "ip": self.host,
+            "mac": mac.replace(":", "-"),
+            "is_support_iot_cloud": True,
+            "obd_src": "tplink",
+            "factory_default": False,
+            "mgt_encrypt_schm": {"is_support_https": False, "encrypt_type": "KLAP", "http_port": self.port, "lv": 2},
+        }
+        return bytes(16) + json.dumps({"error_code": 0, "result": result}).encode()
 
     def _refault(self, previous: FaultMode, mode: FaultMode) -> None:
         if previous == "freeze":
