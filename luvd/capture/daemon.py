@@ -36,6 +36,7 @@ from luvd.capture.sequencer import Cycle, Sequencer
 from luvd.capture.status import daemon_status, watch_lights
 from luvd.config import RigConfig
 from luvd.errors import (
+    ConfigError,
     LightsUnavailable,
     LuvdError,
     ShuttingDown,
@@ -91,6 +92,7 @@ class Daemon:
             self._controller = controller
             stack.push_async_callback(self._uv_off_on_exit)
             await controller.safe()  # UV off before anything else, even after a crash
+            await self._refuse_misconfigured_uv()
             await self._probe_deadman()
 
             for name in self.cfg.cameras:
@@ -185,6 +187,21 @@ class Daemon:
     async def _uv_off_on_exit(self) -> None:
         assert self._controller is not None
         await self._controller.safe()
+
+    async def _refuse_misconfigured_uv(self) -> None:
+        """A UV plug that answers, but not as the rig file says, stops the start: degraded, it could never switch.
+
+        A plug that is merely down does not: the daemon serves degraded and retries it.
+        """
+        assert self._controller is not None
+        issues = [
+            (f"lights.{light.name}.{key}", reason)
+            for light in self._controller.uv_lights
+            if not light.reachable and (wrong := await light.misconfigured()) is not None
+            for key, reason in [wrong]
+        ]
+        if issues:
+            raise ConfigError(f"rig {self.cfg.rig!r}", issues)
 
     async def _probe_deadman(self) -> None:
         assert self._controller is not None

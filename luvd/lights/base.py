@@ -63,6 +63,11 @@ class Light(AsyncResource):
     async def probe_deadman(self) -> bool:
         """Whether the plug takes countdown rules, clearing any stale one (a dead daemon's) on the way."""
 
+    async def misconfigured(self) -> tuple[str, str] | None:
+        """``(key, reason)`` when the plug answers, but not as its config says (a protocol, port or account that
+        is wrong); ``None`` when it behaves or cannot be told from a plug that is down."""
+        return None
+
     @abstractmethod
     async def ensure(self) -> bool:
         """Read the relay back, re-send :attr:`wanted` if the plug lost it, and return the relay state."""

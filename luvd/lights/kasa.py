@@ -25,6 +25,7 @@ from aiohttp import ServerDisconnectedError
 from luvd.config import LightConfig
 from luvd.errors import LightsUnavailable
 from luvd.lights.base import Light
+from luvd.lights.discover import discover
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +56,8 @@ class KasaPlug(Light):
         #: a restored switch-on must not outlive it.
         self._deadman_until: float | None = None
         self._healthy = False
+        #: The plug answered the handshake and refused the account: no retry mends that.
+        self._refused = False
         #: Outer bound: one attempt's timeout, plus slack. The retry is for a
         #: connection the plug closed, which fails at once; after a timeout
         #: python-kasa sleeps a second before retrying, so a larger budget
@@ -179,6 +182,7 @@ class KasaPlug(Light):
             raise LightsUnavailable(f"plug {self.name!r} at {self.where}: no answer while connecting") from None
         except kasa.AuthenticationError as exc:
             self._healthy = False
+            self._refused = True
             raise LightsUnavailable(
                 f"plug {self.name!r} at {self.where} does not accept the account: check lights.{self.name}.username "
                 f"and its password (the plug's Kasa or Tapo app login, case-sensitive) ({exc})"
@@ -189,6 +193,28 @@ class KasaPlug(Light):
         self._healthy = True
         log.info("plug %r at %s: %s %r", self.name, self.where, self._device.model, self._device.alias)
         return self._device
+
+    async def misconfigured(self) -> tuple[str, str] | None:
+        """Told positively, never guessed from one failure: a refused account, or discovery (asking this host
+        only) finding the plug speaks another protocol, encryption or port than the config says."""
+        cfg = self.config
+        if self._refused:
+            return "username", (
+                f"the plug at {self.where} refuses this account; set the Kasa or Tapo app login and its password"
+            )
+        try:
+            found = await discover(cfg.host, port=cfg.port if cfg.protocol == "iot" else None, timeout=1.0)
+        except (LookupError, kasa.KasaException, OSError):
+            return None  # silent: down, or no discovery on this network
+        said = {"protocol": cfg.protocol, "encryption": cfg.encryption, "port": cfg.port}
+        wrong = {key: found[key] for key in said if found[key] != said[key]}
+        if not wrong:
+            return None
+        setting = ", ".join(f"{key} = {value!r}" for key, value in wrong.items())
+        return next(iter(wrong)), (
+            f"the plug at {cfg.host} answers discovery as a {found['family']} plug: set {setting} "
+            f"(`luvd plugs discover --host {cfg.host}` prints its whole block)"
+        )
 
     def _explain(self, exc: kasa.KasaException) -> str:
         """Why connecting failed, and where a wrong protocol, port or encryption would show."""

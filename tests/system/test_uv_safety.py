@@ -104,8 +104,9 @@ async def kasa_device(cfg: LightConfig) -> kasa.Device:
 # ------------------------------------------------------------- signals
 
 
-async def test_sigterm_during_a_uv_exposure_switches_uv_off_and_exits_cleanly() -> None:
-    async with sim_rig("process") as rig:
+@pytest.mark.parametrize("plugs", ["iot", "smart"])
+async def test_sigterm_during_a_uv_exposure_switches_uv_off_and_exits_cleanly(plugs: str) -> None:
+    async with sim_rig("process", protocol=plugs) as rig:
         request = asyncio.create_task(rig.robot.capture("r1", timeout=CAPTURE_DEADLINE_S))
         await wait_until(lambda: rig.uv.relay_on, "UV on for the capture", 10.0, interval=0.002)
         proc = rig.sim.process
@@ -178,6 +179,30 @@ async def test_sigkill_with_uv_on_leaves_it_to_the_plugs_countdown_then_a_new_da
         await start  # calibrates once the camera is back, then serves
         result = await rig.robot.capture("r1", timeout=CAPTURE_DEADLINE_S)
         assert result.reply.cameras == ["cam0"]
+
+
+async def test_sigkill_with_uv_on_smart_plugs_leaves_it_to_their_countdown() -> None:
+    max_uv_s = 2.0
+    async with sim_rig("process", protocol="smart", capture={"max_uv_s": max_uv_s}) as rig:
+        uv = rig.uv
+        request = asyncio.create_task(rig.robot.capture("r1", timeout=CAPTURE_DEADLINE_S))
+        await wait_until(lambda: uv.relay_on, "UV on for the capture", 10.0, interval=0.002)
+        [rule] = uv.countdown_rules
+        assert rule.enabled and not rule.turn_on and rule.delay_s == math.floor(max_uv_s), rule
+        proc = rig.sim.process
+        assert proc is not None
+        proc.send_signal(signal.SIGKILL)
+        await asyncio.wait_for(proc.wait(), 10.0)
+        t_kill = time.monotonic()
+        request.cancel()
+        with contextlib.suppress(asyncio.CancelledError, RigUnreachable):
+            await request
+        await wait_until(lambda: not uv.relay_on, "the SMART plug's countdown switching UV off", max_uv_s + 1.5)
+        assert time.monotonic() - t_kill <= max_uv_s + 1.5
+        await wait_until(lambda: rig.sim.uv_lamp_output() < 0.01, "UV lamp dark", 1.0)
+        await rig.sim.start_daemon()  # clears the spent rule, which would block the next one
+        result = await rig.robot.capture("r1", timeout=CAPTURE_DEADLINE_S)
+        assert result.reply.cameras == ["cam0"] and not uv.relay_on
 
 
 # ----------------------------------------------------------- UV bounds
