@@ -91,21 +91,10 @@ def test_sim_plug_smart_without_an_account_says_what_it_needs() -> None:
 
 
 @pytest.mark.slow
-def test_demo_runs_on_smart_plugs() -> None:
-    out = subprocess.run(
-        [sys.executable, "-m", "luvd", "demo", "--plugs", "smart", "--robots", "1", "--pairs", "2", "--json"],
-        capture_output=True, text=True, timeout=240, check=False,
-    )  # fmt: skip
-    assert out.returncode == 0, out.stderr[-3000:]
-    summary = json.loads(out.stdout)
-    assert summary["plugs"] == ["smart"] and summary["problems"] == []
-    assert summary["pairs_total"] == 2 and summary["unverified_published"] == 0 and summary["uv_off_at_exit"] is True
-
-
-@pytest.mark.slow
 def test_demo_json_summary() -> None:
+    # On SMART plugs: the IOT ones run the demo with the viewer below, so the demo covers both.
     out = subprocess.run(
-        [sys.executable, "-m", "luvd", "demo", "--robots", "2", "--pairs", "3", "--json"],
+        [sys.executable, "-m", "luvd", "demo", "--plugs", "smart", "--robots", "2", "--pairs", "3", "--json"],
         capture_output=True,
         text=True,
         timeout=240,
@@ -113,7 +102,7 @@ def test_demo_json_summary() -> None:
     )
     assert out.returncode == 0, (json.loads(out.stdout).get("problems") if out.stdout else None, out.stderr[-3000:])
     summary = json.loads(out.stdout)
-    assert summary["problems"] == []
+    assert summary["problems"] == [] and summary["plugs"] == ["smart"]
     assert summary["pairs_total"] == 6
     assert summary["pairs_per_robot"] == {"robot0": 3, "robot1": 3}
     assert summary["unverified_published"] == 0
@@ -172,6 +161,7 @@ async def test_demo_with_view_serves_the_page_until_ctrl_c(tmp_path: Path) -> No
         assert proc.returncode == 0, err.decode()[-3000:]
         summary = json.loads(out)
         assert summary["problems"] == [] and summary["pairs_total"] == 2 and summary["uv_off_at_exit"] is True
+        assert summary["plugs"] == ["iot"], "the embedded rig's own plugs"
     finally:
         if proc.returncode is None:
             proc.kill()

@@ -35,6 +35,7 @@ _RETRIES = 1
 #: Connecting is up to three requests on HTTP plugs (KLAP's two handshakes, then
 #: the query), each with python-kasa's own retry: a budget of its own.
 _CONNECT_CALLS = 4
+_HANDSHAKE_POSTS = 3
 #: How python-kasa words a KLAP answer that is not one (garbage, or another transport's).
 _NOT_KLAP = ("unexpected klap response", "not a KLAP message", "invalid signature", "Error trying to decrypt")
 
@@ -61,8 +62,10 @@ class KasaPlug(Light):
         #: Outer bound: one attempt's timeout, plus slack. The retry is for a
         #: connection the plug closed, which fails at once; after a timeout
         #: python-kasa sleeps a second before retrying, so a larger budget
-        #: would only be spent asleep.
-        self._budget = config.timeout_s + 0.05
+        #: would only be spent asleep. Over HTTP a plug that restarted refuses
+        #: the old session, and the retry is KLAP's two handshakes and the
+        #: request again: three POSTs, each with its own timeout.
+        self._budget = config.timeout_s * (1 if config.encryption == "xor" else _HANDSHAKE_POSTS) + 0.05
 
     @property
     def supports_deadman(self) -> bool | None:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from luvd.capture.drivers import make_lights
 from luvd.capture.uv_off import uv_off
 from luvd.errors import LightsUnavailable
 from luvd.lights.iot import IotLight
@@ -43,11 +44,11 @@ async def uv_on(rig: SimRig) -> None:
     assert rig.plug("uv").relay_on
 
 
-async def test_uv_goes_off_and_white_is_left_as_it_was(tmp_path: Path) -> None:
-    async with SimRig(daemon="none") as rig:
-        for role in ("uv", "white"):
-            name = next(n for n, c in rig.cfg.lights.items() if c.role == role)
-            async with IotLight(name, rig.cfg.lights[name]) as light:
+@pytest.mark.parametrize("plugs", ["iot", "smart"])
+async def test_uv_goes_off_and_white_is_left_as_it_was(tmp_path: Path, plugs: str) -> None:
+    async with SimRig(daemon="none", protocol=plugs) as rig:  # type: ignore[arg-type]
+        for light in make_lights(rig.cfg):
+            async with light:
                 await light.set(True)  # as a daemon that died mid-exposure left them
         assert rig.plug("uv").relay_on and rig.plug("white").relay_on
         code, out, err = await luvd("uv-off", "--config", str(write_rig(rig.cfg, tmp_path / "rig.toml")))
