@@ -35,7 +35,7 @@ class LightConfig(Section):
     timeout_s: float = Field(default=0.5, gt=0, le=10)
     #: Unset: ``xor`` for IOT, ``klap`` for SMART.
     encryption: Literal["xor", "klap", "aes"] = "xor"
-    #: KLAP's version: 1 on IOT firmware, 2 on SMART (the defaults).
+    #: The login version of KLAP and AES: 1 on IOT firmware, 2 on SMART (the defaults).
     login_version: int | None = Field(default=None, ge=1, le=2)
     username: str | None = None
     password: str | None = None
@@ -76,7 +76,8 @@ class LightConfig(Section):
         return self
 
     @property
-    def klap_version(self) -> int:
+    def login(self) -> int:
+        """The login version in use (KLAP's and AES's): 2 on SMART firmware, 1 on IOT, unless set."""
         return self.login_version or (2 if self.protocol == "smart" else 1)
 
     def secret(self) -> str | None:

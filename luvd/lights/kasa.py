@@ -167,7 +167,7 @@ class KasaPlug(Light):
         connection = kasa.DeviceConnectionParameters(
             self.family,
             encryption.get(cfg.encryption, kasa.DeviceEncryptionType.Aes),
-            login_version=cfg.klap_version if cfg.encryption == "klap" else None,
+            login_version=None if cfg.encryption == "xor" else cfg.login,
         )
         device_config = kasa.DeviceConfig(
             host=cfg.host,

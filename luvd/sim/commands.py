@@ -20,6 +20,12 @@ def add_command(sub: Subcommands) -> None:
         help="iot: legacy Kasa, XOR over TCP; smart: Tapo and newer Kasa, KLAP v2 over HTTP (needs credentials)",
     )
     s.add_argument("--model", choices=("P110", "KP125M"), default="P110", help="the SMART device to answer as")
+    s.add_argument(
+        "--encryption",
+        choices=("klap", "aes"),
+        default="klap",
+        help="the SMART transport: klap (KLAP v2, most firmware) or aes (older firmware)",
+    )
     s.add_argument("--username", default=None, help="the SMART plug's account e-mail")
     s.add_argument("--password", default=None, help="the SMART plug's account password")
     s.add_argument(
@@ -51,6 +57,7 @@ async def _sim_plug(args: argparse.Namespace) -> int:
             username=args.username,
             password=args.password,
             model=args.model,
+            encryption=args.encryption,
             alias=args.alias or f"luvd-sim-{args.port}",
             world_dir=args.world,
             relay_latency_s=latency_s,

@@ -167,8 +167,9 @@ class SimRig(AsyncResource):
             }
             if light.protocol == "smart":
                 username, password = light.username or "", light.secret() or ""
+                encryption: Literal["klap", "aes"] = "aes" if light.encryption == "aes" else "klap"
                 plug: SimulatedPlug = SmartSimPlug(
-                    light.host, light.port, username=username, password=password, **physical
+                    light.host, light.port, username=username, password=password, encryption=encryption, **physical
                 )
             else:
                 plug = SimPlug(light.host, light.port, **physical)
@@ -198,7 +199,10 @@ class SimRig(AsyncResource):
                 "--ramp-ms",
                 str(self.cfg.sim.led_ramp_ms),
                 *(
-                    ("--protocol", "smart", "--username", light.username or "", "--password", light.secret() or "")
+                    (
+                        *("--protocol", "smart", "--encryption", light.encryption),
+                        *("--username", light.username or "", "--password", light.secret() or ""),
+                    )
                     if light.protocol == "smart"
                     else ()
                 ),

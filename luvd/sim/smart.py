@@ -25,6 +25,8 @@ from typing import Any, Final, Literal
 
 from aiohttp import web
 
+from luvd.sim import aes
+from luvd.sim.aes import AesSession
 from luvd.sim.klap import KlapError, KlapSession, auth_hash
 from luvd.sim.listen import bind, identity
 from luvd.sim.relay import Countdown, FaultMode, SimulatedPlug
@@ -76,13 +78,16 @@ class SmartSimPlug(SimulatedPlug):
         username: str,
         password: str,
         model: SmartModel = "P110",
+        encryption: Literal["klap", "aes"] = "klap",
         **physical: Any,
     ) -> None:
         """``physical``: the relay and lamp, as :class:`~luvd.sim.relay.SimulatedPlug` takes them."""
         if model not in SMART_MODELS:
             raise ValueError(f"unknown SMART model {model!r}; expected one of {sorted(SMART_MODELS)}")
         super().__init__(host, port, **physical)
-        self.model = model
+        self.model, self.encryption = model, encryption
+        self._account = (username, password)
+        self._aes_sessions: OrderedDict[str, AesSession] = OrderedDict()
         self._auth = auth_hash(username, password)
         self._sessions: OrderedDict[str, KlapSession] = OrderedDict()
         self._auto_off = {"enable": False, "delay_min": 120}
@@ -125,9 +130,12 @@ class SmartSimPlug(SimulatedPlug):
         self._ids = identity(self.host, self.port)
         self.relay.attach(self.lamp_path)
         app = web.Application(client_max_size=_MAX_REQUEST_BYTES, middlewares=[self._faults])
-        app.router.add_post("/app/handshake1", self._handshake1)
-        app.router.add_post("/app/handshake2", self._handshake2)
-        app.router.add_post("/app/request", self._request)
+        if self.encryption == "aes":
+            app.router.add_post("/app", self._aes)
+        else:
+            app.router.add_post("/app/handshake1", self._handshake1)
+            app.router.add_post("/app/handshake2", self._handshake2)
+            app.router.add_post("/app/request", self._request)
         # A client that hangs up cancels its handler: a frozen plug holds nothing for it.
         self._runner = web.AppRunner(app, access_log=None, handler_cancellation=True, shutdown_timeout=0.1)
         await self._runner.setup()
@@ -152,6 +160,7 @@ class SmartSimPlug(SimulatedPlug):
 
     def _power_cut(self) -> None:
         self._sessions.clear()
+        self._aes_sessions.clear()
         self._cancel_auto_off()
         self.relay.power_cut()
 
@@ -182,7 +191,12 @@ class SmartSimPlug(SimulatedPlug):
             "is_support_iot_cloud": True,
             "obd_src": "tplink",
             "factory_default": False,
-            "mgt_encrypt_schm": {"is_support_https": False, "encrypt_type": "KLAP", "http_port": self.port, "lv": 2},
+            "mgt_encrypt_schm": {
+                "is_support_https": False,
+                "encrypt_type": self.encryption.upper(),
+                "http_port": self.port,
+                "lv": 2,
+            },
         }
         return bytes(16) + json.dumps({"error_code": 0, "result": result}).encode()
 
@@ -260,6 +274,50 @@ class SmartSimPlug(SimulatedPlug):
         else:
             answer = {"error_code": -1003}
         return web.Response(body=session.encrypt(seq, json.dumps(answer).encode()))
+
+    async def _aes(self, request: web.Request) -> web.Response:
+        """The AES transport: a handshake, or one securePassthrough request (a login, or a SMART request)."""
+        try:
+            body = await request.json()
+        except ValueError:
+            return web.json_response({"error_code": -1003})
+        params = body.get("params") if isinstance(body, dict) else None
+        method = body.get("method") if isinstance(body, dict) else None
+        if method == "handshake" and isinstance(params, dict) and isinstance(params.get("key"), str):
+            try:
+                session = AesSession(params["key"])
+            except ValueError:
+                return web.json_response({"error_code": -1010})  # INVALID_PUBLIC_KEY_ERROR
+            cookie = secrets.token_hex(16).upper()
+            self._aes_sessions[cookie] = session
+            while len(self._aes_sessions) > _MAX_SESSIONS:
+                self._aes_sessions.popitem(last=False)
+            response = web.json_response({"error_code": 0, "result": {"key": session.handshake_key}})
+            response.set_cookie(_COOKIE, cookie)
+            response.set_cookie("TIMEOUT", "86400")
+            return response
+        known = self._aes_sessions.get(request.cookies.get(_COOKIE, ""))
+        if method != "securePassthrough" or not isinstance(params, dict):
+            return web.json_response({"error_code": ERR_UNKNOWN_METHOD})
+        if known is None:
+            return web.json_response({"error_code": aes.ERR_SESSION})
+        session = known
+        try:
+            inner = json.loads(session.decrypt(str(params.get("request", ""))))
+        except ValueError:
+            return web.json_response({"error_code": aes.ERR_AES_DECODE})
+        if not isinstance(inner, dict):
+            answer: dict[str, Any] = {"error_code": -1003}
+        elif inner.get("method") == "login_device":
+            ok = session.log_in(inner.get("params") or {}, *self._account)
+            answer = {"error_code": 0, "result": {"token": session.token}} if ok else {"error_code": aes.ERR_LOGIN}
+        elif session.token is None or request.query.get("token") != session.token:
+            answer = {"error_code": aes.ERR_SESSION}
+        else:
+            self.requests += 1
+            answer = self.handle(inner, ignore=self._fault == "ignore")
+        encrypted = session.encrypt(json.dumps(answer).encode())
+        return web.json_response({"error_code": 0, "result": {"response": encrypted}})
 
     # -- requests -----------------------------------------------------------
 

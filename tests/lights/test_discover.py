@@ -58,3 +58,11 @@ async def test_the_command_prints_the_block_to_paste(tmp_path: Path) -> None:
     assert proc.returncode == 0, err.decode()
     text = out.decode()
     assert "the account is accepted" in text and "[lights.uv_left]" in text and f"port = {p.port}" in text
+
+
+async def test_older_firmware_says_it_speaks_aes(tmp_path: Path) -> None:
+    async with SmartSimPlug(
+        "127.0.0.26", username=USER, password=PASSWORD, encryption="aes", world_dir=tmp_path, discoverable=True
+    ):
+        found = await discover("127.0.0.26", username=USER, password=PASSWORD, timeout=2)
+    assert (found["protocol"], found["encryption"], found["account"]) == ("smart", "aes", "accepted")

@@ -197,3 +197,20 @@ async def test_ensure_does_not_undo_a_fired_dead_man(plug: SmartSimPlug, light: 
     await wait_until(lambda: not plug.relay_on, "countdown fired", timeout=2.5)
     assert await light.ensure() is False
     assert not plug.relay_on and light.wanted is False
+
+
+# -- older firmware: the AES transport -----------------------------------------
+
+
+async def test_older_firmware_over_aes(tmp_path: Path) -> None:
+    async with SmartSimPlug(username=USER, password=PASSWORD, encryption="aes", world_dir=tmp_path) as plug:
+        async with SmartLight("uv1", smart_config(plug.port, encryption="aes")) as light:
+            await light.set(True, deadman_s=10)
+            assert plug.relay_on and await light.state() is True
+            [rule] = plug.countdown_rules
+            assert rule.enabled and rule.delay_s == 10 and not rule.turn_on
+            await light.set(False)
+            assert not plug.relay_on and plug.countdown_rules == ()
+        wrong = SmartLight("uv1", smart_config(plug.port, encryption="aes", password="not-it"))
+        with pytest.raises(LightsUnavailable, match="does not accept the account"):
+            await wrong.state()
