@@ -21,6 +21,11 @@ import kasa
 
 from luvd.commands import Subcommands
 
+
+class UnsupportedPlug(LookupError):
+    """The plug answered, in a way luvd cannot drive: an encryption such as TPAP, or a device python-kasa lacks."""
+
+
 #: python-kasa's encryption names, as a rig file writes them.
 _ENCRYPTIONS = {"XOR": "xor", "KLAP": "klap", "AES": "aes"}
 
@@ -67,7 +72,7 @@ async def discover(
             "on this network, and is the address right? A plug behind NAT needs its ports forwarded"
         ) from None
     except kasa.UnsupportedDeviceError as exc:
-        raise LookupError(f"{host} answered, but python-kasa cannot drive it: {exc}") from None
+        raise UnsupportedPlug(f"{host} answered, but python-kasa cannot drive it: {exc}") from None
     if device is None:
         raise LookupError(f"{host} answered discovery but is no plug python-kasa knows")
     connection = device.config.connection_type
@@ -84,7 +89,7 @@ async def discover(
         "account": None,
     }
     if encryption is None:
-        raise LookupError(
+        raise UnsupportedPlug(
             f"{host} is a {family} plug with encryption {connection.encryption_type.value}, which luvd cannot drive "
             "yet (python-kasa suggests: update python-kasa, or the plug's firmware may need the app's local control)"
         )

@@ -25,7 +25,7 @@ from aiohttp import ServerDisconnectedError
 from luvd.config import LightConfig
 from luvd.errors import LightsUnavailable
 from luvd.lights.base import Light
-from luvd.lights.discover import discover
+from luvd.lights.discover import UnsupportedPlug, discover
 
 log = logging.getLogger(__name__)
 
@@ -207,6 +207,8 @@ class KasaPlug(Light):
             )
         try:
             found = await discover(cfg.host, port=cfg.port if cfg.protocol == "iot" else None, timeout=1.0)
+        except UnsupportedPlug as exc:
+            return "encryption", str(exc)
         except (LookupError, kasa.KasaException, OSError):
             return None  # silent: down, or no discovery on this network
         said = {"protocol": cfg.protocol, "encryption": cfg.encryption, "port": cfg.port}

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from luvd.config import LightConfig
-from luvd.lights.discover import discover, rig_block
+from luvd.lights.discover import UnsupportedPlug, discover, rig_block
 from luvd.sim.plug import SimPlug
 from luvd.sim.smart import SmartSimPlug
 
@@ -66,3 +66,17 @@ async def test_older_firmware_says_it_speaks_aes(tmp_path: Path) -> None:
     ):
         found = await discover("127.0.0.26", username=USER, password=PASSWORD, timeout=2)
     assert (found["protocol"], found["encryption"], found["account"]) == ("smart", "aes", "accepted")
+
+
+class TpapPlug(SmartSimPlug):
+    """Newer firmware whose discovery names TPAP, a transport python-kasa does not speak."""
+
+    def _discovered(self, data: bytes) -> bytes | None:
+        answer = super()._discovered(data)
+        return None if answer is None else answer.replace(b'"encrypt_type": "KLAP"', b'"encrypt_type": "TPAP"')
+
+
+async def test_an_encryption_python_kasa_lacks_is_named_with_its_advice(tmp_path: Path) -> None:
+    async with TpapPlug("127.0.0.27", username=USER, password=PASSWORD, world_dir=tmp_path, discoverable=True):
+        with pytest.raises(UnsupportedPlug, match="TPAP.*third-party compatibility"):
+            await discover("127.0.0.27", timeout=2)
