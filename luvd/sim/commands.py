@@ -44,34 +44,19 @@ async def _sim_plug(args: argparse.Namespace) -> int:
     from luvd.sim.plug import run_plug
     from luvd.sim.smart import run_smart_plug
 
-    latency_s = (args.latency_ms[0] / 1000.0, args.latency_ms[1] / 1000.0)
-    if args.protocol == "smart":
-        if args.username is None or args.password is None:
-            print(
-                "luvd sim-plug: --protocol smart needs --username and --password (the plug's account)", file=sys.stderr
-            )
-            return 2
-        await run_smart_plug(
-            args.host,
-            args.port,
-            username=args.username,
-            password=args.password,
-            model=args.model,
-            encryption=args.encryption,
-            alias=args.alias or f"luvd-sim-{args.port}",
-            world_dir=args.world,
-            relay_latency_s=latency_s,
-            led_ramp_s=args.ramp_ms / 1000.0,
-            discoverable=args.discoverable,
-        )
+    physical = {
+        "alias": args.alias or f"luvd-sim-{args.port}",
+        "world_dir": args.world,
+        "relay_latency_s": (args.latency_ms[0] / 1000.0, args.latency_ms[1] / 1000.0),
+        "led_ramp_s": args.ramp_ms / 1000.0,
+        "discoverable": args.discoverable,
+    }
+    if args.protocol == "iot":
+        await run_plug(args.host, args.port, **physical)
         return 0
-    await run_plug(
-        args.host,
-        args.port,
-        alias=args.alias or f"luvd-sim-{args.port}",
-        world_dir=args.world,
-        relay_latency_s=latency_s,
-        led_ramp_s=args.ramp_ms / 1000.0,
-        discoverable=args.discoverable,
-    )
+    if args.username is None or args.password is None:
+        print("luvd sim-plug: --protocol smart needs --username and --password (the plug's account)", file=sys.stderr)
+        return 2
+    account = {"username": args.username, "password": args.password}
+    await run_smart_plug(args.host, args.port, **account, model=args.model, encryption=args.encryption, **physical)
     return 0
