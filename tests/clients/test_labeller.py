@@ -329,11 +329,12 @@ async def test_worker_keeps_serving_after_malformed_pairs(tmp_path: Path) -> Non
     good = pair(cfg.rig, "arm-1", 9, cameras)
     async with Bus(cfg.zenoh) as hub, watch(hub, cfg.rig) as (labels, statuses), worker_task(cfg, "w1"):
         await statuses.sharing({"w1"})
-        await hub.put(protocol.pair_key(cfg.rig, "arm-1", 1), b"\xc1 not msgpack")
-        await hub.put(protocol.pair_key(cfg.rig, "arm-1", 2), msgpack_map({"v": 1, "pair_id": "x"}))
-        await hub.put(f"luv/{cfg.rig}/pair/arm-1/seven", good.encode())
-        await hub.put(protocol.pair_key(cfg.rig, "arm-1", 3), good.encode())  # pair 9 on the key of pair 3
-        await hub.put(good.key, good.encode())
+        block = {"congestion_control": zenoh.CongestionControl.BLOCK}  # Zenoh drops none on the way, even under load
+        await hub.put(protocol.pair_key(cfg.rig, "arm-1", 1), b"\xc1 not msgpack", **block)
+        await hub.put(protocol.pair_key(cfg.rig, "arm-1", 2), msgpack_map({"v": 1, "pair_id": "x"}), **block)
+        await hub.put(f"luv/{cfg.rig}/pair/arm-1/seven", good.encode(), **block)
+        await hub.put(protocol.pair_key(cfg.rig, "arm-1", 3), good.encode(), **block)  # pair 9 on the key of pair 3
+        await hub.put(good.key, good.encode(), **block)
         await labels.until({9})
         status = (await statuses.until(lambda s: s["w1"].received == 5 and s["w1"].queued == 0, "all 5 pairs done"))[
             "w1"
