@@ -35,7 +35,6 @@ _RETRIES = 1
 #: Connecting is up to three requests on HTTP plugs (KLAP's two handshakes, then
 #: the query), each with python-kasa's own retry: a budget of its own.
 _CONNECT_CALLS = 4
-_HANDSHAKE_POSTS = 3
 #: How python-kasa words a KLAP answer that is not one (garbage, or another transport's).
 _NOT_KLAP = ("unexpected klap response", "not a KLAP message", "invalid signature", "Error trying to decrypt")
 
@@ -64,8 +63,10 @@ class KasaPlug(Light):
         #: python-kasa sleeps a second before retrying, so a larger budget
         #: would only be spent asleep. Over HTTP a plug that restarted refuses
         #: the old session, and the retry is KLAP's two handshakes and the
-        #: request again: three POSTs, each with its own timeout.
-        self._budget = config.timeout_s * (1 if config.encryption == "xor" else _HANDSHAKE_POSTS) + 0.05
+        #: request again, in the same budget: on a LAN three POSTs take tens
+        #: of milliseconds, and a longer bound would make every call to a
+        #: frozen plug slower to fail.
+        self._budget = config.timeout_s + 0.05
 
     @property
     def supports_deadman(self) -> bool | None:

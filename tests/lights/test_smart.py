@@ -163,7 +163,7 @@ async def test_fault_is_bounded_named_and_recovers(plug: SmartSimPlug, light: Sm
         with pytest.raises(LightsUnavailable, match=CAUSES[mode]) as info:
             await call()
         assert "'uv1'" in str(info.value) and f"127.0.0.1:{plug.port}" in str(info.value)
-        assert time.monotonic() - t0 < TIMEOUT_S * 3 + 0.5, "bounded (KLAP's three POSTs), whatever the fault"
+        assert time.monotonic() - t0 < TIMEOUT_S * 2 + 0.5, "bounded, whatever the fault"
         assert light.reachable is False
     assert plug.relay_on is True, "no command got through the fault"
     plug.set_fault(None)

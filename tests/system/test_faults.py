@@ -148,10 +148,15 @@ async def capture_after_recovery(rig: Rig, allowed_failures: int = 1) -> Capture
 # ------------------------------------------------------------------- plugs
 
 
-@pytest.mark.parametrize("fault", ["refuse", "freeze", "garbage"])
-@pytest.mark.parametrize("role", ["uv", "white"])
-async def test_a_faulty_plug_gets_lights_unavailable_in_time_and_the_daemon_recovers(role: str, fault: str) -> None:
-    async with sim_rig() as rig:
+@pytest.mark.parametrize(
+    ("role", "fault", "plugs"),
+    [(role, fault, "iot") for role in ("uv", "white") for fault in ("refuse", "freeze", "garbage")]
+    + [("uv", "freeze", "smart")],
+)
+async def test_a_faulty_plug_gets_lights_unavailable_in_time_and_the_daemon_recovers(
+    role: str, fault: str, plugs: str
+) -> None:
+    async with sim_rig(protocol=plugs) as rig:
         uv = rig.sim.plug("uv")
         t_fault = time.monotonic()
         rig.sim.plug(role).set_fault(fault)
@@ -174,8 +179,9 @@ async def test_a_faulty_plug_gets_lights_unavailable_in_time_and_the_daemon_reco
         await wait_until(lambda: not uv.relay_on, "UV off once the capture is done", 5.0)
 
 
-async def test_a_plug_restart_is_noticed_and_the_wanted_state_restored() -> None:
-    async with sim_rig() as rig:
+@pytest.mark.parametrize("plugs", ["iot", "smart"])
+async def test_a_plug_restart_is_noticed_and_the_wanted_state_restored(plugs: str) -> None:
+    async with sim_rig(protocol=plugs) as rig:
         white = rig.sim.plug("white")
         assert white.relay_on, "idle lighting is white"
         await white.restart()
