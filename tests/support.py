@@ -9,15 +9,20 @@ import os
 import sys
 import time
 from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import zenoh
+from luvd_clients.robot import RigClient
 
 from luvd import __version__, protocol
-from luvd.bus import Bus, Inbox
+from luvd.bus import Bus, Inbox, client_config
+from luvd.sim.harness import DaemonMode, SimRig
 from luvd.sim.plug import SimPlug
+from luvd.sim.relay import SimulatedPlug
 from luvd.sim.world import LampReader
 
 #: Bound for waits that should end at once; only there so a broken daemon fails instead of hanging.
@@ -182,3 +187,35 @@ async def run_kasa_cli(port: int, *args: str) -> tuple[int, str]:
         await proc.wait()
         raise
     return proc.returncode or 0, out.decode(errors="replace")
+
+
+@dataclass
+class Rig:
+    """A simulated rig with its daemon, a bus of the test's own and a robot on it."""
+
+    sim: SimRig
+    bus: Bus
+    robot: RigClient
+
+    @property
+    def uv(self) -> SimulatedPlug:
+        return self.sim.plug("uv")
+
+    def pairs(self) -> Inbox[Any]:
+        """Every pair the daemon publishes from now on, for every robot."""
+        return self.bus.subscribe(protocol.pairs_selector(self.sim.cfg.rig), capacity=32)
+
+    async def status(
+        self, pred: Callable[[protocol.Status], bool], what: str, timeout: float = 10.0
+    ) -> protocol.Status:
+        """The first status message that satisfies ``pred``."""
+        inbox = self.bus.subscribe(protocol.status_key(self.sim.cfg.rig), capacity=4)
+        return await wait_status(inbox, pred, what, after=0.0, timeout=timeout)
+
+
+@contextlib.asynccontextmanager
+async def sim_rig(daemon: DaemonMode = "task", **overrides: Any) -> AsyncIterator[Rig]:
+    """A :class:`Rig` whose daemon reports often: waiting for "idle" costs less."""
+    overrides["publish"] = {"status_period_s": 0.25, **overrides.get("publish", {})}
+    async with SimRig(daemon=daemon, **overrides) as sim, Bus(client_config(sim.cfg.zenoh)) as bus:
+        yield Rig(sim, bus, RigClient(sim.cfg.rig, bus=bus))

@@ -36,11 +36,8 @@ class SmartLight(KasaPlug):
     """One SMART plug."""
 
     family = kasa.DeviceFamily.SmartTapoPlug
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        #: The plug's own auto-off setting, while luvd holds it as a backstop.
-        self._auto_off_saved: dict[str, Any] | None = None
+    #: The plug's own auto-off setting, while luvd holds it as a backstop (``{}``: the plug has none to hold).
+    _auto_off_saved: dict[str, Any] | None = None
 
     async def set(self, on: bool, *, deadman_s: float | None = None) -> None:
         request: dict[str, Any] = {"set_device_info": {"device_on": on}}

@@ -14,8 +14,7 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass
+from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest
@@ -34,7 +33,7 @@ from luvd.sim.audit import LightingAudit
 from luvd.sim.harness import SimRig
 from luvd.sim.plug import SimPlug
 from luvd.sim.world import LampReader, camera_fault_file, move_scene
-from tests.support import wait_status, wait_until
+from tests.support import Rig, sim_rig, wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -44,32 +43,6 @@ pytestmark = pytest.mark.slow
 FAULT_DEADLINE_S = 5.0
 #: Deadline for captures that should simply work.
 CAPTURE_DEADLINE_S = 8.0
-
-
-@dataclass
-class Rig:
-    sim: SimRig
-    bus: Bus
-    robot: RigClient
-
-    def pairs(self) -> Inbox[Any]:
-        """Every pair the daemon publishes from now on, for every robot."""
-        return self.bus.subscribe(protocol.pairs_selector(self.sim.cfg.rig), capacity=32)
-
-    async def status(
-        self, pred: Callable[[protocol.Status], bool], what: str, timeout: float = 10.0
-    ) -> protocol.Status:
-        """The first status message that satisfies ``pred``."""
-        inbox = self.bus.subscribe(protocol.status_key(self.sim.cfg.rig), capacity=4)
-        return await wait_status(inbox, pred, what, after=0.0, timeout=timeout)
-
-
-@contextlib.asynccontextmanager
-async def sim_rig(**overrides: Any) -> AsyncIterator[Rig]:
-    # Frequent status messages: waiting for "idle" costs less.
-    overrides["publish"] = {"status_period_s": 0.25, **overrides.get("publish", {})}
-    async with SimRig(daemon="task", **overrides) as sim, Bus(client_config(sim.cfg.zenoh)) as bus:
-        yield Rig(sim, bus, RigClient(sim.cfg.rig, bus=bus))
 
 
 @contextlib.asynccontextmanager

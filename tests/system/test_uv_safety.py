@@ -16,8 +16,6 @@ import logging
 import math
 import signal
 import time
-from collections.abc import AsyncIterator
-from dataclasses import dataclass
 from typing import Any
 
 import kasa
@@ -33,29 +31,11 @@ from luvd.sim.harness import SimRig
 from luvd.sim.plug import SimPlug
 from luvd.sim.relay import CountdownRule
 from luvd.sim.world import LampReader, camera_fault_file
-from tests.support import wait_until
+from tests.support import sim_rig, wait_until
 
 pytestmark = pytest.mark.slow
 
 CAPTURE_DEADLINE_S = 8.0
-
-
-@dataclass
-class Rig:
-    sim: SimRig
-    bus: Bus
-    robot: RigClient
-
-    @property
-    def uv(self) -> SimPlug:
-        return self.sim.plug("uv")
-
-
-@contextlib.asynccontextmanager
-async def sim_rig(daemon: str = "task", **overrides: Any) -> AsyncIterator[Rig]:
-    overrides["publish"] = {"status_period_s": 0.25, **overrides.get("publish", {})}
-    async with SimRig(daemon=daemon, **overrides) as sim, Bus(client_config(sim.cfg.zenoh)) as bus:  # type: ignore[arg-type]
-        yield Rig(sim, bus, RigClient(sim.cfg.rig, bus=bus))
 
 
 def armed_deadman(plug: SimPlug, max_uv_s: float) -> CountdownRule | None:
