@@ -224,15 +224,13 @@ class KasaPlug(Light):
 
     def _explain(self, exc: kasa.KasaException) -> str:
         """Why connecting failed, and where a wrong protocol, port or encryption would show."""
-        cause = _cause(exc)
+        cause, odd = _diagnose(exc)
         cfg = self.config
         hint = (
             f" (lights.{self.name} says protocol = {cfg.protocol!r}, encryption = {cfg.encryption!r}, port {cfg.port}:"
             f" if the plug speaks another, `luvd plugs discover --host {cfg.host}` tells which)"
         )
-        if cause.startswith(("connection refused", "the plug closed", "the plug sent")) or "responded with" in cause:
-            return cause + hint
-        return cause
+        return cause + hint if odd else cause
 
     async def _query(self, request: dict[str, Any]) -> dict[str, Any]:
         async with self._lock:
@@ -266,21 +264,26 @@ class KasaPlug(Light):
 
 def _cause(exc: BaseException) -> str:
     """The most specific human reason in a python-kasa exception chain."""
+    return _diagnose(exc)[0]
+
+
+def _diagnose(exc: BaseException) -> tuple[str, bool]:
+    """``(reason, answered_oddly)``: the reason, and whether something answered that is not this plug as configured
+    (refused, hung up, garbage, an HTTP error): the signs of a wrong protocol, port or encryption."""
     cause = exc.__cause__ or exc.__context__
     while cause is not None and (cause.__cause__ or cause.__context__) is not None:
         cause = cause.__cause__ or cause.__context__
     if isinstance(cause, ConnectionRefusedError):
-        return "connection refused (is the plug powered and on this port?)"
+        return "connection refused (is the plug powered and on this port?)", True
     if isinstance(cause, (TimeoutError, asyncio.TimeoutError)):
-        return "timed out"
+        return "timed out", False
     if isinstance(cause, (asyncio.IncompleteReadError, ConnectionResetError, BrokenPipeError, ServerDisconnectedError)):
-        return "the plug closed the connection"
+        return "the plug closed the connection", True
     if isinstance(cause, (ValueError, UnicodeDecodeError)):
-        return f"the plug sent something that is not a Kasa answer ({type(cause).__name__})"
-    text = str(cause or exc)
-    if any(sign in text for sign in _NOT_KLAP):
-        return "the plug sent something that is not a Kasa answer (no valid KLAP message)"
-    return str(exc)
+        return f"the plug sent something that is not a Kasa answer ({type(cause).__name__})", True
+    if any(sign in str(cause or exc) for sign in _NOT_KLAP):
+        return "the plug sent something that is not a Kasa answer (no valid KLAP message)", True
+    return str(exc), "responded with" in str(exc)
 
 
 def _onoff(value: bool) -> str:
