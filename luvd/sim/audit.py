@@ -16,7 +16,7 @@ from pathlib import Path
 
 from luvd.config import RigConfig
 from luvd.protocol import PairMessage
-from luvd.sim.world import LampReader, lamp_file
+from luvd.sim.world import LampReader, light_lamp
 
 #: A frame counts as lit by a lamp above this mean output, and as unlit below 1 - this.
 LIT = 0.95
@@ -38,10 +38,7 @@ class LightingAudit:
     def __init__(self, cfg: RigConfig, world_dir: Path) -> None:
         self.cfg = cfg
         self.readers = {
-            role: [
-                LampReader(lamp_file(world_dir, light.host, light.port))
-                for light in cfg.lights_with_role(role).values()
-            ]
+            role: [LampReader(light_lamp(world_dir, light)) for light in cfg.lights_with_role(role).values()]
             for role in ("uv", "white")
         }
         self.offset = time.time() - time.monotonic()

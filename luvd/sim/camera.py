@@ -36,7 +36,7 @@ from luvd import scenes
 from luvd.cameras.base import Camera, Frame
 from luvd.config import CameraConfig, RigConfig
 from luvd.errors import CameraUnavailable
-from luvd.sim.world import LampReader, SceneReader, camera_fault_file, lamp_file, rig_world_dir
+from luvd.sim.world import LampReader, SceneReader, camera_fault_file, light_lamp, rig_world_dir
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +68,7 @@ class SimCamera(Camera):
         """Camera ``name`` of ``rig``, lit by the rig's simulated plugs: the ``sim`` entry of the driver table."""
         world = rig_world_dir(rig)
         lamps = {
-            role: [lamp_file(world, light.host, light.port) for light in rig.lights_with_role(role).values()]
+            role: [light_lamp(world, light) for light in rig.lights_with_role(role).values()]
             for role in ("uv", "white")
         }
         return cls(name, rig.cameras[name], world_dir=world, uv_lamps=lamps["uv"], white_lamps=lamps["white"])

@@ -1,9 +1,10 @@
-"""The simulator's command: ``luvd sim-plug``, one simulated Kasa (IOT) or Tapo-style (SMART) plug on loopback."""
+"""The simulator's command: ``luvd sim-plug``, one simulated Kasa (IOT) plug or strip, or Tapo-style (SMART) plug, on loopback."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+import typing
 from pathlib import Path
 
 from luvd.commands import Subcommands
@@ -16,10 +17,15 @@ def add_command(sub: Subcommands) -> None:
     s.add_argument(
         "--protocol",
         choices=("iot", "smart"),
-        default="iot",
-        help="iot: legacy Kasa, XOR over TCP; smart: Tapo and newer Kasa, KLAP v2 over HTTP (needs credentials)",
+        default=None,
+        help="(default: the model's, else iot) iot: legacy Kasa, XOR over TCP; smart: Tapo and newer Kasa, KLAP v2 over HTTP (needs credentials)",
     )
-    s.add_argument("--model", choices=("P110", "KP125M"), default="P110", help="the SMART device to answer as")
+    s.add_argument(
+        "--model",
+        choices=("HS103", "HS300", "P110", "KP125M"),
+        default=None,
+        help="the device to answer as: HS103 (the IOT default) or the HS300 strip, P110 (the SMART default) or KP125M",
+    )
     s.add_argument(
         "--encryption",
         choices=("klap", "aes"),
@@ -41,8 +47,9 @@ def add_command(sub: Subcommands) -> None:
 
 
 async def _sim_plug(args: argparse.Namespace) -> int:
-    from luvd.sim.plug import run_plug
-    from luvd.sim.smart import run_smart_plug
+    from luvd.sim.plug import SimPlug
+    from luvd.sim.smart import SMART_MODELS, SmartModel, SmartSimPlug
+    from luvd.sim.strip import SimStrip
 
     physical = {
         "alias": args.alias or f"luvd-sim-{args.port}",
@@ -51,12 +58,20 @@ async def _sim_plug(args: argparse.Namespace) -> int:
         "led_ramp_s": args.ramp_ms / 1000.0,
         "discoverable": args.discoverable,
     }
-    if args.protocol == "iot":
-        await run_plug(args.host, args.port, **physical)
+    protocol = args.protocol or ("smart" if args.model in SMART_MODELS else "iot")
+    model = args.model or ("HS103" if protocol == "iot" else "P110")
+    if (protocol == "smart") != (model in SMART_MODELS):
+        other = "iot" if protocol == "smart" else "smart"
+        print(f"luvd sim-plug: --model {model} speaks {other}, not {protocol}; leave --protocol out", file=sys.stderr)
+        return 2
+    if protocol == "iot":
+        await (SimStrip if model == "HS300" else SimPlug)(args.host, args.port, **physical).serve_forever()
         return 0
     if args.username is None or args.password is None:
         print("luvd sim-plug: --protocol smart needs --username and --password (the plug's account)", file=sys.stderr)
         return 2
     account = {"username": args.username, "password": args.password}
-    await run_smart_plug(args.host, args.port, **account, model=args.model, encryption=args.encryption, **physical)
+    smart = typing.cast("SmartModel", model)
+    plug = SmartSimPlug(args.host, args.port, **account, model=smart, encryption=args.encryption, **physical)
+    await plug.serve_forever()
     return 0

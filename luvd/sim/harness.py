@@ -26,17 +26,19 @@ import tomli_w
 
 from luvd import protocol
 from luvd.bus import Bus, client_config, reaching
-from luvd.config import RigConfig, load_rig, validate
+from luvd.config import LightConfig, RigConfig, load_rig, validate
 from luvd.errors import LuvdError, RigUnreachable
 from luvd.runtime.resource import AsyncResource
 from luvd.runtime.tasks import terminate
 from luvd.sim.plug import SimPlug
-from luvd.sim.relay import SimulatedPlug
+from luvd.sim.relay import Relay, SimulatedPlug
 from luvd.sim.smart import SmartSimPlug
+from luvd.sim.strip import HS300_OUTLETS, SimStrip
 
 DaemonMode = Literal["process", "task", "none"]
 PlugMode = Literal["task", "process"]
-PlugProtocol = Literal["iot", "smart"]
+#: How the simulated lights are plugged: IOT plugs, SMART plugs, or every lamp on one IOT strip (an HS300).
+PlugProtocol = Literal["iot", "smart", "strip"]
 #: The account every simulated SMART plug is set up with.
 SIM_ACCOUNT = ("lab@example.org", "luvd-sim-password")
 
@@ -72,20 +74,24 @@ def sim_rig_config(
     """The embedded sim rig (or ``base``) moved to free ports and ``world_dir``.
 
     ``plugs`` makes every plug speak that protocol family (SMART ones with
-    :data:`SIM_ACCOUNT`); ``overrides`` are merged into the config's dict
-    form, section by section (e.g. ``capture={"coalesce": False}``).
+    :data:`SIM_ACCOUNT`), or puts every light on its own socket of one
+    strip; ``overrides`` are merged into the config's dict form, section by
+    section (e.g. ``capture={"coalesce": False}``).
     """
     data = (base or load_rig()).model_dump(mode="json", exclude_none=True)
     data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{free_port()}"]
     data["zenoh"]["connect"] = []
-    for light in data["lights"].values():
+    strip = free_port()
+    for outlet, light in enumerate(data["lights"].values()):
         light["host"] = "127.0.0.1"
-        light["port"] = free_port()
+        light["port"] = strip if plugs == "strip" else free_port()
+        if plugs == "strip":
+            light["outlet"] = outlet
         if plugs == "smart":
             for key in ("encryption", "login_version", "password", "password_env", "password_file"):
                 light.pop(key, None)
             light |= {"protocol": "smart", "username": SIM_ACCOUNT[0], "password": SIM_ACCOUNT[1]}
-        elif plugs == "iot":
+        elif plugs in ("iot", "strip"):
             for key in ("login_version", "username", "password", "password_env", "password_file"):
                 light.pop(key, None)
             light |= {"protocol": "iot", "encryption": "xor"}
@@ -154,16 +160,15 @@ class SimRig(AsyncResource):
             raise
 
     async def start_plugs(self) -> None:
-        sim = self.cfg.sim
         if self.plug_mode == "process":
             await self._start_plug_processes()
             return
-        for name, light in self.cfg.lights.items():
+        for names, light in self._devices():
             physical: dict[str, Any] = {
-                "alias": name,
+                "alias": "strip" if light.outlet is not None else names[0],
                 "world_dir": self.world_dir,
-                "relay_latency_s": sim.latency_s(light.role),
-                "led_ramp_s": sim.led_ramp_ms / 1000.0,
+                "relay_latency_s": self.cfg.sim.latency_s(light.role),
+                "led_ramp_s": self.cfg.sim.led_ramp_ms / 1000.0,
             }
             if light.protocol == "smart":
                 username, password = light.username or "", light.secret() or ""
@@ -171,15 +176,24 @@ class SimRig(AsyncResource):
                 plug: SimulatedPlug = SmartSimPlug(
                     light.host, light.port, username=username, password=password, encryption=encryption, **physical
                 )
+            elif light.outlet is not None:
+                plug = SimStrip(light.host, light.port, outlets=max(HS300_OUTLETS, len(names)), **physical)
             else:
                 plug = SimPlug(light.host, light.port, **physical)
             await plug.open()
-            self.plugs[name] = plug
+            self.plugs |= dict.fromkeys(names, plug)
+
+    def _devices(self) -> list[tuple[list[str], LightConfig]]:
+        """The plugs to simulate: the names of the lights each serves (one, or a strip's), and the first's config."""
+        devices: dict[tuple[str, int], tuple[list[str], LightConfig]] = {}
+        for name, light in self.cfg.lights.items():
+            devices.setdefault((light.host, light.port), ([], light))[0].append(name)
+        return list(devices.values())
 
     async def _start_plug_processes(self) -> None:
-        for name, light in self.cfg.lights.items():
+        for names, light in self._devices():
             latency = self.cfg.sim.latency_s(light.role)
-            log = open(self.world_dir / f"plug-{name}.log", "ab")  # noqa: SIM115, ASYNC230 - the plug's log, closed in close()
+            log = open(self.world_dir / f"plug-{names[0]}.log", "ab")  # noqa: SIM115, ASYNC230 - the plug's log, closed in close()
             proc = await asyncio.create_subprocess_exec(
                 sys.executable,
                 "-m",
@@ -190,7 +204,7 @@ class SimRig(AsyncResource):
                 "--port",
                 str(light.port),
                 "--alias",
-                name,
+                "strip" if light.outlet is not None else names[0],
                 "--world",
                 str(self.world_dir),
                 "--latency-ms",
@@ -198,6 +212,7 @@ class SimRig(AsyncResource):
                 str(latency[1] * 1e3),
                 "--ramp-ms",
                 str(self.cfg.sim.led_ramp_ms),
+                *(("--model", "HS300") if light.outlet is not None else ()),
                 *(
                     (
                         *("--protocol", "smart", "--encryption", light.encryption),
@@ -211,18 +226,15 @@ class SimRig(AsyncResource):
             )
             log.close()
             self.plug_processes.append(proc)
-        for light in self.cfg.lights.values():
+        for _, light in self._devices():
             await wait_for_port(light.host, light.port, timeout=self.ready_timeout, procs=self.plug_processes)
 
     def uv_lamp_output(self) -> float:
         """What the UV lamps emit right now, from their lamp files (0 = dark)."""
-        from luvd.sim.world import LampReader, lamp_file
+        from luvd.sim.world import LampReader, light_lamp
 
         now = time.monotonic()
-        lamps = [
-            LampReader(lamp_file(self.world_dir, light.host, light.port))
-            for light in self.cfg.lights_with_role("uv").values()
-        ]
+        lamps = [LampReader(light_lamp(self.world_dir, light)) for light in self.cfg.lights_with_role("uv").values()]
         return max(lamp.state().output_at(now) for lamp in lamps)
 
     async def status(self, timeout: float = 5.0) -> protocol.Status:
@@ -234,6 +246,12 @@ class SimRig(AsyncResource):
             except TimeoutError:
                 raise LuvdError(f"no status from the daemon within {timeout:.0f} s") from None
             return protocol.Status.decode(sample.payload.to_bytes())
+
+    def relay(self, role: str) -> Relay:
+        """The relay switching the (first) lamps of a role: a plug's, or its socket's on a strip."""
+        name, light = next((n, light) for n, light in self.cfg.lights.items() if light.role == role)
+        plug = self.plugs[name]
+        return plug.relays[light.outlet] if isinstance(light.outlet, int) else plug.relay
 
     def plug(self, role: str) -> SimulatedPlug:
         """The (first) plug with a role."""
@@ -331,7 +349,7 @@ class SimRig(AsyncResource):
     async def close(self) -> None:
         with contextlib.suppress(Exception):
             await self.stop_daemon()
-        for plug in self.plugs.values():
+        for plug in {id(plug): plug for plug in self.plugs.values()}.values():
             with contextlib.suppress(Exception):
                 await plug.close()
         self.plugs.clear()

@@ -31,7 +31,7 @@ from datetime import UTC, datetime
 from typing import Any, TypeAlias
 
 from luvd.sim.listen import bind, identity
-from luvd.sim.relay import Countdown, FaultMode, SimulatedPlug
+from luvd.sim.relay import Countdown, FaultMode, Relay, SimulatedPlug
 
 log = logging.getLogger(__name__)
 
@@ -95,8 +95,21 @@ class _Malformed(Exception):
     """Input no Kasa client would send; the plug hangs up on it."""
 
 
-Handler: TypeAlias = Callable[[dict[str, Any]], dict[str, Any]]
+#: A method of the plug: the relay it acts on (a strip's socket) and its arguments, to its answer.
+Handler: TypeAlias = Callable[[Relay, dict[str, Any]], dict[str, Any]]
 
+#: Methods that act on one socket of a strip, each socket its ``context`` names.
+_PER_SOCKET = frozenset(
+    {
+        ("system", "set_relay_state"),
+        ("count_down", "get_rules"),
+        ("count_down", "add_rule"),
+        ("count_down", "edit_rule"),
+        ("count_down", "delete_rule"),
+        ("count_down", "delete_all_rules"),
+        ("emeter", "get_realtime"),
+    }
+)
 #: Methods that change the plug; a plug in "ignore" mode acknowledges them
 #: without acting, the failure a client only notices by reading state back.
 _WRITES = frozenset(
@@ -118,6 +131,8 @@ class SimPlug(SimulatedPlug):
     Rules and the lamp belong to the plug, not to a connection, so they keep
     going while clients come and go, and while the network side is faulty.
     """
+
+    model = "HS103"
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, **physical: Any) -> None:
         """``physical``: the relay and lamp, as :class:`~luvd.sim.relay.SimulatedPlug` takes them."""
@@ -169,7 +184,7 @@ class SimPlug(SimulatedPlug):
         try:
             # Before the first await: no request may find the plug half-built.
             self._identity = _identity(self.host, self.port)
-            self.relay.attach(self.lamp_path)
+            self._attach_lamps()
             await self._await_starting()
             await self._listen_for_discovery(self.port)  # IOT discovery goes to the plug's own port, over UDP
         except BaseException:
@@ -192,7 +207,7 @@ class SimPlug(SimulatedPlug):
         self._stop_discovery()
         self._unlisten()
         await self._close_connections()
-        self.relay.power_cut()
+        self._power_cut()
 
     async def restart(self) -> None:
         """A power cycle: connections drop, rules vanish, the relay comes back off.
@@ -204,7 +219,7 @@ class SimPlug(SimulatedPlug):
             raise RuntimeError("SimPlug is not started")
         self._unlisten()
         await self._close_connections()
-        self.relay.power_cut()
+        self._power_cut()
         if self._fault != "refuse":
             self._listen()
             await self._await_starting()
@@ -330,9 +345,13 @@ class SimPlug(SimulatedPlug):
         is how a client replaces the single countdown rule.
         """
         reply: dict[str, Any] = {}
+        try:
+            relays = self._targets(request.get("context"))
+        except _DeviceError as exc:
+            return {module: _error(exc.code, exc.message) for module in request if module != "context"}
         for module, methods in request.items():
             if module == "context":
-                continue  # child addressing; a single plug has no children
+                continue
             handlers = self._modules.get(module)
             if handlers is None:
                 reply[module] = _error(ERR_MODULE, "module not support")
@@ -342,11 +361,21 @@ class SimPlug(SimulatedPlug):
                 continue
             answers: dict[str, Any] = {}
             for method, args in methods.items():
-                answers[method] = self._call(module, method, handlers.get(method), args, ignore)
+                handler = handlers.get(method)
+                for relay in relays if (module, method) in _PER_SOCKET else relays[:1]:
+                    answers[method] = self._call(relay, module, method, handler, args, ignore)
+                    if answers[method]["err_code"]:
+                        break
             reply[module] = answers
         return reply
 
-    def _call(self, module: str, method: str, handler: Handler | None, args: Any, ignore: bool) -> dict[str, Any]:
+    def _targets(self, context: Any) -> tuple[Relay, ...]:
+        """The relays a request's ``context`` addresses; a single plug has no children and ignores it."""
+        return (self.relay,)
+
+    def _call(
+        self, relay: Relay, module: str, method: str, handler: Handler | None, args: Any, ignore: bool
+    ) -> dict[str, Any]:
         if handler is None:
             return _error(ERR_METHOD, "member not support")
         if args is None:
@@ -354,20 +383,20 @@ class SimPlug(SimulatedPlug):
         if not isinstance(args, dict):
             return _error(ERR_ARG, "invalid argument")
         if ignore and (module, method) in _WRITES:
-            fake = {"id": self.relay.new_rule_id()} if method == "add_rule" else {}
+            fake = {"id": relay.new_rule_id()} if method == "add_rule" else {}
             return {**fake, "err_code": 0}
         try:
-            return {**handler(args), "err_code": 0}
+            return {**handler(relay, args), "err_code": 0}
         except _DeviceError as exc:
             return _error(exc.code, exc.message)
 
     # system
 
-    def _get_sysinfo(self, args: dict[str, Any]) -> dict[str, Any]:
+    def _get_sysinfo(self, relay: Relay, args: dict[str, Any]) -> dict[str, Any]:
         return {
             "sw_ver": "1.0.5 Build 240101 Rel.000000",
             "hw_ver": "5.0",
-            "model": "HS103(US)",
+            "model": f"{self.model}(US)",
             "type": "IOT.SMARTPLUGSWITCH",
             # Must not contain "light" or "Dimmer": python-kasa would take it
             # for a wall switch or a dimmer.
@@ -385,15 +414,15 @@ class SimPlug(SimulatedPlug):
             "next_action": {"type": -1},
         }
 
-    def _set_relay_state(self, args: dict[str, Any]) -> dict[str, Any]:
-        self.relay.switch(_flag(args, "state"))
+    def _set_relay_state(self, relay: Relay, args: dict[str, Any]) -> dict[str, Any]:
+        relay.switch(_flag(args, "state"))
         return {}
 
-    def _set_led_off(self, args: dict[str, Any]) -> dict[str, Any]:
+    def _set_led_off(self, relay: Relay, args: dict[str, Any]) -> dict[str, Any]:
         self._led_off = int(_flag(args, "off"))
         return {}
 
-    def _set_dev_alias(self, args: dict[str, Any]) -> dict[str, Any]:
+    def _set_dev_alias(self, relay: Relay, args: dict[str, Any]) -> dict[str, Any]:
         alias = args.get("alias")
         if not isinstance(alias, str):
             raise _DeviceError(ERR_ARG, "invalid argument")
@@ -402,7 +431,7 @@ class SimPlug(SimulatedPlug):
 
     # time
 
-    def _get_time(self, args: dict[str, Any]) -> dict[str, Any]:
+    def _get_time(self, relay: Relay, args: dict[str, Any]) -> dict[str, Any]:
         now = datetime.now(UTC)
         return {
             "year": now.year,
@@ -413,65 +442,51 @@ class SimPlug(SimulatedPlug):
             "sec": now.second,
         }
 
-    def _get_timezone(self, args: dict[str, Any]) -> dict[str, Any]:
+    def _get_timezone(self, relay: Relay, args: dict[str, Any]) -> dict[str, Any]:
         return {"index": _TZ_INDEX_UTC}
 
     # count_down
 
-    def _get_rules(self, args: dict[str, Any]) -> dict[str, Any]:
+    def _get_rules(self, relay: Relay, args: dict[str, Any]) -> dict[str, Any]:
         now = time.monotonic()
-        return {"rule_list": [_wire(rule, now) for rule in self.relay.rules.values()]}
+        return {"rule_list": [_wire(rule, now) for rule in relay.rules.values()]}
 
-    def _add_rule(self, args: dict[str, Any]) -> dict[str, Any]:
-        if self.relay.rules:
+    def _add_rule(self, relay: Relay, args: dict[str, Any]) -> dict[str, Any]:
+        if relay.rules:
             # Real plugs hold one countdown, fired or not: replace it with
             # delete_all_rules + add_rule, or edit_rule.
             raise _DeviceError(ERR_TABLE_FULL, "table is full")
         rule = Countdown(
-            id=self.relay.new_rule_id(),
+            id=relay.new_rule_id(),
             name=_name(args.get("name", "")),
             enabled=_flag(args, "enable") if "enable" in args else True,
             delay=_delay(args),
             turn_on=_flag(args, "act"),
         )
-        self.relay.rules[rule.id] = rule
-        self.relay.arm(rule)
+        relay.rules[rule.id] = rule
+        relay.arm(rule)
         return {"id": rule.id}
 
-    def _edit_rule(self, args: dict[str, Any]) -> dict[str, Any]:
-        rule = self._rule(args)
+    def _edit_rule(self, relay: Relay, args: dict[str, Any]) -> dict[str, Any]:
+        rule = _rule(relay, args)
         # Validate everything before changing anything.
         name = _name(args["name"]) if "name" in args else rule.name
         enabled = _flag(args, "enable") if "enable" in args else rule.enabled
         delay = _delay(args) if "delay" in args else rule.delay
         turn_on = _flag(args, "act") if "act" in args else rule.turn_on
         rule.name, rule.enabled, rule.delay, rule.turn_on = name, enabled, delay, turn_on
-        self.relay.arm(rule)
+        relay.arm(rule)
         return {}
 
-    def _delete_rule(self, args: dict[str, Any]) -> dict[str, Any]:
-        rule = self._rule(args)
+    def _delete_rule(self, relay: Relay, args: dict[str, Any]) -> dict[str, Any]:
+        rule = _rule(relay, args)
         rule.disarm()
-        del self.relay.rules[rule.id]
+        del relay.rules[rule.id]
         return {}
 
-    def _delete_all_rules(self, args: dict[str, Any]) -> dict[str, Any]:
-        self.relay.clear_rules()
+    def _delete_all_rules(self, relay: Relay, args: dict[str, Any]) -> dict[str, Any]:
+        relay.clear_rules()
         return {}
-
-    def _rule(self, args: dict[str, Any]) -> Countdown:
-        rule_id = args.get("id")
-        rule = self.relay.rules.get(rule_id) if isinstance(rule_id, str) else None
-        if rule is None:
-            raise _DeviceError(ERR_NO_ENTRY, "entry not exist")
-        return rule
-
-
-async def run_plug(host: str, port: int, **physical: Any) -> None:
-    """Serve one plug until cancelled, for ``luvd sim-plug``."""
-    async with SimPlug(host, port, **physical) as plug:
-        log.info("sim plug %s listening on %s:%d", plug.alias, host, plug.port)
-        await asyncio.get_running_loop().create_future()
 
 
 def _identity(host: str, port: int) -> dict[str, str]:
@@ -499,6 +514,14 @@ def _decode(body: bytes) -> dict[str, Any]:
     if not isinstance(request, dict):
         raise _Malformed(f"JSON {type(request).__name__}, not an object")
     return request
+
+
+def _rule(relay: Relay, args: dict[str, Any]) -> Countdown:
+    rule_id = args.get("id")
+    rule = relay.rules.get(rule_id) if isinstance(rule_id, str) else None
+    if rule is None:
+        raise _DeviceError(ERR_NO_ENTRY, "entry not exist")
+    return rule
 
 
 def _error(code: int, message: str) -> dict[str, Any]:

@@ -87,12 +87,20 @@ class Relay:
         self.flips = 0
         self.on_since: float | None = None
         self.rules: dict[str, Countdown] = {}
-        self._lamp: LampWriter | None = None
+        self._lamps: list[LampWriter] = []
 
-    def attach(self, lamp_path: Path) -> None:
-        """Start publishing the lamp, dark."""
-        self._lamp = LampWriter(lamp_path, self._ramp_s)
-        self._lamp.record(time.monotonic(), False)
+    def sibling(self, alias: str) -> Relay:
+        """Another relay of the same make, as the sockets of one strip are."""
+        return Relay(alias, self._latency, self._ramp_s, self._rng)
+
+    def attach(self, *lamp_paths: Path) -> None:
+        """Start publishing the lamp, dark, in each file (a strip's socket is found by its index and its name)."""
+        self._lamps = [LampWriter(path, self._ramp_s) for path in lamp_paths]
+        self._record(time.monotonic(), False)
+
+    def _record(self, t: float, on: bool) -> None:
+        for lamp in self._lamps:
+            lamp.record(t, on)
 
     @property
     def on_time_s(self) -> int:
@@ -134,16 +142,15 @@ class Relay:
         if on != self.on:
             self.flips += 1
         self.on = on
-        assert self._lamp is not None, "attach() the lamp first"
-        self._lamp.record(now + self._rng.uniform(*self._latency), on)
+        assert self._lamps, "attach() the lamp first"
+        self._record(now + self._rng.uniform(*self._latency), on)
 
     def power_cut(self) -> None:
         """Power goes: rules vanish, no relay latency, the lamp is dark from now on."""
         self.clear_rules()
         self.on = False
         self.on_since = None
-        if self._lamp is not None:
-            self._lamp.record(time.monotonic(), False)
+        self._record(time.monotonic(), False)
 
     def _fire(self, rule_id: str) -> None:
         rule = self.rules.get(rule_id)
@@ -158,6 +165,9 @@ class Relay:
 
 class SimulatedPlug(AsyncResource):
     """What every simulated plug is, whatever protocol its network side speaks: a host, a port and a relay."""
+
+    #: The device it answers as.
+    model: str
 
     def __init__(
         self,
@@ -203,11 +213,32 @@ class SimulatedPlug(AsyncResource):
         """A snapshot of the rules, fired (disabled) ones included."""
         return self.relay.snapshot()
 
+    async def serve_forever(self) -> None:
+        """Serve until cancelled, for ``luvd sim-plug``."""
+        async with self:
+            log.info("sim plug %s (%s) listening on %s:%d", self.alias, self.model, self.host, self.port)
+            await asyncio.get_running_loop().create_future()
+
+    @property
+    def relays(self) -> tuple[Relay, ...]:
+        """Every relay behind this network side: one, or a strip's sockets."""
+        return (self.relay,)
+
+    @property
+    def world_dir(self) -> Path:
+        return self._world_dir if self._world_dir is not None else default_world_dir()
+
     @property
     def lamp_path(self) -> Path:
         """The world file this plug's lamp is published in."""
-        world = self._world_dir if self._world_dir is not None else default_world_dir()
-        return lamp_file(world, self.host, self.port)
+        return lamp_file(self.world_dir, self.host, self.port)
+
+    def _attach_lamps(self) -> None:
+        self.relay.attach(self.lamp_path)
+
+    def _power_cut(self) -> None:
+        for relay in self.relays:
+            relay.power_cut()
 
     @property
     def fault(self) -> FaultMode:

@@ -128,7 +128,7 @@ class SmartSimPlug(SimulatedPlug):
         sock = bind(self.host, self._port)
         self._port = sock.getsockname()[1]
         self._ids = identity(self.host, self.port)
-        self.relay.attach(self.lamp_path)
+        self._attach_lamps()
         app = web.Application(client_max_size=_MAX_REQUEST_BYTES, middlewares=[self._faults])
         if self.encryption == "aes":
             app.router.add_post("/app", self._aes)
@@ -162,7 +162,7 @@ class SmartSimPlug(SimulatedPlug):
         self._sessions.clear()
         self._aes_sessions.clear()
         self._cancel_auto_off()
-        self.relay.power_cut()
+        super()._power_cut()
 
     async def _serve(self, sock: socket.socket) -> None:
         assert self._runner is not None
@@ -500,10 +500,3 @@ def _desired_on(args: dict[str, Any]) -> bool:
     if not isinstance(states, dict):
         raise _DeviceError(ERR_PARAMS)
     return _bool(states, "on")
-
-
-async def run_smart_plug(host: str, port: int, *, username: str, password: str, **options: Any) -> None:
-    """Serve one SMART plug until cancelled, for ``luvd sim-plug --protocol smart``."""
-    async with SmartSimPlug(host, port, username=username, password=password, **options) as plug:
-        log.info("sim SMART plug %s (%s) listening on %s:%d", plug.alias, plug.model, host, plug.port)
-        await asyncio.get_running_loop().create_future()

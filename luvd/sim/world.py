@@ -16,11 +16,12 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from luvd.config import RigConfig
+from luvd.config import LightConfig, RigConfig
 
 #: Transitions kept per lamp; enough to cover several frames of history.
 HISTORY = 64
@@ -32,10 +33,15 @@ def default_world_dir() -> Path:
     return Path(base) / f"luvd-sim-{os.getuid()}"
 
 
-def lamp_file(world_dir: Path, host: str, port: int) -> Path:
-    """Where the plug at ``host:port`` publishes its lamp's output."""
-    safe_host = host.replace(":", "_").replace("/", "_")
-    return world_dir / f"lamp-{safe_host}-{port}.json"
+def lamp_file(world_dir: Path, host: str, port: int, outlet: int | str | None = None) -> Path:
+    """Where the plug at ``host:port`` publishes its lamp's output; on a strip, one outlet's (by index or alias)."""
+    name = "-".join(str(part) for part in (host, port, outlet) if part is not None)
+    return world_dir / f"lamp-{re.sub(r'[^A-Za-z0-9._-]', '_', name)}.json"
+
+
+def light_lamp(world_dir: Path, light: LightConfig) -> Path:
+    """The lamp file of the lamps a light of the rig file switches."""
+    return lamp_file(world_dir, light.host, light.port, light.outlet)
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,6 @@ from luvd.sim.plug import (
     ERR_NO_ENTRY,
     ERR_TABLE_FULL,
     SimPlug,
-    run_plug,
     xor_decrypt,
     xor_encrypt,
 )
@@ -461,19 +460,18 @@ async def test_stop_leaves_no_tasks_and_no_listener(tmp_path: Path) -> None:
     await device.disconnect()
 
 
-async def test_run_plug_serves_until_cancelled(
+async def test_serve_forever_serves_until_cancelled(
     tmp_path: Path, caplog: pytest.LogCaptureFixture, unused_tcp_port: int
 ) -> None:
     port = unused_tcp_port
-    caplog.set_level(logging.INFO, logger="luvd.sim.plug")
-    task = asyncio.create_task(
-        run_plug("127.0.0.1", port, alias="uv", world_dir=tmp_path, relay_latency_s=LATENCY, led_ramp_s=0.01)
-    )
+    caplog.set_level(logging.INFO, logger="luvd.sim.relay")
+    plug = SimPlug("127.0.0.1", port, alias="uv", world_dir=tmp_path, relay_latency_s=LATENCY, led_ramp_s=0.01)
+    task = asyncio.create_task(plug.serve_forever())
     try:
         await wait_until(lambda: any("listening" in m for m in caplog.messages), "plug says it listens")
         reply = await raw_query(port, {"system": {"get_sysinfo": {}}})
         assert reply["system"]["get_sysinfo"]["alias"] == "uv"
-        assert f"sim plug uv listening on 127.0.0.1:{port}" in caplog.messages
+        assert f"sim plug uv (HS103) listening on 127.0.0.1:{port}" in caplog.messages
     finally:
         task.cancel()
         with pytest.raises(asyncio.CancelledError):
