@@ -81,6 +81,33 @@ async def test_sim_plug_command_serves_a_smart_plug_to_the_kasa_cli(tmp_path: Pa
         assert await asyncio.wait_for(proc.wait(), 10) in (0, -15)
 
 
+async def test_sim_plug_command_serves_a_strip_whose_sockets_the_kasa_cli_switches_one_by_one(tmp_path: Path) -> None:
+    port = free_port()
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "luvd", "sim-plug", "--model", "HS300", "--port", str(port), "--alias", "rack",
+        "--world", str(tmp_path),
+    )  # fmt: skip
+    try:
+        await wait_for_port("127.0.0.1", port, timeout=20)
+        code, out = await run_kasa_cli(port, "--type", "strip", "on", "--index", "3")
+        assert code == 0, out
+        lamps = [LampReader(lamp_file(tmp_path, "127.0.0.1", port, i)).state().transitions[-1].on for i in range(6)]
+        assert lamps == [False, False, False, True, False, False]
+        code, out = await run_kasa_cli(port, "--type", "strip", "state")
+        assert code == 0 and "HS300" in out and "rack 4" in out, out
+    finally:
+        proc.terminate()
+        assert await asyncio.wait_for(proc.wait(), 10) in (0, -15)
+
+
+def test_sim_plug_refuses_a_model_of_the_other_protocol() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "luvd", "sim-plug", "--protocol", "iot", "--model", "P110", "--port", "1"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert out.returncode == 2 and "--model P110 speaks smart, not iot" in out.stderr
+
+
 def test_sim_plug_smart_without_an_account_says_what_it_needs() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "luvd", "sim-plug", "--protocol", "smart", "--port", "1"],

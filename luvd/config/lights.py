@@ -7,7 +7,8 @@ import stat
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 from luvd.config.base import Section, invalid
 
@@ -21,7 +22,10 @@ class LightConfig(Section):
     ``protocol`` is the plug's family in python-kasa's terms: ``iot`` for the
     legacy Kasa plugs (HS100/103/105/110, KP100/105/115, EP10), ``smart`` for
     Tapo plugs (P100, P110, P115) and newer Kasa ones (KP125M, EP25 v2).
-    ``luvd plugs discover`` tells which a plug speaks.
+    ``luvd plugs discover`` tells which a plug speaks. ``outlet`` picks one
+    socket of a legacy power strip (HS300, KP303, KP400), by index from 0 as
+    python-kasa counts them, or by the socket's name in the Kasa app: the
+    strip itself would switch every socket at once.
     """
 
     role: Literal["uv", "white"]
@@ -42,6 +46,17 @@ class LightConfig(Section):
     #: Where the password is instead, so that it stays out of the rig file.
     password_env: str | None = None
     password_file: str | None = None
+    outlet: int | str | None = None
+
+    @field_validator("outlet", mode="before")
+    @classmethod
+    def _outlet(cls, value: Any) -> Any:
+        if value is None or (type(value) is int and 0 <= value <= 63) or (type(value) is str and 0 < len(value) <= 64):
+            return value
+        raise PydanticCustomError(
+            "outlet",
+            'a strip\'s socket: its index from 0 (outlet = 1) or its name in the Kasa app (outlet = "UV lamps")',
+        )
 
     @model_validator(mode="before")
     @classmethod
@@ -60,6 +75,11 @@ class LightConfig(Section):
                 "encryption",
                 f"{self.encryption!r} is not a transport of {self.protocol.upper()} plugs; use one of {list(allowed)}"
                 + (" (or protocol = 'iot' for a legacy plug)" if self.encryption == "xor" else ""),
+            )
+        if self.outlet is not None and self.protocol != "iot":
+            raise invalid(
+                "outlet",
+                "sockets of SMART strips (P300, EP40M) are not supported yet; remove outlet, or use a single plug",
             )
         given = [k for k in ("password", "password_env", "password_file") if getattr(self, k) is not None]
         if len(given) > 1:

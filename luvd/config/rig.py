@@ -69,14 +69,21 @@ class RigConfig(Section):
             )
         if not self.cameras:
             raise invalid("cameras", 'needs at least one camera, e.g. [cameras.cam0] with driver = "sim"')
-        seen: dict[tuple[str, int], str] = {}
+        seen: dict[tuple[str, int], dict[int | str | None, str]] = {}
         for name, light in self.lights.items():
-            where = (light.host, light.port)
-            if where in seen:
+            outlets = seen.setdefault((light.host, light.port), {})
+            if light.outlet in outlets:
+                where = f"{light.host}:{light.port}"
+                where = where if light.outlet is None else f"outlet {light.outlet!r} of {where}"
+                raise invalid(f"lights.{name}.port", f"{where} is already used by light {outlets[light.outlet]!r}")
+            if outlets and (light.outlet is None or None in outlets):
+                other = next(iter(outlets.values()))
                 raise invalid(
-                    f"lights.{name}.port", f"{light.host}:{light.port} is already used by light {seen[where]!r}"
+                    f"lights.{name}.outlet",
+                    f"{light.host}:{light.port} is shared with light {other!r}: lights on one strip each name "
+                    "their outlet (index from 0, or the socket's name)",
                 )
-            seen[where] = name
+            outlets[light.outlet] = name
         if self.capture.default_deadline_ms > self.capture.max_deadline_ms:
             raise invalid("capture.default_deadline_ms", "must not exceed capture.max_deadline_ms")
         return self

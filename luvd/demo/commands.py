@@ -31,10 +31,11 @@ def add_command(sub: Subcommands) -> None:
     )
     s.add_argument(
         "--plugs",
-        choices=("iot", "smart"),
+        choices=("iot", "smart", "strip"),
         default=None,
         help="make every simulated plug speak this protocol: iot (legacy Kasa, XOR over TCP) or smart "
-        "(Tapo and newer Kasa, KLAP v2 over HTTP); default: as the rig file says",
+        "(Tapo and newer Kasa, KLAP v2 over HTTP), or put every lamp on its own socket of one HS300 strip; "
+        "default: as the rig file says",
     )
     s.set_defaults(run=_demo)
 

@@ -5,7 +5,8 @@ python-kasa's single-host discovery asks it on UDP 9999 (the legacy IOT
 plugs, or ``--port``) and 20002 (SMART plugs), and the answer names the
 device family, the encryption, KLAP's login version and the HTTP port.
 Nothing is switched; with an account, the plug is also read once, to say
-whether it accepts the account.
+whether it accepts the account. A strip's answer lists its sockets, one of
+which each light on it names as its ``outlet``.
 """
 
 from __future__ import annotations
@@ -87,6 +88,8 @@ async def discover(
         "family": family,
         "model": getattr(device, "model", None),
         "account": None,
+        # A strip's sockets, from its sysinfo: each light on it names one as its outlet.
+        "outlets": [child.get("alias") for child in getattr(device, "sys_info", {}).get("children") or []] or None,
     }
     if encryption is None:
         raise UnsupportedPlug(
@@ -111,6 +114,9 @@ def rig_block(found: dict[str, Any], *, name: str, role: str, username: str | No
     """The ``[lights.NAME]`` TOML for what :func:`discover` found."""
     lines = [f"[lights.{name}]", f'role = "{role}"', f'protocol = "{found["protocol"]}"', f'host = "{found["host"]}"']
     lines.append(f"port = {found['port']}")
+    if found.get("outlets"):
+        names = ", ".join(f"{i} {alias!r}" for i, alias in enumerate(found["outlets"]))
+        lines.append(f"outlet = 0  # the socket this light's lamps are plugged into: {names}")
     lines.append(f'encryption = "{found["encryption"]}"')
     if found["login_version"] is not None:
         lines.append(f"login_version = {found['login_version']}")

@@ -58,6 +58,8 @@ class KasaPlug(Light):
         self._healthy = False
         #: The plug answered the handshake and refused the account: no retry mends that.
         self._refused = False
+        #: The plug answered but is not what the config says (a strip for a plug): the key to fix, and how.
+        self._misfit: tuple[str, str] | None = None
         #: Outer bound: one attempt's timeout, plus slack. The retry is for a
         #: connection the plug closed, which fails at once; after a timeout
         #: python-kasa sleeps a second before retrying, so a larger budget
@@ -194,9 +196,26 @@ class KasaPlug(Light):
         except kasa.KasaException as exc:
             self._healthy = False
             raise LightsUnavailable(f"plug {self.name!r} at {self.where}: {self._explain(exc)}") from exc
+        try:
+            self._fits(self._device)
+        except LightsUnavailable:
+            self._healthy = False
+            await self.close()
+            raise
         self._healthy = True
         log.info("plug %r at %s: %s %r", self.name, self.where, self._device.model, self._device.alias)
         return self._device
+
+    def _fits(self, device: kasa.Device) -> None:
+        """Refuse (:meth:`_misfits`) a device that answers but is not what the config says, before anything is sent."""
+
+    def _addressed(self, request: dict[str, Any]) -> dict[str, Any]:
+        """``request`` as sent to the one device this light is (a strip's socket adds its address)."""
+        return request
+
+    def _misfits(self, key: str, fix: str) -> LightsUnavailable:
+        self._misfit = (key, fix)
+        return LightsUnavailable(f"plug {self.name!r}: {fix} (lights.{self.name}.{key})")
 
     async def misconfigured(self) -> tuple[str, str] | None:
         """Told positively, never guessed from one failure: a refused account, or discovery (asking this host
@@ -206,6 +225,8 @@ class KasaPlug(Light):
             return "username", (
                 f"the plug at {self.where} refuses this account; set the Kasa or Tapo app login and its password"
             )
+        if self._misfit is not None:
+            return self._misfit
         try:
             found = await discover(cfg.host, port=cfg.port if cfg.protocol == "iot" else None, timeout=1.0)
         except UnsupportedPlug as exc:
@@ -238,7 +259,7 @@ class KasaPlug(Light):
             device = await self._connect()
             try:
                 async with asyncio.timeout(self._budget):
-                    response = await device.protocol.query(request, retry_count=_RETRIES)
+                    response = await device.protocol.query(self._addressed(request), retry_count=_RETRIES)
             except TimeoutError:
                 self._healthy = False
                 raise LightsUnavailable(

@@ -9,6 +9,7 @@ from typing import Any
 
 from luvd.sim.harness import SIM_ACCOUNT, free_port, sim_rig_config, write_rig
 from luvd.sim.smart import SmartSimPlug
+from luvd.sim.strip import SimStrip
 
 UV_HOST = "127.0.0.41"  # a loopback address of its own, so that the SMART plug may answer discovery
 
@@ -50,3 +51,11 @@ async def test_a_uv_plug_that_refuses_the_account_stops_the_start(tmp_path: Path
         )
     assert code == 2, err
     assert "lights.uv.username" in err and "refuses this account" in err, err
+
+
+async def test_a_uv_light_on_a_strip_without_an_outlet_stops_the_start(tmp_path: Path) -> None:
+    async with SimStrip(UV_HOST, free_port(), alias="rack", world_dir=tmp_path) as strip:
+        code, err = await serve(tmp_path, port=strip.port)
+        assert code == 2, err
+        assert "lights.uv.outlet" in err and "is a strip with sockets 0 'rack 1'" in err, err
+        assert all(socket.flips == 0 for socket in strip.relays), "no socket was switched"

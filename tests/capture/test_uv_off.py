@@ -44,18 +44,18 @@ async def uv_on(rig: SimRig) -> None:
     assert rig.plug("uv").relay_on
 
 
-@pytest.mark.parametrize("plugs", ["iot", "smart"])
+@pytest.mark.parametrize("plugs", ["iot", "smart", "strip"])
 async def test_uv_goes_off_and_white_is_left_as_it_was(tmp_path: Path, plugs: str) -> None:
     async with SimRig(daemon="none", protocol=plugs) as rig:  # type: ignore[arg-type]
         for light in make_lights(rig.cfg):
             async with light:
                 await light.set(True)  # as a daemon that died mid-exposure left them
-        assert rig.plug("uv").relay_on and rig.plug("white").relay_on
+        assert rig.relay("uv").on and rig.relay("white").on
         code, out, err = await luvd("uv-off", "--config", str(write_rig(rig.cfg, tmp_path / "rig.toml")))
         assert code == 0, err
         assert "UV plug 'uv': off" in out
-        assert not rig.plug("uv").relay_on
-        assert rig.plug("white").relay_on  # only UV is a hazard; white is the daemon's business
+        assert not rig.relay("uv").on
+        assert rig.relay("white").on  # only UV is a hazard; white is the daemon's business
 
 
 async def test_an_unreachable_uv_plug_is_named_and_the_command_fails(tmp_path: Path) -> None:

@@ -404,6 +404,45 @@ def test_two_lights_on_one_host_and_port(tmp_path: Path) -> None:
     assert problem(exc, "lights.white.port") == "127.0.0.1:9999 is already used by light 'uv'"
 
 
+def test_two_lights_on_sockets_of_one_strip(tmp_path: Path) -> None:
+    text = MINIMAL.replace('host = "127.0.0.1"', 'host = "127.0.0.1"\noutlet = 0')
+    text = text.replace('host = "127.0.0.2"', 'host = "127.0.0.1"\noutlet = "UV lamps"')
+    cfg = load_rig(write(tmp_path, text))
+    assert (cfg.lights["uv"].outlet, cfg.lights["white"].outlet) == (0, "UV lamps")
+
+
+@pytest.mark.parametrize(
+    ("uv", "white", "key", "message"),
+    [
+        ("outlet = 2", "outlet = 2", "lights.white.port", "outlet 2 of 127.0.0.1:9999 is already used by light 'uv'"),
+        ("outlet = 2", "", "lights.white.outlet", "127.0.0.1:9999 is shared with light 'uv': lights on one strip"),
+    ],
+    ids=["same-socket", "one-without-outlet"],
+)
+def test_lights_sharing_a_strip_each_name_their_own_socket(
+    tmp_path: Path, uv: str, white: str, key: str, message: str
+) -> None:
+    text = MINIMAL.replace('host = "127.0.0.1"', f'host = "127.0.0.1"\n{uv}')
+    text = text.replace('host = "127.0.0.2"', f'host = "127.0.0.1"\n{white}')
+    assert problem(load_error(write(tmp_path, text)), key).startswith(message)
+
+
+@pytest.mark.parametrize("value", ["true", "-1", '""', "2.5", "64"])
+def test_an_outlet_is_an_index_or_a_name(tmp_path: Path, value: str) -> None:
+    text = MINIMAL.replace('host = "127.0.0.1"', f'host = "127.0.0.1"\noutlet = {value}')
+    assert problem(load_error(write(tmp_path, text)), "lights.uv.outlet").startswith(
+        "a strip's socket: its index from 0 (outlet = 1) or its name in the Kasa app"
+    )
+
+
+def test_an_outlet_on_a_smart_plug_is_refused(tmp_path: Path) -> None:
+    light = 'host = "127.0.0.1"\nprotocol = "smart"\nusername = "a@b.c"\npassword = "p"\noutlet = 1'
+    text = MINIMAL.replace('host = "127.0.0.1"', light)
+    assert "SMART strips (P300, EP40M) are not supported" in problem(
+        load_error(write(tmp_path, text)), "lights.uv.outlet"
+    )
+
+
 def test_same_host_on_different_ports_is_fine(tmp_path: Path) -> None:
     text = MINIMAL.replace('host = "127.0.0.2"', 'host = "127.0.0.1"\nport = 9998')
     cfg = load_rig(write(tmp_path, text))
@@ -616,9 +655,8 @@ def _toml_type(annotation: Any) -> str:
         return f"array of {kind}s"
     if origin is dict or (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
         return "table"
-    if origin is not None:  # X | None
-        (arg,) = args
-        return _toml_type(arg)
+    if origin is not None:  # X | None, or X | Y | None: "X or Y"
+        return " or ".join(_toml_type(arg) for arg in args)
     return {str: "string", int: "integer", float: "float", bool: "boolean"}[annotation]
 
 

@@ -13,6 +13,7 @@ from luvd.config import LightConfig
 from luvd.lights.discover import UnsupportedPlug, discover, rig_block
 from luvd.sim.plug import SimPlug
 from luvd.sim.smart import SmartSimPlug
+from luvd.sim.strip import SimStrip
 
 USER, PASSWORD = "lab@example.org", "uv-s3cret"
 
@@ -80,3 +81,12 @@ async def test_an_encryption_python_kasa_lacks_is_named_with_its_advice(tmp_path
     async with TpapPlug("127.0.0.27", username=USER, password=PASSWORD, world_dir=tmp_path, discoverable=True):
         with pytest.raises(UnsupportedPlug, match="TPAP.*third-party compatibility"):
             await discover("127.0.0.27", timeout=2)
+
+
+async def test_a_strip_lists_its_sockets_and_the_block_names_one(tmp_path: Path) -> None:
+    async with SimStrip("127.0.0.28", alias="rack", world_dir=tmp_path, discoverable=True) as strip:
+        found = await discover("127.0.0.28", port=strip.port, timeout=2)
+    assert found["model"] == "HS300" and found["outlets"] == [f"rack {i}" for i in range(1, 7)]
+    block = rig_block(found, name="uv", role="uv", username=None)
+    assert "0 'rack 1', 1 'rack 2'" in block
+    assert LightConfig.model_validate(tomllib.loads(block)["lights"]["uv"]).outlet == 0

@@ -185,6 +185,36 @@ async def test_sigkill_with_uv_on_smart_plugs_leaves_it_to_their_countdown() -> 
         assert result.reply.cameras == ["cam0"] and not uv.relay_on
 
 
+async def test_a_rig_on_one_strip_switches_each_role_on_its_socket_and_sigkill_leaves_uv_to_that_sockets_countdown() -> (
+    None
+):
+    max_uv_s = 2.0
+    async with sim_rig("process", protocol="strip", capture={"max_uv_s": max_uv_s}) as rig:
+        strip, uv, white = rig.uv, rig.sim.relay("uv"), rig.sim.relay("white")
+        assert strip.relays.index(uv) == rig.sim.cfg.lights["uv"].outlet and uv is not white
+        # The camera sees each lamp by its socket: a pair verifies only if each role switched its own.
+        result = await rig.robot.capture("r1", timeout=CAPTURE_DEADLINE_S)
+        assert result.reply.cameras == ["cam0"]
+        spare = [socket for socket in strip.relays if socket not in (uv, white)]
+        assert spare and all(socket.flips == 0 for socket in spare), "no other socket was ever switched"
+
+        request = asyncio.create_task(rig.robot.capture("r1", timeout=CAPTURE_DEADLINE_S))
+        await wait_until(lambda: uv.on, "UV on for the capture", 10.0, interval=0.002)
+        [rule] = uv.snapshot()
+        assert rule.name == DEADMAN_RULE_NAME and rule.enabled and not rule.turn_on, rule
+        assert not white.on and all(not socket.rules for socket in strip.relays if socket is not uv)
+        proc = rig.sim.process
+        assert proc is not None
+        proc.send_signal(signal.SIGKILL)
+        await asyncio.wait_for(proc.wait(), 10.0)
+        request.cancel()
+        with contextlib.suppress(asyncio.CancelledError, RigUnreachable):
+            await request
+        await wait_until(lambda: not uv.on, "the UV socket's countdown switching it off", max_uv_s + 1.5)
+        await wait_until(lambda: rig.sim.uv_lamp_output() < 0.01, "UV lamp dark", 1.0)
+        assert all(socket.flips == 0 for socket in spare)
+
+
 # ----------------------------------------------------------- UV bounds
 
 
