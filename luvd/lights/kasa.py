@@ -2,8 +2,12 @@
 
 Two things shape these drivers. python-kasa retries internally with a one
 second back-off, so a frozen plug would stall a call for many seconds: every
-call here is bounded by an outer ``asyncio.timeout``, after which the
-``Device`` is still usable. And python-kasa reports every failure as a
+call here is sent once, bounded by an outer ``asyncio.timeout`` (after which
+the ``Device`` is still usable), and retried here only when the plug answered
+that the session is gone, as a restarted plug does. That retry opens a new
+session first (KLAP's two handshakes, or a new TCP connection), so it has a
+budget of its own: a plug slow at the handshake's crypto still comes back,
+while a frozen plug, which never answers, is given up after one budget. And python-kasa reports every failure as a
 ``KasaException`` whose real cause (timeout, refused, garbage, a challenge
 that does not match) sits in ``__cause__``: the message we raise names that
 cause and the fix, because "connection refused", "no answer" and "wrong
@@ -29,12 +33,13 @@ from luvd.lights.discover import UnsupportedPlug, discover
 
 log = logging.getLogger(__name__)
 
-#: Internal retries per call: one, so that a connection the plug closed (a
-#: restart) is reopened transparently; more would only stretch a failure.
-_RETRIES = 1
 #: Connecting is up to three requests on HTTP plugs (KLAP's two handshakes, then
 #: the query), each with python-kasa's own retry: a budget of its own.
 _CONNECT_CALLS = 4
+#: What python-kasa raises when the plug answered without the session: a 403
+#: or a session error code, or a connection it closed. Private names, but the
+#: only way to tell "restarted" from "broken"; every other failure is final.
+_SESSION_LOST: tuple[type[Exception], ...] = (kasa.exceptions._RetryableError, kasa.exceptions._ConnectionError)
 #: How python-kasa words a KLAP answer that is not one (garbage, or another transport's).
 _NOT_KLAP = ("unexpected klap response", "not a KLAP message", "invalid signature", "Error trying to decrypt")
 
@@ -60,15 +65,13 @@ class KasaPlug(Light):
         self._refused = False
         #: The plug answered but is not what the config says (a strip for a plug): the key to fix, and how.
         self._misfit: tuple[str, str] | None = None
-        #: Outer bound: one attempt's timeout, plus slack. The retry is for a
-        #: connection the plug closed, which fails at once; after a timeout
-        #: python-kasa sleeps a second before retrying, so a larger budget
-        #: would only be spent asleep. Over HTTP a plug that restarted refuses
-        #: the old session, and the retry is KLAP's two handshakes and the
-        #: request again, in the same budget: on a LAN three POSTs take tens
-        #: of milliseconds, and a longer bound would make every call to a
-        #: frozen plug slower to fail.
+        #: Outer bound of a call: one request's timeout, plus slack. A frozen
+        #: plug fails a call in this, however many calls the daemon makes.
         self._budget = config.timeout_s + 0.05
+        #: The retry after a lost session: up to three requests over HTTP
+        #: (KLAP's handshakes or AES's handshake and login, then the call), a
+        #: connection and the call over XOR.
+        self._session_budget = config.timeout_s * (2 if config.encryption == "xor" else 3) + 0.05
 
     @property
     def supports_deadman(self) -> bool | None:
@@ -258,12 +261,11 @@ class KasaPlug(Light):
             recovering = not self._healthy and self._wanted is not None
             device = await self._connect()
             try:
-                async with asyncio.timeout(self._budget):
-                    response = await device.protocol.query(self._addressed(request), retry_count=_RETRIES)
-            except TimeoutError:
+                response = await self._send(device, self._addressed(request))
+            except TimeoutError as exc:
                 self._healthy = False
                 raise LightsUnavailable(
-                    f"plug {self.name!r} at {self.where}: no answer within {self._budget:.2f} s"
+                    f"plug {self.name!r} at {self.where}: no answer within {exc.args[0]:.2f} s"
                 ) from None
             except kasa.KasaException as exc:
                 self._healthy = False
@@ -275,6 +277,26 @@ class KasaPlug(Light):
         if recovering and not self._switches(request):
             log.info("plug %r at %s is back", self.name, self.where)
         return response
+
+    async def _send(self, device: kasa.Device, request: dict[str, Any]) -> Any:
+        """One call, and once more in a new session if the plug answered that the old one is gone.
+
+        A ``TimeoutError`` carries the budget that ran out.
+        """
+        budget = self._budget
+        try:
+            async with asyncio.timeout(budget):
+                return await device.protocol.query(request, retry_count=0)
+        except _SESSION_LOST as exc:
+            log.info("plug %r at %s: session gone (%s); opening a new one", self.name, self.where, _cause(exc))
+        except TimeoutError:
+            raise TimeoutError(budget) from None
+        budget = self._session_budget
+        try:
+            async with asyncio.timeout(budget):
+                return await device.protocol.query(request, retry_count=0)
+        except TimeoutError:
+            raise TimeoutError(budget) from None
 
     @staticmethod
     def _switches(request: dict[str, Any]) -> bool:

@@ -93,6 +93,9 @@ class SmartSimPlug(SimulatedPlug):
         self._auto_off = {"enable": False, "delay_min": 120}
         #: Encrypted requests answered: round trips, as a client's latency counts them.
         self.requests = 0
+        #: How long each KLAP handshake request takes: real plugs spend hundreds of
+        #: milliseconds on its crypto, where a request in a session is quick.
+        self.handshake_delay_s = 0.0
         self._auto_off_timer: asyncio.TimerHandle | None = None
         self._runner: web.AppRunner | None = None
         self._site: web.SockSite | None = None
@@ -235,6 +238,7 @@ class SmartSimPlug(SimulatedPlug):
     # -- HTTP and KLAP ------------------------------------------------------
 
     async def _handshake1(self, request: web.Request) -> web.Response:
+        await asyncio.sleep(self.handshake_delay_s)  # the plug's own crypto, not a wait for something
         try:
             session = KlapSession(await request.read(), self._auth)
         except KlapError:
@@ -249,6 +253,7 @@ class SmartSimPlug(SimulatedPlug):
         return response
 
     async def _handshake2(self, request: web.Request) -> web.Response:
+        await asyncio.sleep(self.handshake_delay_s)
         session = self._sessions.get(request.cookies.get(_COOKIE, ""))
         if session is None or not session.confirm(await request.read()):
             return web.Response(status=403)

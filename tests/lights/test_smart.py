@@ -192,6 +192,17 @@ async def test_restart_is_noticed_and_uv_comes_back_only_with_its_dead_man(
     assert rule.enabled and not rule.turn_on and 1 <= rule.delay_s <= 4
 
 
+async def test_a_restarted_plug_slow_at_the_handshake_answers_the_very_next_call(plug: SmartSimPlug) -> None:
+    # Each handshake request takes 60 % of the call's timeout: the two of them and the
+    # call overrun one call's budget, and fit the budget of a new session.
+    async with SmartLight("uv1", smart_config(plug.port, timeout_s=0.25)) as light:
+        await light.set(True)
+        plug.handshake_delay_s = 0.15
+        await plug.restart()
+        await light.set(True)  # the old session is refused; a new one, then the call again
+        assert plug.relay_on and light.reachable
+
+
 async def test_ensure_does_not_undo_a_fired_dead_man(plug: SmartSimPlug, light: SmartLight) -> None:
     await light.set(True, deadman_s=1)
     await wait_until(lambda: not plug.relay_on, "countdown fired", timeout=2.5)
