@@ -124,7 +124,7 @@ async def capture_after_recovery(rig: Rig, allowed_failures: int = 1) -> Capture
 @pytest.mark.parametrize(
     ("role", "fault", "plugs"),
     [(role, fault, "iot") for role in ("uv", "white") for fault in ("refuse", "freeze", "garbage")]
-    + [("uv", "freeze", "smart")],
+    + [("uv", fault, "smart") for fault in ("refuse", "freeze", "garbage")],
 )
 async def test_a_faulty_plug_gets_lights_unavailable_in_time_and_the_daemon_recovers(
     role: str, fault: str, plugs: str
@@ -234,8 +234,9 @@ async def test_a_dead_camera_gets_camera_unavailable_and_its_feed_reopens() -> N
 # --------------------------------------------------------- lying UV plug
 
 
-async def test_a_uv_plug_that_ignores_commands_gets_lighting_not_verified_and_nothing_is_published() -> None:
-    async with sim_rig(capture={"max_attempts": 2}) as rig:
+@pytest.mark.parametrize("plugs", ["iot", "smart"])
+async def test_a_uv_plug_that_ignores_commands_gets_lighting_not_verified_and_nothing_is_published(plugs: str) -> None:
+    async with sim_rig(protocol=plugs, capture={"max_attempts": 2}) as rig:
         pairs = rig.pairs()
         uv = rig.sim.plug("uv")
         uv.set_fault("ignore")
