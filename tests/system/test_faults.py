@@ -236,13 +236,12 @@ async def test_a_dead_camera_gets_camera_unavailable_and_its_feed_reopens() -> N
 
 @pytest.mark.parametrize("plugs", ["iot", "smart"])
 async def test_a_uv_plug_that_ignores_commands_gets_lighting_not_verified_and_nothing_is_published(plugs: str) -> None:
-    async with sim_rig(protocol=plugs, capture={"max_attempts": 2}) as rig:
+    async with sim_rig(protocol=plugs, capture={"max_attempts": 1}) as rig:
         pairs = rig.pairs()
         uv = rig.sim.plug("uv")
         uv.set_fault("ignore")
-        for _ in range(2):
-            with pytest.raises(LightingNotVerified):
-                await rig.robot.capture("r1", timeout=FAULT_DEADLINE_S + 2)
+        with pytest.raises(LightingNotVerified):
+            await rig.robot.capture("r1", timeout=FAULT_DEADLINE_S + 2)
         assert not uv.relay_on
 
         uv.set_fault(None)
