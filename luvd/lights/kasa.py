@@ -283,20 +283,17 @@ class KasaPlug(Light):
 
         A ``TimeoutError`` carries the budget that ran out.
         """
-        budget = self._budget
-        try:
-            async with asyncio.timeout(budget):
-                return await device.protocol.query(request, retry_count=0)
-        except _SESSION_LOST as exc:
-            log.info("plug %r at %s: session gone (%s); opening a new one", self.name, self.where, _cause(exc))
-        except TimeoutError:
-            raise TimeoutError(budget) from None
-        budget = self._session_budget
-        try:
-            async with asyncio.timeout(budget):
-                return await device.protocol.query(request, retry_count=0)
-        except TimeoutError:
-            raise TimeoutError(budget) from None
+        for budget in (self._budget, self._session_budget):
+            try:
+                async with asyncio.timeout(budget):
+                    return await device.protocol.query(request, retry_count=0)
+            except _SESSION_LOST as exc:
+                if budget == self._session_budget:
+                    raise
+                log.info("plug %r at %s: session gone (%s); opening a new one", self.name, self.where, _cause(exc))
+            except TimeoutError:
+                raise TimeoutError(budget) from None
+        raise AssertionError("unreachable: the second send returns or raises")
 
     @staticmethod
     def _switches(request: dict[str, Any]) -> bool:

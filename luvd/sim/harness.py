@@ -251,7 +251,9 @@ class SimRig(AsyncResource):
         """The relay switching the (first) lamps of a role: a plug's, or its socket's on a strip."""
         name, light = next((n, light) for n, light in self.cfg.lights.items() if light.role == role)
         plug = self.plugs[name]
-        return plug.relays[light.outlet] if isinstance(light.outlet, int) else plug.relay
+        if light.outlet is None:
+            return plug.relay
+        return next(relay for i, relay in enumerate(plug.relays) if light.outlet in (i, relay.alias))
 
     def plug(self, role: str) -> SimulatedPlug:
         """The (first) plug with a role."""

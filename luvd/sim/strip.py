@@ -51,6 +51,11 @@ class SimStrip(SimPlug):
     def relays(self) -> tuple[Relay, ...]:
         return self.outlets
 
+    @property
+    def sockets_on(self) -> list[bool]:
+        """Each socket's relay state, as the strip reports it."""
+        return [socket.on for socket in self.outlets]
+
     def outlet_lamp(self, index: int) -> Path:
         """The world file of one socket's lamp (also published under the socket's name)."""
         return lamp_file(self.world_dir, self.host, self.port, index)

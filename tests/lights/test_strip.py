@@ -27,19 +27,15 @@ async def strip(tmp_path: Path) -> AsyncIterator[SimStrip]:
         yield s
 
 
-def states(strip: SimStrip) -> list[bool]:
-    return [socket.on for socket in strip.outlets]
-
-
 @pytest.mark.parametrize("outlet", [3, "rack 4"], ids=["by-index", "by-name"])
 async def test_a_light_switches_and_reads_its_socket_only(strip: SimStrip, outlet: int | str) -> None:
     strip.outlets[0].switch(True)  # another light's lamps, on: they must stay on
     async with IotLight("uv", on_socket(strip.port, outlet)) as light:
         await light.set(True)
-        assert states(strip) == [True, False, False, True, False, False]
+        assert strip.sockets_on == [True, False, False, True, False, False]
         assert await light.state() is True
         await light.set(False)
-        assert states(strip) == [True, False, False, False, False, False]
+        assert strip.sockets_on == [True, False, False, False, False, False]
         assert await light.state() is False
 
 
@@ -51,7 +47,7 @@ async def test_the_deadman_is_its_sockets_and_fires_there_alone(strip: SimStrip)
         assert [r.name for r in strip.outlets[2].snapshot()] == [DEADMAN_RULE_NAME]
         assert all(not socket.rules for i, socket in enumerate(strip.outlets) if i != 2)
         await wait_until(lambda: not strip.outlets[2].on, "the socket's countdown switches it off")
-    assert states(strip) == [False, False, False, False, False, True]
+    assert strip.sockets_on == [False, False, False, False, False, True]
 
 
 async def test_a_restarted_strip_gets_the_sockets_wanted_state_back(strip: SimStrip) -> None:
@@ -59,7 +55,7 @@ async def test_a_restarted_strip_gets_the_sockets_wanted_state_back(strip: SimSt
         await light.set(True)
         await strip.restart()
         assert await light.ensure() is True
-        assert states(strip) == [False, True, False, False, False, False]
+        assert strip.sockets_on == [False, True, False, False, False, False]
 
 
 async def test_a_strip_without_an_outlet_is_refused_before_anything_is_switched(strip: SimStrip) -> None:
@@ -68,7 +64,7 @@ async def test_a_strip_without_an_outlet_is_refused_before_anything_is_switched(
             await light.set(True)
         wrong = await light.misconfigured()
         assert wrong is not None and wrong[0] == "outlet" and "name one, or luvd would switch them all" in wrong[1]
-    assert states(strip) == [False] * HS300_OUTLETS
+    assert strip.sockets_on == [False] * HS300_OUTLETS
 
 
 @pytest.mark.parametrize(
@@ -83,7 +79,7 @@ async def test_a_socket_the_strip_lacks_is_named_with_the_ones_it_has(
             await light.state()
         wrong = await light.misconfigured()
         assert wrong is not None and wrong[0] == "outlet" and reason in wrong[1]
-    assert states(strip) == [False] * HS300_OUTLETS
+    assert strip.sockets_on == [False] * HS300_OUTLETS
 
 
 async def test_an_outlet_on_a_single_plug_is_refused(tmp_path: Path) -> None:

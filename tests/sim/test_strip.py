@@ -32,10 +32,6 @@ async def device(strip: SimStrip) -> AsyncIterator[kasa.Device]:
         await dev.disconnect()
 
 
-def states(strip: SimStrip) -> list[bool]:
-    return [socket.on for socket in strip.outlets]
-
-
 async def test_python_kasa_sees_a_strip_of_six_named_sockets(strip: SimStrip, device: kasa.Device) -> None:
     assert device.device_type is kasa.DeviceType.Strip and device.model == "HS300"
     assert [child.alias for child in device.children] == [f"bench {i}" for i in range(1, HS300_OUTLETS + 1)]
@@ -44,14 +40,14 @@ async def test_python_kasa_sees_a_strip_of_six_named_sockets(strip: SimStrip, de
 
 async def test_a_socket_switched_by_its_context_switches_alone(strip: SimStrip, device: kasa.Device) -> None:
     await device.children[2].turn_on()
-    assert states(strip) == [False, False, True, False, False, False]
+    assert strip.sockets_on == [False, False, True, False, False, False]
     await device.update()
-    assert [child.is_on for child in device.children] == states(strip)
+    assert [child.is_on for child in device.children] == strip.sockets_on
 
 
 async def test_a_request_without_context_switches_every_socket(strip: SimStrip, device: kasa.Device) -> None:
     await device.protocol.query({"system": {"set_relay_state": {"state": 1}}})
-    assert states(strip) == [True] * HS300_OUTLETS
+    assert strip.sockets_on == [True] * HS300_OUTLETS
 
 
 async def test_an_unknown_socket_is_an_error_and_switches_nothing(strip: SimStrip, device: kasa.Device) -> None:
@@ -59,7 +55,7 @@ async def test_an_unknown_socket_is_an_error_and_switches_nothing(strip: SimStri
         {"context": {"child_ids": ["not-a-socket"]}, "system": {"set_relay_state": {"state": 1}}}
     )
     assert reply["system"]["err_code"] != 0
-    assert states(strip) == [False] * HS300_OUTLETS
+    assert strip.sockets_on == [False] * HS300_OUTLETS
 
 
 async def test_each_socket_has_its_own_countdown(strip: SimStrip, device: kasa.Device) -> None:
@@ -69,7 +65,7 @@ async def test_each_socket_has_its_own_countdown(strip: SimStrip, device: kasa.D
     assert reply["count_down"]["add_rule"]["err_code"] == 0
     assert [len(socket.rules) for socket in strip.outlets] == [0, 0, 0, 0, 1, 0]
     await wait_until(lambda: not strip.outlets[4].on, "socket 4's countdown fires")
-    assert states(strip) == [True, True, True, True, False, True]
+    assert strip.sockets_on == [True, True, True, True, False, True]
 
 
 async def test_each_socket_lights_its_own_lamp_found_by_index_or_name(strip: SimStrip, device: kasa.Device) -> None:
@@ -83,5 +79,5 @@ async def test_each_socket_lights_its_own_lamp_found_by_index_or_name(strip: Sim
 async def test_a_restart_leaves_every_socket_off_and_dark(strip: SimStrip, device: kasa.Device) -> None:
     await device.protocol.query({"system": {"set_relay_state": {"state": 1}}})
     await strip.restart()
-    assert states(strip) == [False] * HS300_OUTLETS
+    assert strip.sockets_on == [False] * HS300_OUTLETS
     assert all(LampReader(strip.outlet_lamp(i)).state().transitions[-1].on is False for i in range(HS300_OUTLETS))
