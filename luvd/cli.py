@@ -14,6 +14,7 @@ import sys
 
 from luvd.commands import add_all
 from luvd.errors import CaptureError, ConfigError, LuvdError
+from luvd.runtime import logs
 
 log = logging.getLogger("luvd")
 
@@ -25,10 +26,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"luvd: {exc}", file=sys.stderr)
         return 2
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=getattr(logging, args.log_level.upper()),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    logs.configure(getattr(logging, args.log_level.upper()))
     if not hasattr(args, "run"):
         parser.print_help()
         return 2
