@@ -27,6 +27,10 @@ fi
 # download several GB of CUDA.
 .venv/bin/pip install --quiet --disable-pip-version-check torch==2.13.0
 .venv/bin/pip install --quiet --disable-pip-version-check -e ".[dev,train]"
+# Compiled once here: every daemon, worker and CLI process imports luvd, and
+# where PYTHONDONTWRITEBYTECODE is set (as on many CI images) each would
+# otherwise compile all of it again at start.
+.venv/bin/python -m compileall -q -j 0 luvd clients >/dev/null
 
 # Debian packages the tests need: chromium for the viewer's browser tests,
 # driven through Playwright (never "playwright install": it downloads a
