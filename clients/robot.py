@@ -94,7 +94,10 @@ def read_replies(rig: str, replies: list[zenoh.Reply], request: protocol.Capture
         if isinstance(answer, protocol.ErrorReply):
             raise answer.to_exception()
         return CaptureResult(answer, 1e3 * (time.monotonic() - t0))
-    raise RigUnreachable(f"no luvd daemon answered on {protocol.capture_key(rig)}; is it running and reachable?")
+    raise RigUnreachable(
+        f"no luvd daemon answered on {protocol.capture_key(rig, request.robot)}; is it running and reachable,"
+        " and may this robot's certificate ask there?"
+    )
 
 
 def _is_daemon_answer(reply: zenoh.Reply) -> bool:
@@ -148,7 +151,7 @@ class RigClient(AsyncResource):
         request, wait = build_request(robot, meta=meta, cameras=cameras, timeout=timeout, request_id=request_id)
         t0 = time.monotonic()
         replies = await self._bus.get(
-            protocol.capture_key(self.rig), request.encode(), timeout=wait, first=_is_daemon_answer
+            protocol.capture_key(self.rig, request.robot), request.encode(), timeout=wait, first=_is_daemon_answer
         )
         return read_replies(self.rig, replies, request, t0)
 
@@ -200,7 +203,7 @@ class SyncRigClient:
         t0 = time.monotonic()
         replies = list(
             self._session.get(
-                protocol.capture_key(self.rig),
+                protocol.capture_key(self.rig, request.robot),
                 payload=request.encode(),
                 timeout=wait,
                 priority=zenoh.Priority.REAL_TIME,

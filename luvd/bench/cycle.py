@@ -173,7 +173,7 @@ async def respond(cfg: ZenohConfig, rig: str) -> None:
     decode on the event loop, the reply from the loop. Runs until killed.
     """
     async with Bus(cfg) as bus:
-        queries = bus.queryable(protocol.capture_key(rig))
+        queries = bus.queryable(protocol.capture_selector(rig))
         bus.liveliness_token(protocol.daemon_token_key(rig))  # what RigClient.wait_for_daemon looks for
         print("ready", flush=True)
         async for query in queries:
@@ -200,7 +200,7 @@ async def respond(cfg: ZenohConfig, rig: str) -> None:
                 coalesced=1,
             )
             try:
-                query.reply(protocol.capture_key(rig), reply.encode())
+                query.reply(query.key_expr, reply.encode())
             finally:
                 query.drop()
 

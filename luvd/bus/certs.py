@@ -8,9 +8,11 @@ needs, everything else being denied:
 
 - the **daemon** answers capture queries, publishes pairs, live frames and
   its status, serves its retention window, and may read the whole rig;
-- a **robot** may ask for captures and read its own pairs and labels;
+- a **robot** may ask for captures on its own key only, and read its own
+  pairs and labels;
 - a **labeller** reads pairs and publishes labels (with their retention);
 - the **store** reads pairs and labels and fetches the retained ones;
+  every role asks only the retention caches of what it may read;
 - **infer** reads live frames, pairs and labels, publishes predictions;
 - a **viewer** reads everything and publishes nothing.
 
@@ -112,10 +114,12 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
         ),
         _rule("see-who-is-alive", ["liveliness_token", "reply"], ["egress"], [f"{r}/@daemon", f"{r}/@worker/**"]),
         # Advanced subscribers find publishers' caches by their tokens (declared
-        # by the daemon and labellers only, below), and ask them.
-        _rule("find-caches", ["query"], ["ingress", "egress"], [adv(f"{r}/**")]),
+        # by the daemon and labellers only, below), and ask them. Each role
+        # may ask only the caches of what it may read (robots: none), so no
+        # party makes the daemon build replies the router would then drop.
         _rule("see-caches", ["liveliness_token"], ["egress"], [adv(f"{r}/**")]),
     ]
+    shared = ["read-intents", "see-who-is-alive"]
     policies: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     for party in parties:
@@ -125,8 +129,11 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             own = [
                 _rule(f"{p}-publish", ["put"], ["ingress"], [pairs, f"{r}/live/*", f"{r}/status"]),
                 # A cache replies on the sample's own key, not the @adv key it was asked on.
-                _rule(f"{p}-serve", ["declare_queryable", "reply"], ["ingress"], [f"{r}/capture", pairs, adv(pairs)]),
-                _rule(f"{p}-asked", ["query"], ["egress"], [f"{r}/capture", adv(pairs)]),
+                # Each robot's requests come on its own key; the shared v1 key reaches the daemon from nobody.
+                _rule(
+                    f"{p}-serve", ["declare_queryable", "reply"], ["ingress"], [f"{r}/capture/**", pairs, adv(pairs)]
+                ),
+                _rule(f"{p}-asked", ["query"], ["egress"], [f"{r}/capture/*", adv(pairs)]),
                 _rule(f"{p}-alive", ["liveliness_token"], ["ingress"], [f"{r}/@daemon", adv(pairs)]),
                 _rule(f"{p}-retention", ["put"], ["ingress"], [adv(pairs)]),
                 # The most trusted party may read the whole rig (tools that run as it watch its status).
@@ -134,8 +141,9 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             ]
         elif party.role == "robot":
             own = [
-                _rule(f"{p}-capture", ["query"], ["ingress"], [f"{r}/capture"]),
-                _rule(f"{p}-answered", ["reply"], ["egress"], [f"{r}/capture"]),
+                # Its own capture key only: the daemon refuses a body naming another robot.
+                _rule(f"{p}-capture", ["query"], ["ingress"], [f"{r}/capture/{party.name}"]),
+                _rule(f"{p}-answered", ["reply"], ["egress"], [f"{r}/capture/{party.name}"]),
                 _rule(
                     f"{p}-own",
                     ["put"],
@@ -145,6 +153,7 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             ]
         elif party.role == "labeller":
             own = [
+                _rule(f"{p}-find-caches", ["query"], ["ingress"], [adv(pairs), adv(labels)]),
                 _rule(f"{p}-read", ["put", "reply"], ["egress"], [pairs, adv(pairs), labels, adv(labels)]),
                 _rule(
                     f"{p}-publish",
@@ -160,6 +169,7 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             ]
         elif party.role == "store":
             own = [
+                _rule(f"{p}-find-caches", ["query"], ["ingress"], [adv(pairs), adv(labels)]),
                 _rule(
                     f"{p}-read", ["put", "reply"], ["egress"], [pairs, adv(pairs), labels, adv(labels), f"{r}/status"]
                 ),
@@ -168,6 +178,7 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             ]
         elif party.role == "infer":
             own = [
+                _rule(f"{p}-find-caches", ["query"], ["ingress"], [adv(pairs), adv(labels)]),
                 _rule(
                     f"{p}-read", ["put", "reply"], ["egress"], [f"{r}/live/*", pairs, adv(pairs), labels, adv(labels)]
                 ),
@@ -181,6 +192,7 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             ]
         elif party.role == "viewer":
             own = [
+                _rule(f"{p}-find-caches", ["query"], ["ingress"], [adv(pairs), adv(labels)]),
                 _rule(f"{p}-read", ["put", "reply"], ["egress"], [f"{r}/**", adv(f"{r}/**")]),
                 _rule(f"{p}-alive", ["liveliness_token"], ["ingress"], [f"{r}/@worker/viewer/{party.name}"]),
             ]
@@ -192,7 +204,11 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             {
                 "id": f"{p}-policy",
                 "subjects": [p],
-                "rules": ["read-intents", "see-who-is-alive", "find-caches", "see-caches", *(x["id"] for x in own)],
+                "rules": [
+                    *shared,
+                    *(["see-caches"] if party.role not in ("robot", "daemon") else []),
+                    *(x["id"] for x in own),
+                ],
             }
         )
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}

@@ -106,6 +106,7 @@ class Daemon:
 
             self._sequencer = Sequencer(controller, self._feeds, self.cfg.cameras, self.cfg.capture)
             self._bus = await stack.enter_async_context(Bus(self.cfg.zenoh))
+            stack.push_async_callback(self._publish_final_status)
             stack.callback(self.scheduler.close)
             bulk = stack.enter_context(bulk_executor())
             outlet = PairOutlet(self._bus, self.cfg.publish, seq_start=self._seq + 1)
@@ -125,7 +126,7 @@ class Daemon:
                 self.cfg, self._sequencer, self._feeds, outlets, seq=self._seq, keep_uv=self._follow_up_under_uv
             )
 
-            queries = self._bus.queryable(protocol.capture_key(self.rig))
+            queries = self._bus.queryable(protocol.capture_selector(self.rig))
             self._tasks = [
                 asyncio.create_task(self.intake.serve(queries), name="queries"),
                 asyncio.create_task(self._capture_loop(), name="capture-loop"),
@@ -136,7 +137,7 @@ class Daemon:
             ]
             stack.push_async_callback(self._cancel_tasks)
             self._bus.liveliness_token(protocol.daemon_token_key(self.rig))
-            log.info("luvd %s serving rig %r on %s", __version__, self.rig, protocol.capture_key(self.rig))
+            log.info("luvd %s serving rig %r on %s", __version__, self.rig, protocol.capture_selector(self.rig))
             stopper = asyncio.create_task(stop.wait())
             crashed = asyncio.create_task(self._first_crash())
             done, _ = await asyncio.wait({stopper, crashed}, return_when=asyncio.FIRST_COMPLETED)
@@ -299,9 +300,20 @@ class Daemon:
         assert self._bus is not None
         key = protocol.status_key(self.rig)
         while True:
-            data = self.status().encode()
-            await self._bus.put_control(key, data)
+            self.intake.flush_logs()
+            await self._bus.put_control(key, self.status().encode())
             await asyncio.sleep(self.cfg.publish.status_period_s)  # the publication period
+
+    async def _publish_final_status(self) -> None:
+        """One last status, ``stopping``, once nothing else runs: watchers learn the rig went away on purpose."""
+        if self._bus is None:
+            return
+        self.state = "stopping"
+        self.intake.flush_logs()
+        try:
+            await self._bus.put_control(protocol.status_key(self.rig), self.status().encode())
+        except Exception as exc:  # noqa: BLE001 - stopping anyway; the reason is worth a line
+            log.warning("could not publish the final status: %s", exc)
 
     @property
     def calibration(self) -> dict[str, Calibration]:

@@ -13,9 +13,10 @@ OpenCV, and only for PNG, so a robot's client runs without it.
 """
 
 # ruff: noqa: F401, I001 - the face re-exports its modules' public names, a module to a line or two
-from luvd.protocol.codec import MAX_IMAGE_SIDE, MAX_META_DEPTH, PROTOCOL_VERSION, ProtocolError
+from luvd.protocol.codec import MAX_IMAGE_SIDE, MAX_META_DEPTH, PROTOCOL_VERSION, REQUEST_ID_RE, ProtocolError
 from luvd.protocol.names import (
     capture_key,
+    capture_selector,
     daemon_token_key,
     label_key,
     labels_selector,
@@ -25,6 +26,7 @@ from luvd.protocol.names import (
 )
 from luvd.protocol.names import (
     pairs_selector,
+    parse_capture_key,
     parse_label_key,
     parse_pair_key,
     parse_worker_token_key,

@@ -37,9 +37,18 @@ def _who(robot: str | None) -> str:
     return "*" if robot is None else validate_name("robot", robot)
 
 
-def capture_key(rig: str) -> str:
-    """The queryable robots send capture requests to (a Zenoh ``get``)."""
-    return f"{_rig(rig)}/capture"
+def capture_key(rig: str, robot: str | None = None) -> str:
+    """Where ``robot`` sends its capture requests (a Zenoh ``get``); without a robot, the shared v1 key.
+
+    A robot's own key is what access control can grant its certificate
+    alone; the daemon refuses a request whose ``robot`` is not the key's.
+    """
+    return f"{_rig(rig)}/capture" if robot is None else f"{_rig(rig)}/capture/{validate_name('robot', robot)}"
+
+
+def capture_selector(rig: str) -> str:
+    """Every capture key of a rig: the daemon's queryable (``**`` matches the shared key too)."""
+    return f"{_rig(rig)}/capture/**"
 
 
 def pair_key(rig: str, robot: str, seq: int) -> str:
@@ -124,6 +133,7 @@ _CHUNK: Final = "([A-Za-z0-9_-]{1,64})"
 _SEQ: Final = "(0|[1-9][0-9]{0,19})"
 _KEYS: Final = {what: re.compile(f"luv/{_CHUNK}/{what}/{_CHUNK}/{_SEQ}") for what in ("pair", "label")}
 _WORKER_TOKEN: Final = re.compile(f"luv/{_CHUNK}/@worker/{_CHUNK}/{_CHUNK}")
+_CAPTURE: Final = re.compile(f"luv/{_CHUNK}/capture(?:/{_CHUNK})?")
 
 
 def _parse(what: str, key: object) -> tuple[str, str, int]:
@@ -145,6 +155,14 @@ def parse_pair_key(key: str) -> tuple[str, str, int]:
 def parse_label_key(key: str) -> tuple[str, str, int]:
     """``(rig, robot, seq)`` of a label key, as :func:`label_key` builds it."""
     return _parse("label", key)
+
+
+def parse_capture_key(key: str) -> tuple[str, str | None]:
+    """``(rig, robot)`` of a key a capture request came on; ``robot`` is ``None`` for the shared key."""
+    match = _CAPTURE.fullmatch(key) if type(key) is str else None
+    if match is None:
+        raise ProtocolError(f"{show(key)} is not a capture key (luv/<rig>/capture/<robot>)")
+    return match.group(1), match.group(2)
 
 
 def parse_worker_token_key(key: str) -> tuple[str, str, str]:

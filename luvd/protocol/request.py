@@ -137,11 +137,11 @@ def decode_capture_request(data: bytes, *, max_meta_bytes: int, max_deadline_ms:
 
 
 def _vouched(data: bytes | bytearray | memoryview) -> tuple[CaptureRequest, int] | None:
-    """The request and the msgpack size of its ``meta``, if msgspec can vouch for both; else ``None``.
+    """The request and the size of its ``meta`` as sent, if msgspec can vouch for both; else ``None``.
 
     The map's header says how many keys it holds: as many as fields
     decoded means none came twice. ``meta`` re-encoded to the very bytes it
-    came as holds no duplicate either, and that is the size the pair carries.
+    came as holds no duplicate either.
     """
     try:
         sent = _SENT.decode(data)
@@ -167,6 +167,19 @@ def _vouched(data: bytes | bytearray | memoryview) -> tuple[CaptureRequest, int]
     return request, len(packed)
 
 
+class _MetaAsSent(msgspec.Struct):
+    meta: msgspec.Raw | msgspec.UnsetType = msgspec.UNSET
+
+
+_META_AS_SENT: Final = msgspec.msgpack.Decoder(_MetaAsSent)
+
+
+def _sent_size(data: bytes | bytearray | memoryview) -> int:
+    """The bytes ``meta`` took in a request already judged sound: its limit is on what the robot sent."""
+    meta = _META_AS_SENT.decode(data).meta
+    return 0 if meta is msgspec.UNSET or bytes(meta) == b"\xc0" else len(meta)
+
+
 class _DuplicateKey(Exception):
     pass
 
@@ -190,13 +203,10 @@ def _reference(data: bytes | bytearray | memoryview) -> tuple[CaptureRequest, in
         m = msgpack.unpackb(
             data,
             raw=False,
-            strict_map_key=True,
+            # Any key type and no container limits here: the field checks below
+            # name the field (the 64 KiB cap already bounds every container).
+            strict_map_key=False,
             object_pairs_hook=_pairs_to_dict,
-            max_str_len=MAX_REQUEST_BYTES,
-            max_bin_len=MAX_REQUEST_BYTES,
-            max_ext_len=MAX_REQUEST_BYTES,
-            max_array_len=codec.MAX_ARRAY_LEN,
-            max_map_len=codec.MAX_MAP_LEN,
         )
     except _DuplicateKey as exc:
         raise InvalidRequest(f"capture request has duplicate map key {codec.show(exc.args[0])}") from None
@@ -223,7 +233,7 @@ def _reference(data: bytes | bytearray | memoryview) -> tuple[CaptureRequest, in
         meta={} if meta is None else meta,
         deadline_ms=m.get("deadline_ms"),
     )
-    return request, len(codec.ENCODER.encode(request.meta)) if request.meta else 0
+    return request, _sent_size(data)
 
 
 def _unknown_field(key: object) -> str:

@@ -160,6 +160,15 @@ MALFORMED: dict[str, tuple[Callable[[RigConfig], bytes | None], list[str], str |
         "bad-1",
     ),
     "unknown-camera": (lambda cfg: pack({**GOOD, "cameras": ["nope"]}), ["unknown camera", "'nope'", CAM], "bad-1"),
+    # A readable request id is echoed however the rest is wrong; an unreadable or ambiguous one is nil.
+    "int-field-name": (lambda cfg: pack({**GOOD, 1: 2}), ["field names must be str", "int 1"], "bad-1"),
+    "meta-int-key": (lambda cfg: pack({**GOOD, "meta": {"a": {1: 2}}}), ["'meta.a'", "str keys"], "bad-1"),
+    "request-id-twice": (
+        lambda cfg: b"\x84" + b"".join(pack(x) for x in ("v", 1, "robot", "r", "request_id", "a", "request_id", "b")),
+        ["duplicate map key 'request_id'"],
+        None,
+    ),
+    "request-id-invalid": (lambda cfg: pack({**GOOD, "request_id": "a\nb"}), ["'request_id'", "'a\\nb'"], None),
 }
 
 
@@ -264,6 +273,22 @@ class TestSharedRig:
         for word in words:
             assert word in answer.message, f"{word!r} not in {answer.message!r}"
         assert answer.request_id == request_id
+
+    async def test_a_request_on_another_robots_key_or_a_wildcard_key_is_invalid(self, rig: SimRig) -> None:
+        async with connect(rig) as bus:
+            body = pack({**GOOD, "robot": "arm1"})
+            other = answer_of(await bus.get(protocol.capture_key(rig.cfg.rig, "arm2"), body, timeout=5.0))
+            assert other.code == "INVALID_REQUEST" and other.request_id == "bad-1"
+            assert "'robot' is 'arm1'" in other.message and "luv/sim/capture/arm1" in other.message
+            wild = answer_of(await bus.get(f"luv/{rig.cfg.rig}/capture/*", body, timeout=5.0))
+            assert wild.code == "INVALID_REQUEST" and "robot's own key" in wild.message
+            # Its own key, and the shared v1 key (kept for rigs without access control), both capture.
+            own = await bus.get(protocol.capture_key(rig.cfg.rig, "arm1"), body, timeout=HANG)
+            shared = await bus.get(protocol.capture_key(rig.cfg.rig), body, timeout=HANG)
+        for replies, key in ((own, "luv/sim/capture/arm1"), (shared, "luv/sim/capture")):
+            assert len(replies) == 1 and replies[0].ok is not None, replies
+            assert str(replies[0].ok.key_expr) == key
+            assert protocol.CaptureReply.decode(replies[0].ok.payload.to_bytes()).robot == "arm1"
 
     async def test_daemon_keeps_serving_after_malformed_requests(self, rig: SimRig) -> None:
         async with connect(rig) as bus:
@@ -516,6 +541,7 @@ async def test_liveliness_token_follows_the_daemon() -> None:
 async def test_stop_answers_queued_requests_and_leaves_uv_off() -> None:
     async with SimRig(daemon="task") as rig:
         async with connect(rig) as bus, subscription(bus, protocol.pairs_selector(rig.cfg.rig)) as pairs:
+            statuses = bus.subscribe(protocol.status_key(rig.cfg.rig), capacity=64)
             client = RigClient(rig.cfg.rig, bus=bus)
             robots = [f"bot{i}" for i in range(4)]
             tasks = [asyncio.create_task(client.capture(robot, timeout=30.0)) for robot in robots * 2]
@@ -527,6 +553,9 @@ async def test_stop_answers_queued_requests_and_leaves_uv_off() -> None:
             done = [r for r in results if isinstance(r, CaptureResult)]
             # Robots that were told "your pair is at key" get that pair.
             got = await pairs_for(pairs, {r.pair_id for r in done}, timeout=5.0)
+            # Its last word is a status saying it is stopping (the ring keeps the newest).
+            last = await wait_status(statuses, lambda s: s.state == "stopping", "a final stopping status", after=0.0)
+            assert last.queue.length == 0
         assert waiting >= 4
         assert all(isinstance(r, (CaptureResult, ShuttingDown)) for r in results), results
         stopped = [r for r in results if isinstance(r, ShuttingDown)]

@@ -13,6 +13,7 @@ from luvd.protocol import (
     INFER_KIND,
     ProtocolError,
     capture_key,
+    capture_selector,
     daemon_token_key,
     label_key,
     labels_selector,
@@ -20,6 +21,7 @@ from luvd.protocol import (
     live_selector,
     pair_key,
     pairs_selector,
+    parse_capture_key,
     parse_label_key,
     parse_pair_key,
     parse_worker_token_key,
@@ -65,6 +67,8 @@ def test_long_bad_name_is_truncated_in_reason() -> None:
 
 def test_keys() -> None:
     assert capture_key("lab") == "luv/lab/capture"
+    assert capture_key("lab", "arm-1") == "luv/lab/capture/arm-1"
+    assert capture_selector("lab") == "luv/lab/capture/**"
     assert pair_key("lab", "arm-1", 42) == "luv/lab/pair/arm-1/42"
     assert pairs_selector("lab") == "luv/lab/pair/*/*"
     assert pairs_selector("lab", "arm-1") == "luv/lab/pair/arm-1/*"
@@ -79,6 +83,8 @@ def test_keys() -> None:
 
 KEY_BUILDERS = [
     (capture_key, ("R",)),
+    (capture_key, ("lab", "R")),
+    (capture_selector, ("R",)),
     (pair_key, ("R", "arm", 1)),
     (pair_key, ("lab", "R", 1)),
     (pairs_selector, ("R",)),
@@ -205,3 +211,24 @@ def test_pred_keys() -> None:
             pred_quality_key("lab", bad, 1)
     with pytest.raises(InvalidRequest):
         pred_quality_key("lab", "arm-1", -1)
+
+
+def test_a_capture_key_names_its_rig_and_robot_and_the_shared_key_none() -> None:
+    assert parse_capture_key("luv/lab/capture/arm-1") == ("lab", "arm-1")
+    assert parse_capture_key("luv/lab/capture") == ("lab", None)
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        "luv/lab/capture/*",
+        "luv/lab/capture/**",
+        "luv/lab/capture/a/b",
+        "luv/**",
+        "luv/lab/pair/a/1",
+        "luv/lab/capture/",
+    ],
+)
+def test_a_wildcard_or_deeper_key_is_no_capture_key(key: str) -> None:
+    with pytest.raises(ProtocolError, match="is not a capture key"):
+        parse_capture_key(key)

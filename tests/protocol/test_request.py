@@ -81,6 +81,31 @@ def test_request_accepts_bytearray_and_memoryview() -> None:
     assert decode_capture_request(bytearray(data), **LIMITS) == decode_capture_request(memoryview(data), **LIMITS)
 
 
+def test_meta_nests_eight_containers_deep_counting_meta_and_empty_ones_but_no_scalar() -> None:
+    def nested(levels: int, innermost: object) -> object:
+        value = innermost
+        for _ in range(levels - 1):
+            value = {"a": value}
+        return value
+
+    # meta is level 1, and each map or array inside it one level more; a scalar is no level.
+    for meta in (nested(8, {"k": 1}), nested(8, {"k": None}), nested(8, {}), nested(7, {"k": []}), nested(8, [1])):
+        assert decode_capture_request(pack(valid_map(meta=meta)), **LIMITS).meta == meta
+    for meta in (nested(8, {"k": {}}), nested(8, {"k": [1]}), nested(9, {})):
+        with pytest.raises(InvalidRequest, match="deeper than 8 levels"):
+            decode_capture_request(pack(valid_map(meta=meta)), **LIMITS)
+
+
+def test_the_meta_limit_counts_the_bytes_as_sent() -> None:
+    # As float32 the meta is 4,009 bytes; re-encoded as float64 it would be 7,209.
+    meta = {"pose": [1.5] * 800}
+    data = msgpack.packb(valid_map(meta=meta), use_single_float=True)
+    sent = len(msgpack.packb(meta, use_single_float=True))
+    assert decode_capture_request(data, max_meta_bytes=sent, max_deadline_ms=120_000).meta == meta
+    with pytest.raises(InvalidRequest, match=f"'meta' is {sent} bytes"):
+        decode_capture_request(data, max_meta_bytes=sent - 1, max_deadline_ms=120_000)
+
+
 def test_request_limits_are_inclusive() -> None:
     meta = {"k": "x" * 100}
     size = len(pack(meta))
@@ -110,7 +135,11 @@ STRICT_CASES: list[tuple[str, bytes, tuple[str, ...]]] = [
     ("unknown-field-typo", pack(valid_map(deadline=5000)), ("'deadline'", "deadline_ms")),
     ("unknown-field", pack(valid_map(priority=1)), ("'priority'",)),
     ("bin-field-name", pack({**valid_map(), b"robot": "x"}), ("field names must be str",)),
-    ("int-map-key", b"\x81\x01\x01", ("msgpack",)),
+    ("int-map-key", pack({**valid_map(), 1: 1}), ("field names must be str", "int 1")),
+    ("int-map-key-alone", b"\x81\x01\x01", ("no field 'v'",)),
+    ("meta-int-key", pack(valid_map(meta={"a": {1: 2}})), ("meta.a", "str keys", "int 1")),
+    ("meta-array-too-long", pack(valid_map(meta={"a": [0] * 4097})), ("meta.a", "4097 entries", "4096")),
+    ("meta-map-too-long", pack(valid_map(meta={"a": {str(i): 0 for i in range(1025)}})), ("meta.a", "1025", "1024")),
     ("missing-robot", pack(without("robot")), ("'robot'",)),
     ("missing-request-id", pack(without("request_id")), ("'request_id'",)),
     ("robot-int", pack(valid_map(robot=5)), ("robot", "int")),
