@@ -31,6 +31,7 @@ import datetime as dt
 import ipaddress
 import json
 import os
+import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,12 +44,17 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from luvd import protocol
 from luvd.commands import Subcommands
+from luvd.config import TlsConfig
 from luvd.errors import LuvdError
 
 ROLES = ("daemon", "robot", "labeller", "store", "infer", "viewer")
 #: Where the router listens when no --listen is given.
 DEFAULT_PORT = 7447
 DEFAULT_DAYS = 825  # the longest validity browsers and most TLS stacks still accept
+#: A new CA's life: longer than any leaf, since the CA expiring takes every party down at once.
+DEFAULT_CA_DAYS = 3650
+#: ``luvd status`` and the daemon warn this long before the CA or their own certificate expires.
+EXPIRY_WARNING_DAYS = 30
 
 
 class CertsError(LuvdError):
@@ -303,7 +309,7 @@ def make_leaf(
         .public_key(key.public_key())
         .serial_number(x509.random_serial_number())
         .not_valid_before(now - dt.timedelta(minutes=5))
-        .not_valid_after(now + dt.timedelta(days=days))
+        .not_valid_after(min(now + dt.timedelta(days=days), ca.not_valid_after_utc))
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
         .add_extension(
             x509.KeyUsage(
@@ -372,6 +378,33 @@ class Issued:
     router_config: Path
     files: dict[str, tuple[Path, Path]]  # common name -> (certificate, key)
     new_ca: bool
+    ca_expires: dt.datetime
+    #: The leaves end with the CA, sooner than --days asked.
+    capped: bool
+
+
+def _check(
+    rig: str, router_hosts: Sequence[str], parties: Sequence[Party], listen: Sequence[str], days: int, ca_days: int
+) -> None:
+    """Every argument judged before a file is written: a refused run leaves ``out`` as it was."""
+    try:
+        protocol.validate_name("rig", rig)
+    except LuvdError as exc:
+        raise CertsError(f"--rig: {exc}") from None
+    if not router_hosts:
+        raise CertsError("give the router's address with --router-host (an IP or DNS name clients dial)")
+    if days < 1 or ca_days < 1:
+        raise CertsError(f"--days and --ca-days must be at least 1, got {days} and {ca_days}")
+    if ca_days <= days:
+        raise CertsError(
+            f"--ca-days ({ca_days}) must be more than --days ({days}): a CA must outlive the certificates it signs"
+        )
+    cns = [party.cn for party in parties]
+    if twice := sorted({cn for cn in cns if cns.count(cn) > 1}):
+        raise CertsError(f"{', '.join(twice)} named more than once: name each party once")
+    for endpoint in listen:
+        if not endpoint.startswith("tls/"):
+            raise CertsError(f"--listen {endpoint!r}: the router listens on TLS only, e.g. tls/0.0.0.0:{DEFAULT_PORT}")
 
 
 def issue(
@@ -382,25 +415,27 @@ def issue(
     parties: Sequence[Party],
     listen: Sequence[str] | None = None,
     days: int = DEFAULT_DAYS,
+    ca_days: int = DEFAULT_CA_DAYS,
     install_dir: Path | None = None,
 ) -> Issued:
     """Write the CA (kept if ``out`` has one), every party's certificate and key, and ``router.json5``.
 
     ``install_dir`` is where the files will lie on the router's host, for
-    the paths in ``router.json5`` (default: ``out`` itself).
+    the paths in ``router.json5`` (default: ``out`` itself). A leaf never
+    outlives its CA: with a kept CA near its end, leaves end with it, and
+    :attr:`Issued.capped` says so.
     """
-    if not router_hosts:
-        raise CertsError("give the router's address with --router-host (an IP or DNS name clients dial)")
-    if days < 1:
-        raise CertsError(f"--days must be at least 1, got {days}")
+    _check(rig, router_hosts, parties, listen or (), days, ca_days)
+    loaded = _load_ca(out) if out.exists() else None
     out.mkdir(parents=True, exist_ok=True)
-    loaded = _load_ca(out)
-    ca_key, ca = loaded if loaded is not None else make_ca(f"luvd CA ({rig})", days)
+    ca_key, ca = loaded if loaded is not None else make_ca(f"luvd CA ({rig})", ca_days)
     if loaded is None:
         _write(out / "ca.key", _key_pem(ca_key), private=True)
         _write(out / "ca.pem", ca.public_bytes(serialization.Encoding.PEM), private=False)
     files: dict[str, tuple[Path, Path]] = {}
     router = Party("router", rig)
+    ends = ca.not_valid_after_utc
+    capped = dt.datetime.now(dt.UTC) + dt.timedelta(days=days) > ends
     for party in (router, *parties):
         key, cert = make_leaf(ca_key, ca, party.cn, hosts=router_hosts if party is router else (), days=days)
         cert_path, key_path = out / f"{party.cn}.pem", out / f"{party.cn}.key"
@@ -429,11 +464,41 @@ def issue(
         "// Change the parties by running luvd certs again, not by hand: the rules follow the certificates.\n"
     )
     _write(config_path, (header + json.dumps(config, indent=2) + "\n").encode(), private=False)
-    return Issued(out / "ca.pem", config_path, files, loaded is None)
+    return Issued(out / "ca.pem", config_path, files, loaded is None, ends, capped)
 
 
 def _bracket(host: str) -> str:
     return f"[{host}]" if ":" in host else host
+
+
+def expiry_warnings(
+    tls: TlsConfig | None, *, now: dt.datetime | None = None, within_days: int = EXPIRY_WARNING_DAYS
+) -> list[str]:
+    """What of a party's TLS identity ends within ``within_days``: the CA it trusts, or its own certificate.
+
+    An expired CA or leaf takes the party off the bus at its next connect,
+    and the CA takes every party at once, so this is said well before.
+    A file that cannot be read is a warning too: the session will fail on it.
+    """
+    if tls is None:
+        return []
+    now = now or dt.datetime.now(dt.UTC)
+    out: list[str] = []
+    for what, path in (("the CA", tls.root_ca), ("this party's certificate", tls.certificate)):
+        if path is None:
+            continue
+        try:
+            cert = x509.load_pem_x509_certificate(Path(path).read_bytes())
+        except (OSError, ValueError) as exc:
+            out.append(f"{what} {path} cannot be read: {exc}")
+            continue
+        ends = cert.not_valid_after_utc
+        left = (ends - now).total_seconds() / 86400
+        if left <= within_days:
+            when = f"expired on {ends:%Y-%m-%d}" if left < 0 else f"expires on {ends:%Y-%m-%d}, in {left:.0f} days"
+            fix = "make a new CA and replace every party's files" if what == "the CA" else "rerun luvd certs for it"
+            out.append(f"{what} {path} {when}: {fix}")
+    return out
 
 
 # --------------------------------------------------------------------------
@@ -466,7 +531,15 @@ def add_command(sub: Subcommands) -> None:
             metavar="NAME",
             help=f"a {role} to make a certificate for (repeatable)",
         )
-    p.add_argument("--days", type=int, default=DEFAULT_DAYS, help=f"validity in days (default {DEFAULT_DAYS})")
+    p.add_argument(
+        "--days", type=int, default=DEFAULT_DAYS, help=f"each party's validity in days (default {DEFAULT_DAYS})"
+    )
+    p.add_argument(
+        "--ca-days",
+        type=int,
+        default=DEFAULT_CA_DAYS,
+        help=f"a new CA's validity in days, more than --days (default {DEFAULT_CA_DAYS}; a kept CA keeps its own)",
+    )
     p.add_argument(
         "--install-dir",
         type=Path,
@@ -487,11 +560,19 @@ async def run(args: argparse.Namespace) -> int:
         parties=parties,
         listen=args.listen,
         days=args.days,
+        ca_days=args.ca_days,
         install_dir=args.install_dir,
     )
     print(
-        f"{'made' if done.new_ca else 'kept'} the CA: {done.ca} (its key, ca.key, signs new parties: keep it offline)"
+        f"{'made' if done.new_ca else 'kept'} the CA: {done.ca} (its key, ca.key, signs new parties: keep it offline);"
+        f" it expires {done.ca_expires:%Y-%m-%d}"
     )
+    if done.capped:
+        print(
+            f"warning: the CA expires {done.ca_expires:%Y-%m-%d}, sooner than --days {args.days}: every certificate"
+            " ends with it. Make a new CA (a new --out) and replace every party's files before then.",
+            file=sys.stderr,
+        )
     for cn, (cert, key) in done.files.items():
         print(f"  {cn}: {cert} {key}")
     print(f"router config: {done.router_config}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import sys
 from pathlib import Path
 
 from luvd.commands import Subcommands
@@ -54,6 +55,7 @@ async def _uv_off(args: argparse.Namespace) -> int:
 async def _status(args: argparse.Namespace) -> int:
     from luvd import protocol
     from luvd.bus import Bus, client_config
+    from luvd.bus.certs import expiry_warnings
 
     cfg = load_rig(args.config)
     async with Bus(client_config(cfg.zenoh)) as bus:
@@ -66,4 +68,7 @@ async def _status(args: argparse.Namespace) -> int:
             ) from None
         status = protocol.Status.decode(sample.payload.to_bytes())
     print(json.dumps(status.to_map(), indent=2, default=str))
+    # The daemon's own warnings, then this host's: its CA and certificate may end before the daemon's.
+    for warning in [*status.warnings, *(f"here: {w}" for w in expiry_warnings(cfg.zenoh.tls))]:
+        print(f"warning: {warning}", file=sys.stderr)
     return 0

@@ -24,6 +24,7 @@ from typing import Any
 
 from luvd import __version__, protocol
 from luvd.bus import Bus
+from luvd.bus.certs import expiry_warnings
 from luvd.capture.attempts import Attempts
 from luvd.capture.calibration import Calibration
 from luvd.capture.drivers import make_camera, make_lights
@@ -48,6 +49,8 @@ log = logging.getLogger(__name__)
 
 #: How long a stopping daemon waits to publish pairs it has already answered.
 PAIRS_DRAIN_S = 5.0
+#: How often the daemon looks at its certificates' expiry again.
+EXPIRY_CHECK_S = 3600.0
 
 
 class ServiceTaskDied(LuvdError):
@@ -77,6 +80,8 @@ class Daemon:
         self._feeds: dict[str, CameraFeed] = {}
         self._sequencer: Sequencer | None = None
         self._tasks: list[asyncio.Task[Any]] = []
+        self._warnings: list[str] = []
+        self._warnings_checked: float | None = None
 
     # ----------------------------------------------------------- lifecycle
     async def run(self, stop: asyncio.Event) -> None:
@@ -301,8 +306,19 @@ class Daemon:
         key = protocol.status_key(self.rig)
         while True:
             self.intake.flush_logs()
+            self._check_expiry()
             await self._bus.put_control(key, self.status().encode())
             await asyncio.sleep(self.cfg.publish.status_period_s)  # the publication period
+
+    def _check_expiry(self) -> None:
+        """Warn, in the log and in every status, while the CA or the daemon's own certificate nears its end."""
+        now = time.monotonic()
+        if self._warnings_checked is not None and now - self._warnings_checked < EXPIRY_CHECK_S:
+            return
+        self._warnings_checked = now
+        self._warnings = expiry_warnings(self.cfg.zenoh.tls)
+        for warning in self._warnings:
+            log.warning("%s", warning)
 
     async def _publish_final_status(self) -> None:
         """One last status, ``stopping``, once nothing else runs: watchers learn the rig went away on purpose."""
@@ -332,6 +348,7 @@ class Daemon:
             errors=self.intake.errors,
             attempts=self._attempts,
             outlets=self._outlets,
+            warnings=self._warnings,
         )
 
     @property

@@ -35,6 +35,7 @@ def daemon_status(
     errors: Counter[str],
     attempts: Attempts | None,
     outlets: Outlets | None,
+    warnings: Sequence[str] = (),
 ) -> protocol.Status:
     """The daemon's :class:`~luvd.protocol.Status` from its parts; parts not yet made report as empty."""
     last = attempts.last_cycle if attempts is not None else None
@@ -63,6 +64,7 @@ def daemon_status(
         retention=outlets.outlet.status() if outlets is not None else None,
         pairs_per_robot=dict(outlets.pairs_per_robot.most_common(STATUS_ROBOTS)) if outlets is not None else {},
         verification_failures=dict(attempts.verification_failures) if attempts is not None else {},
+        warnings=list(warnings),
     )
 
 

@@ -139,6 +139,9 @@ Shape2: TypeAlias = tuple[
 ]
 Point: TypeAlias = tuple[float, float]
 ADDED: Final = msgspec.Meta(extra={"added": True})
+#: An added field also left off the wire while at its default, so that a
+#: message that does not use it keeps the very bytes it had before the field.
+SPARSE: Final = msgspec.Meta(extra={"added": True, "sparse": True})
 
 _AT: Final = re.compile(r"(?P<text>.*?)(?: - at `(?P<key>key` in `)?\$(?P<path>[^`]*)`)?", re.S)
 _STEP: Final = re.compile(r"\[\.\.\.\]|\[\d+\]|\.[^.\[]+")
@@ -228,7 +231,9 @@ class Wire(msgspec.Struct, kw_only=True):
         """``context`` reaches what builds each image (``pixels``, for pairs)."""
         fields = {f: getattr(self, f) for f in self.__struct_fields__}
         fields = {
-            f: _built(v, f"{path}.{f}", context) for f, v in fields.items() if v is not None or f not in self.__nils__
+            f: _built(v, f"{path}.{f}", context)
+            for f, v in fields.items()
+            if (v is not None and v is not msgspec.UNSET) or f not in self.__nils__
         }
         return self.__real__(**fields)
 
@@ -251,7 +256,7 @@ def _form(tp: Any, wire: bool) -> Any:
     """
     origin, args = get_origin(tp), get_args(tp)
     if origin is Annotated:
-        extra = {k: v for m in args[1:] if isinstance(m, msgspec.Meta) for k, v in (m.extra or {}).items()}
+        extra = _extra(tp)
         return (extra["wire"] if wire else Any) if "wire" in extra else Annotated[(_form(args[0], wire), *args[1:])]
     if origin in (typing.Union, types.UnionType):
         return functools.reduce(operator.or_, (_form(a, wire) for a in args))
@@ -271,19 +276,44 @@ def _twins(cls: type[Part]) -> tuple[type[msgspec.Struct], type[Wire]]:
     wire: Any = cls.__dict__.get("_Wire")
     if wire is None:
         added = {f.name for f, _ in fields if _optional(hints[f.name])}
+        sparse = {f.name for f, _ in fields if _extra(hints[f.name]).get("sparse")}
         forms = [(f.name, _form(hints[f.name], wire=True)) for f, _ in fields]
-        twin = [(n, tp | None, None) if n in added else (n, tp) for n, tp in forms]
+        twin = [
+            (n, tp | None | msgspec.UnsetType, msgspec.UNSET)
+            if n in sparse
+            else (n, tp | None, None)
+            if n in added
+            else (n, tp)
+            for n, tp in forms
+        ]
         nils = frozenset(f.name for f, _ in fields if f.name in added and not f.required)
         wire = msgspec.defstruct(f"{cls.__name__}Wire", twin, bases=(Wire,), kw_only=True, namespace={"__nils__": nils})
     wire.__real__ = cls
     return built, wire
 
 
+def _extra(tp: Any) -> dict[str, Any]:
+    """The ``Meta`` extras of a field's type."""
+    if get_origin(tp) is not Annotated:
+        return {}
+    return {k: v for m in get_args(tp)[1:] if isinstance(m, msgspec.Meta) for k, v in (m.extra or {}).items()}
+
+
+@functools.cache
+def _sparse(cls: type[Part]) -> dict[str, Any]:
+    """The :data:`SPARSE` fields of a part class, with their defaults."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    return {
+        f.name: f.default_factory() if f.default is msgspec.NODEFAULT else f.default
+        for f in msgspec.structs.fields(cls)
+        if _extra(hints[f.name]).get("sparse")
+    }
+
+
 def _optional(tp: Any) -> bool:
     """Whether a publisher may leave a field of type ``tp`` out, or send it as nil."""
     if get_origin(tp) is Annotated:
-        metas = [m for m in get_args(tp)[1:] if isinstance(m, msgspec.Meta)]
-        return any((m.extra or {}).get("added") for m in metas) or _optional(get_args(tp)[0])
+        return bool(_extra(tp).get("added")) or _optional(get_args(tp)[0])
     return type(None) in get_args(tp)
 
 
@@ -318,7 +348,12 @@ class Part(msgspec.Struct, frozen=True, kw_only=True):
 
     def to_map(self, enc: str = "raw") -> dict[str, Any]:
         """The wire map as plain Python data; ``enc`` says how images travel (see :func:`~luvd.protocol.encode_image`)."""
-        return {f: _plain(getattr(self, f), enc) for f in self.__struct_fields__ if not f.startswith("_")}
+        sparse, out = _sparse(type(self)), {}
+        for f in self.__struct_fields__:
+            value = getattr(self, f)
+            if not f.startswith("_") and not (f in sparse and value == sparse[f]):
+                out[f] = _plain(value, enc)
+        return out
 
 
 def _plain(value: Any, enc: str) -> Any:

@@ -52,7 +52,11 @@ class RetentionStatus(codec.Part, frozen=True, kw_only=True):
 
 
 class Status(codec.Message, frozen=True, kw_only=True):
-    """The daemon's periodic report, at :func:`~luvd.protocol.status_key`; ``retention`` is ``None`` from older daemons."""
+    """The daemon's periodic report, at :func:`~luvd.protocol.status_key`; ``retention`` is ``None`` from older daemons.
+
+    ``warnings`` are what an operator should act on before it breaks the
+    rig, such as a certificate about to expire.
+    """
 
     rig: codec.RigName
     version: str
@@ -70,6 +74,7 @@ class Status(codec.Message, frozen=True, kw_only=True):
     retention: RetentionStatus | None = None
     pairs_per_robot: Annotated[dict[codec.RobotName, int], codec.ADDED] = {}
     verification_failures: Annotated[dict[str, int], codec.ADDED] = {}
+    warnings: Annotated[list[str], codec.SPARSE] = []
 
 
 _STATUS: Final = codec.Codec(Status, "status", "status")

@@ -8,6 +8,7 @@ loopback, which is enough to show what the router lets through.
 from __future__ import annotations
 
 import asyncio
+import datetime as dt
 import json
 import signal
 import stat
@@ -26,9 +27,9 @@ from luvd_clients.robot import RigClient
 
 from luvd import protocol
 from luvd.bus import Bus
-from luvd.bus.certs import CertsError, Issued, Party, access_control, issue
+from luvd.bus.certs import CertsError, Issued, Party, access_control, expiry_warnings, issue
 from luvd.bus.router import load_router_config
-from luvd.config import ZenohConfig
+from luvd.config import TlsConfig, ZenohConfig
 from luvd.errors import RigUnreachable
 from luvd.sim.harness import SimRig, free_port, wait_for_port, write_rig
 from tests.support import HANG_S
@@ -105,6 +106,58 @@ def test_half_a_ca_is_refused_rather_than_replaced(tmp_path: Path) -> None:
 def test_the_router_address_is_required(tmp_path: Path) -> None:
     with pytest.raises(CertsError, match="--router-host"):
         issue(tmp_path, rig="sim", router_hosts=[], parties=PARTIES)
+
+
+def not_after(path: Path) -> Any:
+    return x509.load_pem_x509_certificate(path.read_bytes()).not_valid_after_utc
+
+
+@pytest.mark.parametrize(
+    ("changes", "fragment"),
+    [
+        ({"rig": "a/b"}, "--rig"),
+        ({"parties": [Party("robot", "arm1"), Party("robot", "arm1")]}, "robot-arm1 named more than once"),
+        ({"days": 0}, "at least 1"),
+        ({"days": 4000}, "must outlive"),
+        ({"listen": ["tcp/0.0.0.0:7447"]}, "TLS only"),
+    ],
+)
+def test_every_argument_is_checked_before_a_file_is_written(
+    tmp_path: Path, changes: dict[str, Any], fragment: str
+) -> None:
+    args: dict[str, Any] = {"rig": "sim", "router_hosts": ["127.0.0.1"], "parties": PARTIES[:2]} | changes
+    with pytest.raises(CertsError, match=fragment):
+        issue(tmp_path / "pki", **args)
+    assert not (tmp_path / "pki").exists()
+
+
+def test_the_ca_outlives_every_leaf_and_a_kept_ca_caps_the_leaves_it_signs(tmp_path: Path) -> None:
+    done = issue(tmp_path, rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES[:2], days=2000)
+    ca_end = not_after(done.ca)
+    assert all(not_after(cert) < ca_end for cert, _ in done.files.values()) and not done.capped
+    assert (ca_end - not_after(done.files["robot-arm1"][0])).days >= 3650 - 2000 - 1
+    # A CA near its end: leaves made with it end with it, and the run says so.
+    short = issue(tmp_path / "short", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES[:1], days=5, ca_days=20)
+    again = issue(tmp_path / "short", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES[:2], days=825)
+    assert again.capped and not again.new_ca
+    assert {not_after(cert) for cert, _ in again.files.values()} == {not_after(short.ca)}
+
+
+def test_expiry_warnings_name_the_ca_or_the_certificate_that_ends_within_30_days(tmp_path: Path) -> None:
+    long = issue(tmp_path / "long", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES[:1])
+    cert, key = long.files["daemon-sim"]
+    assert expiry_warnings(TlsConfig(root_ca=str(long.ca), certificate=str(cert), private_key=str(key))) == []
+    assert expiry_warnings(None) == []
+    short = issue(tmp_path / "short", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES[:1], days=10, ca_days=20)
+    cert, key = short.files["daemon-sim"]
+    tls = TlsConfig(root_ca=str(short.ca), certificate=str(cert), private_key=str(key))
+    ca, own = expiry_warnings(tls)
+    assert ca.startswith(f"the CA {short.ca} expires on") and "in 20 days" in ca and "new CA" in ca
+    assert own.startswith(f"this party's certificate {cert} expires on") and "in 10 days" in own
+    later = expiry_warnings(tls, now=not_after(short.ca) + dt.timedelta(days=1))
+    assert all("expired on" in w for w in later) and len(later) == 2
+    (missing,) = expiry_warnings(TlsConfig(root_ca=str(tmp_path / "nope.pem")))
+    assert "cannot be read" in missing
 
 
 # -- a rig behind the router, on loopback -------------------------------------------

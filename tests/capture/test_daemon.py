@@ -20,6 +20,7 @@ import asyncio
 import contextlib
 import time
 from collections.abc import AsyncIterator, Callable
+from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -31,7 +32,9 @@ from luvd_clients.robot import CaptureResult, RigClient
 
 from luvd import protocol
 from luvd.bus import Bus, client_config
-from luvd.config import RigConfig
+from luvd.bus.certs import Party, issue
+from luvd.capture.daemon import Daemon
+from luvd.config import RigConfig, ZenohConfig, load_rig
 from luvd.errors import DeadlineExceeded, QueueFull, ShuttingDown
 from luvd.sim.audit import LIT, LightingAudit
 from luvd.sim.harness import SimRig
@@ -566,3 +569,16 @@ async def test_stop_answers_queued_requests_and_leaves_uv_off() -> None:
         await wait_uv_dark(rig)
         uv_history = lamp_readers(rig.cfg, rig, "uv")[0].state().transitions
         assert uv_history[-1].on is False
+
+
+async def test_the_status_carries_the_warnings_of_certificates_near_their_end(tmp_path: Path) -> None:
+    short = issue(
+        tmp_path, rig="sim", router_hosts=["127.0.0.1"], parties=[Party("daemon", "sim")], days=10, ca_days=20
+    )
+    cert, key = short.files["daemon-sim"]
+    zenoh = ZenohConfig(tls={"root_ca": str(short.ca), "certificate": str(cert), "private_key": str(key)})
+    daemon = Daemon(load_rig().model_copy(update={"zenoh": zenoh}))
+    daemon._check_expiry()
+    status = daemon.status()
+    assert len(status.warnings) == 2 and all("expires on" in w for w in status.warnings)
+    assert protocol.Status.decode(status.encode()).warnings == status.warnings

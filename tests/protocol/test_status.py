@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import msgpack
 import pytest
 
 from luvd.protocol import (
@@ -43,3 +44,14 @@ def test_status_from_a_daemon_without_per_robot_counts_decodes_them_empty() -> N
     del wire["pairs_per_robot"], wire["verification_failures"]
     decoded = Status.decode(pack(wire))
     assert decoded.pairs_per_robot == {} and decoded.verification_failures == {}
+
+
+def test_warnings_travel_only_when_there_are_some_so_a_status_without_keeps_its_bytes() -> None:
+    quiet = make_status()
+    assert "warnings" not in quiet.to_map() and "warnings" not in msgpack.unpackb(quiet.encode())
+    warned = make_status(warnings=["the CA ca.pem expires on 2027-01-01, in 12 days: make a new CA"])
+    assert warned.to_map()["warnings"] == warned.warnings
+    assert Status.decode(warned.encode()) == warned
+    assert Status.decode(pack(quiet.to_map() | {"warnings": None})).warnings == []
+    with pytest.raises(ProtocolError, match="warnings"):
+        Status.decode(pack(quiet.to_map() | {"warnings": "expiring"}))
