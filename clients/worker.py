@@ -32,7 +32,7 @@ from luvd import __version__, protocol
 from luvd.bus import Bus, client_config, reaching
 from luvd.config import RigConfig, ZenohConfig
 from luvd.errors import LuvdError
-from luvd.runtime.tasks import cancel_all, until_stopped
+from luvd.runtime.tasks import cancel_all, unless_stopped, until_stopped
 
 
 class Settings(Protocol):
@@ -75,7 +75,9 @@ class Worker(ABC, Generic[S]):
         """Serve until ``stop`` is set, then :meth:`finish` and publish the last status."""
         self._t0 = time.monotonic()
         async with contextlib.AsyncExitStack() as stack:
-            bus = await stack.enter_async_context(reaching(self.zenoh_cfg))
+            bus = await unless_stopped(stop, stack.enter_async_context(reaching(self.zenoh_cfg)))
+            if bus is None:
+                return  # stopped while the daemon or router was still unreachable
             reporter = asyncio.create_task(self._report(bus), name="status")
             stack.push_async_callback(cancel_all, [reporter])
             tasks = await self.start(bus, stack, stop)

@@ -44,7 +44,6 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from luvd import protocol
 from luvd.commands import Subcommands
-from luvd.config import TlsConfig
 from luvd.errors import LuvdError
 
 ROLES = ("daemon", "robot", "labeller", "store", "infer", "viewer")
@@ -53,8 +52,6 @@ DEFAULT_PORT = 7447
 DEFAULT_DAYS = 825  # the longest validity browsers and most TLS stacks still accept
 #: A new CA's life: longer than any leaf, since the CA expiring takes every party down at once.
 DEFAULT_CA_DAYS = 3650
-#: ``luvd status`` and the daemon warn this long before the CA or their own certificate expires.
-EXPIRY_WARNING_DAYS = 30
 
 
 class CertsError(LuvdError):
@@ -469,36 +466,6 @@ def issue(
 
 def _bracket(host: str) -> str:
     return f"[{host}]" if ":" in host else host
-
-
-def expiry_warnings(
-    tls: TlsConfig | None, *, now: dt.datetime | None = None, within_days: int = EXPIRY_WARNING_DAYS
-) -> list[str]:
-    """What of a party's TLS identity ends within ``within_days``: the CA it trusts, or its own certificate.
-
-    An expired CA or leaf takes the party off the bus at its next connect,
-    and the CA takes every party at once, so this is said well before.
-    A file that cannot be read is a warning too: the session will fail on it.
-    """
-    if tls is None:
-        return []
-    now = now or dt.datetime.now(dt.UTC)
-    out: list[str] = []
-    for what, path in (("the CA", tls.root_ca), ("this party's certificate", tls.certificate)):
-        if path is None:
-            continue
-        try:
-            cert = x509.load_pem_x509_certificate(Path(path).read_bytes())
-        except (OSError, ValueError) as exc:
-            out.append(f"{what} {path} cannot be read: {exc}")
-            continue
-        ends = cert.not_valid_after_utc
-        left = (ends - now).total_seconds() / 86400
-        if left <= within_days:
-            when = f"expired on {ends:%Y-%m-%d}" if left < 0 else f"expires on {ends:%Y-%m-%d}, in {left:.0f} days"
-            fix = "make a new CA and replace every party's files" if what == "the CA" else "rerun luvd certs for it"
-            out.append(f"{what} {path} {when}: {fix}")
-    return out
 
 
 # --------------------------------------------------------------------------

@@ -25,6 +25,7 @@ from typing import Any, Generic, Literal, TypeVar
 import zenoh
 import zenoh.ext
 
+from luvd.bus.identity import expiry_warnings
 from luvd.config import ZenohConfig
 from luvd.errors import RigUnreachable
 from luvd.runtime.resource import AsyncResource
@@ -87,9 +88,11 @@ def client_config(daemon: ZenohConfig) -> ZenohConfig:
     peers, so two labellers would never see each other's tokens or labels.
     The daemon's session (or a router) routes between its clients.
     """
-    if daemon.connect and not daemon.listen:
-        return daemon.model_copy(update={"shared_memory_mib": CLIENT_SHARED_MEMORY_MIB})
+    # "Forever" is for the daemon's own session, never a client's: a client
+    # must fail with a reason it can act on, whoever's rig file it was handed.
     timeout = daemon.connect_timeout_ms if daemon.connect_timeout_ms >= 0 else CLIENT_CONNECT_TIMEOUT_MS
+    if daemon.connect and not daemon.listen:
+        return daemon.model_copy(update={"shared_memory_mib": CLIENT_SHARED_MEMORY_MIB, "connect_timeout_ms": timeout})
     return daemon.model_copy(
         update={
             "mode": "client",
@@ -267,16 +270,38 @@ class Bus(AsyncResource):
         return self._session
 
     async def open(self) -> None:
+        """Open the session; a client told to wait forever tries in bounded steps, so it can be stopped while it waits.
+
+        Zenoh's own wait runs in a thread that nothing can cancel, and a
+        process does not exit while one runs: a SIGTERM would go unheeded for
+        as long as the router stays unreachable.
+        """
         self._loop = asyncio.get_running_loop()
-        try:
-            self._session = await asyncio.to_thread(zenoh.open, zenoh_config(self.cfg))
-        except zenoh.ZError as exc:
-            if self.cfg.mode == "client":
-                where = ", ".join(self.cfg.connect) or "(no connect endpoints)"
-                raise RigUnreachable(
-                    f"nothing answers at {where}: is the luvd daemon (or the Zenoh router) running and reachable? ({exc})"
-                ) from None
-            raise
+        forever = self.cfg.mode == "client" and self.cfg.connect_timeout_ms < 0
+        cfg = self.cfg.model_copy(update={"connect_timeout_ms": CLIENT_CONNECT_TIMEOUT_MS}) if forever else self.cfg
+        waiting = False
+        while True:
+            try:
+                self._session = await asyncio.to_thread(zenoh.open, zenoh_config(cfg))
+                return
+            except zenoh.ZError as exc:
+                if self.cfg.mode != "client":
+                    raise
+                unreachable = self._unreachable(exc)
+            if not forever:
+                raise unreachable
+            if not waiting:
+                log.warning("%s; waiting for it (connect_timeout_ms = -1)", unreachable)
+                waiting = True
+
+    def _unreachable(self, exc: zenoh.ZError) -> RigUnreachable:
+        """Why a client could not connect, with what may be wrong with its TLS identity."""
+        where = ", ".join(self.cfg.connect) or "(no connect endpoints)"
+        hints = "is the luvd daemon (or the Zenoh router) running and reachable?"
+        if any(endpoint.startswith("tls/") for endpoint in self.cfg.connect):
+            hints += " For TLS: is root_ca the rig's CA, and this party's certificate signed by it and still valid?"
+            hints += "".join(f" Note: {w}." for w in expiry_warnings(self.cfg.tls))
+        return RigUnreachable(f"nothing answers at {where}: {hints} ({exc})")
 
     async def close(self) -> None:
         for inbox in self._inboxes:

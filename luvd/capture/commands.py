@@ -55,7 +55,7 @@ async def _uv_off(args: argparse.Namespace) -> int:
 async def _status(args: argparse.Namespace) -> int:
     from luvd import protocol
     from luvd.bus import Bus, client_config
-    from luvd.bus.certs import expiry_warnings
+    from luvd.bus.identity import expiry_warnings
 
     cfg = load_rig(args.config)
     async with Bus(client_config(cfg.zenoh)) as bus:

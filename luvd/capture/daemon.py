@@ -24,7 +24,7 @@ from typing import Any
 
 from luvd import __version__, protocol
 from luvd.bus import Bus
-from luvd.bus.certs import expiry_warnings
+from luvd.bus.identity import expiry_warnings
 from luvd.capture.attempts import Attempts
 from luvd.capture.calibration import Calibration
 from luvd.capture.drivers import make_camera, make_lights
@@ -44,6 +44,7 @@ from luvd.errors import (
 )
 from luvd.lights.base import Light
 from luvd.runtime.notify import Notifier
+from luvd.runtime.tasks import unless_stopped
 
 log = logging.getLogger(__name__)
 
@@ -110,7 +111,11 @@ class Daemon:
                     await feed.set_white_balance(wb)
 
             self._sequencer = Sequencer(controller, self._feeds, self.cfg.cameras, self.cfg.capture)
-            self._bus = await stack.enter_async_context(Bus(self.cfg.zenoh))
+            bus = await unless_stopped(stop, stack.enter_async_context(Bus(self.cfg.zenoh)))
+            if bus is None:
+                log.info("stopped before the bus was reached; UV off")
+                return
+            self._bus = bus
             stack.push_async_callback(self._publish_final_status)
             stack.callback(self.scheduler.close)
             bulk = stack.enter_context(bulk_executor())

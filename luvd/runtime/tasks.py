@@ -12,8 +12,11 @@ import asyncio
 import contextlib
 import signal
 from collections.abc import Awaitable, Callable, Sequence
+from typing import TypeVar
 
 from luvd.errors import LuvdError
+
+T = TypeVar("T")
 
 
 async def until_stopped(
@@ -38,6 +41,25 @@ async def cancel_all(tasks: Sequence[asyncio.Task[None]]) -> None:
     for task in tasks:
         task.cancel()
     await asyncio.gather(*tasks, return_exceptions=True)
+
+
+async def unless_stopped(stop: asyncio.Event, step: Awaitable[T]) -> T | None:
+    """``step``'s result, or ``None`` (``step`` cancelled) if ``stop`` is set first.
+
+    For what may wait a long time before the service runs, such as a
+    router that is not up yet: a SIGTERM must end the process then too.
+    """
+    task = asyncio.ensure_future(step)
+    stopper = asyncio.ensure_future(stop.wait())
+    try:
+        await asyncio.wait({task, stopper}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        stopper.cancel()
+    if task.done():
+        return task.result()
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)
+    return None
 
 
 async def run_until_signalled(run: Callable[[asyncio.Event], Awaitable[None]]) -> None:

@@ -8,7 +8,6 @@ loopback, which is enough to show what the router lets through.
 from __future__ import annotations
 
 import asyncio
-import datetime as dt
 import json
 import signal
 import stat
@@ -27,9 +26,9 @@ from luvd_clients.robot import RigClient
 
 from luvd import protocol
 from luvd.bus import Bus
-from luvd.bus.certs import CertsError, Issued, Party, access_control, expiry_warnings, issue
+from luvd.bus.certs import CertsError, Issued, Party, access_control, issue
 from luvd.bus.router import load_router_config
-from luvd.config import TlsConfig, ZenohConfig
+from luvd.config import ZenohConfig, load_rig
 from luvd.errors import RigUnreachable
 from luvd.sim.harness import SimRig, free_port, wait_for_port, write_rig
 from tests.support import HANG_S
@@ -141,23 +140,6 @@ def test_the_ca_outlives_every_leaf_and_a_kept_ca_caps_the_leaves_it_signs(tmp_p
     again = issue(tmp_path / "short", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES[:2], days=825)
     assert again.capped and not again.new_ca
     assert {not_after(cert) for cert, _ in again.files.values()} == {not_after(short.ca)}
-
-
-def test_expiry_warnings_name_the_ca_or_the_certificate_that_ends_within_30_days(tmp_path: Path) -> None:
-    long = issue(tmp_path / "long", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES[:1])
-    cert, key = long.files["daemon-sim"]
-    assert expiry_warnings(TlsConfig(root_ca=str(long.ca), certificate=str(cert), private_key=str(key))) == []
-    assert expiry_warnings(None) == []
-    short = issue(tmp_path / "short", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES[:1], days=10, ca_days=20)
-    cert, key = short.files["daemon-sim"]
-    tls = TlsConfig(root_ca=str(short.ca), certificate=str(cert), private_key=str(key))
-    ca, own = expiry_warnings(tls)
-    assert ca.startswith(f"the CA {short.ca} expires on") and "in 20 days" in ca and "new CA" in ca
-    assert own.startswith(f"this party's certificate {cert} expires on") and "in 10 days" in own
-    later = expiry_warnings(tls, now=not_after(short.ca) + dt.timedelta(days=1))
-    assert all("expired on" in w for w in later) and len(later) == 2
-    (missing,) = expiry_warnings(TlsConfig(root_ca=str(tmp_path / "nope.pem")))
-    assert "cannot be read" in missing
 
 
 # -- a rig behind the router, on loopback -------------------------------------------
@@ -311,3 +293,82 @@ def test_the_shipped_router_tls_config_is_what_luvd_certs_makes_for_the_command_
     assert "made the CA" in out.stdout and "robot-arm1" in out.stdout
     assert _body(tmp_path / "router.json5") == _body(shipped)
     assert load_router_config(shipped).get_json("scouting/multicast/enabled") == "false"
+
+
+def unreachable_rig(tmp_path: Path, done: Issued, cn: str, port: int) -> Path:
+    """A party's rig file dialling ``port`` over TLS as ``cn`` and, as multi-host rig files do, waiting forever."""
+    zenoh = ZenohConfig(**zenoh_of(done, cn, port), connect_timeout_ms=-1)
+    return write_rig(load_rig().model_copy(update={"zenoh": zenoh}), tmp_path / f"{cn}.toml")
+
+
+async def test_a_client_the_router_refuses_fails_within_its_timeout_with_the_reason(tmp_path: Path) -> None:
+    async with secured(tmp_path) as (_, _, port):
+        # A certificate from another CA, and a port where nothing listens.
+        stranger = issue(tmp_path / "other", rig="sim", router_hosts=["127.0.0.1"], parties=[Party("robot", "arm1")])
+        for rig in (
+            unreachable_rig(tmp_path, stranger, "robot-arm1", port),
+            unreachable_rig(tmp_path / "other", stranger, "robot-arm1", free_port()),
+        ):
+            t0 = time.monotonic()
+            out = await asyncio.wait_for(
+                asyncio.to_thread(
+                    subprocess.run,
+                    [
+                        sys.executable,
+                        "-m",
+                        "luvd",
+                        "capture",
+                        "--config",
+                        str(rig),
+                        "--robot",
+                        "arm1",
+                        "--timeout",
+                        "3",
+                    ],
+                    capture_output=True,
+                    text=True,
+                    check=False,
+                ),
+                30.0,
+            )
+            assert out.returncode == 1, out.stderr[-2000:]
+            assert "RIG_UNREACHABLE" in out.stderr and "For TLS" in out.stderr, out.stderr[-2000:]
+            assert time.monotonic() - t0 < 3.0 + 5.0  # the timeout, and a process start
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["store", "--name", "st", "--out", "{tmp}/ds"],
+        ["view", "--name", "v1", "--port", "0"],
+        ["label", "--name", "lab1"],
+        ["serve"],
+    ],
+)
+async def test_a_process_waiting_for_an_unreachable_router_stops_on_sigterm(tmp_path: Path, command: list[str]) -> None:
+    done = issue(tmp_path / "pki", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES)
+    cn = {"store": "store-st", "view": "viewer-v1", "label": "labeller-lab1", "serve": "daemon-sim"}[command[0]]
+    rig = unreachable_rig(tmp_path, done, cn, free_port())
+    args = [a.replace("{tmp}", str(tmp_path)) for a in command]
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "luvd",
+        args[0],
+        "--config",
+        str(rig),
+        *args[1:],
+        stdout=asyncio.subprocess.DEVNULL,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    assert proc.stderr is not None
+    seen: list[str] = []
+    async with asyncio.timeout(60.0):
+        while not any("nothing answers at tls/" in line for line in seen):
+            line = (await proc.stderr.readline()).decode()
+            assert line, f"it exited before waiting for the router: {seen[-5:]}"
+            seen.append(line)
+    proc.send_signal(signal.SIGTERM)
+    t0 = time.monotonic()
+    await asyncio.wait_for(proc.wait(), 15.0)
+    assert time.monotonic() - t0 <= 10.0
