@@ -9,6 +9,7 @@ the package list, and that every registered name loads.
 from __future__ import annotations
 
 import argparse
+import ast
 import shutil
 import subprocess
 import sys
@@ -131,3 +132,20 @@ def test_the_robot_client_keeps_its_old_import_path_in_a_checkout() -> None:
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "RigClient"
+
+
+def test_the_conformance_suite_knows_the_daemon_only_from_the_protocol_page() -> None:
+    """It stands for a robot author with nothing but docs/protocol.md: no luvd module may help it."""
+    for path in (REPO / "tests" / "conformance").glob("*.py"):
+        imported = {
+            name.split(".")[0]
+            for node in ast.walk(ast.parse(path.read_text()))
+            for name in (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom) and node.level == 0
+                else []
+            )
+        }
+        assert not imported & {"luvd", "luvd_clients", "clients", "tests"}, (path, imported)
