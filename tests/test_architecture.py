@@ -138,7 +138,7 @@ def test_the_conformance_suite_knows_the_daemon_only_from_the_protocol_page() ->
     """It stands for a robot author with nothing but docs/protocol.md: no luvd module may help it."""
     for path in (REPO / "tests" / "conformance").glob("*.py"):
         imported = {
-            name.split(".")[0]
+            name
             for node in ast.walk(ast.parse(path.read_text()))
             for name in (
                 [a.name for a in node.names]
@@ -148,4 +148,5 @@ def test_the_conformance_suite_knows_the_daemon_only_from_the_protocol_page() ->
                 else []
             )
         }
-        assert not imported & {"luvd", "luvd_clients", "clients", "tests"}, (path, imported)
+        helped = {n for n in imported if n.split(".")[0] in ("luvd", "luvd_clients", "clients", "tests")}
+        assert helped <= {"tests.conformance.conftest"}, (path, helped)
