@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import os
 import re
 from pathlib import Path
 
@@ -94,7 +95,15 @@ def add_command(sub: Subcommands) -> None:
     p.set_defaults(run=run)
 
 
+#: What the router's own log says unless RUST_LOG says otherwise: warnings
+#: include every refused TLS handshake (a foreign CA, an expired certificate).
+ROUTER_LOG_LEVEL = "warn"
+
+
 async def run(args: argparse.Namespace) -> int:
     config = load_router_config(args.config)
+    # Zenoh logs to stdout (the journal, under systemd): plain text, no colour codes.
+    os.environ.setdefault("NO_COLOR", "1")
+    zenoh.init_log_from_env_or(ROUTER_LOG_LEVEL)
     await run_until_signalled(lambda stop: serve_router(config, stop))
     return 0

@@ -169,8 +169,8 @@ async def secured(tmp_path: Path) -> AsyncIterator[tuple[SimRig, Issued, int]]:
         "router",
         "--config",
         str(done.router_config),
-        stdout=asyncio.subprocess.DEVNULL,
-        stderr=asyncio.subprocess.DEVNULL,
+        stdout=(log := (tmp_path / "router.log").open("wb")),  # Zenoh's own log goes to stdout
+        stderr=log,
     )
     try:
         await wait_for_port("127.0.0.1", port, timeout=HANG_S, procs=[router])
@@ -334,6 +334,9 @@ async def test_a_client_the_router_refuses_fails_within_its_timeout_with_the_rea
             assert out.returncode == 1, out.stderr[-2000:]
             assert "RIG_UNREACHABLE" in out.stderr and "For TLS" in out.stderr, out.stderr[-2000:]
             assert time.monotonic() - t0 < 3.0 + 5.0  # the timeout, and a process start
+        # The router says it refused the stranger's handshake.
+        refused = [line for line in (tmp_path / "router.log").read_text().splitlines() if "zenoh_link_tls" in line]
+        assert refused and all("WARN" in line and "\x1b" not in line for line in refused), refused
 
 
 @pytest.mark.parametrize(
