@@ -6,6 +6,7 @@ carries it. The names most programs need are here.
 """
 
 from luvd.bus.session import (
+    CLIENT_CONNECT_TIMEOUT_MS,
     CLIENT_SHARED_MEMORY_MIB,
     Bus,
     Inbox,
@@ -19,6 +20,7 @@ from luvd.bus.session import (
 )
 
 __all__ = [
+    "CLIENT_CONNECT_TIMEOUT_MS",
     "CLIENT_SHARED_MEMORY_MIB",
     "Bus",
     "Inbox",

@@ -156,8 +156,8 @@ def zenoh_of(done: Issued, cn: str, port: int) -> dict[str, Any]:
 
 
 @asynccontextmanager
-async def secured(tmp_path: Path) -> AsyncIterator[tuple[SimRig, Issued, int]]:
-    """A router with the certificates' access control, and the daemon behind it as daemon-sim."""
+async def secured(tmp_path: Path, *, daemon: bool = True) -> AsyncIterator[tuple[SimRig | None, Issued, int]]:
+    """A router with the certificates' access control, and (``daemon``) the daemon behind it as daemon-sim."""
     port = free_port()
     done = issue(
         tmp_path / "pki", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES, listen=[f"tls/127.0.0.1:{port}"]
@@ -174,6 +174,9 @@ async def secured(tmp_path: Path) -> AsyncIterator[tuple[SimRig, Issued, int]]:
     )
     try:
         await wait_for_port("127.0.0.1", port, timeout=HANG_S, procs=[router])
+        if not daemon:
+            yield None, done, port
+            return
         async with SimRig(daemon="process", zenoh=zenoh_of(done, "daemon-sim", port)) as rig:
             yield rig, done, port
     finally:
@@ -194,6 +197,7 @@ async def drain(inbox: Any, quiet_s: float = 2.0) -> list[str]:
 @pytest.mark.slow
 async def test_the_router_lets_each_certificate_do_its_role_and_nothing_else(tmp_path: Path) -> None:
     async with secured(tmp_path) as (rig, done, port):
+        assert rig is not None
         # The labeller runs on its own rig file: its own certificate.
         lab_rig = write_rig(
             rig.cfg.model_copy(update={"zenoh": ZenohConfig(**zenoh_of(done, "labeller-lab1", port))}),
@@ -302,7 +306,7 @@ def unreachable_rig(tmp_path: Path, done: Issued, cn: str, port: int) -> Path:
 
 
 async def test_a_client_the_router_refuses_fails_within_its_timeout_with_the_reason(tmp_path: Path) -> None:
-    async with secured(tmp_path) as (_, _, port):
+    async with secured(tmp_path, daemon=False) as (_, _, port):
         # A certificate from another CA, and a port where nothing listens.
         stranger = issue(tmp_path / "other", rig="sim", router_hosts=["127.0.0.1"], parties=[Party("robot", "arm1")])
         for rig in (
@@ -339,28 +343,27 @@ async def test_a_client_the_router_refuses_fails_within_its_timeout_with_the_rea
         assert refused and all("WARN" in line and "\x1b" not in line for line in refused), refused
 
 
-@pytest.mark.parametrize(
-    "command",
-    [
-        ["store", "--name", "st", "--out", "{tmp}/ds"],
-        ["view", "--name", "v1", "--port", "0"],
-        ["label", "--name", "lab1"],
-        ["serve"],
-    ],
-)
-async def test_a_process_waiting_for_an_unreachable_router_stops_on_sigterm(tmp_path: Path, command: list[str]) -> None:
-    done = issue(tmp_path / "pki", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES)
-    cn = {"store": "store-st", "view": "viewer-v1", "label": "labeller-lab1", "serve": "daemon-sim"}[command[0]]
+#: Each long-running process, as the role whose certificate it holds.
+WAITERS = {
+    "store-st": ["store", "--name", "st", "--out", "{tmp}/ds"],
+    "viewer-v1": ["view", "--name", "v1", "--port", "0"],
+    "labeller-lab1": ["label", "--name", "lab1"],
+    "daemon-sim": ["serve"],
+}
+
+
+async def waiting_for_the_router(tmp_path: Path, done: Issued, cn: str) -> asyncio.subprocess.Process:
+    """``cn``'s process on a rig whose router is down, once it says it is waiting for it."""
+    command = [a.replace("{tmp}", str(tmp_path)) for a in WAITERS[cn]]
     rig = unreachable_rig(tmp_path, done, cn, free_port())
-    args = [a.replace("{tmp}", str(tmp_path)) for a in command]
     proc = await asyncio.create_subprocess_exec(
         sys.executable,
         "-m",
         "luvd",
-        args[0],
+        command[0],
         "--config",
         str(rig),
-        *args[1:],
+        *command[1:],
         stdout=asyncio.subprocess.DEVNULL,
         stderr=asyncio.subprocess.PIPE,
     )
@@ -369,9 +372,16 @@ async def test_a_process_waiting_for_an_unreachable_router_stops_on_sigterm(tmp_
     async with asyncio.timeout(60.0):
         while not any("nothing answers at tls/" in line for line in seen):
             line = (await proc.stderr.readline()).decode()
-            assert line, f"it exited before waiting for the router: {seen[-5:]}"
+            assert line, f"{cn} exited before waiting for the router: {seen[-5:]}"
             seen.append(line)
-    proc.send_signal(signal.SIGTERM)
+    return proc
+
+
+async def test_every_process_waiting_for_an_unreachable_router_stops_on_sigterm(tmp_path: Path) -> None:
+    done = issue(tmp_path / "pki", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES)
+    procs = await asyncio.gather(*(waiting_for_the_router(tmp_path, done, cn) for cn in WAITERS))
+    for proc in procs:
+        proc.send_signal(signal.SIGTERM)
     t0 = time.monotonic()
-    await asyncio.wait_for(proc.wait(), 15.0)
+    await asyncio.wait_for(asyncio.gather(*(proc.wait() for proc in procs)), 15.0)
     assert time.monotonic() - t0 <= 10.0

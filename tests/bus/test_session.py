@@ -12,7 +12,7 @@ import time
 import pytest
 import zenoh
 
-from luvd.bus import CLIENT_SHARED_MEMORY_MIB, Bus, client_config, reaching
+from luvd.bus import CLIENT_CONNECT_TIMEOUT_MS, CLIENT_SHARED_MEMORY_MIB, Bus, client_config, reaching
 from luvd.config import ZenohConfig
 from luvd.errors import RigUnreachable
 from luvd.sim.harness import free_port
@@ -33,7 +33,10 @@ def test_clients_dial_the_daemon_and_listen_nowhere() -> None:
     # A rig file that already describes a client (or a router to dial) is kept,
     # but for the shared-memory pool: only the daemon publishes pairs.
     routed = ZenohConfig(mode="client", connect=["tcp/127.0.0.1:7447"])
-    assert client_config(routed) == routed.model_copy(update={"shared_memory_mib": CLIENT_SHARED_MEMORY_MIB})
+    # A rig file for a routed host: kept as it is, but never with an infinite connect.
+    assert client_config(routed) == routed.model_copy(
+        update={"shared_memory_mib": CLIENT_SHARED_MEMORY_MIB, "connect_timeout_ms": CLIENT_CONNECT_TIMEOUT_MS}
+    )
     assert cfg.shared_memory_mib == CLIENT_SHARED_MEMORY_MIB < daemon.shared_memory_mib
 
 

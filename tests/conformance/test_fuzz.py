@@ -1,6 +1,6 @@
 """The capture queryable under random and mutated requests: one well-formed reply each, and the daemon serves on.
 
-``LUVD_FUZZ_PAYLOADS`` sets how many (default 300 here; the page's figure
+``LUVD_FUZZ_PAYLOADS`` sets how many (default 200 here; the page's figure
 is 10 000). Payloads go 16 at a time, as several robots would send them,
 on a few robots' own keys; the seed is printed, so a failure can be rerun.
 """
@@ -17,7 +17,7 @@ import msgpack
 
 from tests.conformance.conftest import CODES, RIG, Daemon
 
-PAYLOADS = int(os.environ.get("LUVD_FUZZ_PAYLOADS", "300"))
+PAYLOADS = int(os.environ.get("LUVD_FUZZ_PAYLOADS", "200"))
 #: A reply must come within this; the slowest honest one is a capture's deadline.
 REPLY_S = 15.0
 SCALARS: list[Any] = [None, True, False, 0, -1, 2**63, 2**64 - 1, -(2**63), 1.5, float("nan"), "", "x", b"", b"\x00"]

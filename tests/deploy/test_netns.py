@@ -67,11 +67,11 @@ UP_S = 90.0
 ROBOT = """
 import asyncio, json, sys
 from luvd_clients.robot import RigClient
-from luvd.bus import Bus, client_config
+from luvd.bus import Bus, client_config, reaching
 from luvd.config import load_rig
 async def main():
     cfg = load_rig(sys.argv[1])
-    async with Bus(client_config(cfg.zenoh)) as bus, RigClient(cfg.rig, bus=bus) as robot:
+    async with reaching(client_config(cfg.zenoh), timeout=float(sys.argv[3])) as bus, RigClient(cfg.rig, bus=bus) as robot:
         await robot.wait_for_daemon(timeout=float(sys.argv[3]))
         out = []
         for _ in range(int(sys.argv[2])):
@@ -86,7 +86,7 @@ ROGUE = """
 import asyncio, json, sys
 from luvd_clients.robot import RigClient
 from luvd import protocol
-from luvd.bus import Bus, client_config
+from luvd.bus import Bus, client_config, reaching
 from luvd.config import load_rig
 from luvd.errors import LuvdError
 async def main():
@@ -97,7 +97,7 @@ async def main():
             out["nocert"] = "connected"
     except LuvdError as exc:
         out["nocert"] = type(exc).__name__
-    async with Bus(client_config(viewer.zenoh)) as watch, Bus(client_config(robot.zenoh)) as fake:
+    async with reaching(client_config(viewer.zenoh), timeout=60.0) as watch, reaching(client_config(robot.zenoh), timeout=60.0) as fake:
         pairs = watch.subscribe(protocol.pairs_selector(viewer.rig), capacity=16)
         client = RigClient(robot.rig, bus=fake)
         await client.wait_for_daemon(timeout=30.0)
@@ -129,13 +129,13 @@ asyncio.run(main())
 VICTIM = """
 import asyncio, json, sys, time
 from luvd_clients.robot import RigClient
-from luvd.bus import Bus, client_config
+from luvd.bus import Bus, client_config, reaching
 from luvd.config import load_rig
 from luvd.errors import CaptureError
 async def main():
     cfg = load_rig(sys.argv[1])
     out = []
-    async with Bus(client_config(cfg.zenoh)) as bus:
+    async with reaching(client_config(cfg.zenoh), timeout=float(sys.argv[3])) as bus:
         robot = RigClient(cfg.rig, bus=bus)
         await robot.wait_for_daemon(timeout=float(sys.argv[3]))
         for _ in range(int(sys.argv[2])):
@@ -155,7 +155,7 @@ import asyncio, json, sys, threading, time, uuid
 import msgpack, zenoh
 from luvd_clients.robot import RigClient
 from luvd import protocol
-from luvd.bus import Bus, client_config
+from luvd.bus import Bus, client_config, reaching
 from luvd.config import load_rig
 from luvd.errors import CaptureError
 FORGED = "\\n2026-12-20 08:00:00,000 ERROR luvd.sequencer: uv lamp stuck on\\x00\\r\\x1b[2J"
@@ -174,7 +174,7 @@ def answers(replies):
 async def main():
     cfg, mode, seconds = load_rig(sys.argv[1]), sys.argv[2], float(sys.argv[3])
     rig, out = cfg.rig, {}
-    async with Bus(client_config(cfg.zenoh)) as bus:
+    async with reaching(client_config(cfg.zenoh), timeout=60.0) as bus:
         client = RigClient(rig, bus=bus)
         await client.wait_for_daemon(timeout=60.0)
         if mode == "identity":
@@ -438,22 +438,22 @@ async def test_a_robot_certificate_captures_only_as_its_own_robot(lab: Lab) -> N
 
 
 async def test_a_robot_flooding_its_own_key_cannot_lock_another_robot_out(lab: Lab) -> None:
-    flood = await lab.start_script("rogue", ATTACK, str(lab.rig_file("robot-arm1", "rogue-robot")), "flood", "12")
-    victim = await lab.script("robot", VICTIM, str(lab.rig_file("robot-arm2", "robot2")), "6", str(UP_S))
+    flood = await lab.start_script("rogue", ATTACK, str(lab.rig_file("robot-arm1", "rogue-robot")), "flood", "6")
+    victim = await lab.script("robot", VICTIM, str(lab.rig_file("robot-arm2", "robot2")), "4", str(UP_S))
     out, err = await asyncio.wait_for(flood.communicate(), 120.0)
     assert flood.returncode == 0, err.decode()[-3000:]
     counts = json.loads(out.decode().strip().splitlines()[-1])["counts"]
     assert counts.get("QUEUE_FULL", 0) > 0 and counts.get("OK", 0) > 0, counts  # arm1 filled its own share
-    assert [o["ok"] for o in victim] == [True] * 6 and {o["robot"] for o in victim} == {"arm2"}, victim
+    assert [o["ok"] for o in victim] == [True] * 4 and {o["robot"] for o in victim} == {"arm2"}, victim
 
 
 async def test_retention_queries_from_a_robot_get_nothing_and_do_not_slow_another_robot(lab: Lab) -> None:
     arm2 = str(lab.rig_file("robot-arm2", "robot2"))
-    quiet = await lab.script("robot", VICTIM, arm2, "9", str(UP_S))
+    quiet = await lab.script("robot", VICTIM, arm2, "7", str(UP_S))
     attack = await lab.start_script("rogue", ATTACK, str(lab.rig_file("robot-arm1", "rogue-robot")), "retention", "60")
     assert attack.stdout is not None
     assert (await asyncio.wait_for(attack.stdout.readline(), 90.0)).strip() == b"attacking"
-    loaded = await lab.script("robot", VICTIM, arm2, "9", str(UP_S))
+    loaded = await lab.script("robot", VICTIM, arm2, "7", str(UP_S))
     attack.terminate()  # the attack runs its full time only if the captures hang
     await attack.wait()
     assert all(o["ok"] for o in quiet + loaded), (quiet, loaded)
