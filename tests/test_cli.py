@@ -118,42 +118,9 @@ def test_sim_plug_smart_without_an_account_says_what_it_needs() -> None:
 
 
 @pytest.mark.slow
-def test_demo_json_summary() -> None:
-    # On SMART plugs: the IOT ones run the demo with the viewer below, so the demo covers both.
-    out = subprocess.run(
-        [sys.executable, "-m", "luvd", "demo", "--plugs", "smart", "--robots", "2", "--pairs", "3", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=240,
-        check=False,
-    )
-    assert out.returncode == 0, (json.loads(out.stdout).get("problems") if out.stdout else None, out.stderr[-3000:])
-    summary = json.loads(out.stdout)
-    assert summary["problems"] == [] and summary["plugs"] == ["smart"]
-    assert summary["pairs_total"] == 6
-    assert summary["pairs_per_robot"] == {"robot0": 3, "robot1": 3}
-    assert summary["unverified_published"] == 0
-    assert summary["pairs_received"] == 6
-    assert summary["uv_off_at_exit"] is True
-    assert summary["daemon_exit_code"] == 0
-    assert 0 < summary["cycle_s_p50"] < 10
-    for robot in summary["robots"].values():
-        assert robot["pairs"] == 3 and robot["cycle_s_p95"] >= robot["cycle_s_p50"]
-    # A labeller worker labels every pair, scored against the simulated scenes.
-    assert summary["labels"] == 6 and summary["labels_per_pair"] == 1.0
-    assert 0 < summary["spl_s_p50"] < 1.0
-    assert set(summary["iou"]) == {"towel", "towel_corner", "cable", "needle"}
-    # against the simulator's truth; needles are 1-2 pixels wide at 640x360
-    assert min(summary["iou"].values()) > 0.75 and summary["iou"]["towel"] > 0.95
-    # ... and a storage writer puts every pair and its labels in a dataset.
-    assert summary["dataset_pairs"] == summary["dataset_labelled"] == 6
-    ds = open_dataset(summary["dataset"])
-    assert len(ds) == 6 and all(item.labelled for item in ds)
-    assert {item.robot for item in ds} == {"robot0", "robot1"}
-
-
-@pytest.mark.slow
-async def test_demo_with_view_serves_the_page_until_ctrl_c(tmp_path: Path) -> None:
+async def test_demo_runs_the_rig_end_to_end_prints_its_json_summary_and_serves_the_page_until_ctrl_c(
+    tmp_path: Path,
+) -> None:
     port = free_port()
     proc = await asyncio.create_subprocess_exec(
         sys.executable,
@@ -161,9 +128,9 @@ async def test_demo_with_view_serves_the_page_until_ctrl_c(tmp_path: Path) -> No
         "luvd",
         "demo",
         "--robots",
-        "1",
-        "--pairs",
         "2",
+        "--pairs",
+        "3",
         "--json",
         "--view",
         str(port),
@@ -186,13 +153,32 @@ async def test_demo_with_view_serves_the_page_until_ctrl_c(tmp_path: Path) -> No
         proc.send_signal(signal.SIGINT)
         out, err = await asyncio.wait_for(proc.communicate(), 60)
         assert proc.returncode == 0, err.decode()[-3000:]
-        summary = json.loads(out)
-        assert summary["problems"] == [] and summary["pairs_total"] == 2 and summary["uv_off_at_exit"] is True
-        assert summary["plugs"] == ["iot"], "the embedded rig's own plugs"
     finally:
         if proc.returncode is None:
             proc.kill()
             await proc.wait()
+    summary = json.loads(out)
+    assert summary["problems"] == [] and summary["plugs"] == ["iot"], "the embedded rig's own plugs"
+    assert summary["pairs_total"] == 6
+    assert summary["pairs_per_robot"] == {"robot0": 3, "robot1": 3}
+    assert summary["unverified_published"] == 0
+    assert summary["pairs_received"] == 6
+    assert summary["uv_off_at_exit"] is True
+    assert summary["daemon_exit_code"] == 0
+    assert 0 < summary["cycle_s_p50"] < 10
+    for robot in summary["robots"].values():
+        assert robot["pairs"] == 3 and robot["cycle_s_p95"] >= robot["cycle_s_p50"]
+    # A labeller worker labels every pair, scored against the simulated scenes.
+    assert summary["labels"] == 6 and summary["labels_per_pair"] == 1.0
+    assert 0 < summary["spl_s_p50"] < 1.0
+    assert set(summary["iou"]) == {"towel", "towel_corner", "cable", "needle"}
+    # against the simulator's truth; needles are 1-2 pixels wide at 640x360
+    assert min(summary["iou"].values()) > 0.75 and summary["iou"]["towel"] > 0.95
+    # ... and a storage writer puts every pair and its labels in a dataset.
+    assert summary["dataset_pairs"] == summary["dataset_labelled"] == 6
+    ds = open_dataset(summary["dataset"])
+    assert len(ds) == 6 and all(item.labelled for item in ds)
+    assert {item.robot for item in ds} == {"robot0", "robot1"}
 
 
 def test_demo_with_a_missing_model_says_so(tmp_path: Path) -> None:

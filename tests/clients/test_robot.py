@@ -301,8 +301,12 @@ async def test_camera_unavailable_when_unplugged(faulty: SimRig) -> None:
 # -- no daemon, and shutdown ---------------------------------------------------
 
 
-async def test_no_daemon_is_unreachable_not_a_hang() -> None:
+@pytest.mark.parametrize("timeout_ms", [None, -1])
+async def test_no_daemon_is_unreachable_not_a_hang(timeout_ms: int | None) -> None:
+    """Also when the config says "wait forever": a robot is never left waiting in silence."""
     cfg = client_config(ZenohConfig(listen=[f"tcp/127.0.0.1:{free_port()}"]))
+    if timeout_ms is not None:
+        cfg = cfg.model_copy(update={"connect_timeout_ms": timeout_ms})
     with pytest.raises(RigUnreachable, match="is the luvd daemon"):
         await asyncio.wait_for(RigClient("nowhere", cfg).__aenter__(), HANG)
 
