@@ -281,6 +281,7 @@ class Bus(AsyncResource):
         cfg = self.cfg.model_copy(update={"connect_timeout_ms": CLIENT_CONNECT_TIMEOUT_MS}) if forever else self.cfg
         waiting = False
         while True:
+            t0 = time.monotonic()
             try:
                 self._session = await asyncio.to_thread(zenoh.open, zenoh_config(cfg))
                 return
@@ -288,11 +289,13 @@ class Bus(AsyncResource):
                 if self.cfg.mode != "client":
                     raise
                 unreachable = self._unreachable(exc)
-            if not forever:
+            if not forever or not self.cfg.connect:
                 raise unreachable
             if not waiting:
                 log.warning("%s; waiting for it (connect_timeout_ms = -1)", unreachable)
                 waiting = True
+            # Zenoh usually takes the whole try to give up; if it gave up at once, do not spin.
+            await asyncio.sleep(max(0.0, CLIENT_CONNECT_TIMEOUT_MS / 1000 - (time.monotonic() - t0)))
 
     def _unreachable(self, exc: zenoh.ZError) -> RigUnreachable:
         """Why a client could not connect, with what may be wrong with its TLS identity."""
