@@ -369,19 +369,31 @@ async def waiting_for_the_router(tmp_path: Path, done: Issued, cn: str) -> async
     )
     assert proc.stderr is not None
     seen: list[str] = []
-    async with asyncio.timeout(60.0):
-        while not any("nothing answers at tls/" in line for line in seen):
-            line = (await proc.stderr.readline()).decode()
-            assert line, f"{cn} exited before waiting for the router: {seen[-5:]}"
-            seen.append(line)
+    try:
+        async with asyncio.timeout(60.0):
+            while not any("nothing answers at tls/" in line for line in seen):
+                line = (await proc.stderr.readline()).decode()
+                assert line, f"{cn} exited before waiting for the router: {seen[-5:]}"
+                seen.append(line)
+    except BaseException:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        raise
     return proc
 
 
 async def test_every_process_waiting_for_an_unreachable_router_stops_on_sigterm(tmp_path: Path) -> None:
     done = issue(tmp_path / "pki", rig="sim", router_hosts=["127.0.0.1"], parties=PARTIES)
     procs = await asyncio.gather(*(waiting_for_the_router(tmp_path, done, cn) for cn in WAITERS))
-    for proc in procs:
-        proc.send_signal(signal.SIGTERM)
-    t0 = time.monotonic()
-    await asyncio.wait_for(asyncio.gather(*(proc.wait() for proc in procs)), 15.0)
-    assert time.monotonic() - t0 <= 10.0
+    try:
+        for proc in procs:
+            proc.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        await asyncio.wait_for(asyncio.gather(*(proc.wait() for proc in procs)), 15.0)
+        assert time.monotonic() - t0 <= 10.0
+    finally:
+        for proc in procs:  # one that ignored the signal must not outlive the test
+            if proc.returncode is None:
+                proc.kill()
+                await proc.wait()
