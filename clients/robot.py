@@ -24,7 +24,7 @@ from typing import Any, Self
 import zenoh
 
 from luvd import protocol
-from luvd.bus import CLIENT_CONNECT_TIMEOUT_MS, Bus, zenoh_config
+from luvd.bus import Bus, finite_connect, zenoh_config
 from luvd.config import ZenohConfig
 from luvd.errors import RigUnreachable
 from luvd.runtime.resource import AsyncResource
@@ -100,14 +100,6 @@ def read_replies(rig: str, replies: list[zenoh.Reply], request: protocol.Capture
     )
 
 
-def bounded(cfg: ZenohConfig | None) -> ZenohConfig:
-    """``cfg`` with a finite connect: a robot gets ``RIG_UNREACHABLE`` to act on, never a silent wait."""
-    cfg = cfg or ZenohConfig()
-    if cfg.connect_timeout_ms >= 0:
-        return cfg
-    return cfg.model_copy(update={"connect_timeout_ms": CLIENT_CONNECT_TIMEOUT_MS})
-
-
 def _is_daemon_answer(reply: zenoh.Reply) -> bool:
     """A reply from a daemon (not Zenoh's own timeout notice): stop waiting."""
     return reply.ok is not None or (reply.err is not None and reply.err.payload.to_bytes() != b"Timeout")
@@ -119,7 +111,7 @@ class RigClient(AsyncResource):
     def __init__(self, rig: str, zenoh_cfg: ZenohConfig | None = None, *, bus: Bus | None = None) -> None:
         self.rig = protocol.validate_name("rig", rig)
         self._own = bus is None
-        self._bus = bus if bus is not None else Bus(bounded(zenoh_cfg))
+        self._bus = bus if bus is not None else Bus(finite_connect(zenoh_cfg or ZenohConfig()))
 
     async def open(self) -> None:
         if self._own:
@@ -173,7 +165,7 @@ class SyncRigClient:
 
     def __init__(self, rig: str, zenoh_cfg: ZenohConfig | None = None) -> None:
         self.rig = protocol.validate_name("rig", rig)
-        self._cfg = bounded(zenoh_cfg)
+        self._cfg = finite_connect(zenoh_cfg or ZenohConfig())
         self._session: zenoh.Session | None = None
         self._lock = threading.Lock()
 

@@ -15,6 +15,7 @@ from luvd.bus.session import (
     Retained,
     RetainingPublisher,
     client_config,
+    finite_connect,
     reaching,
     zenoh_config,
 )
@@ -29,6 +30,7 @@ __all__ = [
     "Retained",
     "RetainingPublisher",
     "client_config",
+    "finite_connect",
     "reaching",
     "zenoh_config",
 ]

@@ -54,6 +54,10 @@ DEFAULT_DAYS = 825  # the longest validity browsers and most TLS stacks still ac
 DEFAULT_CA_DAYS = 3650
 
 
+#: The roles that fetch from the retention caches (pairs' and labels'); robots and the daemon never do.
+CACHE_READERS = ("labeller", "store", "infer", "viewer")
+
+
 class CertsError(LuvdError):
     """The certificates cannot be made as asked (a bad name, an existing CA key to keep)."""
 
@@ -156,7 +160,6 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             ]
         elif party.role == "labeller":
             own = [
-                _rule(f"{p}-find-caches", ["query"], ["ingress"], [adv(pairs), adv(labels)]),
                 _rule(f"{p}-read", ["put", "reply"], ["egress"], [pairs, adv(pairs), labels, adv(labels)]),
                 _rule(
                     f"{p}-publish",
@@ -172,7 +175,6 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             ]
         elif party.role == "store":
             own = [
-                _rule(f"{p}-find-caches", ["query"], ["ingress"], [adv(pairs), adv(labels)]),
                 _rule(
                     f"{p}-read", ["put", "reply"], ["egress"], [pairs, adv(pairs), labels, adv(labels), f"{r}/status"]
                 ),
@@ -181,7 +183,6 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             ]
         elif party.role == "infer":
             own = [
-                _rule(f"{p}-find-caches", ["query"], ["ingress"], [adv(pairs), adv(labels)]),
                 _rule(
                     f"{p}-read", ["put", "reply"], ["egress"], [f"{r}/live/*", pairs, adv(pairs), labels, adv(labels)]
                 ),
@@ -195,12 +196,13 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
             ]
         elif party.role == "viewer":
             own = [
-                _rule(f"{p}-find-caches", ["query"], ["ingress"], [adv(pairs), adv(labels)]),
                 _rule(f"{p}-read", ["put", "reply"], ["egress"], [f"{r}/**", adv(f"{r}/**")]),
                 _rule(f"{p}-alive", ["liveliness_token"], ["ingress"], [f"{r}/@worker/viewer/{party.name}"]),
             ]
         else:
             continue  # a router is the one enforcing
+        if party.role in CACHE_READERS:
+            own.append(_rule(f"{p}-find-caches", ["query"], ["ingress"], [adv(pairs), adv(labels)]))
         rules += own
         subjects.append({"id": p, "cert_common_names": [p]})
         policies.append(
@@ -209,7 +211,7 @@ def access_control(rig: str, parties: Iterable[Party]) -> dict[str, Any]:
                 "subjects": [p],
                 "rules": [
                     *shared,
-                    *(["see-caches"] if party.role not in ("robot", "daemon") else []),
+                    *(["see-caches"] if party.role in CACHE_READERS else []),
                     *(x["id"] for x in own),
                 ],
             }

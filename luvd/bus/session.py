@@ -77,6 +77,13 @@ def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
     return z
 
 
+def finite_connect(cfg: ZenohConfig) -> ZenohConfig:
+    """``cfg``, its "wait forever" for a router (``connect_timeout_ms = -1``) made one try of :data:`CLIENT_CONNECT_TIMEOUT_MS`."""
+    if cfg.connect_timeout_ms >= 0:
+        return cfg
+    return cfg.model_copy(update={"connect_timeout_ms": CLIENT_CONNECT_TIMEOUT_MS})
+
+
 def client_config(daemon: ZenohConfig) -> ZenohConfig:
     """Settings for a client of the rig: a Zenoh client of wherever the daemon listens.
 
@@ -90,17 +97,11 @@ def client_config(daemon: ZenohConfig) -> ZenohConfig:
     """
     # "Forever" is for the daemon's own session, never a client's: a client
     # must fail with a reason it can act on, whoever's rig file it was handed.
-    timeout = daemon.connect_timeout_ms if daemon.connect_timeout_ms >= 0 else CLIENT_CONNECT_TIMEOUT_MS
+    client = finite_connect(daemon).model_copy(update={"shared_memory_mib": CLIENT_SHARED_MEMORY_MIB})
     if daemon.connect and not daemon.listen:
-        return daemon.model_copy(update={"shared_memory_mib": CLIENT_SHARED_MEMORY_MIB, "connect_timeout_ms": timeout})
-    return daemon.model_copy(
-        update={
-            "mode": "client",
-            "listen": [],
-            "connect": list(daemon.listen) or list(daemon.connect),
-            "connect_timeout_ms": timeout,
-            "shared_memory_mib": CLIENT_SHARED_MEMORY_MIB,
-        }
+        return client
+    return client.model_copy(
+        update={"mode": "client", "listen": [], "connect": list(daemon.listen) or list(daemon.connect)}
     )
 
 
@@ -278,7 +279,7 @@ class Bus(AsyncResource):
         """
         self._loop = asyncio.get_running_loop()
         forever = self.cfg.mode == "client" and self.cfg.connect_timeout_ms < 0
-        cfg = self.cfg.model_copy(update={"connect_timeout_ms": CLIENT_CONNECT_TIMEOUT_MS}) if forever else self.cfg
+        cfg = finite_connect(self.cfg) if forever else self.cfg
         waiting = False
         while True:
             t0 = time.monotonic()

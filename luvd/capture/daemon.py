@@ -307,13 +307,16 @@ class Daemon:
             return
 
     async def _publish_status(self) -> None:
-        assert self._bus is not None
-        key = protocol.status_key(self.rig)
         while True:
-            self.intake.flush_logs()
             self._check_expiry()
-            await self._bus.put_control(key, self.status().encode())
+            await self._put_status()
             await asyncio.sleep(self.cfg.publish.status_period_s)  # the publication period
+
+    async def _put_status(self) -> None:
+        """One status now; the counts of rejection bursts whose period is over go to the log with it."""
+        assert self._bus is not None
+        self.intake.flush_logs()
+        await self._bus.put_control(protocol.status_key(self.rig), self.status().encode())
 
     def _check_expiry(self) -> None:
         """Warn, in the log and in every status, while the CA or the daemon's own certificate nears its end."""
@@ -327,12 +330,9 @@ class Daemon:
 
     async def _publish_final_status(self) -> None:
         """One last status, ``stopping``, once nothing else runs: watchers learn the rig went away on purpose."""
-        if self._bus is None:
-            return
         self.state = "stopping"
-        self.intake.flush_logs()
         try:
-            await self._bus.put_control(protocol.status_key(self.rig), self.status().encode())
+            await self._put_status()
         except Exception as exc:  # noqa: BLE001 - stopping anyway; the reason is worth a line
             log.warning("could not publish the final status: %s", exc)
 

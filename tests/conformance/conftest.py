@@ -115,18 +115,22 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Daemon]:
             session.close()
 
 
+def first(sub: Any, what: str, pred: Any = lambda sample: True, timeout: float = HANG_S) -> Any:
+    """The first sample ``sub`` receives that satisfies ``pred``; failing, after ``timeout``, with ``what``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        sample = sub.try_recv()
+        if sample is not None and pred(sample):
+            return sample
+        assert time.monotonic() < deadline, f"no {what} within {timeout:.0f} s"
+        if sample is None:
+            time.sleep(0.02)  # polling a subscriber without callbacks
+
+
 def next_status(d: Daemon, pred: Any, timeout: float = HANG_S) -> dict[str, Any]:
     sub = d.session.declare_subscriber(f"luv/{RIG}/status")
     try:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            sample = sub.try_recv()
-            if sample is None:
-                time.sleep(0.02)  # polling a subscriber without callbacks
-                continue
-            status = msgpack.unpackb(sample.payload.to_bytes())
-            if pred(status):
-                return dict(status)
-        raise AssertionError("no such status")
+        sample = first(sub, "such status", lambda s: pred(msgpack.unpackb(s.payload.to_bytes())), timeout)
+        return dict(msgpack.unpackb(sample.payload.to_bytes()))
     finally:
         sub.undeclare()

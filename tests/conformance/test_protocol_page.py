@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import re
 import signal
-import time
 import uuid
 from typing import Any
 
@@ -19,7 +18,7 @@ import msgpack
 import pytest
 import zenoh
 
-from tests.conformance.conftest import CODES, HANG_S, RIG, Daemon, next_status
+from tests.conformance.conftest import CODES, HANG_S, RIG, Daemon, first, next_status
 
 HEX32 = re.compile(r"[0-9a-f]{32}")
 STATES = {"starting", "idle", "capturing", "degraded", "stopping"}
@@ -59,10 +58,7 @@ def test_a_capture_answers_the_success_reply_and_publishes_the_pair_of_the_table
         assert set(reply["timings"]) >= {"queued_ms", "std_ms", "uv_ms", "cycle_ms", "total_ms"}
         assert all(type(v) is float for v in reply["timings"].values())
         assert reply["attempts"] >= 1 and reply["coalesced"] >= 1
-        deadline = time.monotonic() + HANG_S
-        while (sample := sub.try_recv()) is None:
-            assert time.monotonic() < deadline, "no pair on the reply's key"
-            time.sleep(0.02)  # polling a subscriber without callbacks
+        sample = first(sub, "pair on the reply's key")
     finally:
         sub.undeclare()
     assert str(sample.key_expr) == reply["key"]
@@ -145,10 +141,7 @@ def test_status_and_live_frames_hold_the_fields_of_their_tables(daemon: Daemon) 
     assert set(status["errors"]) <= CODES
     sub = daemon.session.declare_subscriber(f"luv/{RIG}/live/cam0")
     try:
-        deadline = time.monotonic() + HANG_S
-        while (sample := sub.try_recv()) is None:
-            assert time.monotonic() < deadline, "no live frame"
-            time.sleep(0.02)  # polling a subscriber without callbacks
+        sample = first(sub, "live frame")
     finally:
         sub.undeclare()
     frame = msgpack.unpackb(sample.payload.to_bytes())
@@ -167,10 +160,7 @@ def test_a_daemon_that_stops_says_stopping_last_and_drops_its_token(daemon: Daem
         while (sample := sub.try_recv()) is not None:
             states.append(msgpack.unpackb(sample.payload.to_bytes())["state"])
         assert states and states[-1] == "stopping", states
-        deadline = time.monotonic() + HANG_S
-        while (event := token.try_recv()) is None or event.kind != zenoh.SampleKind.DELETE:
-            assert time.monotonic() < deadline, "the daemon's token stayed"
-            time.sleep(0.02)  # polling a subscriber without callbacks
+        first(token, "end of the daemon's token", lambda event: event.kind == zenoh.SampleKind.DELETE)
     finally:
         sub.undeclare()
         token.undeclare()
